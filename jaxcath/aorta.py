@@ -39,6 +39,10 @@ class Aorta:
         Human-readable identifier.
     radius : (M,) float64, mm, or None
         Lumen radius at each centre-line point when known.
+    source : str
+        Where it came from (``"builtin"``, a mesh file, ``"synthaorta:PATH#N"``).
+    notes : tuple of str
+        What loading did, one line each (units taken, repairs, how the centre line was found).
     """
 
     vertices: np.ndarray
@@ -46,6 +50,8 @@ class Aorta:
     centerline: np.ndarray
     name: str
     radius: np.ndarray | None = None
+    source: str = "builtin"
+    notes: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         v = np.asarray(self.vertices, dtype=np.float64)

@@ -1,4 +1,4 @@
-"""Command line: ``jaxcath sweep`` and ``jaxcath export``.
+"""Command line: ``jaxcath sweep``, ``cohort``, ``centerline`` and ``export``.
 
 User errors (a typo in a key, a bad value, a missing file) print one line and exit with status
 2; no traceback, no run folder.
@@ -44,10 +44,8 @@ def _compilation_cache() -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
-def _cmd_sweep(args: argparse.Namespace) -> int:
+def _load(args: argparse.Namespace):
     from .config import load_config
-    from .rundir import write_run
-    from .sweep import run_sweep
 
     if args.config is not None and not Path(args.config).exists() and not args.config.endswith(".toml"):
         raise JaxcathError(f"'{args.config}' is neither a config file nor a key=value override")
@@ -55,24 +53,115 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if cfg.output.run_id and (Path(cfg.output.root) / cfg.output.run_id).exists():
         raise JaxcathError(f"output.run_id: '{Path(cfg.output.root) / cfg.output.run_id}' already exists; "
                            "choose another run id")
-    _compilation_cache()
-    result = run_sweep(cfg)
-    folder = write_run(result, cfg.output.root, cfg.output.run_id, figures=cfg.output.figures)
+    return cfg
+
+
+def _print_summary(result) -> None:
+    from .fit import STATUS_NAMES
+
     s = result.scores
     order = s["rank"].argsort()
-    print(f"run folder: {folder}")
     print(f"{result.batch.n_configs} configurations, {result.n_problems} problems, "
           f"{result.n_lanes} solver lanes; fit {result.timings_s['fit']:.1f} s "
           f"(compile {result.timings_s['compile']:.1f} s), penetration {result.timings_s['penetration']:.1f} s, "
           f"total {result.timings_s['total']:.1f} s")
-    from .fit import STATUS_NAMES
-
     counts = ", ".join(f"{int((result.status == k).sum())} {n}" for k, n in STATUS_NAMES.items())
     print(f"problem status: {counts}")
     print(f"{'rank':>4}  {'name':<14} {'d_p':>9} {'theta':>7} {'score':>7}")
     for i in order[: min(10, len(order))]:
         print(f"{s['rank'][i]:>4}  {result.batch.names[i]:<14} {s['d_p'][i]:9.3f} {s['theta'][i]:7.3f} "
               f"{s['score'][i]:7.4f}")
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    import time
+
+    from .rundir import write_run
+    from .sweep import load_aorta, run_sweep
+
+    cfg = _load(args)
+    _compilation_cache()
+    t0 = time.perf_counter()
+    aorta = load_aorta(cfg)
+    for line in aorta.notes:
+        print(f"aorta: {line}")
+    t_aorta = time.perf_counter() - t0
+    result = run_sweep(cfg, aorta)
+    result.timings_s["aorta"] = t_aorta  # loading, repair and centre-line extraction
+    result.timings_s["total"] += t_aorta
+    folder = write_run(result, cfg.output.root, cfg.output.run_id, figures=cfg.output.figures)
+    print(f"run folder: {folder}")
+    _print_summary(result)
+    return 0
+
+
+def _cmd_cohort(args: argparse.Namespace) -> int:
+    from .cohort import cohort_table, expand_patients, run_cohort, write_cohort
+
+    cfg = _load(args)
+    specs = expand_patients(args.patients)
+    print(f"cohort: {len(specs)} patients")
+    _compilation_cache()
+    results = run_cohort(cfg, specs)
+    folder = write_cohort(results, cfg.output.root, cfg.output.run_id, figures=cfg.output.figures)
+    t = cohort_table(results)
+    r0 = results[0]
+    print(f"cohort folder: {folder}")
+    print(f"{len(results)} patients, {sum(r.n_problems for r in results)} problems, "
+          f"{sum(r.n_lanes for r in results)} lanes in one solve; fit {r0.timings_s['fit']:.1f} s "
+          f"(compile {r0.timings_s['compile']:.1f} s)")
+    print(f"{'':>4}  {'name':<14} " + " ".join(f"{p[:12]:>12}" for p in t["patients"]) + f" {'mean':>7} {'worst':>7}")
+    for n, i in enumerate(t["order"][:10], start=1):
+        print(f"{n:>4}  {t['names'][i]:<14} " + " ".join(f"{v:12.4f}" for v in t["score"][i])
+              + f" {t['mean'][i]:7.4f} {t['worst'][i]:7.4f}")
+    if t["pick"] >= 0:
+        print(f"pick for the whole cohort: {t['names'][t['pick']]} (best worst-case score, "
+              f"{t['worst'][t['pick']]:.4f})")
+    else:
+        print("no configuration fits every patient")
+    return 0
+
+
+def _cmd_centerline(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from .anatomy import check_centerline_inside
+    from .aorta import arc_length
+    from .centerline import extract_centerline
+    from .config import seed_point
+
+    out = Path(args.output)
+    if out.suffix.lower() != ".csv":
+        raise JaxcathError(f"-o {out}: the centre line is written as CSV; name a .csv file")
+    start = seed_point("--start", ",".join(args.start)) if args.start else None
+    end = seed_point("--end", ",".join(args.end)) if args.end else None
+    if args.spacing <= 0:
+        raise JaxcathError(f"--spacing must be > 0, got {args.spacing}")
+    caps = None
+    if args.mesh.startswith("synthaorta:"):
+        from .synthaorta import parse_spec, read_synthaorta
+
+        sa = read_synthaorta(*parse_spec(args.mesh))
+        vertices, faces, name = sa.vertices * (1000.0 if args.units == "m" else 1.0), sa.faces, sa.name
+    else:
+        from .repair import load_mesh
+
+        vertices, faces, report, units_msg = load_mesh(args.mesh, args.units)
+        print(units_msg)
+        print(f"{Path(args.mesh).name}: {report.summary()}")
+        caps, name = report.caps, Path(args.mesh).stem
+    res = extract_centerline(vertices, faces, start=start, end=end, spacing_mm=args.spacing, name=name, caps=caps)
+    check_centerline_inside(vertices, faces, res.points, name)
+    print(res.message)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(f".tmp-{out.name}")
+        np.savetxt(tmp, res.points, delimiter=",", header="x,y,z", comments="", fmt="%.6f")
+        tmp.replace(out)
+    except OSError as exc:
+        raise JaxcathError(f"-o {out}: cannot write: {exc.strerror}") from None
+    print(f"wrote {out}: {len(res.points)} points, {arc_length(res.points)[-1]:.1f} mm, inscribed radius "
+          f"{res.radius.min():.1f}-{res.radius.max():.1f} mm")
     return 0
 
 
@@ -92,6 +181,20 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("config", nargs="?", default=None, help="TOML config file (default: built-in defaults)")
     sw.add_argument("overrides", nargs="*", help="dotted key=value overrides, e.g. design.max_actuators=1")
     sw.set_defaults(func=_cmd_sweep)
+    co = sub.add_parser("cohort", help="run the design study over several patients in one batched solve")
+    co.add_argument("config", nargs="?", default=None, help="TOML config file (default: built-in defaults)")
+    co.add_argument("overrides", nargs="*", help="dotted key=value overrides")
+    co.add_argument("--patients", nargs="+", required=True, metavar="SPEC",
+                    help="mesh files, folders of meshes, synthaorta:PATH#N, or synthaorta:PATH (every case)")
+    co.set_defaults(func=_cmd_cohort)
+    cl = sub.add_parser("centerline", help="extract a mesh's main-lumen centre line (access side -> valve)")
+    cl.add_argument("mesh", help="mesh file (STL, OBJ, PLY, OFF, GLB, VTP, VTK) or synthaorta:PATH#N")
+    cl.add_argument("--start", nargs=3, metavar=("X", "Y", "Z"), help="seed near the access end (mm)")
+    cl.add_argument("--end", nargs=3, metavar=("X", "Y", "Z"), help="seed near the valve (mm)")
+    cl.add_argument("--units", choices=("auto", "mm", "m"), default="auto", help="mesh units (default: auto)")
+    cl.add_argument("--spacing", type=float, default=3.97, help="point spacing in mm (default 3.97)")
+    cl.add_argument("-o", "--output", required=True, help="output CSV (header x,y,z, mm)")
+    cl.set_defaults(func=_cmd_centerline)
     ex = sub.add_parser("export", help="write a catheter mesh at one position of a run (PLY or STL)")
     ex.add_argument("run", help="run folder (outputs/<run-id>)")
     ex.add_argument("--config", dest="config_name", required=True, help="configuration name, e.g. mvmif-40-10")
@@ -105,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.command == "sweep" and args.config is not None and "=" in args.config:
+    if args.command in ("sweep", "cohort") and args.config is not None and "=" in args.config:
         args.overrides = [args.config] + list(args.overrides)
         args.config = None
     _xla_env()

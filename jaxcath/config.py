@@ -89,22 +89,54 @@ class DesignConfig:
 
 @dataclass(frozen=True)
 class AortaConfig:
-    """The anatomy: ``source = "builtin"`` is the procedurally generated aorta of ``seed``.
+    """The anatomy.
+
+    ``mesh`` is ``"builtin"`` (the procedurally generated aorta of ``seed``), a surface mesh
+    file (STL, OBJ, PLY, OFF, GLB, VTP, VTK) or ``"synthaorta:PATH#N"`` (case N of a SynthAorta
+    dataset folder). ``centerline`` is an optional centre-line file (CSV with an ``x,y,z``
+    header, NPY, or a VTP/VTK polyline) ordered from the access side to the valve; empty means
+    extract it from the mesh (or take the SynthAorta skeleton). ``units`` (``auto``, ``mm``,
+    ``m``) applies to the mesh and the centre line; ``auto`` decides from the anatomy's size.
+    ``start`` / ``end`` are optional ``"x,y,z"`` seed points (mm) for the extraction.
+    Relative paths are relative to the working directory.
 
     ``spacing_mm`` is the aorta centre-line resampling (Table II: 3.97 mm); ``mesh_spacing_mm``
     the built-in surface mesh's ring spacing.
     """
 
-    source: str = "builtin"
+    mesh: str = "builtin"
+    centerline: str = ""
+    units: str = "auto"
+    start: str = ""
+    end: str = ""
     seed: int = 0
     spacing_mm: float = 3.97
     mesh_spacing_mm: float = 0.6
 
     def _check(self, key: str) -> None:
-        if self.source != "builtin":
-            raise JaxcathError(f"{key}.source must be 'builtin', got {self.source!r}")
+        if not self.mesh.strip():
+            raise JaxcathError(f"{key}.mesh is empty; use 'builtin', a mesh file or 'synthaorta:PATH#N'")
+        if self.centerline and self.mesh == "builtin":
+            raise JaxcathError(f"{key}.centerline needs {key}.mesh (the built-in aorta has its own centre line)")
+        _choice(f"{key}.units", self.units, ("auto", "mm", "m"))
+        for name in ("start", "end"):
+            seed_point(f"{key}.{name}", getattr(self, name))
         _positive(f"{key}.spacing_mm", self.spacing_mm)
         _positive(f"{key}.mesh_spacing_mm", self.mesh_spacing_mm)
+
+
+def seed_point(key: str, value: str) -> tuple[float, float, float] | None:
+    """Parse an ``"x,y,z"`` seed point (mm); empty is ``None``."""
+    if not value.strip():
+        return None
+    parts = value.replace(" ", ",").split(",")
+    try:
+        xyz = tuple(float(p) for p in parts if p)
+    except ValueError:
+        xyz = ()
+    if len(xyz) != 3 or not all(math.isfinite(v) for v in xyz):
+        raise JaxcathError(f"{key} must be three numbers 'x,y,z' in mm, got {value!r}")
+    return xyz
 
 
 @dataclass(frozen=True)

@@ -88,12 +88,16 @@ class LaneResult(NamedTuple):
     accepted: jax.Array
 
 
-def make_sweep_data(batch, centerline: np.ndarray, window: int, dtype=jnp.float32) -> SweepData:
-    """Device arrays for a sweep from a :class:`~jaxcath.design.DesignBatch` and a centre line."""
-    cl = np.asarray(centerline, float)
-    s = arc_length(cl)
-    pad_pts = np.concatenate([cl, np.repeat(cl[-1:], window, axis=0)])
-    pad_s = np.concatenate([s, np.full(window, np.inf)])
+def make_sweep_data(batch, centerline, window: int, dtype=jnp.float32) -> SweepData:
+    """Device arrays for a sweep from a :class:`~jaxcath.design.DesignBatch` and a centre line.
+
+    ``centerline`` is one (M, 3) array (mm) or a sequence of them (a cohort): each is padded
+    with ``window`` copies of its last point (arc length +inf), so no window reaches into the
+    next patient; :func:`centerline_offsets` gives where each one starts.
+    """
+    cls = [np.asarray(centerline, float)] if np.ndim(centerline[0]) == 1 else [np.asarray(c, float) for c in centerline]
+    pad_pts = np.concatenate([np.concatenate([cl, np.repeat(cl[-1:], window, axis=0)]) for cl in cls])
+    pad_s = np.concatenate([np.concatenate([arc_length(cl), np.full(window, np.inf)]) for cl in cls])
     f = lambda a: jnp.asarray(a, dtype)
     i = lambda a: jnp.asarray(a, jnp.int32)
     return SweepData(f(batch.part_length), i(batch.part_actuator), i(batch.sample_part),
@@ -101,9 +105,18 @@ def make_sweep_data(batch, centerline: np.ndarray, window: int, dtype=jnp.float3
                      jnp.asarray(batch.actuator_mask), f(batch.length), f(pad_pts), f(pad_s))
 
 
-def window_size(length_max: float, centerline: np.ndarray) -> int:
-    """Static window length T: enough aorta points to cover the longest catheter."""
-    h = np.linalg.norm(np.diff(np.asarray(centerline, float), axis=0), axis=1)
+def centerline_offsets(centerlines, window: int) -> np.ndarray:
+    """(n,) int: where each centre line starts in :class:`SweepData`'s stacked ``aorta``."""
+    sizes = np.array([len(c) + window for c in centerlines])
+    return np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+
+
+def window_size(length_max: float, centerline) -> int:
+    """Static window length T: enough aorta points to cover the longest catheter.
+
+    ``centerline``: one (M, 3) array or a sequence of them (the smallest spacing counts)."""
+    cls = [centerline] if np.ndim(centerline[0]) == 1 else centerline
+    h = np.concatenate([np.linalg.norm(np.diff(np.asarray(c, float), axis=0), axis=1) for c in cls])
     return int(np.ceil(length_max / max(h.min(), 1e-6))) + 2
 
 

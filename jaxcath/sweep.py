@@ -16,14 +16,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .aorta import Aorta, builtin_aorta
+from .anatomy import load_anatomy
+from .aorta import Aorta, arc_length
 from .catheter_mesh import MeshBatch, pack_meshes, pose_mesh
 from .objective import pairwise_sq
 from .config import SweepConfig
 from .design import DesignBatch, enumerate_configurations, pack_designs
 from .errors import JaxcathError
-from .fit import INFEASIBLE, NON_FINITE, FitOptions, LaneSolver, make_sweep_data, window_size
-from .initial import START_KINDS, arc_length, geometric_starts, neighbour_starts, positions
+from .fit import (INFEASIBLE, NON_FINITE, FitOptions, LaneSolver, centerline_offsets, make_sweep_data,
+                  window_size)
+from .initial import START_KINDS, geometric_starts, neighbour_starts, positions
 from .kinematics import chain_points
 from .penetration import AortaScene, check_watertight
 from .score import score_configurations
@@ -68,9 +70,8 @@ class SweepResult:
 
 
 def load_aorta(cfg: SweepConfig) -> Aorta:
-    """The anatomy named by ``cfg.aorta``."""
-    a = cfg.aorta
-    return builtin_aorta(seed=a.seed, spacing_mm=a.spacing_mm, mesh_spacing_mm=a.mesh_spacing_mm)
+    """The anatomy named by ``cfg.aorta`` (see :func:`~jaxcath.anatomy.load_anatomy`)."""
+    return load_anatomy(cfg.aorta)
 
 
 def geometric_kinds(cfg: SweepConfig) -> np.ndarray:
@@ -131,7 +132,7 @@ def _progress(total: int, desc: str, enabled: bool):
 
 
 def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None) -> SweepResult:
-    """Run the whole design study of ``cfg``.
+    """Run the whole design study of ``cfg`` on one anatomy.
 
     Parameters
     ----------
@@ -139,77 +140,108 @@ def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None) -> SweepResult:
     aorta : Aorta, optional
         Anatomy to use instead of the one ``cfg.aorta`` names.
     """
+    t0 = time.perf_counter()
+    aorta = aorta if aorta is not None else load_aorta(cfg)
+    return run_study(cfg, [aorta], t_aorta=time.perf_counter() - t0)[0]
+
+
+def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0) -> list[SweepResult]:
+    """Run the design study of ``cfg`` on several anatomies in one batched solve (a cohort).
+
+    Every (patient, configuration, position) problem goes into the same lanes of one compiled
+    program; the centre lines are stacked, each padded so no window crosses into the next.
+
+    Returns
+    -------
+    list of SweepResult, one per anatomy, in order. ``timings_s`` of each holds the shared
+    stages (compile, fit) and its own (penetration, score).
+    """
     t_start = time.perf_counter()
-    timings: dict[str, float] = {}
+    timings: dict[str, float] = {"aorta": t_aorta}
     K = cfg.design.max_actuators
     configs = enumerate_configurations(cfg.components, cfg.design)
     batch = pack_designs(configs, cfg.design, n_parts=3 * K + 3, n_actuators=K)
-    t0 = time.perf_counter()
-    aorta = aorta if aorta is not None else load_aorta(cfg)
-    check_watertight(aorta.vertices, aorta.faces, aorta.name)
-    cl = aorta.centerline
-    timings["aorta"] = time.perf_counter() - t0
-
-    pos = positions(cl, batch.length)
-    if sum(len(p) for p in pos) == 0:
-        raise JaxcathError(f"aorta '{aorta.name}': its centre line ({arc_length(cl)[-1]:.0f} mm) is shorter "
-                           f"than every catheter ({batch.length.min():.0f} mm or more)")
-    c = np.concatenate([np.full(len(p), i, np.int32) for i, p in enumerate(pos)])
-    j = np.concatenate(pos).astype(np.int32)
+    cls = [a.centerline for a in aortas]
+    p_of, c, j = [], [], []
+    for p, (a, cl) in enumerate(zip(aortas, cls)):
+        check_watertight(a.vertices, a.faces, a.name)
+        pos = positions(cl, batch.length)
+        if sum(len(x) for x in pos) == 0:
+            raise JaxcathError(f"aorta '{a.name}': its centre line ({arc_length(cl)[-1]:.0f} mm) is shorter "
+                               f"than every catheter ({batch.length.min():.0f} mm or more)")
+        c.append(np.concatenate([np.full(len(x), i, np.int32) for i, x in enumerate(pos)]))
+        j.append(np.concatenate(pos).astype(np.int32))
+        p_of.append(np.full(len(c[-1]), p, np.int32))
+    p_of, c, j = np.concatenate(p_of), np.concatenate(c), np.concatenate(j)
     N = len(c)
 
     dtype = jnp.float64 if cfg.fit.dtype == "float64" else jnp.float32
     if dtype == jnp.float64 and not jax.config.jax_enable_x64:
         jax.config.update("jax_enable_x64", True)
-    T = window_size(batch.length.max(), cl)
-    data = make_sweep_data(batch, cl, T, dtype)
+    T = window_size(batch.length.max(), cls)
+    data = make_sweep_data(batch, cls, T, dtype)
+    jg = (centerline_offsets(cls, T)[p_of] + j).astype(np.int32)  # index into the stacked centre lines
+    stacked = np.asarray(data.aorta, np.float64)
     solver = LaneSolver(data, fit_options(cfg), T, cfg.fit.chunk_size, K)
     timings["compile"] = solver.compile()
 
     t0 = time.perf_counter()
     kinds = geometric_kinds(cfg)
-    q0, w0 = geometric_starts(cl, batch, c, j)
+    q0 = np.zeros((N, len(START_KINDS[:3]), 4))
+    w0 = np.zeros((N, len(START_KINDS[:3]), K, 2))
+    for p, cl in enumerate(cls):
+        m = p_of == p
+        q0[m], w0[m] = geometric_starts(cl, batch, c[m], j[m])
     q0, w0 = q0[:, kinds], w0[:, kinds]
     S = len(kinds)
     n_lanes = N * S + N * 2 * cfg.fit.neighbour_passes
     bar = _progress(n_lanes, "fit", cfg.output.progress)
-    lanes = solver.solve(np.repeat(c, S), np.repeat(j, S), q0.reshape(N * S, 4), w0.reshape(N * S, K, 2), bar)
+    lanes = solver.solve(np.repeat(c, S), np.repeat(jg, S), q0.reshape(N * S, 4), w0.reshape(N * S, K, 2), bar)
     lane_status = [lanes["status"]]
     idx = _select_best(lanes["objective"], lanes["status"], S)
     best = _take(lanes, idx, S)
     best["start_kind"] = kinds[idx].astype(np.int32)
     for _ in range(cfg.fit.neighbour_passes):
-        qn, wn = neighbour_starts(c, j, best["q"], best["w"])
-        lanes = solver.solve(np.repeat(c, 2), np.repeat(j, 2), qn.reshape(N * 2, 4), wn.reshape(N * 2, K, 2), bar)
+        qn, wn = neighbour_starts(c, jg, best["q"], best["w"])
+        lanes = solver.solve(np.repeat(c, 2), np.repeat(jg, 2), qn.reshape(N * 2, 4), wn.reshape(N * 2, K, 2), bar)
         lane_status.append(lanes["status"])
         idx = _select_best(lanes["objective"], lanes["status"], 2)
         _merge(best, _take(lanes, idx, 2), 3 + idx.astype(np.int32))
     if bar is not None:
         bar.close()
     timings["fit"] = time.perf_counter() - t0
+    lane_status = np.concatenate(lane_status)
+    lane_patient = np.concatenate([np.repeat(p_of, S)] + [np.repeat(p_of, 2)] * cfg.fit.neighbour_passes)
 
     t0 = time.perf_counter()
     points = np.asarray(_centerlines(
-        jnp.asarray(best["q"], dtype), jnp.asarray(cl[j], dtype), jnp.asarray(best["w"], dtype),
+        jnp.asarray(best["q"], dtype), jnp.asarray(stacked[jg], dtype), jnp.asarray(best["w"], dtype),
         data.part_length[c], data.part_actuator[c], data.sample_part[c], data.sample_s[c]), np.float64)
     points[~batch.sample_mask[c]] = np.nan
     timings["centerlines"] = time.perf_counter() - t0
-
     t0 = time.perf_counter()
     meshes = pack_meshes(configs, cfg.design.mesh_resolution_mm)
     timings["meshes"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    scene = AortaScene(aorta.vertices, aorta.faces)
-    pen, n_out = _penetration(cfg, scene, meshes, batch, c, cl[j], best, dtype, cl)
-    timings["penetration"] = time.perf_counter() - t0
+    shared = time.perf_counter() - t_start
 
-    t0 = time.perf_counter()
-    scores = score_configurations(batch, c, pen, best["w"], cfg.score.alpha, cfg.score.beta)
-    timings["score"] = time.perf_counter() - t0
-    timings["total"] = time.perf_counter() - t_start
-    return SweepResult(cfg, batch, meshes, aorta, c, j, best["q"], best["w"], best["objective_point"],
-                       best["objective"], best["constraint"], best["status"], best["start_kind"],
-                       points, pen, n_out, scores, np.concatenate(lane_status), timings, n_lanes)
+    results = []
+    for p, (a, cl) in enumerate(zip(aortas, cls)):
+        t_p = time.perf_counter()
+        m = p_of == p
+        bp = {k: v[m] for k, v in best.items()}
+        t0 = time.perf_counter()
+        scene = AortaScene(a.vertices, a.faces)
+        pen, n_out = _penetration(cfg, scene, meshes, batch, c[m], cl[j[m]], bp, dtype, cl)
+        tp = dict(timings, penetration=time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        scores = score_configurations(batch, c[m], pen, bp["w"], cfg.score.alpha, cfg.score.beta)
+        tp["score"] = time.perf_counter() - t0
+        tp["total"] = shared + t_aorta + (time.perf_counter() - t_p)
+        n_lanes_p = int((lane_patient == p).sum())
+        results.append(SweepResult(cfg, batch, meshes, a, c[m], j[m], bp["q"], bp["w"], bp["objective_point"],
+                                   bp["objective"], bp["constraint"], bp["status"], bp["start_kind"],
+                                   points[m], pen, n_out, scores, lane_status[lane_patient == p], tp, n_lanes_p))
+    return results
 
 
 @jax.jit

@@ -1,0 +1,102 @@
+"""Cohorts: several patients in one batched solve give each patient's own sweep result, and the
+cohort table picks by the worst case."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from contextlib import redirect_stderr, redirect_stdout
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from jaxcath import cli
+from jaxcath.cohort import cohort_table, expand_patients
+from jaxcath.errors import JaxcathError
+
+from conftest import SMALL_OVERRIDES
+
+
+@pytest.fixture(scope="module")
+def cohort_run(tmp_path_factory, small_run):
+    root = tmp_path_factory.mktemp("cohort") / "outputs"
+    out, err = io.StringIO(), io.StringIO()
+    with redirect_stdout(out), redirect_stderr(err):
+        rc = cli.main(["cohort", *SMALL_OVERRIDES, f"output.root={root}", "output.run_id=c",
+                       "output.figures=false", "--patients", "builtin:0", "builtin:1"])
+    assert rc == 0, err.getvalue()
+    return root / "c", out.getvalue()
+
+
+def test_cohort_folder_holds_each_patient_and_the_table(cohort_run):
+    folder, stdout = cohort_run
+    assert sorted(p.name for p in folder.iterdir()) == ["builtin-0", "builtin-1", "cohort.csv", "cohort.json"]
+    for p in ("builtin-0", "builtin-1"):
+        assert (folder / p / "scores.csv").is_file() and (folder / p / "manifest.json").is_file()
+    rows = list(csv.DictReader(open(folder / "cohort.csv")))
+    assert len(rows) == 3
+    for r in rows:
+        s = [float(r["score_builtin-0"]), float(r["score_builtin-1"])]
+        assert float(r["worst_score"]) == pytest.approx(max(s), rel=1e-5)
+        assert float(r["mean_score"]) == pytest.approx(np.mean(s), rel=1e-5)
+    worst = [float(r["worst_score"]) for r in rows]
+    assert worst == sorted(worst)  # ordered by the worst case
+    assert rows[0]["pick"] == "1" and sum(r["pick"] == "1" for r in rows) == 1
+    summary = json.loads((folder / "cohort.json").read_text())
+    assert summary["pick"]["name"] == rows[0]["name"]
+    assert "pick for the whole cohort" in stdout
+
+
+def test_cohort_patient_equals_its_own_sweep(cohort_run, small_run):
+    """Batching two patients into the same lanes changes nothing for either of them."""
+    folder, _ = cohort_run
+    z_alone = np.load(small_run.folder / "trajectories.npz")
+    z_cohort = np.load(folder / "builtin-0" / "trajectories.npz")
+    np.testing.assert_array_equal(z_alone["position_index"], z_cohort["position_index"])
+    np.testing.assert_allclose(z_cohort["objective"], z_alone["objective"], rtol=1e-3, atol=1e-3)
+    a = {r["name"]: float(r["score"]) for r in csv.DictReader(open(small_run.folder / "scores.csv"))}
+    b = {r["name"]: float(r["score"]) for r in csv.DictReader(open(folder / "builtin-0" / "scores.csv"))}
+    assert a.keys() == b.keys()
+    for k in a:
+        assert b[k] == pytest.approx(a[k], rel=1e-3, abs=1e-4)
+
+
+def _fake(name, scores):
+    s = np.asarray(scores, float)
+    order = np.argsort(np.where(np.isfinite(s), s, np.inf), kind="stable")
+    rank = np.empty(len(s), int)
+    rank[order] = np.arange(1, len(s) + 1)
+    return SimpleNamespace(aorta=SimpleNamespace(name=name), scores={"score": s, "rank": rank},
+                           batch=SimpleNamespace(names=np.array(["a", "b", "c", "d"])))
+
+
+def test_pick_is_the_best_worst_case_not_the_best_mean():
+    # b has the best mean (0.3) but a bad worst case (0.55); c is never best but worst-case 0.4;
+    # d cannot be taken by patient 2 (no score) and is never picked
+    res = [_fake("p1", [0.5, 0.05, 0.4, 0.0]), _fake("p2", [0.6, 0.55, 0.35, np.nan])]
+    t = cohort_table(res)
+    assert t["names"][t["pick"]] == "c"
+    np.testing.assert_allclose(t["worst"][:3], [0.6, 0.55, 0.4])
+    np.testing.assert_allclose(t["mean"][:3], [0.55, 0.3, 0.375])
+    assert not t["complete"][3] and list(t["order"][:3]) == [2, 1, 0]
+
+
+def test_expand_patients(tmp_path):
+    for n in ("b.stl", "a.vtp", "notes.txt"):
+        (tmp_path / n).write_text("x")
+    assert expand_patients([str(tmp_path)]) == [str(tmp_path / "a.vtp"), str(tmp_path / "b.stl")]
+    assert expand_patients(["builtin", "builtin:3"]) == ["builtin", "builtin:3"]
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(JaxcathError, match="no mesh files"):
+        expand_patients([str(tmp_path / "empty")])
+
+
+def test_cohort_bad_patient_is_one_line_and_no_folder(tmp_path, capsys):
+    root = tmp_path / "out"
+    rc = cli.main(["cohort", f"output.root={root}", "--patients", "builtin", str(tmp_path / "missing.stl")])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "missing.stl" in err, err
+    assert not root.exists() or not any(root.iterdir())
