@@ -85,8 +85,9 @@ def load_anatomy(acfg: AortaConfig, mesh: str | None = None) -> Aorta:
         cl = _read_centerline(acfg.centerline, acfg.units, vertices, scale)
         notes.append(f"centre line from {acfg.centerline} ({len(cl)} points, taken as ordered access -> valve)")
     elif skeleton is not None:
-        cl = skeleton
-        notes.append(f"centre line: the SynthAorta skeleton's main path ({len(cl)} nodes, descending end -> root)")
+        cl = _spline_through(skeleton)
+        notes.append(f"centre line: the SynthAorta skeleton's main path ({len(skeleton)} nodes, descending end -> "
+                     "root), interpolated by a cubic spline")
     else:
         from .centerline import extract_centerline
 
@@ -102,6 +103,18 @@ def load_anatomy(acfg: AortaConfig, mesh: str | None = None) -> Aorta:
     notes.append(f"centre line {arc_length(cl)[-1]:.0f} mm, {len(cl)} points at {acfg.spacing_mm} mm"
                  + (f", {n_out} end points on or outside the wall" if n_out else ", all inside the lumen"))
     return Aorta(vertices, faces, cl, name, source=spec, notes=tuple(notes))
+
+
+def _spline_through(nodes: np.ndarray, step_mm: float = 0.5) -> np.ndarray:
+    """A dense (n, 3) polyline (mm) on the natural cubic spline through sparse nodes (m, 3): a
+    skeleton's nodes are ~14 mm apart, and straight chords between them would put corners
+    into the centre line the catheter is fitted to."""
+    from scipy.interpolate import CubicSpline
+
+    s = arc_length(nodes)
+    keep = np.r_[True, np.diff(s) > 1e-9]
+    spline = CubicSpline(s[keep], nodes[keep], bc_type="natural")
+    return spline(np.linspace(0.0, s[-1], max(2, int(np.ceil(s[-1] / step_mm)) + 1)))
 
 
 def _read_centerline(path: str, units: str, vertices: np.ndarray, mesh_scale: float | None) -> np.ndarray:

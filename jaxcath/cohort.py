@@ -41,14 +41,13 @@ def expand_patients(specs: list[str]) -> list[str]:
     out: list[str] = []
     for spec in specs:
         if spec.startswith("synthaorta:") and "#" not in spec:
-            from .synthaorta import parse_spec
+            from .synthaorta import available_cases, resolve_dataset
 
-            folder, _ = parse_spec(spec + "#0", check_case=False)
-            nodes = sorted((folder / "MeshNodes").glob("MeshNodes_*.bin"),
-                           key=lambda p: int(p.stem.rsplit("_", 1)[-1]))
-            if not nodes:
+            folder = resolve_dataset(spec[len("synthaorta:"):])
+            cases = available_cases(folder)
+            if not cases:
                 raise JaxcathError(f"{spec}: no SynthAorta cases (MeshNodes/MeshNodes_N.bin) in '{folder}'")
-            out += [f"synthaorta:{folder}#{p.stem.rsplit('_', 1)[-1]}" for p in nodes]
+            out += [f"synthaorta:{folder}#{n}" for n in cases]
         elif not spec.startswith(("builtin", "synthaorta:")) and Path(spec).is_dir():
             files = sorted(p for p in Path(spec).iterdir() if p.suffix.lower() in MESH_SUFFIXES)
             if not files:

@@ -1,0 +1,238 @@
+"""Mesh and centre-line readers, writers and unit detection (jaxcath.mesh_io).
+
+Every format is checked by a round trip of one closed-form open tube (radius 10 mm, length
+100 mm, 24 sections, 11 rings): what comes back must be the same triangles on the same
+points, up to vertex merging (STL is a triangle soup) and float32 round-off.
+"""
+
+from __future__ import annotations
+
+import base64
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial import cKDTree
+
+from jaxcath.errors import JaxcathError
+from jaxcath.mesh_io import detect_units, read_centerline, read_mesh, write_vtk, write_vtp
+from malformed_corpus import _tube, write_corpus
+
+
+@pytest.fixture(scope="module")
+def tube():
+    return _tube()
+
+
+def same_mesh(v, f, v_ref, f_ref, tol=1e-4):
+    """Faces (v, f) equal (v_ref, f_ref) as oriented triangles on the same points."""
+    d, idx = cKDTree(v_ref).query(v)
+    assert d.max() < tol
+    def canon(faces):
+        faces = np.asarray(faces)
+        k = np.argmin(faces, axis=1)  # rotate each triangle to start at its lowest index
+        rolled = np.stack([faces[np.arange(len(faces)), (k + j) % 3] for j in range(3)], axis=1)
+        return set(map(tuple, rolled))
+    assert canon(idx[f]) == canon(f_ref)
+
+
+# --------------------------------------------------------------------------------------------
+# round trips
+# --------------------------------------------------------------------------------------------
+
+TRIMESH_FORMATS = [("stl", "stl", {}), ("stl_ascii", "stl", {}), ("obj", "obj", {}),
+                   ("ply", "ply", {"encoding": "binary"}), ("ply", "ply", {"encoding": "ascii"}),
+                   ("off", "off", {}), ("glb", "glb", {})]
+
+
+@pytest.mark.parametrize("file_type,ext,kw", TRIMESH_FORMATS, ids=lambda x: str(x))
+def test_trimesh_formats_round_trip(tmp_path, tube, file_type, ext, kw):
+    v, f = tube
+    path = tmp_path / f"tube_{file_type}{kw.get('encoding', '')}.{ext.upper() if ext == 'stl' else ext}"
+    trimesh.Trimesh(v, f, process=False).export(path, file_type=file_type, **kw)
+    rv, rf = read_mesh(path)
+    assert rv.dtype == np.float64 and rf.dtype == np.int64 and rf.shape[1] == 3
+    if ext == "stl":
+        assert len(rv) == 3 * len(rf)  # an unmerged soup
+    same_mesh(rv, rf, v, f)
+
+
+VTP_ENCODINGS = [dict(encoding="ascii"),
+                 dict(encoding="binary", header_type="UInt32"),
+                 dict(encoding="binary", header_type="UInt64"),
+                 dict(encoding="binary", compress=True, block_size=1000),
+                 dict(encoding="binary", compress=True, header_type="UInt32"),
+                 dict(encoding="appended"),
+                 dict(encoding="appended", compress=True, block_size=777),
+                 dict(encoding="appended-base64", header_type="UInt32"),
+                 dict(encoding="appended-base64", compress=True, block_size=1000)]
+
+
+@pytest.mark.parametrize("kw", VTP_ENCODINGS, ids=lambda kw: "-".join(map(str, kw.values())))
+def test_vtp_round_trip(tmp_path, tube, kw):
+    v, f = tube
+    path = tmp_path / "tube.vtp"
+    write_vtp(path, v, f, **kw)
+    rv, rf = read_mesh(path)
+    np.testing.assert_array_equal(rv, v)
+    np.testing.assert_array_equal(rf, f)
+
+
+@pytest.mark.parametrize("binary", [False, True])
+def test_vtk_round_trip(tmp_path, tube, binary):
+    v, f = tube
+    path = tmp_path / "tube.VTK"
+    write_vtk(path, v, f, binary=binary)
+    rv, rf = read_mesh(path)
+    np.testing.assert_allclose(rv, v, atol=1e-12)
+    np.testing.assert_array_equal(rf, f)
+
+
+def test_vtp_joint_base64_polygons_and_strips(tmp_path):
+    """Header and data base64-encoded as one run (some writers do); a quad fan-triangulated;
+    a triangle strip of 5 points -> 3 triangles of one orientation."""
+    pts = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2, 0, 0], [2, 1, 0]], float)
+    def joint(values, typ):
+        raw = np.asarray(values, typ).tobytes()
+        return base64.b64encode(np.array([len(raw)], "<u4").tobytes() + raw).decode()
+    arr = lambda vals, typ, name, nc="": (  # noqa: E731
+        f'<DataArray type="{typ}" Name="{name}" {nc} format="binary">'
+        f'{joint(vals, {"Float32": "<f4", "Int32": "<i4"}[typ])}</DataArray>')
+    ncomp3 = 'NumberOfComponents="3"'
+    xml = (
+        '<?xml version="1.0"?><VTKFile type="PolyData" version="0.1" byte_order="LittleEndian">'
+        '<PolyData><Piece NumberOfPoints="6" NumberOfPolys="1" NumberOfStrips="1">'
+        f'<Points>{arr(pts.ravel(), "Float32", "p", ncomp3)}</Points>'
+        f'<Polys>{arr([0, 1, 2, 3], "Int32", "connectivity")}{arr([4], "Int32", "offsets")}</Polys>'
+        f'<Strips>{arr([0, 3, 1, 2, 4, 5], "Int32", "connectivity")}{arr([6], "Int32", "offsets")}'
+        '</Strips></Piece></PolyData></VTKFile>')
+    path = tmp_path / "mixed.vtp"
+    path.write_text(xml)
+    v, f = read_mesh(path)
+    np.testing.assert_allclose(v, pts)
+    np.testing.assert_array_equal(f, [[0, 1, 2], [0, 2, 3], [0, 3, 1], [1, 3, 2], [1, 2, 4], [4, 2, 5]])
+    normals = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])[:, 2]
+    assert np.all(normals[2:] * normals[2] > 0)  # the strip keeps one orientation
+
+
+def test_vtk_51_offsets_and_unstructured_quads(tmp_path):
+    """The VTK 9 layout (OFFSETS/CONNECTIVITY, a METADATA block), and an unstructured grid
+    whose quads and triangles are kept and whose tetrahedron is skipped."""
+    v51 = ("# vtk DataFile Version 5.1\nnew layout\nASCII\nDATASET POLYDATA\n"
+           "POINTS 4 float\n0 0 0 1 0 0 1 1 0 0 1 0\n"
+           "METADATA\nINFORMATION 1\nNAME L2_NORM_RANGE LOCATION vtkDataArray\nDATA 2 0 1.4\n\n"
+           "POLYGONS 2 4\nOFFSETS vtktypeint64\n0 4\nCONNECTIVITY vtktypeint64\n0 1 2 3\n"
+           "CELL_DATA 1\nSCALARS c float 1\nLOOKUP_TABLE default\n7\n")
+    (tmp_path / "a.vtk").write_text(v51)
+    _, f = read_mesh(tmp_path / "a.vtk")
+    np.testing.assert_array_equal(f, [[0, 1, 2], [0, 2, 3]])
+    ug = ("# vtk DataFile Version 3.0\nmixed cells\nASCII\nDATASET UNSTRUCTURED_GRID\n"
+          "POINTS 5 double\n0 0 0 1 0 0 1 1 0 0 1 0 0 0 1\n"
+          "CELLS 3 14\n4 0 1 2 3\n3 0 1 4\n4 0 1 2 4\nCELL_TYPES 3\n9\n5\n10\n")
+    (tmp_path / "b.vtk").write_text(ug)
+    _, f = read_mesh(tmp_path / "b.vtk")
+    np.testing.assert_array_equal(f, [[0, 1, 2], [0, 2, 3], [0, 1, 4]])  # the tet is skipped
+
+
+def test_glb_scene_applies_node_transforms(tmp_path, tube):
+    v, f = tube
+    scene = trimesh.Scene()
+    scene.add_geometry(trimesh.Trimesh(v, f, process=False), node_name="a", geom_name="a")
+    shift = trimesh.transformations.translation_matrix([50.0, 0.0, 0.0])
+    scene.add_geometry(trimesh.Trimesh(v, f, process=False), node_name="b", geom_name="b",
+                       transform=shift)
+    scene.export(tmp_path / "two.glb")
+    rv, rf = read_mesh(tmp_path / "two.glb")
+    assert len(rf) == 2 * len(f)
+    both = np.concatenate([v, v + [50.0, 0.0, 0.0]])
+    same_mesh(rv, rf, both, np.concatenate([f, f + len(v)]))
+
+
+# --------------------------------------------------------------------------------------------
+# centre lines
+# --------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def helix():
+    s = np.linspace(0, 3 * np.pi, 40)
+    return np.column_stack([20 * np.cos(s), 20 * np.sin(s), 10 * s])
+
+
+def test_centerline_csv_by_header(tmp_path, helix):
+    rows = "".join(f" {i} , {z!r},{x!r} ,  {y!r}\n" for i, (x, y, z) in enumerate(helix.tolist()))
+    (tmp_path / "c.csv").write_text("id, Z ,x,y\n" + rows)
+    np.testing.assert_allclose(read_centerline(tmp_path / "c.csv"), helix)
+    semi = "".join(f"{x!r};{y!r};{z!r}\n" for x, y, z in helix.tolist())
+    (tmp_path / "d.CSV").write_text("x;y;z\n" + semi)
+    np.testing.assert_allclose(read_centerline(tmp_path / "d.CSV"), helix)
+
+
+def test_centerline_npy(tmp_path, helix):
+    np.save(tmp_path / "c.npy", helix.astype(np.float32))
+    np.testing.assert_allclose(read_centerline(tmp_path / "c.npy"), helix, rtol=1e-6)
+
+
+@pytest.mark.parametrize("fmt", ["vtp-ascii", "vtp-binary", "vtp-appended", "vtk-ascii", "vtk-binary"])
+def test_centerline_polyline_takes_the_longest(tmp_path, helix, fmt):
+    branch = np.column_stack([np.linspace(0, 30, 8), np.full(8, 5.0), np.zeros(8)])
+    pts = np.concatenate([branch, helix])
+    lines = [np.arange(8), np.arange(8, 8 + len(helix))]
+    path = tmp_path / f"cl.{fmt[:3]}"
+    if fmt.startswith("vtp"):
+        write_vtp(path, pts, lines=lines, encoding=fmt[4:])
+    else:
+        write_vtk(path, pts, lines=lines, binary=fmt.endswith("binary"))
+    np.testing.assert_allclose(read_centerline(path), helix)
+
+
+# --------------------------------------------------------------------------------------------
+# units
+# --------------------------------------------------------------------------------------------
+
+def test_units_auto_metres_and_millimetres(tube):
+    v, _ = tube  # diagonal sqrt(20^2 + 20^2 + 100^2) ~ 104 mm
+    scale, unit, msg = detect_units(v / 1000, name="low_tort.stl")
+    assert (scale, unit) == (1000.0, "m")
+    assert msg == ("low_tort.stl: extent 0.104 m (bounding-box diagonal) -> taken as metres, "
+                   "scaled x1000 to mm")
+    scale, unit, msg = detect_units(v, name="a.stl")
+    assert (scale, unit) == (1.0, "mm") and "taken as millimetres" in msg and "\n" not in msg
+
+
+def test_units_explicit_wins_but_is_size_checked(tube):
+    v, _ = tube
+    assert detect_units(v / 1000, units="m")[:2] == (1000.0, "m")
+    assert detect_units(v, units="MM")[:2] == (1.0, "mm")
+    with pytest.raises(JaxcathError, match=r"a\.stl: with aorta\.units=m .* too large"):
+        detect_units(v, units="m", name="a.stl")       # 104 m
+    with pytest.raises(JaxcathError, match=r"a\.stl: with aorta\.units=mm .* too small"):
+        detect_units(v / 1000, units="mm", name="a.stl")  # 0.1 mm
+
+
+@pytest.mark.parametrize("factor,word", [(1e-5, "too small"), (100.0, "too large"),
+                                         (0.1, "too large to be an aorta in m and too small in mm")])
+def test_units_auto_rejects_sizes(tube, factor, word):
+    v, _ = tube
+    with pytest.raises(JaxcathError) as ei:
+        detect_units(v * factor, name="x.ply")
+    msg = str(ei.value)
+    assert word in msg and "aorta.units=mm|m" in msg and msg.startswith("x.ply: ") and "\n" not in msg
+
+
+def test_units_unknown_string(tube):
+    with pytest.raises(JaxcathError, match="unknown units 'cm'; use aorta.units=auto, mm or m"):
+        detect_units(tube[0], units="cm")
+
+
+# --------------------------------------------------------------------------------------------
+# malformed centre lines (the mesh part of the corpus is in test_repair.py)
+# --------------------------------------------------------------------------------------------
+
+def test_centerline_corpus_rejected(tmp_path):
+    cases = [c for c in write_corpus(tmp_path) if c[2] == "centerline"]
+    assert len(cases) >= 8
+    for path, expected, _ in cases:
+        with pytest.raises(JaxcathError) as ei:
+            read_centerline(path)
+        msg = str(ei.value)
+        assert "\n" not in msg and path.name in msg and expected in msg, msg
