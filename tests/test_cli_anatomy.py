@@ -1,0 +1,171 @@
+"""Patient anatomy through the command line: every malformed input is one line and no run
+folder; every mesh format of the real phantom gives the same centre line; a cohort of real
+anatomies runs in one solve."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from contextlib import redirect_stderr, redirect_stdout
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from jaxcath import cli
+
+from conftest import SMALL_OVERRIDES
+from malformed_corpus import write_corpus
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+CATHSIM = DATA / "cathsim" / "low_tort.stl"
+SYNTH = DATA / "synthaorta" / "SynthAortaDataset"
+needs_data = pytest.mark.skipif(not (CATHSIM.is_file() and SYNTH.is_dir()),
+                                reason="../shared/data (CathSim phantom, SynthAorta) is not beside the repository")
+
+
+def _run(argv):
+    out, err = io.StringIO(), io.StringIO()
+    with redirect_stdout(out), redirect_stderr(err):
+        rc = cli.main(argv)
+    return rc, out.getvalue(), err.getvalue()
+
+
+@pytest.fixture
+def no_compile(monkeypatch):
+    import jaxcath.fit
+
+    monkeypatch.setattr(jaxcath.fit.LaneSolver, "compile", lambda self: pytest.fail("bad input reached the solver"))
+
+
+def _tube_stl(path: Path) -> Path:
+    import trimesh
+
+    trimesh.creation.cylinder(radius=12.0, height=300.0, sections=48).export(path)
+    return path
+
+
+def test_every_malformed_file_is_one_line_and_no_run_folder(tmp_path, no_compile):
+    corpus = write_corpus(tmp_path / "corpus")
+    good_mesh = _tube_stl(tmp_path / "tube.stl")
+    root = tmp_path / "outputs"
+    assert len(corpus) >= 40
+    for path, expected, loader in corpus:
+        key = "aorta.mesh" if loader == "mesh" else "aorta.centerline"
+        extra = [] if loader == "mesh" else [f"aorta.mesh={good_mesh}"]
+        rc, out, err = _run(["sweep", f"{key}={path}", *extra, f"output.root={root}"])
+        assert rc == 2, (path, out, err)
+        assert err.count("\n") == 1 and err.startswith("jaxcath: error: "), (path, err)
+        assert path.name in err and expected in err, (path, expected, err)
+        assert "Traceback" not in err
+        assert not root.exists() or not any(root.iterdir()), f"{path}: a run folder was written"
+
+
+def test_centerline_outside_the_mesh_is_rejected(tmp_path, no_compile):
+    mesh = _tube_stl(tmp_path / "tube.stl")
+    far = tmp_path / "far.csv"
+    np.savetxt(far, np.column_stack([np.full(20, 100.0), np.zeros(20), np.linspace(-100, 100, 20)]),
+               delimiter=",", header="x,y,z", comments="")
+    rc, _, err = _run(["sweep", f"aorta.mesh={mesh}", f"aorta.centerline={far}", f"output.root={tmp_path / 'o'}"])
+    assert rc == 2 and "far.csv" in err and "outside" in err and err.count("\n") == 1, err
+    assert not (tmp_path / "o").exists()
+
+
+def test_centerline_command_errors(tmp_path):
+    mesh = _tube_stl(tmp_path / "tube.stl")
+    rc, _, err = _run(["centerline", str(mesh), "-o", str(tmp_path / "out.txt")])
+    assert rc == 2 and ".csv" in err and err.count("\n") == 1
+    rc, _, err = _run(["centerline", str(tmp_path / "nope.stl"), "-o", str(tmp_path / "c.csv")])
+    assert rc == 2 and "nope.stl" in err and err.count("\n") == 1
+    assert not (tmp_path / "c.csv").exists()
+
+
+def test_centerline_command_on_a_tube_with_seeds(tmp_path):
+    mesh = _tube_stl(tmp_path / "tube.stl")
+    out = tmp_path / "cl.csv"
+    rc, stdout, err = _run(["centerline", str(mesh), "--start", "0", "0", "-140", "--end", "0", "0", "140",
+                            "-o", str(out)])
+    assert rc == 0, err
+    with open(out) as fh:
+        assert fh.readline().strip() == "x,y,z"
+    p = np.loadtxt(out, delimiter=",", skiprows=1)
+    assert p[0, 2] < p[-1, 2]  # from --start to --end
+    assert np.abs(p[:, :2]).max() < 0.5  # on the axis
+
+
+def _read_cl(path):
+    return np.loadtxt(path, delimiter=",", skiprows=1)
+
+
+def _mean_dist(a, b):
+    from scipy.spatial import cKDTree
+
+    from jaxcath.aorta import resample_polyline
+
+    return float(cKDTree(resample_polyline(b, 0.2)).query(a)[0].mean())
+
+
+@needs_data
+def test_every_format_of_the_real_phantom_gives_the_same_centre_line(tmp_path):
+    """The CathSim phantom (metres, open, branched, thick-walled) written as every supported format."""
+    import trimesh
+
+    from jaxcath.mesh_io import read_mesh, write_vtk, write_vtp
+
+    v, f = read_mesh(CATHSIM)
+    m = trimesh.Trimesh(v, f, process=False)
+    files = {"stl-binary": CATHSIM}
+    for ext in ("obj", "ply", "off", "glb"):
+        files[ext] = tmp_path / f"phantom.{ext}"
+        m.export(files[ext])
+    files["stl-ascii"] = tmp_path / "phantom_ascii.stl"
+    files["stl-ascii"].write_bytes(trimesh.exchange.stl.export_stl_ascii(m).encode())
+    files["vtp"] = tmp_path / "phantom.vtp"
+    write_vtp(files["vtp"], v, f, compress=True)
+    files["vtk"] = tmp_path / "phantom.vtk"
+    write_vtk(files["vtk"], v, f, binary=True)
+    lines = {}
+    for kind, path in files.items():
+        out = tmp_path / f"cl-{kind}.csv"
+        rc, stdout, err = _run(["centerline", str(path), "-o", str(out)])
+        assert rc == 0, (kind, err)
+        assert "metres" in stdout, (kind, stdout)
+        lines[kind] = _read_cl(out)
+    ref = lines["stl-binary"]
+    length = np.linalg.norm(np.diff(ref, axis=0), axis=1).sum()
+    assert 200 < length < 260  # about 233 mm
+    for kind, p in lines.items():
+        assert _mean_dist(p, ref) < 0.5, kind
+
+
+@needs_data
+def test_centerline_command_on_synthaorta(tmp_path):
+    out = tmp_path / "s1.csv"
+    rc, stdout, err = _run(["centerline", f"synthaorta:{SYNTH}#1", "-o", str(out)])
+    assert rc == 0, err
+    from jaxcath.synthaorta import read_synthaorta
+
+    skel = read_synthaorta(SYNTH, 1).main_path
+    p = _read_cl(out)
+    assert _mean_dist(p, skel) < 1.5
+    assert np.linalg.norm(p[0] - skel[0]) < 5 and np.linalg.norm(p[-1] - skel[-1]) < 5  # access -> valve
+
+
+@needs_data
+def test_cohort_of_real_anatomies(tmp_path):
+    """A SynthAorta case and the CathSim phantom (loaded, repaired, centre line extracted) in one solve."""
+    root = tmp_path / "outputs"
+    rc, stdout, err = _run(["cohort", *SMALL_OVERRIDES, f"output.root={root}", "output.run_id=real",
+                            "output.figures=false", "--patients", f"synthaorta:{SYNTH}#1", str(CATHSIM)])
+    assert rc == 0, err
+    folder = root / "real"
+    summary = json.loads((folder / "cohort.json").read_text())
+    assert [p["name"] for p in summary["patients"]] == ["synthaorta-1", "low_tort"]
+    man = json.loads((folder / "low_tort" / "manifest.json").read_text())
+    notes = " ".join(man["aorta_notes"])
+    assert "metres" in notes and "capped" in notes and "extracted" in notes
+    assert man["status_counts"]["non_finite"] == 0 and man["status_counts"]["infeasible"] == 0
+    rows = list(csv.DictReader(open(folder / "cohort.csv")))
+    assert rows[0]["pick"] == "1"
+    assert all(np.isfinite(float(r["score_low_tort"])) for r in rows)
