@@ -19,7 +19,7 @@ from .aorta import Aorta, arc_length, builtin_aorta, resample_polyline
 from .config import AortaConfig, seed_point
 from .errors import JaxcathError
 
-__all__ = ["load_anatomy", "anatomy_name", "check_centerline_inside"]
+__all__ = ["load_anatomy", "anatomy_name", "check_centerline_inside", "spline_through"]
 
 #: Most centre-line points that may lie outside the lumen (its ends touch the caps).
 _MAX_OUTSIDE_FRACTION = 0.1
@@ -85,7 +85,7 @@ def load_anatomy(acfg: AortaConfig, mesh: str | None = None) -> Aorta:
         cl = _read_centerline(acfg.centerline, acfg.units, vertices, scale)
         notes.append(f"centre line from {acfg.centerline} ({len(cl)} points, taken as ordered access -> valve)")
     elif skeleton is not None:
-        cl = _spline_through(skeleton)
+        cl = spline_through(skeleton)
         notes.append(f"centre line: the SynthAorta skeleton's main path ({len(skeleton)} nodes, descending end -> "
                      "root), interpolated by a cubic spline")
     else:
@@ -105,7 +105,7 @@ def load_anatomy(acfg: AortaConfig, mesh: str | None = None) -> Aorta:
     return Aorta(vertices, faces, cl, name, source=spec, notes=tuple(notes))
 
 
-def _spline_through(nodes: np.ndarray, step_mm: float = 0.5) -> np.ndarray:
+def spline_through(nodes: np.ndarray, step_mm: float = 0.5) -> np.ndarray:
     """A dense (n, 3) polyline (mm) on the natural cubic spline through sparse nodes (m, 3): a
     skeleton's nodes are ~14 mm apart, and straight chords between them would put corners
     into the centre line the catheter is fitted to."""

@@ -181,7 +181,7 @@ def plot_cohort(t: dict, path: Path, top: int = 20) -> None:
 
     idx = [i for i in t["order"] if t["complete"][i]][:top]
     P = len(t["patients"])
-    fig, ax = plt.subplots(figsize=(7.5, 0.32 * len(idx) + 1.6))
+    fig, ax = plt.subplots(figsize=(8.5, 0.32 * len(idx) + 1.6))
     y = np.arange(len(idx))[::-1]
     ax.barh(y, t["worst"][idx], color="0.85", label="worst case")
     markers = "osD^v<>ph*"
@@ -192,7 +192,10 @@ def plot_cohort(t: dict, path: Path, top: int = 20) -> None:
     ax.set_yticks(y, [("* " if i == t["pick"] else "") + t["names"][i] for i in idx], fontsize=8)
     ax.set_xlabel("eq. (11) score (lower is better)")
     ax.set_title(f"cohort of {P}: top {len(idx)} configurations by worst case (* = pick)", fontsize=9)
-    ax.legend(fontsize=7, loc="lower right")
+    finite = t["score"][idx][np.isfinite(t["score"][idx])]
+    if finite.size:
+        ax.set_xlim(0.9 * finite.min(), 1.03 * max(finite.max(), np.nanmax(t["worst"][idx])))
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
