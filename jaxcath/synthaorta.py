@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import JaxcathError
+from .mesh_geometry import signed_volume
 
 __all__ = ["SynthAortaCase", "parse_spec", "read_synthaorta", "available_cases",
            "resolve_dataset", "main_skeleton_path"]
@@ -171,15 +172,9 @@ def _surface(nodes: np.ndarray, quads: np.ndarray) -> tuple[np.ndarray, np.ndarr
     q = inv.reshape(quads.shape).astype(np.int64)
     verts = nodes[used].astype(np.float64)
     faces = np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
-    if _signed_volume(verts, faces) < 0:  # quads wound inward: flip every triangle
+    if signed_volume(verts, faces) < 0:  # quads wound inward: flip every triangle
         faces = faces[:, ::-1].copy()
     return verts, faces
-
-
-def _signed_volume(v: np.ndarray, f: np.ndarray) -> float:
-    """Signed enclosed volume (mm^3) of a closed triangle mesh; > 0 for outward winding."""
-    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
 
 
 # --------------------------------------------------------------------------- skeleton

@@ -159,7 +159,7 @@ def test_capped_cylinder_axis(cylinder):
     assert np.allclose(np.diff(arc_length(res.points)), 4.0, atol=0.05)
     assert not AortaScene(v, f).outside(res.points).any()
     # no side branches and equal widths: the message says the rule that fired
-    assert "no side branch" in res.message
+    assert "ambiguous" in res.message and "none on the main path" in res.message
 
 
 def test_torus_section_tube():
@@ -180,7 +180,7 @@ def test_tapered_tube_wider_end_is_valve():
     v, f = tube(path, np.linspace(8.0, 12.0, len(path)))
     res = extract_centerline(v, f, name="taper")
     assert res.points[0, 2] < 1 and res.points[-1, 2] > 149  # access at the narrow end
-    assert "wider end" in res.message
+    assert "valve by width" in res.message
     assert res.radius[-1] > res.radius[0] + 3
 
 
@@ -200,7 +200,7 @@ def test_branch_not_in_centerline_and_valve_near_branch(branched):
     wall = time.perf_counter() - t0
     assert len(res.ends) == 3
     assert res.points[0, 2] < 1 and res.points[-1, 2] > 259, res.message  # valve at the top
-    assert "side branch" in res.message and "60 mm" in res.message, res.message
+    assert "valve by branches" in res.message and "60 vs" in res.message, res.message
     off = np.linalg.norm(res.points[:, :2], axis=1)
     assert off.max() < 0.5, off.max()  # measured 0.07 mm: the opening barely pulls the axis
     assert res.points[:, 0].max() < 0.5  # never into the branch (x up to 45 mm)
@@ -270,17 +270,28 @@ def test_find_vessel_ends_rejects_walls():
     assert sorted(round(float(e.centre[2])) for e in ends) == [0, 100]
 
 
-def test_valve_rule_fallbacks():
-    from jaxcath.centerline import _choose_valve
+def test_valve_rule_votes():
+    from jaxcath.centerline import _choose_valve, arch_apex
 
     i, why = _choose_valve(10, 12, np.array([60.0]), 200.0, 1)
-    assert i == 0 and "first side branch" in why  # 60 vs 140 mm: the branch rule decides
+    assert i == 0 and "branches" in why  # 60 vs 140 mm against the width: a tie goes to the branches
     i, why = _choose_valve(10, 12, np.array([90.0]), 200.0, 1)
-    assert i == 1 and "too close to tell" in why  # 90 vs 110 mm: the wider end
+    assert i == 1 and "too close to tell" in why and "valve by width" in why  # 90 vs 110 mm
     i, why = _choose_valve(12, 12, np.array([90.0]), 200.0, 1)
     assert i == 0 and "ambiguous" in why and "--start" in why
     i, why = _choose_valve(10, 12, np.zeros(0), 200.0, 0)
-    assert i == 1 and "wider end" in why
+    assert i == 1 and "width" in why
+    # an arch (a 180 deg turn, radius 30 mm) 40 mm from end 1 of a 300 mm path
+    straight = np.column_stack([np.zeros(160), np.zeros(160), np.linspace(0, 159, 160)])
+    phi = np.linspace(0, np.pi, 95)[1:]
+    arch = np.column_stack([30 - 30 * np.cos(phi), np.zeros_like(phi), 159 + 30 * np.sin(phi)])
+    down = np.column_stack([np.full(40, 60.0), np.zeros(40), np.linspace(158, 119, 40)])
+    path = np.vstack([straight, arch, down])
+    s_apex, angle = arch_apex(path)
+    assert angle > np.radians(120) and 200 < s_apex < 230
+    # a spurious "branch" (a wall hole) near end 0 is outvoted by the arch and the width
+    i, why = _choose_valve(10, 12, np.array([30.0]), 300.0, 1, path=path)
+    assert i == 1 and "arch + width" in why and "2 of 3" in why
 
 
 # --------------------------------------------------------------------------- SynthAorta
@@ -307,7 +318,7 @@ def test_synthaorta_vs_skeleton(case, capsys):
     # same access -> valve order as the skeleton
     assert np.linalg.norm(res.points[0] - c.main_path[0]) < 2.0
     assert np.linalg.norm(res.points[-1] - c.main_path[-1]) < 2.0
-    assert "first side branch" in res.message
+    assert "valve by branches + arch" in res.message, res.message  # the width is too close to tell
     assert not AortaScene(c.vertices, c.faces).outside(res.points).any()
     assert centredness((c.vertices, c.faces), res, skip_mm=5.0).min() > 0.9  # measured >= 0.94
     assert wall < 10.0

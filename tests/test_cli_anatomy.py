@@ -169,3 +169,61 @@ def test_cohort_of_real_anatomies(tmp_path):
     rows = list(csv.DictReader(open(folder / "cohort.csv")))
     assert rows[0]["pick"] == "1"
     assert all(np.isfinite(float(r["score_low_tort"])) for r in rows)
+
+
+@needs_data
+def test_damaged_phantom_is_repaired_to_the_same_centre_line(tmp_path):
+    """Flipped, duplicated and degenerate faces and a loose fragment added to the real phantom."""
+    import trimesh
+
+    from jaxcath.mesh_io import read_mesh
+
+    v, f = read_mesh(CATHSIM)
+    rng = np.random.default_rng(0)
+    f = f.copy()
+    flip = rng.random(len(f)) < 0.1
+    f[flip] = f[flip][:, ::-1]
+    dup = f[rng.choice(len(f), 50, replace=False)]
+    degenerate = np.column_stack([f[:20, 0], f[:20, 0], f[:20, 1]])
+    frag_v = trimesh.creation.icosphere(subdivisions=1, radius=0.002).vertices + [0.3, 0.3, 0.3]
+    frag_f = trimesh.creation.icosphere(subdivisions=1).faces + len(v)
+    damaged = tmp_path / "damaged.ply"
+    trimesh.Trimesh(np.vstack([v, frag_v]), np.vstack([f, dup, degenerate, frag_f]), process=False).export(damaged)
+    lines = {}
+    for name, path in (("clean", CATHSIM), ("damaged", damaged)):
+        out = tmp_path / f"{name}.csv"
+        rc, stdout, err = _run(["centerline", str(path), "-o", str(out)])
+        assert rc == 0, err
+        lines[name] = _read_cl(out)
+        if name == "damaged":
+            assert "degenerate" in stdout and "duplicate" in stdout, stdout
+    assert _mean_dist(lines["damaged"], lines["clean"]) < 0.5
+
+
+@needs_data
+def test_synthaorta_with_its_ends_cut_open_is_capped(tmp_path):
+    """Remove the flat end faces of a SynthAorta surface (a segmentation open at the vessel ends):
+    repair caps them again and the extracted centre line still follows the skeleton."""
+    import trimesh
+
+    from jaxcath.synthaorta import read_synthaorta
+
+    sa = read_synthaorta(SYNTH, 2)
+    m = trimesh.Trimesh(sa.vertices, sa.faces, process=False)
+    deg = np.bincount(sa.skeleton_edges.ravel(), minlength=len(sa.skeleton))
+    leaves = sa.skeleton[deg == 1]  # the 5 vessel ends
+    assert len(leaves) == 5
+    keep = np.ones(len(sa.faces), bool)
+    for facet in m.facets:  # a flat end disc is one facet whose centre is a skeleton leaf
+        c = m.triangles_center[facet].mean(axis=0)
+        if np.linalg.norm(leaves - c, axis=1).min() < 3.0:
+            keep[facet] = False
+    opened = tmp_path / "opened.stl"
+    trimesh.Trimesh(sa.vertices, sa.faces[keep], process=False).export(opened)
+    out = tmp_path / "cl.csv"
+    rc, stdout, err = _run(["centerline", str(opened), "-o", str(out)])
+    assert rc == 0, err
+    assert "capped 5 open ends" in stdout, stdout
+    p = _read_cl(out)
+    assert _mean_dist(p, sa.main_path) < 1.5
+    assert np.linalg.norm(p[-1] - sa.main_path[-1]) < 5  # the same valve end
