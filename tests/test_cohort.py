@@ -7,7 +7,6 @@ import csv
 import io
 import json
 from contextlib import redirect_stderr, redirect_stdout
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
