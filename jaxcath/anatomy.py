@@ -11,6 +11,7 @@ Host-side numpy / trimesh / Open3D only.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -19,10 +20,12 @@ from .aorta import Aorta, arc_length, builtin_aorta, resample_polyline
 from .config import AortaConfig, seed_point
 from .errors import JaxcathError
 
-__all__ = ["load_anatomy", "anatomy_name", "check_centerline_inside", "spline_through"]
+__all__ = ["Surface", "load_surface", "load_anatomy", "orient_centerline", "anatomy_name",
+           "check_centerline_inside", "spline_through"]
 
-#: Most centre-line points that may lie outside the lumen (its ends touch the caps).
-_MAX_OUTSIDE_FRACTION = 0.1
+#: Centre-line points at each end that may lie on or just outside the wall (they touch the caps);
+#: every other point must be inside the lumen.
+_END_POINTS = 2
 
 
 def anatomy_name(spec: str) -> str:
@@ -32,6 +35,45 @@ def anatomy_name(spec: str) -> str:
     if spec.startswith("synthaorta:"):
         return f"synthaorta-{spec.rsplit('#', 1)[-1]}" if "#" in spec else "synthaorta"
     return Path(spec).stem
+
+
+@dataclass(frozen=True)
+class Surface:
+    """A lumen surface in mm, as loaded (before the centre line).
+
+    ``vertices`` (V, 3) float64 mm, ``faces`` (F, 3) int64 (watertight, outward); ``caps`` the
+    repair's caps (None for a SynthAorta surface, whose ends are flat faces); ``scale`` from
+    the file's units to mm; ``skeleton`` (n, 3) mm the SynthAorta main path (access -> root)
+    or None; ``notes`` one line per step.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    name: str
+    caps: tuple | None
+    scale: float
+    skeleton: np.ndarray | None
+    notes: tuple[str, ...]
+
+
+def load_surface(spec: str, units: str = "auto") -> Surface:
+    """Read a mesh file or ``synthaorta:PATH#N`` into a repaired surface in mm."""
+    from .mesh_io import detect_units
+
+    if spec.startswith("synthaorta:"):
+        from .synthaorta import parse_spec, read_synthaorta
+
+        folder, case = parse_spec(spec)
+        sa = read_synthaorta(folder, case)
+        scale, _, units_msg = detect_units(sa.vertices, units, sa.name)  # the dataset is in mm
+        return Surface(sa.vertices * scale, sa.faces, sa.name, None, scale, sa.main_path * scale,
+                       (f"{spec}: SynthAorta case {case}, {len(sa.vertices):,} vertices, "
+                        f"{len(sa.faces):,} triangles", units_msg))
+    from .repair import load_mesh_scaled
+
+    vertices, faces, report, units_msg, scale = load_mesh_scaled(spec, units)
+    return Surface(vertices, faces, Path(spec).stem, tuple(report.caps), scale, None,
+                   (units_msg, f"{Path(spec).name}: {report.summary()}"))
 
 
 def load_anatomy(acfg: AortaConfig, mesh: str | None = None) -> Aorta:
@@ -60,49 +102,67 @@ def load_anatomy(acfg: AortaConfig, mesh: str | None = None) -> Aorta:
         a = builtin_aorta(seed=seed, spacing_mm=acfg.spacing_mm, mesh_spacing_mm=acfg.mesh_spacing_mm)
         return a if spec == "builtin" else Aorta(a.vertices, a.faces, a.centerline, anatomy_name(spec), a.radius,
                                                  source=spec, notes=(f"built-in aorta, seed {seed}",))
-    notes: list[str] = []
-    skeleton = caps = None
-    if spec.startswith("synthaorta:"):
-        from .synthaorta import parse_spec, read_synthaorta
-
-        folder, case = parse_spec(spec)
-        sa = read_synthaorta(folder, case)
-        scale = {"auto": 1.0, "mm": 1.0, "m": 1000.0}[acfg.units]
-        vertices, faces = sa.vertices * scale, sa.faces
-        notes.append(f"{spec}: SynthAorta case {case}, {len(vertices):,} vertices, {len(faces):,} triangles (mm)")
-        skeleton = sa.main_path * scale
-        name = sa.name
-    else:
-        from .repair import load_mesh
-
-        vertices, faces, report, units_msg = load_mesh(spec, acfg.units)
-        notes += [units_msg, f"{Path(spec).name}: {report.summary()}"]
-        caps = report.caps
-        scale = None
-        name = Path(spec).stem
-
+    surf = load_surface(spec, acfg.units)
+    notes = list(surf.notes)
+    start, end = seed_point("aorta.start", acfg.start), seed_point("aorta.end", acfg.end)
     if acfg.centerline:
-        cl = _read_centerline(acfg.centerline, acfg.units, vertices, scale)
-        notes.append(f"centre line from {acfg.centerline} ({len(cl)} points, taken as ordered access -> valve)")
-    elif skeleton is not None:
-        cl = spline_through(skeleton)
-        notes.append(f"centre line: the SynthAorta skeleton's main path ({len(skeleton)} nodes, descending end -> "
-                     "root), interpolated by a cubic spline")
+        from .mesh_io import read_centerline
+
+        raw = read_centerline(acfg.centerline)
+        cl = raw * (surf.scale if acfg.units == "auto" else {"mm": 1.0, "m": 1000.0}[acfg.units])
+        if arc_length(cl)[-1] < 10.0:
+            raise JaxcathError(f"{Path(acfg.centerline).name}: the centre line is {arc_length(cl)[-1]:.2g} mm long; "
+                               "give at least a few cm of the aorta's centre line")
+        cl, how = orient_centerline(surf.vertices, surf.faces, cl)
+        notes.append(f"centre line from {acfg.centerline} ({len(cl)} points; {how})")
+    elif surf.skeleton is not None and start is None:
+        cl = spline_through(surf.skeleton)
+        notes.append(f"centre line: the SynthAorta skeleton's main path ({len(surf.skeleton)} nodes, descending "
+                     "end -> root), interpolated by a cubic spline")
     else:
         from .centerline import extract_centerline
 
-        res = extract_centerline(vertices, faces, start=seed_point("aorta.start", acfg.start),
-                                 end=seed_point("aorta.end", acfg.end), spacing_mm=acfg.spacing_mm,
-                                 name=name, caps=caps)
+        res = extract_centerline(surf.vertices, surf.faces, start=start, end=end, spacing_mm=acfg.spacing_mm,
+                                 name=surf.name, caps=surf.caps)
         cl = res.points
         notes.append(f"centre line extracted: {res.message}")
     cl = resample_polyline(cl, acfg.spacing_mm)
     if len(cl) < 5:
-        raise JaxcathError(f"{name}: the centre line is {arc_length(cl)[-1]:.0f} mm long, too short for a catheter")
-    n_out = check_centerline_inside(vertices, faces, cl, acfg.centerline or name)
+        raise JaxcathError(f"{surf.name}: the centre line is {arc_length(cl)[-1]:.0f} mm long, too short for a catheter")
+    n_out = check_centerline_inside(surf.vertices, surf.faces, cl, Path(acfg.centerline).name or surf.name)
     notes.append(f"centre line {arc_length(cl)[-1]:.0f} mm, {len(cl)} points at {acfg.spacing_mm} mm"
                  + (f", {n_out} end points on or outside the wall" if n_out else ", all inside the lumen"))
-    return Aorta(vertices, faces, cl, name, source=spec, notes=tuple(notes))
+    return Aorta(surf.vertices, surf.faces, cl, surf.name, source=spec, notes=tuple(notes))
+
+
+def orient_centerline(vertices: np.ndarray, faces: np.ndarray, centerline: np.ndarray) -> tuple[np.ndarray, str]:
+    """A given centre line, reversed if the anatomy says it runs from the valve.
+
+    Uses the arch and width cues of :func:`~jaxcath.centerline.valve_votes` (the lumen radius
+    2-12 mm in from each end, the sharpest turn) and reverses only when every cue that can
+    tell says the first point is at the valve (VMTK, for one, usually seeds at the root).
+
+    Returns
+    -------
+    centerline : (M, 3) float, mm, access side first
+    how : str
+        What was decided and why, for the notes.
+    """
+    from .centerline import valve_votes
+    from .penetration import AortaScene
+
+    dense = resample_polyline(centerline, 1.0)
+    s = arc_length(dense)
+    r = AortaScene(vertices, faces).inscribed_radius(dense)
+    near = lambda m: float(np.median(r[m])) if m.any() else float(np.median(r))
+    r0 = near((s >= 2.0) & (s <= 12.0))
+    r1 = near((s >= s[-1] - 12.0) & (s <= s[-1] - 2.0))
+    votes, words = valve_votes(r0, r1, np.zeros(0), float(s[-1]), 0, dense)
+    cast = [v for k, v in votes.items() if v is not None and k != "branches"]
+    cues = "; ".join(w for w in words if not w.startswith("branches"))
+    if cast and all(v == 0 for v in cast):
+        return centerline[::-1].copy(), f"reversed: its first point is at the valve ({cues})"
+    return centerline, f"taken in the order given, access side first ({cues})"
 
 
 def spline_through(nodes: np.ndarray, step_mm: float = 0.5) -> np.ndarray:
@@ -115,21 +175,6 @@ def spline_through(nodes: np.ndarray, step_mm: float = 0.5) -> np.ndarray:
     keep = np.r_[True, np.diff(s) > 1e-9]
     spline = CubicSpline(s[keep], nodes[keep], bc_type="natural")
     return spline(np.linspace(0.0, s[-1], max(2, int(np.ceil(s[-1] / step_mm)) + 1)))
-
-
-def _read_centerline(path: str, units: str, vertices: np.ndarray, mesh_scale: float | None) -> np.ndarray:
-    """A centre-line file in the mesh's units, converted to mm."""
-    from .mesh_io import read_centerline
-
-    raw = read_centerline(path)
-    if units != "auto":
-        return raw * (1000.0 if units == "m" else 1.0)
-    if mesh_scale is not None:
-        return raw * mesh_scale
-    # auto: the scale (mm or m) that puts the centre line inside the mesh's bounding box
-    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
-    inside = [np.all((raw * s >= lo) & (raw * s <= hi), axis=1).mean() for s in (1.0, 1000.0)]
-    return raw * (1000.0 if inside[1] > inside[0] else 1.0)
 
 
 def check_centerline_inside(vertices: np.ndarray, faces: np.ndarray, centerline: np.ndarray, name: str) -> int:
@@ -147,7 +192,8 @@ def check_centerline_inside(vertices: np.ndarray, faces: np.ndarray, centerline:
 
     out = AortaScene(vertices, faces).outside(centerline)
     n = int(out.sum())
-    if n > max(2, _MAX_OUTSIDE_FRACTION * len(centerline)):
+    inner = out[_END_POINTS:-_END_POINTS]
+    if inner.any() or n == len(out):
         raise JaxcathError(f"{name}: {n} of {len(centerline)} centre-line points lie outside the aorta mesh; "
                            "check that the centre line belongs to this mesh and has the same units")
     return n

@@ -23,10 +23,13 @@ this is an equivalent built on Open3D ray casting and SciPy:
 Without seed points, the main path joins the two widest ends (the descending/abdominal end
 and the aortic root; side branches are narrower), "wide" meaning the lumen radius just inside
 the end, not the cap size (a cap over an oblique opening can be much wider than its vessel).
-The valve (root) end is the one from which the main path reaches a side-branch opening sooner
-(the ascending aorta is short, ~50-80 mm to the first arch branch; the descending aorta is
-long); with no side branches, or when the two distances are within a factor 1.5, the wider end
-is the root.
+Which of the two is the valve (root) end is a vote of three cues (:func:`valve_votes`), each
+of which may abstain: *branches* (the main path reaches a side-branch opening sooner from the
+root: the ascending aorta is short, ~50-80 mm to the first arch branch, the descending aorta
+long; clear at a factor 1.5), *arch* (the sharpest turn of the path, over 90 degrees in 80 mm,
+is nearer the root; clear at a factor 1.3) and *width* (the root is wider; clear at 5%). The
+majority wins, a tie goes to the arch, then the branches; the message lists every cue. One cue
+alone can be fooled (a wall hole capped as a "branch", abdominal branches near the access end).
 
 :class:`VesselEnd` and :func:`find_vessel_ends` are re-exported here. Host-side numpy /
 scipy / Open3D; no JAX.
@@ -44,7 +47,7 @@ from .errors import JaxcathError
 from .lumen_grid import LumenGrid, voxel_size
 from .vessel_ends import VesselEnd, ends_from_caps, find_vessel_ends
 
-__all__ = ["VesselEnd", "CenterlineResult", "find_vessel_ends", "extract_centerline"]
+__all__ = ["VesselEnd", "CenterlineResult", "find_vessel_ends", "extract_centerline", "arch_apex", "valve_votes"]
 
 _RATIO_CLEAR = 1.5  # branch-distance ratio above which the branch rule decides the valve end
 
@@ -373,6 +376,38 @@ def arch_apex(path: np.ndarray, half_window_mm: float = 40.0) -> tuple[float, fl
     return float(si[i]), float(ang[i])
 
 
+def valve_votes(r0: float, r1: float, s_open: np.ndarray, length: float, n_other: int = 0,
+                path: np.ndarray | None = None) -> tuple[dict, list]:
+    """The three cues of :func:`_choose_valve`: ``{"branches"|"arch"|"width": 0, 1 or None}``
+    (which end each takes as the valve; None = cannot tell) and one phrase per cue."""
+    votes: dict[str, int | None] = {}
+    words = []
+    if len(s_open):
+        d0, d1 = float(s_open.min()), float(length - s_open.max())
+        clear = max(d0, d1) / max(min(d0, d1), 1e-9) >= _RATIO_CLEAR
+        votes["branches"] = (0 if d0 < d1 else 1) if clear else None
+        words.append(f"branches: first side branch {min(d0, d1):.0f} vs {max(d0, d1):.0f} mm from the two ends "
+                     f"({len(s_open)} on the {length:.0f} mm path{'' if clear else '; too close to tell'})")
+    else:
+        votes["branches"] = None
+        words.append(f"branches: none on the main path ({n_other} other end(s))")
+    if path is not None:
+        s_apex, angle = arch_apex(path)
+        if np.isfinite(s_apex) and angle > np.pi / 2:
+            d0, d1 = s_apex, length - s_apex
+            clear = max(d0, d1) / max(min(d0, d1), 1e-9) >= 1.3
+            votes["arch"] = (0 if d0 < d1 else 1) if clear else None
+            words.append(f"arch: a {np.degrees(angle):.0f} deg turn {min(d0, d1):.0f} vs {max(d0, d1):.0f} mm "
+                         f"from the two ends{'' if clear else ', too central to tell'}")
+        else:
+            votes["arch"] = None
+            words.append("arch: no turn over 90 deg")
+    clear_w = abs(r0 - r1) > 0.05 * max(r0, r1)
+    votes["width"] = (0 if r0 > r1 else 1) if clear_w else None
+    words.append(f"width: {max(r0, r1):.1f} vs {min(r0, r1):.1f} mm{'' if clear_w else ', too close to tell'}")
+    return votes, words
+
+
 def _choose_valve(r0: float, r1: float, s_open: np.ndarray, length: float,
                   n_other: int, path: np.ndarray | None = None) -> tuple[int, str]:
     """Which of the two main ends (0 or 1) is the valve, and the reason in words.
@@ -399,31 +434,7 @@ def _choose_valve(r0: float, r1: float, s_open: np.ndarray, length: float,
     path : (n, 3) float, mm, optional
         The smoothed main path from end 0, for the arch cue (abstains without it).
     """
-    votes: dict[str, int | None] = {}
-    words = []
-    if len(s_open):
-        d0, d1 = float(s_open.min()), float(length - s_open.max())
-        clear = max(d0, d1) / max(min(d0, d1), 1e-9) >= _RATIO_CLEAR
-        votes["branches"] = (0 if d0 < d1 else 1) if clear else None
-        words.append(f"branches: first side branch {min(d0, d1):.0f} vs {max(d0, d1):.0f} mm from the two ends "
-                     f"({len(s_open)} on the {length:.0f} mm path{'' if clear else '; too close to tell'})")
-    else:
-        votes["branches"] = None
-        words.append(f"branches: none on the main path ({n_other} other end(s))")
-    if path is not None:
-        s_apex, angle = arch_apex(path)
-        if np.isfinite(s_apex) and angle > np.pi / 2:
-            d0, d1 = s_apex, length - s_apex
-            clear = max(d0, d1) / max(min(d0, d1), 1e-9) >= 1.3
-            votes["arch"] = (0 if d0 < d1 else 1) if clear else None
-            words.append(f"arch: a {np.degrees(angle):.0f} deg turn {min(d0, d1):.0f} vs {max(d0, d1):.0f} mm "
-                         f"from the two ends{'' if clear else ', too central to tell'}")
-        else:
-            votes["arch"] = None
-            words.append("arch: no turn over 90 deg")
-    clear_w = abs(r0 - r1) > 0.05 * max(r0, r1)
-    votes["width"] = (0 if r0 > r1 else 1) if clear_w else None
-    words.append(f"width: {max(r0, r1):.1f} vs {min(r0, r1):.1f} mm{'' if clear_w else ', too close to tell'}")
+    votes, words = valve_votes(r0, r1, s_open, length, n_other, path)
     cast = {k: v for k, v in votes.items() if v is not None}
     if not cast:
         near = 0 if not len(s_open) or s_open.min() < length - s_open.max() else 1

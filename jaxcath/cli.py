@@ -99,6 +99,10 @@ def _cmd_cohort(args: argparse.Namespace) -> int:
     from .cohort import cohort_table, expand_patients, run_cohort, write_cohort
 
     cfg = _load(args)
+    bad = [p for p in args.patients if "=" in p and not Path(p).exists()]
+    if bad:
+        raise JaxcathError(f"'{bad[0]}' after --patients looks like a key=value override; put overrides before "
+                           "--patients")
     specs = expand_patients(args.patients)
     print(f"cohort: {len(specs)} patients")
     _compilation_cache()
@@ -123,41 +127,47 @@ def _cmd_cohort(args: argparse.Namespace) -> int:
 
 
 def _cmd_centerline(args: argparse.Namespace) -> int:
+    import os
+    import tempfile
+
     import numpy as np
 
-    from .anatomy import check_centerline_inside
+    from .anatomy import load_surface
     from .aorta import arc_length
     from .centerline import extract_centerline
     from .config import seed_point
 
-    out = Path(args.output)
-    if out.suffix.lower() != ".csv":
-        raise JaxcathError(f"-o {out}: the centre line is written as CSV; name a .csv file")
     start = seed_point("--start", ",".join(args.start)) if args.start else None
     end = seed_point("--end", ",".join(args.end)) if args.end else None
+    if (start is None) != (end is None):
+        raise JaxcathError("--start and --end go together: give both seed points or neither")
     if args.spacing <= 0:
         raise JaxcathError(f"--spacing must be > 0, got {args.spacing}")
-    caps = None
-    if args.mesh.startswith("synthaorta:"):
-        from .synthaorta import parse_spec, read_synthaorta
-
-        sa = read_synthaorta(*parse_spec(args.mesh))
-        vertices, faces, name = sa.vertices * (1000.0 if args.units == "m" else 1.0), sa.faces, sa.name
-    else:
-        from .repair import load_mesh
-
-        vertices, faces, report, units_msg = load_mesh(args.mesh, args.units)
-        print(units_msg)
-        print(f"{Path(args.mesh).name}: {report.summary()}")
-        caps, name = report.caps, Path(args.mesh).stem
-    res = extract_centerline(vertices, faces, start=start, end=end, spacing_mm=args.spacing, name=name, caps=caps)
-    check_centerline_inside(vertices, faces, res.points, name)
+    stem = args.mesh.rsplit("#", 1)[0].rstrip("/").replace("synthaorta:", "") if args.mesh.startswith(
+        "synthaorta:") else args.mesh
+    out = Path(args.output) if args.output else Path(
+        f"{Path(stem).stem}{'-' + args.mesh.rsplit('#', 1)[-1] if args.mesh.startswith('synthaorta:') else ''}"
+        "_centerline.csv")
+    if out.suffix.lower() != ".csv":
+        raise JaxcathError(f"-o {out}: the centre line is written as CSV; name a .csv file")
+    if out.is_dir():
+        raise JaxcathError(f"-o {out}: is a directory; name a .csv file")
+    surf = load_surface(args.mesh, args.units)
+    for line in surf.notes:
+        print(line)
+    res = extract_centerline(surf.vertices, surf.faces, start=start, end=end, spacing_mm=args.spacing,
+                             name=surf.name, caps=surf.caps)
     print(res.message)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(f".tmp-{out.name}")
-        np.savetxt(tmp, res.points, delimiter=",", header="x,y,z", comments="", fmt="%.6f")
-        tmp.replace(out)
+        fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", dir=out.parent)
+        try:
+            with os.fdopen(fd, "w") as fh:
+                np.savetxt(fh, res.points, delimiter=",", header="x,y,z", comments="", fmt="%.6f")
+            os.replace(tmp, out)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
     except OSError as exc:
         raise JaxcathError(f"-o {out}: cannot write: {exc.strerror}") from None
     print(f"wrote {out}: {len(res.points)} points, {arc_length(res.points)[-1]:.1f} mm, inscribed radius "
@@ -193,7 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
     cl.add_argument("--end", nargs=3, metavar=("X", "Y", "Z"), help="seed near the valve (mm)")
     cl.add_argument("--units", choices=("auto", "mm", "m"), default="auto", help="mesh units (default: auto)")
     cl.add_argument("--spacing", type=float, default=3.97, help="point spacing in mm (default 3.97)")
-    cl.add_argument("-o", "--output", required=True, help="output CSV (header x,y,z, mm)")
+    cl.add_argument("-o", "--output", help="output CSV (header x,y,z, mm); default <mesh>_centerline.csv here")
     cl.set_defaults(func=_cmd_centerline)
     ex = sub.add_parser("export", help="write a catheter mesh at one position of a run (PLY or STL)")
     ex.add_argument("run", help="run folder (outputs/<run-id>)")

@@ -16,8 +16,9 @@ that patient's configurations; the table also keeps each patient's rank.
 from __future__ import annotations
 
 import csv
+import dataclasses
+import re
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -25,10 +26,12 @@ import numpy as np
 from .anatomy import anatomy_name, load_anatomy
 from .config import SweepConfig
 from .errors import JaxcathError
+from .mesh_io import MESH_EXTENSIONS as MESH_SUFFIXES
 
-__all__ = ["expand_patients", "run_cohort", "cohort_table", "write_cohort"]
+__all__ = ["expand_patients", "patient_names", "run_cohort", "cohort_table", "write_cohort"]
 
-MESH_SUFFIXES = (".stl", ".obj", ".ply", ".off", ".glb", ".vtp", ".vtk")
+#: File names a patient's run folder may not take (they are the cohort's own files).
+_RESERVED = {"cohort.csv", "cohort.json", "cohort.png"}
 
 
 def expand_patients(specs: list[str]) -> list[str]:
@@ -40,7 +43,7 @@ def expand_patients(specs: list[str]) -> list[str]:
     """
     out: list[str] = []
     for spec in specs:
-        if spec.startswith("synthaorta:") and "#" not in spec:
+        if spec.startswith("synthaorta:") and not re.search(r"#\s*\d+\s*$", spec):
             from .synthaorta import available_cases, resolve_dataset
 
             folder = resolve_dataset(spec[len("synthaorta:"):])
@@ -48,7 +51,7 @@ def expand_patients(specs: list[str]) -> list[str]:
             if not cases:
                 raise JaxcathError(f"{spec}: no SynthAorta cases (MeshNodes/MeshNodes_N.bin) in '{folder}'")
             out += [f"synthaorta:{folder}#{n}" for n in cases]
-        elif not spec.startswith(("builtin", "synthaorta:")) and Path(spec).is_dir():
+        elif spec != "builtin" and not spec.startswith(("builtin:", "synthaorta:")) and Path(spec).is_dir():
             files = sorted(p for p in Path(spec).iterdir() if p.suffix.lower() in MESH_SUFFIXES)
             if not files:
                 raise JaxcathError(f"{spec}: no mesh files ({', '.join(MESH_SUFFIXES)}) in this folder")
@@ -57,6 +60,19 @@ def expand_patients(specs: list[str]) -> list[str]:
             out.append(spec)
     if len(out) < 1:
         raise JaxcathError("cohort: name at least one patient with --patients")
+    return out
+
+
+def patient_names(specs: list[str]) -> list[str]:
+    """One distinct run-folder name per patient: ``synthaorta-2``, a file's stem, ``builtin-3``;
+    a name already taken (or one of the cohort's own files) gets ``-2``, ``-3``, ..."""
+    used, out = set(_RESERVED), []
+    for spec in specs:
+        base, k = anatomy_name(spec), 1
+        while (base if k == 1 else f"{base}-{k}") in used:
+            k += 1
+        out.append(base if k == 1 else f"{base}-{k}")
+        used.add(out[-1])
     return out
 
 
@@ -70,22 +86,22 @@ def run_cohort(cfg: SweepConfig, specs: list[str], log=print):
 
     from .sweep import run_study
 
-    if cfg.aorta.centerline and len(specs) > 1:
-        raise JaxcathError("aorta.centerline names one file, but a cohort has several patients; leave it empty "
-                           "so each patient's centre line is extracted")
+    if len(specs) > 1 and (cfg.aorta.centerline or cfg.aorta.start):
+        key = "aorta.centerline" if cfg.aorta.centerline else "aorta.start/end"
+        raise JaxcathError(f"{key} is for one anatomy, but the cohort has {len(specs)} patients; leave it empty "
+                           "so each patient's centre line is found from its own mesh")
     t0 = time.perf_counter()
-    aortas, seen = [], {}
-    for spec in specs:
+    aortas = []
+    for spec, name in zip(specs, patient_names(specs)):
         a = load_anatomy(cfg.aorta, mesh=spec)
-        name = anatomy_name(spec)
-        seen[name] = seen.get(name, 0) + 1
-        if seen[name] > 1:
-            name = f"{name}-{seen[name]}"
         object.__setattr__(a, "name", name)
         for line in a.notes:
             log(f"  {name}: {line}")
         aortas.append(a)
-    return run_study(cfg, aortas, t_aorta=time.perf_counter() - t0)
+    results = run_study(cfg, aortas, t_aorta=time.perf_counter() - t0)
+    for r in results:  # each run folder's config.toml reruns that patient alone
+        r.cfg = dataclasses.replace(cfg, aorta=dataclasses.replace(cfg.aorta, mesh=r.aorta.source))
+    return results
 
 
 def cohort_table(results) -> dict:
@@ -116,21 +132,14 @@ def cohort_table(results) -> dict:
 def write_cohort(results, root: str | Path, run_id: str = "", figures: bool = True) -> Path:
     """Write ``root/<run-id>/`` with ``cohort.csv``, ``cohort.json``, ``cohort.png`` and one complete
     run folder per patient; all of it appears at once or not at all."""
-    from .rundir import new_run_id, write_run
+    from .rundir import atomic_folder, new_run_id, write_run
 
     root = Path(root)
     run_id = run_id or f"cohort-{new_run_id()}"
     final = root / run_id
     if final.exists():
         raise JaxcathError(f"output.run_id: '{final}' already exists; choose another run id")
-    try:
-        root.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise JaxcathError(f"output.root: cannot create '{root}': {exc.strerror}") from None
-    tmp = root / f".tmp-{run_id}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    try:
+    with atomic_folder(root, run_id) as tmp:
         for r in results:
             write_run(r, tmp, r.aorta.name, figures=figures)
         t = cohort_table(results)
@@ -151,10 +160,6 @@ def write_cohort(results, root: str | Path, run_id: str = "", figures: bool = Tr
         (tmp / "cohort.json").write_text(json.dumps(summary, indent=2) + "\n")
         if figures:
             plot_cohort(t, tmp / "cohort.png")
-        tmp.rename(final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return final
 
 

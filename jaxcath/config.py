@@ -116,11 +116,16 @@ class AortaConfig:
     def _check(self, key: str) -> None:
         if not self.mesh.strip():
             raise JaxcathError(f"{key}.mesh is empty; use 'builtin', a mesh file or 'synthaorta:PATH#N'")
-        if self.centerline and self.mesh == "builtin":
+        if self.centerline and (self.mesh == "builtin" or self.mesh.startswith("builtin:")):
             raise JaxcathError(f"{key}.centerline needs {key}.mesh (the built-in aorta has its own centre line)")
         _choice(f"{key}.units", self.units, ("auto", "mm", "m"))
         for name in ("start", "end"):
             seed_point(f"{key}.{name}", getattr(self, name))
+        if bool(self.start.strip()) != bool(self.end.strip()):
+            raise JaxcathError(f"{key}.start and {key}.end go together: set both seed points or neither")
+        if self.start.strip() and self.centerline:
+            raise JaxcathError(f"{key}.start/end seed the centre-line extraction, but {key}.centerline "
+                               "gives the centre line; set one or the other")
         _positive(f"{key}.spacing_mm", self.spacing_mm)
         _positive(f"{key}.mesh_spacing_mm", self.mesh_spacing_mm)
 
@@ -263,7 +268,13 @@ def _choice(key: str, value: str, choices: tuple[str, ...]) -> None:
 # ----------------------------------------------------------------------------- building
 
 
+#: Keys of earlier versions, and what replaced them.
+_RENAMED = {"aorta.source": "aorta.mesh"}
+
+
 def _nearest(key: str, options: typing.Iterable[str]) -> str:
+    if key in _RENAMED:
+        return f" (did you mean '{_RENAMED[key]}'?)"
     match = difflib.get_close_matches(key, list(options), n=1, cutoff=0.4)
     return f" (did you mean '{match[0]}'?)" if match else ""
 

@@ -63,14 +63,14 @@ def _read_bytes(path: Path, kinds: tuple[str, ...], what: str) -> bytes:
     """
     name = path.name or str(path)
     choices = ", ".join(kinds)
+    if path.is_dir():
+        raise JaxcathError(f"{name}: is a directory, not a {what} file; give the path of a "
+                           f"{choices} file")
     if path.suffix.lower() not in kinds:
         ext = path.suffix or "(none)"
         raise JaxcathError(f"{name}: unsupported {what} format '{ext}'; use one of {choices}")
     if not path.exists():
         raise JaxcathError(f"{name}: no such file ({path}); check the path")
-    if path.is_dir():
-        raise JaxcathError(f"{name}: is a directory, not a {what} file; give the path of a "
-                           f"{choices} file")
     try:
         data = path.read_bytes()
     except OSError as exc:
@@ -253,7 +253,12 @@ def _read_centerline_csv(data: bytes, name: str) -> np.ndarray:
                            "x,y,z and one point per row")
     head = rows_text[0]
     delim = max([",", ";", "\t"], key=head.count)
-    reader = csv.reader(rows_text, delimiter=delim)
+    try:
+        rows = list(csv.reader(rows_text, delimiter=delim))
+    except csv.Error as exc:
+        raise JaxcathError(f"{name}: is not a readable CSV ({one_line(exc, 60)}); save the centre line "
+                           "as CSV with a header x,y,z") from None
+    reader = iter(rows)
     header = [h.strip().lower() for h in next(reader)]
     if not {"x", "y", "z"} <= set(header):
         if all(_is_number(h) for h in header if h):

@@ -45,7 +45,7 @@ from .mesh_topology import (check_closed, drop_degenerate, drop_duplicates, drop
                             keep_largest, merge_vertices, orient, resolve_nonmanifold)
 from .thick_wall import lumen_of_wall
 
-__all__ = ["Cap", "RepairReport", "MIN_FACES", "validate_mesh", "repair_mesh", "load_mesh"]
+__all__ = ["Cap", "RepairReport", "MIN_FACES", "validate_mesh", "repair_mesh", "load_mesh", "load_mesh_scaled"]
 
 MIN_FACES = 100  # fewer faces cannot describe an aorta with its branches
 
@@ -272,10 +272,18 @@ def load_mesh(path, units: str = "auto"):
     JaxcathError
         With a one-line message naming the file, for every unreadable or unusable input.
     """
+    v, f, report, message, _ = load_mesh_scaled(path, units)
+    return v, f, report, message
+
+
+def load_mesh_scaled(path, units: str = "auto"):
+    """:func:`load_mesh`, also returning the scale (float) from the file's units to mm, for a
+    centre-line file given in the mesh's units."""
     path = Path(path)
     name = path.name or str(path)
     v, f = read_mesh(path)
     validate_mesh(v, f, name)
-    scale, _, message = detect_units(v, units, name)
+    # size the anatomy by the vertices faces use: a stray unreferenced vertex must not decide
+    scale, _, message = detect_units(v[np.unique(f)], units, name)
     v, f, report = repair_mesh(v * scale, f, name)
-    return v, f, report, message
+    return v, f, report, message, scale

@@ -6,6 +6,7 @@ removed and nothing appears under ``outputs/``. See ``outputs/README.md`` for th
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import datetime as _dt
 import json
@@ -105,14 +106,7 @@ def write_run(result, root: str | Path, run_id: str = "", figures: bool = True) 
             raise JaxcathError(f"output.run_id: '{final}' already exists; choose another run id")
         run_id = f"{run_id}-{int(time.time() * 1000) % 100000:05d}"
         final = root / run_id
-    try:
-        root.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise JaxcathError(f"output.root: cannot create '{root}': {exc.strerror}") from None
-    tmp = root / f".tmp-{run_id}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    try:
+    with atomic_folder(root, run_id) as tmp:
         t0 = time.perf_counter()
         rows = _score_rows(result)
         with open(tmp / "scores.csv", "w", newline="") as fh:
@@ -154,11 +148,26 @@ def write_run(result, root: str | Path, run_id: str = "", figures: bool = True) 
                          "jax_backend": _backend()},
         }
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
-        tmp.rename(final)
+    return final
+
+
+@contextlib.contextmanager
+def atomic_folder(root: Path, name: str):
+    """Yield a hidden staging folder ``root/.tmp-<name>``; rename it to ``root/<name>`` when the
+    block succeeds, remove it when anything fails (even Ctrl-C): complete or absent."""
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise JaxcathError(f"output.root: cannot create '{root}': {exc.strerror}") from None
+    tmp = root / f".tmp-{name}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    try:
+        yield tmp
+        tmp.rename(root / name)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return final
 
 
 def _backend() -> str:

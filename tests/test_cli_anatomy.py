@@ -227,3 +227,84 @@ def test_synthaorta_with_its_ends_cut_open_is_capped(tmp_path):
     p = _read_cl(out)
     assert _mean_dist(p, sa.main_path) < 1.5
     assert np.linalg.norm(p[-1] - sa.main_path[-1]) < 5  # the same valve end
+
+
+def _tube_in_metres(path: Path) -> Path:
+    import trimesh
+
+    trimesh.creation.cylinder(radius=0.012, height=0.3, sections=48).export(path)
+    return path
+
+
+def test_centre_line_takes_the_mesh_units(tmp_path):
+    """A mesh and its centre line both in metres: the centre line is scaled like the mesh."""
+    from jaxcath.anatomy import load_anatomy
+    from jaxcath.config import load_config
+
+    mesh = _tube_in_metres(tmp_path / "tube_m.stl")
+    cl = tmp_path / "cl_m.csv"
+    np.savetxt(cl, np.column_stack([np.zeros(30), np.zeros(30), np.linspace(-0.14, 0.14, 30)]),
+               delimiter=",", header="x,y,z", comments="")
+    a = load_anatomy(load_config(None, [f"aorta.mesh={mesh}", f"aorta.centerline={cl}"]).aorta)
+    assert a.centerline_length_mm == pytest.approx(280.0, abs=1.0)
+    assert "metres" in " ".join(a.notes)
+
+
+def test_reversed_centre_line_is_turned_around(tmp_path):
+    """A centre line given from the root (as VMTK writes it) is reversed, with a note."""
+    if not SYNTH.is_dir():
+        pytest.skip("SynthAorta data not found")
+    from jaxcath.anatomy import load_anatomy
+    from jaxcath.config import load_config
+    from jaxcath.synthaorta import read_synthaorta
+
+    skel = read_synthaorta(SYNTH, 1).main_path
+    rev = tmp_path / "rev.csv"
+    np.savetxt(rev, skel[::-1], delimiter=",", header="x,y,z", comments="")
+    a = load_anatomy(load_config(None, [f"aorta.mesh=synthaorta:{SYNTH}#1", f"aorta.centerline={rev}"]).aorta)
+    assert np.linalg.norm(a.centerline[0] - skel[0]) < 1.0  # access end first again
+    assert any("reversed" in n for n in a.notes), a.notes
+    fwd = tmp_path / "fwd.csv"
+    np.savetxt(fwd, skel, delimiter=",", header="x,y,z", comments="")
+    a = load_anatomy(load_config(None, [f"aorta.mesh=synthaorta:{SYNTH}#1", f"aorta.centerline={fwd}"]).aorta)
+    assert np.linalg.norm(a.centerline[0] - skel[0]) < 1.0 and any("order given" in n for n in a.notes)
+
+
+def _write_bad(tmp_path, kind):
+    if kind == "zero-length":
+        p = tmp_path / "same.csv"
+        p.write_text("x,y,z\n" + "1,2,3\n" * 6)
+    elif kind == "huge-field":
+        p = tmp_path / "huge.csv"
+        p.write_text("x,y,z\n\"" + "1" * 200_000 + "\",2,3\n")
+    return p
+
+
+@pytest.mark.parametrize("kind, fragment", [("zero-length", "mm long"), ("huge-field", "CSV")])
+def test_more_bad_centre_lines(tmp_path, no_compile, kind, fragment):
+    mesh = _tube_stl(tmp_path / "tube.stl")
+    bad = _write_bad(tmp_path, kind)
+    rc, _, err = _run(["sweep", f"aorta.mesh={mesh}", f"aorta.centerline={bad}", f"output.root={tmp_path / 'o'}"])
+    assert rc == 2 and err.count("\n") == 1 and bad.name in err and fragment in err, err
+    assert not (tmp_path / "o").exists()
+
+
+def test_synthaorta_in_metres_is_rejected_as_too_large(tmp_path, no_compile):
+    if not SYNTH.is_dir():
+        pytest.skip("SynthAorta data not found")
+    rc, _, err = _run(["sweep", f"aorta.mesh=synthaorta:{SYNTH}#1", "aorta.units=m", f"output.root={tmp_path / 'o'}"])
+    assert rc == 2 and err.count("\n") == 1 and "too large" in err, err
+
+
+def test_centerline_command_output_checks(tmp_path, monkeypatch):
+    mesh = _tube_stl(tmp_path / "tube.stl")
+    (tmp_path / "dir.csv").mkdir()
+    rc, _, err = _run(["centerline", str(mesh), "-o", str(tmp_path / "dir.csv")])
+    assert rc == 2 and "directory" in err and err.count("\n") == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dir.csv", "tube.stl"]  # no temporary left
+    rc, _, err = _run(["centerline", str(mesh), "--start", "0", "0", "-140"])
+    assert rc == 2 and "go together" in err
+    monkeypatch.chdir(tmp_path)
+    rc, stdout, err = _run(["centerline", str(mesh), "--start", "0", "0", "-140", "--end", "0", "0", "140"])
+    assert rc == 0, err
+    assert (tmp_path / "tube_centerline.csv").is_file()

@@ -99,3 +99,52 @@ def test_cohort_bad_patient_is_one_line_and_no_folder(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1 and "missing.stl" in err, err
     assert not root.exists() or not any(root.iterdir())
+
+
+def test_second_patient_equals_its_own_sweep(cohort_run, tmp_path):
+    """builtin-1 sits after builtin-0 in the stacked centre lines (a non-zero offset)."""
+    from jaxcath.config import load_config
+    from jaxcath.sweep import run_sweep
+
+    folder, _ = cohort_run
+    cfg = load_config(None, [*SMALL_OVERRIDES, "aorta.mesh=builtin:1"])
+    alone = run_sweep(cfg)
+    z = np.load(folder / "builtin-1" / "trajectories.npz")
+    np.testing.assert_array_equal(np.sort(z["position_index"][z["valid"]]), np.sort(alone.j))
+    b = {r["name"]: float(r["score"]) for r in csv.DictReader(open(folder / "builtin-1" / "scores.csv"))}
+    for i, name in enumerate(alone.batch.names):
+        assert b[name] == pytest.approx(alone.scores["score"][i], rel=1e-3, abs=1e-4)
+    # each patient's config.toml names its own anatomy, so it reruns that patient alone
+    assert 'mesh = "builtin:1"' in (folder / "builtin-1" / "config.toml").read_text()
+
+
+def test_patient_names_are_distinct():
+    from jaxcath.cohort import patient_names
+
+    assert patient_names(["d/a-2.stl", "d/a.obj", "d/a.stl", "x/cohort.csv.stl"]) == ["a-2", "a", "a-3", "cohort.csv-2"]
+    assert patient_names(["builtin", "builtin:2", "synthaorta:/x#1"]) == ["builtin", "builtin-2", "synthaorta-1"]
+
+
+def test_expand_synthaorta_folder_with_a_hash_in_its_path(tmp_path):
+    ds = tmp_path / "run#3" / "SA"
+    for d in ("MeshNodes", "SkeletonData", "ConnectivityMatrices"):
+        (ds / d).mkdir(parents=True)
+    for n in (2, 1):
+        (ds / "MeshNodes" / f"MeshNodes_{n}.bin").write_bytes(b"")
+    assert expand_patients([f"synthaorta:{ds}"]) == [f"synthaorta:{ds}#1", f"synthaorta:{ds}#2"]
+    folder = tmp_path / "builtin_cases"
+    folder.mkdir()
+    (folder / "p.stl").write_text("x")
+    assert expand_patients([str(folder)]) == [str(folder / "p.stl")]
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["--patients", "builtin", "builtin:1", "fit.iterations=3"], "put overrides before --patients"),
+    (["aorta.start=0,0,0", "aorta.end=1,1,1", "--patients", "builtin", "builtin:1"], "is for one anatomy"),
+])
+def test_cohort_usage_errors(tmp_path, capsys, args, fragment):
+    root = tmp_path / "out"
+    rc = cli.main(["cohort", f"output.root={root}", *args])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and fragment in err, err
+    assert not root.exists() or not any(root.iterdir())
