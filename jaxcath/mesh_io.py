@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .aorta import arc_length
 from .errors import JaxcathError, one_line, parse_error
 from .mesh_geometry import bbox_diagonal
 from .vtk_legacy import parse_vtk, write_vtk
@@ -234,11 +235,6 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     return np.ascontiguousarray(v, np.float64).reshape(-1, 3), np.ascontiguousarray(f, np.int64).reshape(-1, 3)
 
 
-def _polyline_length(p: np.ndarray) -> float:
-    """Arc length (file units) of a polyline (n, 3)."""
-    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
-
-
 def _read_centerline_csv(data: bytes, name: str) -> np.ndarray:
     """(M, 3) points of a CSV with a header naming columns x, y, z (any order, extra columns
     allowed; ``,``, ``;`` or tab separated; spaces around values ignored)."""
@@ -340,7 +336,7 @@ def read_centerline(path) -> np.ndarray:
             if ln.min() < 0 or ln.max() >= len(v):
                 raise JaxcathError(f"{name}: a polyline refers to point {int(ln.max())} but there "
                                    f"are only {len(v)} points; export it again")
-        pts = max((v[ln] for ln in lines), key=_polyline_length)
+        pts = max((v[ln] for ln in lines), key=lambda p: arc_length(p)[-1] if len(p) > 1 else 0.0)
     if len(pts) < 5:
         raise JaxcathError(f"{name}: a centre line needs at least 5 points, got {len(pts)}; "
                            "export a finer centre line")

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .aorta import arc_length
 from .errors import JaxcathError
 from .mesh_geometry import signed_volume
 
@@ -238,14 +239,14 @@ def main_skeleton_path(points: np.ndarray, radii: np.ndarray, edges: np.ndarray,
         for b in leaves[i + 1:]:
             p = _path(adj, int(a), int(b))
             score = float(np.mean(radii[p]))
-            length = float(np.linalg.norm(np.diff(points[p], axis=0), axis=1).sum())
+            length = float(arc_length(points[p])[-1])
             if best is None or score > best[0]:
                 best = (score, p, length)
             if best_len is None or length > best_len[0]:
                 best_len = (length, p)
     _, p, length = best
     longest = {best_len[1][0], best_len[1][-1]} == {p[0], p[-1]}
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points[p], axis=0), axis=1))])
+    s = arc_length(points[p])
     junc = [i for i, u in enumerate(p) if deg[u] >= 3]
     if not junc:
         raise JaxcathError(f"{name}: the skeleton has no branches; cannot tell the valve end")
