@@ -346,3 +346,21 @@ def test_cathsim_phantom_with_repair_caps(capsys):
     assert not AortaScene(v, f).outside(res.points).any()
     assert centredness((v, f), res, skip_mm=10.0).min() > 0.75
     assert np.all(res.radius > 8.0)  # lumen radius 11-17 mm along the main path, ends included
+
+
+def test_builtin_aorta_matches_its_generating_centre_line():
+    """The built-in aorta (445 mm, abdominal -> valve, 94k vertices) is built around a known
+    centre line; extraction from its surface alone finds it, in the right order."""
+    from scipy.spatial import cKDTree
+
+    from jaxcath.aorta import builtin_aorta, resample_polyline
+
+    a = builtin_aorta()
+    res = extract_centerline(a.vertices, a.faces, name="builtin")
+    to_true = cKDTree(resample_polyline(a.centerline, 0.05)).query(res.points)[0]
+    to_ext = cKDTree(resample_polyline(res.points, 0.05)).query(a.centerline)[0]
+    assert to_ext.max() < 0.5 and to_ext.mean() < 0.2, (to_ext.mean(), to_ext.max())
+    # the tube runs 5 mm past both ends of its centre line; the extraction goes to the caps
+    assert np.median(to_true) < 0.2 and to_true.max() < 5.5
+    assert np.linalg.norm(res.points[-1] - a.centerline[-1]) < 5.5  # valve end last
+    assert "arch" in res.message and "valve by" in res.message
