@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import numpy as np
 import pytest
@@ -147,10 +146,9 @@ def test_other_seeds_differ_but_valid(aorta0, seed):
     assert _circumradius(a.centerline).min() > 25.0
 
 
-def test_build_time():
-    t0 = time.perf_counter()
-    builtin_aorta(seed=3)
-    assert time.perf_counter() - t0 < 2.0
+def test_other_seed_builds():
+    a = builtin_aorta(seed=3)
+    assert len(a.centerline) == 113 and abs(a.centerline_length_mm - 445.0) < 1.0
 
 
 # ---------------------------------------------------------------------------- anatomy

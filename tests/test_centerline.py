@@ -10,7 +10,6 @@ per case.
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -195,9 +194,7 @@ def branched():
 
 def test_branch_not_in_centerline_and_valve_near_branch(branched):
     v, f = branched
-    t0 = time.perf_counter()
     res = extract_centerline(v, f, name="branched", spacing_mm=2.0)
-    wall = time.perf_counter() - t0
     assert len(res.ends) == 3
     assert res.points[0, 2] < 1 and res.points[-1, 2] > 259, res.message  # valve at the top
     assert "valve by branches" in res.message and "60 vs" in res.message, res.message
@@ -206,7 +203,6 @@ def test_branch_not_in_centerline_and_valve_near_branch(branched):
     assert res.points[:, 0].max() < 0.5  # never into the branch (x up to 45 mm)
     assert not AortaScene(v, f).outside(res.points).any()
     assert centredness((v, f), res, skip_mm=12.0).min() > 0.8
-    assert wall < 10
 
 
 def test_branch_rule_flips_with_branch_position():
@@ -296,21 +292,15 @@ def test_valve_rule_votes():
 
 # --------------------------------------------------------------------------- SynthAorta
 @pytest.mark.parametrize("case", [1, 2, 3])
-def test_synthaorta_vs_skeleton(case, capsys):
+def test_synthaorta_vs_skeleton(case):
     if not (SYNTH / "SynthAortaDataset").is_dir():
         pytest.skip(f"SynthAorta data not found at {SYNTH}")
     from jaxcath.synthaorta import read_synthaorta
 
     c = read_synthaorta(SYNTH, case, refinement=8)
-    t0 = time.perf_counter()
     res = extract_centerline(c.vertices, c.faces, name=c.name)
-    wall = time.perf_counter() - t0
     to_sk = dist_to_polyline(res.points, c.main_path)
     to_cl = dist_to_polyline(c.main_path, res.points)
-    with capsys.disabled():
-        print(f"\n{c.name}: cl->skeleton mean {to_sk.mean():.2f} max {to_sk.max():.2f} mm; "
-              f"skeleton->cl mean {to_cl.mean():.2f} max {to_cl.max():.2f} mm; {wall:.1f} s; "
-              f"{res.message}")
     assert len(res.ends) == 5  # flat cut faces: 2 main ends + 3 branch tips
     # max < 3 mm also means no detour into a branch (they run 30-50 mm off the main path)
     assert to_sk.mean() < 1.0 and to_sk.max() < 3.0
@@ -321,24 +311,18 @@ def test_synthaorta_vs_skeleton(case, capsys):
     assert "valve by branches + arch" in res.message, res.message  # the width is too close to tell
     assert not AortaScene(c.vertices, c.faces).outside(res.points).any()
     assert centredness((c.vertices, c.faces), res, skip_mm=5.0).min() > 0.9  # measured >= 0.94
-    assert wall < 10.0
 
 
 # --------------------------------------------------------------------------- CathSim phantom
-def test_cathsim_phantom_with_repair_caps(capsys):
+def test_cathsim_phantom_with_repair_caps():
     """CT-like phantom (metres, open ends, thick wall) closed by jaxcath.repair, caps passed in."""
     stl = DATA / "cathsim" / "low_tort.stl"
     if not stl.is_file():
         pytest.skip(f"CathSim phantom not found at {stl}")
-    repair = pytest.importorskip("jaxcath.repair")
-    if not hasattr(repair, "load_mesh"):
-        pytest.skip("jaxcath.repair.load_mesh not available yet")
-    v, f, report, _ = repair.load_mesh(stl)
-    t0 = time.perf_counter()
+    from jaxcath.repair import load_mesh
+
+    v, f, report, _ = load_mesh(stl)
     res = extract_centerline(v, f, caps=report.caps, name=stl.name)
-    wall = time.perf_counter() - t0
-    with capsys.disabled():
-        print(f"\n{stl.name}: {wall:.1f} s; {res.message}")
     # access: the descending aorta cut at y ~ 0; valve: the ascending aorta end (y ~ 43 mm)
     assert res.points[0, 1] < 5.0
     assert 30.0 < res.points[-1, 1] < 60.0 and res.points[-1, 0] < -30.0

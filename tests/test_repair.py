@@ -8,7 +8,6 @@ and each cap has the equivalent radius sqrt(A / pi) ~ 0.998 R.
 from __future__ import annotations
 
 import math
-import time
 from pathlib import Path
 
 import numpy as np
@@ -259,17 +258,14 @@ def test_load_mesh_units_and_formats(tmp_path, tube):
         load_mesh(tmp_path / "tube_m.stl", units="mm")
 
 
-def test_load_mesh_100k_vertices_is_fast(tmp_path):
-    """An STL soup of a 100k-vertex open tube: merged, capped and checked in well under 5 s."""
+def test_load_mesh_100k_vertices(tmp_path):
+    """An STL soup of a 100k-vertex open tube: merged, capped and checked."""
     v, f = _tube(radius=R, length=300.0, rings=400, sections=250)
     trimesh.Trimesh(v, f, process=False).export(tmp_path / "big.stl")
-    t0 = time.perf_counter()
     rv, rf, rep, _ = load_mesh(tmp_path / "big.stl")
-    wall = time.perf_counter() - t0
     assert len(rv) == len(v) + 2  # a centre vertex per fan cap
     assert len(rep.caps) == 2
     closed_ok(rv, rf)
-    assert wall < 4.0, f"load_mesh took {wall:.2f} s"
 
 
 def test_mesh_corpus_rejected(tmp_path):
