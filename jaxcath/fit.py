@@ -88,6 +88,11 @@ class LaneResult(NamedTuple):
     accepted: jax.Array
 
 
+#: Stacked centre-line lengths and window sizes are rounded up to these multiples (static shapes).
+_AORTA_QUANTUM = 256
+_WINDOW_QUANTUM = 4
+
+
 def make_sweep_data(batch, centerline, window: int, dtype=jnp.float32) -> SweepData:
     """Device arrays for a sweep from a :class:`~jaxcath.design.DesignBatch` and a centre line.
 
@@ -98,6 +103,11 @@ def make_sweep_data(batch, centerline, window: int, dtype=jnp.float32) -> SweepD
     cls = [np.asarray(centerline, float)] if np.ndim(centerline[0]) == 1 else [np.asarray(c, float) for c in centerline]
     pad_pts = np.concatenate([np.concatenate([cl, np.repeat(cl[-1:], window, axis=0)]) for cl in cls])
     pad_s = np.concatenate([np.concatenate([arc_length(cl), np.full(window, np.inf)]) for cl in cls])
+    # round the length up so anatomies of similar size share one compiled program (and the
+    # persistent cache): a new patient's sweep then skips compilation
+    extra = -len(pad_pts) % _AORTA_QUANTUM
+    pad_pts = np.concatenate([pad_pts, np.repeat(pad_pts[-1:], extra, axis=0)])
+    pad_s = np.concatenate([pad_s, np.full(extra, np.inf)])
     f = lambda a: jnp.asarray(a, dtype)
     i = lambda a: jnp.asarray(a, jnp.int32)
     return SweepData(f(batch.part_length), i(batch.part_actuator), i(batch.sample_part),
@@ -114,10 +124,18 @@ def centerline_offsets(centerlines, window: int) -> np.ndarray:
 def window_size(length_max: float, centerline) -> int:
     """Static window length T: enough aorta points to cover the longest catheter.
 
-    ``centerline``: one (M, 3) array or a sequence of them (the smallest spacing counts)."""
+    ``centerline``: one (M, 3) array or a sequence of them. T is the most points any window
+    needs (those within ``length_max`` of arc length from its first point, which
+    :func:`gather_problem` keeps), at least the nominal count for the median spacing, rounded
+    up to a multiple of 4: anatomies resampled at the same spacing then share one program."""
     cls = [centerline] if np.ndim(centerline[0]) == 1 else centerline
-    h = np.concatenate([np.linalg.norm(np.diff(np.asarray(c, float), axis=0), axis=1) for c in cls])
-    return int(np.ceil(length_max / max(h.min(), 1e-6))) + 2
+    n = 2
+    for c in cls:
+        s = arc_length(np.asarray(c, float))
+        need = np.searchsorted(s, s + length_max + 1e-3, side="right") - np.arange(len(s))
+        nominal = int(np.ceil(length_max / max(float(np.median(np.diff(s))), 1e-6))) + 1
+        n = max(n, int(need.max()), nominal)
+    return -(-n // _WINDOW_QUANTUM) * _WINDOW_QUANTUM
 
 
 class Problem(NamedTuple):
