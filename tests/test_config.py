@@ -53,3 +53,9 @@ def test_bad_files(tmp_path):
     bad.write_text("[fit\n")
     with pytest.raises(JaxcathError, match="not valid TOML"):
         load_config(bad)
+
+
+def test_patient_config_file_sets_the_anatomy_keys():
+    cfg = load_config(Path(__file__).resolve().parents[1] / "configs" / "cathsim.toml")
+    assert cfg.aorta.mesh.endswith("cathsim/low_tort.stl") and cfg.aorta.units == "auto"
+    assert cfg.design == load_config().design  # everything else is the default study
