@@ -308,3 +308,17 @@ def test_centerline_command_output_checks(tmp_path, monkeypatch):
     rc, stdout, err = _run(["centerline", str(mesh), "--start", "0", "0", "-140", "--end", "0", "0", "140"])
     assert rc == 0, err
     assert (tmp_path / "tube_centerline.csv").is_file()
+
+
+def test_sweep_on_a_seeded_tube_mesh(tmp_path):
+    """aorta.start/end seed the extraction inside a sweep; the run folder records it."""
+    mesh = _tube_stl(tmp_path / "tube.stl")
+    root = tmp_path / "outputs"
+    rc, stdout, err = _run(["sweep", *SMALL_OVERRIDES, f"aorta.mesh={mesh}", "aorta.start=0,0,140",
+                            "aorta.end=0,0,-140", f"output.root={root}", "output.run_id=t", "output.figures=false"])
+    assert rc == 0, err
+    cl = np.loadtxt(root / "t" / "aorta_centerline.csv", delimiter=",", skiprows=1)
+    assert cl[0, 2] > 130 and cl[-1, 2] < -130  # from the start seed to the end seed
+    man = json.loads((root / "t" / "manifest.json").read_text())
+    assert man["aorta_source"] == str(mesh) and any("seed" in n for n in man["aorta_notes"])
+    assert man["status_counts"]["non_finite"] == 0 and man["status_counts"]["infeasible"] == 0
