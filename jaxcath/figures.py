@@ -235,6 +235,7 @@ def plot_aorta_3d(
     catheters: Sequence[dict],
     path: str | os.PathLike,
     title: str | None = None,
+    up: int | None = None,
 ) -> None:
     """Aorta surface, centre line and catheters in a frontal and a lateral view.
 
@@ -258,8 +259,22 @@ def plot_aorta_3d(
         Output PNG file.
     title : str, optional
         Figure title.
+    up : {0, 1, 2}, optional
+        The coordinate drawn vertically. Default: the mesh's longest extent (z for the
+        built-in aorta; a patient mesh may be in any frame). The axes are permuted cyclically,
+        so the views are never mirrored.
     """
     out = _prepare_path(path)
+    verts = np.asarray(aorta_vertices, float)
+    if up is None:
+        good = verts[np.all(np.isfinite(verts), axis=1)] if len(verts) else verts
+        up = int(np.argmax(np.ptp(good, axis=0))) if len(good) else 2
+    perm = [(up + 1) % 3, (up + 2) % 3, up]  # cyclic: keeps the handedness
+    names = "".join("xyz"[k] for k in perm)
+    aorta_vertices = verts[:, perm] if len(verts) else verts
+    centerline = np.asarray(centerline, float).reshape(-1, 3)[:, perm]
+    catheters = [dict(c, points=np.asarray(c.get("points", np.zeros((0, 3))), float).reshape(-1, 3)[:, perm])
+                 for c in catheters]
     v, f = decimate_mesh(aorta_vertices, aorta_faces)
     cl = _clean_points(centerline)
     caths = []
@@ -345,8 +360,8 @@ def plot_aorta_3d(
             ax.set_xlabel("")
             ax.set_ylabel("")
             fig.text(centres[i] / fig_w, (bottom - 0.62) / fig_h,
-                     f"{'xy'[horiz]} [mm]", ha="center", va="top", fontsize=10)
-            ax.set_zlabel("z [mm] (cranial)", labelpad=16)
+                     f"{names[horiz]} [mm]", ha="center", va="top", fontsize=10)
+            ax.set_zlabel(f"{names[2]} [mm]", labelpad=16)
             # The depth axis is seen edge-on: hide its ticks; space the others.
             (ax.set_xticks, ax.set_yticks)[depth]([])
             (ax.xaxis, ax.yaxis)[horiz].set_major_locator(

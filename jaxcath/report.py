@@ -32,7 +32,8 @@ def make_figures(result, arrays: dict, folder: Path, top: int = 5) -> list[Path]
     plot_scores(b.names, b.family, s["score"], folder / FIGURES[0], title=title)
 
     order = np.argsort(s["rank"])
-    best, worst = int(order[0]), int(order[-1])
+    scored = [int(i) for i in order if np.isfinite(s["score"][i])]  # NaN: no positions here
+    best, worst = (scored[0], scored[-1]) if scored else (int(order[0]), int(order[0]))
     cats = _catheters_at(arrays, best, f"best: {b.names[best]}", "tab:green")
     if worst != best:
         cats += _catheters_at(arrays, worst, f"worst: {b.names[worst]}", "tab:red")
