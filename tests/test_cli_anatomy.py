@@ -168,7 +168,11 @@ def test_cohort_of_real_anatomies(tmp_path):
     assert man["status_counts"]["non_finite"] == 0 and man["status_counts"]["infeasible"] == 0
     rows = list(csv.DictReader(open(folder / "cohort.csv")))
     assert rows[0]["pick"] == "1"
-    assert all(np.isfinite(float(r["score_low_tort"])) for r in rows)
+    for p in ("low_tort", "synthaorta-1"):
+        assert all(np.isfinite(float(r[f"score_{p}"])) for r in rows), p
+    man1 = json.loads((folder / "synthaorta-1" / "manifest.json").read_text())
+    assert man1["status_counts"]["non_finite"] == 0 and man1["status_counts"]["infeasible"] == 0
+    assert 'mesh = "synthaorta:' in (folder / "synthaorta-1" / "config.toml").read_text()
 
 
 @needs_data
