@@ -11,7 +11,7 @@ import jax, jax.numpy as jnp, numpy as np
 from jaxcath.config import load_config
 from jaxcath.design import enumerate_configurations, pack_designs
 from jaxcath.aorta import builtin_aorta
-from jaxcath.fit import make_sweep_data, window_size, gather_problem, residuals_and_jacobian, problem_points, _correspondences, _residuals, FitOptions
+from jaxcath.fit import make_sweep_data, window_size, gather_problem, residuals_and_jacobian, problem_points, _correspondences, _residuals
 from jaxcath.initial import positions, geometric_starts
 from jaxcath.kinematics import chain_points
 
