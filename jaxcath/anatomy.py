@@ -11,7 +11,7 @@ Host-side numpy / trimesh / Open3D only.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -100,9 +100,12 @@ def load_anatomy(acfg: AortaConfig, mesh: str | None = None) -> Aorta:
             except ValueError:
                 raise JaxcathError(f"'{spec}': a built-in aorta is 'builtin' or 'builtin:SEED' (an integer)") from None
         a = builtin_aorta(seed=seed, spacing_mm=acfg.spacing_mm, mesh_spacing_mm=acfg.mesh_spacing_mm)
-        return a if spec == "builtin" else Aorta(a.vertices, a.faces, a.centerline, anatomy_name(spec), a.radius,
-                                                 source=spec, notes=(f"built-in aorta, seed {seed}",))
+        return a if spec == "builtin" else replace(a, name=anatomy_name(spec), source=spec,
+                                                   notes=(f"built-in aorta, seed {seed}",))
+    from .penetration import AortaScene
+
     surf = load_surface(spec, acfg.units)
+    scene = AortaScene(surf.vertices, surf.faces)  # one ray-casting scene for both checks below
     notes = list(surf.notes)
     start, end = seed_point("aorta.start", acfg.start), seed_point("aorta.end", acfg.end)
     if acfg.centerline:
@@ -113,7 +116,7 @@ def load_anatomy(acfg: AortaConfig, mesh: str | None = None) -> Aorta:
         if arc_length(cl)[-1] < 10.0:
             raise JaxcathError(f"{Path(acfg.centerline).name}: the centre line is {arc_length(cl)[-1]:.2g} mm long; "
                                "give at least a few cm of the aorta's centre line")
-        cl, how = orient_centerline(surf.vertices, surf.faces, cl)
+        cl, how = orient_centerline(scene, cl)
         notes.append(f"centre line from {acfg.centerline} ({len(cl)} points; {how})")
     elif surf.skeleton is not None and start is None:
         cl = spline_through(surf.skeleton)
@@ -129,14 +132,15 @@ def load_anatomy(acfg: AortaConfig, mesh: str | None = None) -> Aorta:
     cl = resample_polyline(cl, acfg.spacing_mm)
     if len(cl) < 5:
         raise JaxcathError(f"{surf.name}: the centre line is {arc_length(cl)[-1]:.0f} mm long, too short for a catheter")
-    n_out = check_centerline_inside(surf.vertices, surf.faces, cl, Path(acfg.centerline).name or surf.name)
+    n_out = check_centerline_inside(scene, cl, Path(acfg.centerline).name or surf.name)
     notes.append(f"centre line {arc_length(cl)[-1]:.0f} mm, {len(cl)} points at {acfg.spacing_mm} mm"
                  + (f", {n_out} end points on or outside the wall" if n_out else ", all inside the lumen"))
     return Aorta(surf.vertices, surf.faces, cl, surf.name, source=spec, notes=tuple(notes))
 
 
-def orient_centerline(vertices: np.ndarray, faces: np.ndarray, centerline: np.ndarray) -> tuple[np.ndarray, str]:
-    """A given centre line, reversed if the anatomy says it runs from the valve.
+def orient_centerline(scene, centerline: np.ndarray) -> tuple[np.ndarray, str]:
+    """A given centre line (M, 3) mm, reversed if the anatomy (an
+    :class:`~jaxcath.penetration.AortaScene`) says it runs from the valve.
 
     Uses the arch and width cues of :func:`~jaxcath.centerline.valve_votes` (the lumen radius
     2-12 mm in from each end, the sharpest turn) and reverses only when every cue that can
@@ -148,15 +152,12 @@ def orient_centerline(vertices: np.ndarray, faces: np.ndarray, centerline: np.nd
     how : str
         What was decided and why, for the notes.
     """
-    from .centerline import valve_votes
-    from .penetration import AortaScene
+    from .centerline import valve_votes, width_near_start
 
     dense = resample_polyline(centerline, 1.0)
     s = arc_length(dense)
-    r = AortaScene(vertices, faces).inscribed_radius(dense)
-    near = lambda m: float(np.median(r[m])) if m.any() else float(np.median(r))
-    r0 = near((s >= 2.0) & (s <= 12.0))
-    r1 = near((s >= s[-1] - 12.0) & (s <= s[-1] - 2.0))
+    r = scene.inscribed_radius(dense)
+    r0, r1 = width_near_start(r, s), width_near_start(r[::-1], s[-1] - s[::-1])
     votes, words = valve_votes(r0, r1, np.zeros(0), float(s[-1]), 0, dense)
     cast = [v for k, v in votes.items() if v is not None and k != "branches"]
     cues = "; ".join(w for w in words if not w.startswith("branches"))
@@ -177,20 +178,18 @@ def spline_through(nodes: np.ndarray, step_mm: float = 0.5) -> np.ndarray:
     return spline(np.linspace(0.0, s[-1], max(2, int(np.ceil(s[-1] / step_mm)) + 1)))
 
 
-def check_centerline_inside(vertices: np.ndarray, faces: np.ndarray, centerline: np.ndarray, name: str) -> int:
+def check_centerline_inside(scene, centerline: np.ndarray, name: str) -> int:
     """Number of centre-line points outside the lumen; a one-line error if it is more than a few.
 
     Parameters
     ----------
-    vertices : (V, 3) float, mm
-    faces : (F, 3) int
+    scene : AortaScene
+        The lumen surface (mm).
     centerline : (M, 3) float, mm
     name : str
         The file the centre line came from, for the message.
     """
-    from .penetration import AortaScene
-
-    out = AortaScene(vertices, faces).outside(centerline)
+    out = scene.outside(centerline)
     n = int(out.sum())
     inner = out[_END_POINTS:-_END_POINTS]
     if inner.any() or n == len(out):

@@ -47,7 +47,8 @@ from .errors import JaxcathError
 from .lumen_grid import LumenGrid, voxel_size
 from .vessel_ends import VesselEnd, ends_from_caps, find_vessel_ends
 
-__all__ = ["VesselEnd", "CenterlineResult", "find_vessel_ends", "extract_centerline", "arch_apex", "valve_votes"]
+__all__ = ["VesselEnd", "CenterlineResult", "find_vessel_ends", "extract_centerline", "arch_apex", "valve_votes",
+           "width_near_start"]
 
 _RATIO_CLEAR = 1.5  # branch-distance ratio above which the branch rule decides the valve end
 
@@ -305,8 +306,12 @@ def _end_width(lumen: LumenGrid, nodes: np.ndarray) -> float:
     irregular opening (seen on the repaired CathSim phantom: a 24 mm cap on a 5 mm vessel) can
     be far wider than the lumen behind it.
     """
-    r = lumen.r[nodes]
-    s = arc_length(_smooth(lumen.centres[nodes], 2.0))
+    return width_near_start(lumen.r[nodes], arc_length(_smooth(lumen.centres[nodes], 2.0)))
+
+
+def width_near_start(r: np.ndarray, s: np.ndarray) -> float:
+    """Median of the wall distances ``r`` (n,) mm over arc lengths ``s`` (n,) mm of 2-12 mm
+    (all of them if none lies there): the lumen radius just inside the path's first end."""
     win = (s >= 2.0) & (s <= 12.0)
     return float(np.median(r[win] if win.any() else r))
 

@@ -132,7 +132,7 @@ def _cmd_centerline(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from .anatomy import load_surface
+    from .anatomy import anatomy_name, load_surface
     from .aorta import arc_length
     from .centerline import extract_centerline
     from .config import seed_point
@@ -143,11 +143,7 @@ def _cmd_centerline(args: argparse.Namespace) -> int:
         raise JaxcathError("--start and --end go together: give both seed points or neither")
     if args.spacing <= 0:
         raise JaxcathError(f"--spacing must be > 0, got {args.spacing}")
-    stem = args.mesh.rsplit("#", 1)[0].rstrip("/").replace("synthaorta:", "") if args.mesh.startswith(
-        "synthaorta:") else args.mesh
-    out = Path(args.output) if args.output else Path(
-        f"{Path(stem).stem}{'-' + args.mesh.rsplit('#', 1)[-1] if args.mesh.startswith('synthaorta:') else ''}"
-        "_centerline.csv")
+    out = Path(args.output) if args.output else Path(f"{anatomy_name(args.mesh)}_centerline.csv")
     if out.suffix.lower() != ".csv":
         raise JaxcathError(f"-o {out}: the centre line is written as CSV; name a .csv file")
     if out.is_dir():

@@ -93,8 +93,7 @@ def run_cohort(cfg: SweepConfig, specs: list[str], log=print):
     t0 = time.perf_counter()
     aortas = []
     for spec, name in zip(specs, patient_names(specs)):
-        a = load_anatomy(cfg.aorta, mesh=spec)
-        object.__setattr__(a, "name", name)
+        a = dataclasses.replace(load_anatomy(cfg.aorta, mesh=spec), name=name)
         for line in a.notes:
             log(f"  {name}: {line}")
         aortas.append(a)

@@ -187,12 +187,9 @@ def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0) -> li
 
     t0 = time.perf_counter()
     kinds = geometric_kinds(cfg)
-    q0 = np.zeros((N, len(START_KINDS[:3]), 4))
-    w0 = np.zeros((N, len(START_KINDS[:3]), K, 2))
-    for p, cl in enumerate(cls):
-        m = p_of == p
-        q0[m], w0[m] = geometric_starts(cl, batch, c[m], j[m])
-    q0, w0 = q0[:, kinds], w0[:, kinds]
+    starts = [geometric_starts(cl, batch, c[p_of == p], j[p_of == p]) for p, cl in enumerate(cls)]
+    q0 = np.concatenate([s[0] for s in starts])[:, kinds]  # problems are grouped by patient, in order
+    w0 = np.concatenate([s[1] for s in starts])[:, kinds]
     S = len(kinds)
     n_lanes = N * S + N * 2 * cfg.fit.neighbour_passes
     bar = _progress(n_lanes, "fit", cfg.output.progress)
