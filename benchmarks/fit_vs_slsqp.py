@@ -3,7 +3,9 @@
 On a seeded sample of problems across all configurations of the default study (2 per
 configuration by default, 220 problems), both solvers start from the same initial guesses
 per problem: the configured geometric starts, and the 2 neighbouring positions' first-pass solutions
-of the batched solver. Each keeps its best. Printed: time per problem of both and their
+of the batched solver. Each keeps its best. The batched solver runs them as the sweep does:
+the geometric starts with ``fit.iterations`` x ``fit.outer_iterations``, the neighbour
+starts with ``fit.neighbour_iterations`` x ``fit.neighbour_rounds``; SLSQP runs every start to convergence (``maxiter`` 100). Printed: time per problem of both and their
 ratio, the compile time (separately), and the distribution of F_jax / F_slsqp on eq. (4)
 point-to-point as written. Then the full default sweep's fit throughput and its solver
 quality per family (status counts, which kind of start won).
@@ -95,9 +97,15 @@ def main(argv):
         starts_q = np.concatenate([q0[:, kinds], qn], axis=1)  # (N, G + 2, 4)
         starts_w = np.concatenate([w0[:, kinds], wn], axis=1)
         S = starts_q.shape[1]
+        # timed as the sweep runs them: the geometric starts with fit.iterations, the
+        # neighbour starts with fit.neighbour_iterations (same compiled program)
         t0 = time.perf_counter()
-        lanes = solver.solve(np.repeat(sc, S), np.repeat(sj, S), starts_q.reshape(-1, 4), starts_w.reshape(-1, K, 2))
+        lg = solver.solve(np.repeat(sc, G), np.repeat(sj, G), q0[:, kinds].reshape(-1, 4), w0[:, kinds].reshape(-1, K, 2))
+        ln = solver.solve(np.repeat(sc, 2), np.repeat(sj, 2), qn.reshape(-1, 4), wn.reshape(-1, K, 2),
+                          iterations=cfg.fit.neighbour_iterations, rounds=cfg.fit.neighbour_rounds)
         fit_s = time.perf_counter() - t0
+        lanes = {k: np.concatenate([lg[k].reshape(N, G, *lg[k].shape[1:]), ln[k].reshape(N, 2, *ln[k].shape[1:])],
+                                   axis=1).reshape(N * S, *lg[k].shape[1:]) for k in lg}
         idx = _select_best(lanes["objective"], lanes["status"], S)
         best = _take(lanes, idx, S)
         results[mode] = dict(compile=compile_s, fit=fit_s, F=best["objective_point"], status=best["status"],
@@ -134,8 +142,8 @@ def main(argv):
         ratio = r["F"] / np.maximum(F_ref, 1e-12)
         print(f"JAX batched, distance={mode:<7}: {ms:9.3f} ms/problem, throughput {ms_ref / ms:7.0f}x SLSQP; "
               f"compile {r['compile']:.1f} s (separate)")
-        print(f"   F_jax/F_slsqp (eq. 4 point-to-point): median {np.median(ratio):.4f}, p95 "
-              f"{np.percentile(ratio, 95):.4f}, worse by >1%: {np.mean(ratio > 1.01):.1%}, "
+        print(f"   F_jax/F_slsqp (eq. 4 point-to-point): median {np.median(ratio):.5f}, p95 "
+              f"{np.percentile(ratio, 95):.4f}, worse by >1%: {np.mean(ratio > 1.01):.1%}, no worse: {np.mean(ratio <= 1):.0%}, "
               f"better by >1%: {np.mean(ratio < 0.99):.1%}")
     if args.no_sweep:
         return 0

@@ -1,61 +1,95 @@
-"""Where one LM iteration's time goes: each per-lane kernel of the solver timed alone, on 512
-sampled problems of the default study (float32, one XLA:CPU device, no shard_map).
+"""Where one LM iteration's time goes: each kernel of the solver timed alone, per-problem
+(``vmap`` of :mod:`jaxcath.fit`'s reference kernels) against lane-minor
+(:mod:`jaxcath.lane_solver`, what the sweep runs), on the same sampled problems of the default
+study (float32, one XLA:CPU device, no shard_map).
 
-    .venv/bin/python benchmarks/lane_profile.py
+    .venv/bin/python benchmarks/lane_profile.py [lanes, default 128]
 
-One iteration is "jacobian + normal eqs + solve" plus one "trial cost".
+One segment iteration is "normal equations" plus one "trial" (points, correspondences, cost).
 """
-import os, time
+import os
+import sys
+import time
+
 os.environ["XLA_FLAGS"] = "--xla_cpu_experimental_ynn_fusion_type=-reduce"
-import jax, jax.numpy as jnp, numpy as np
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxcath import lane_chain as lc
+from jaxcath import lane_solver as ls
+from jaxcath.aorta import builtin_aorta
 from jaxcath.config import load_config
 from jaxcath.design import enumerate_configurations, pack_designs
-from jaxcath.aorta import builtin_aorta
-from jaxcath.fit import make_sweep_data, window_size, gather_problem, residuals_and_jacobian, problem_points, _correspondences, _residuals
-from jaxcath.initial import positions, geometric_starts
-from jaxcath.kinematics import chain_points
+from jaxcath.fit import (_correspondences, _residuals, gather_problem, make_sweep_data, problem_points,
+                         residuals_and_jacobian, solve_problem, window_size)
+from jaxcath.initial import geometric_starts, positions
+from jaxcath.solution import FitOptions
 
+B = int(sys.argv[1]) if len(sys.argv) > 1 else 128
 cfg = load_config()
 K = 2
-cs = enumerate_configurations(cfg.components, cfg.design)
-b = pack_designs(cs, cfg.design, n_parts=3 * K + 3, n_actuators=K)
-a = builtin_aorta()
-cl = a.centerline
+b = pack_designs(enumerate_configurations(cfg.components, cfg.design), cfg.design, n_parts=3 * K + 3, n_actuators=K)
+cl = builtin_aorta().centerline
 T = window_size(b.length.max(), cl)
 data = make_sweep_data(b, cl, T, jnp.float32)
 pos = positions(cl, b.length)
-c = np.concatenate([np.full(len(x), i) for i, x in enumerate(pos)]); j = np.concatenate(pos)
-rng = np.random.default_rng(0); sel = rng.choice(len(c), 512, replace=False)
+c = np.concatenate([np.full(len(x), i) for i, x in enumerate(pos)])
+j = np.concatenate(pos)
+sel = np.random.default_rng(0).choice(len(c), B, replace=False)
 c, j = c[sel], j[sel]
 q0, w0 = geometric_starts(cl, b, c, j)
-q0 = jnp.asarray(q0[:, 0], jnp.float32); w0 = jnp.asarray(w0[:, 0], jnp.float32)
+q0 = jnp.asarray(q0[:, 0], jnp.float32)
+w0 = jnp.asarray(w0[:, 0], jnp.float32)
 cj = jnp.asarray(c, jnp.int32), jnp.asarray(j, jnp.int32)
 rho = jnp.float32(10.0)
+pbs = jax.jit(jax.vmap(lambda ci, ji: gather_problem(data, ci, ji, T)))(*cj)
+L = jax.jit(ls.to_lanes)(pbs)
+qL, wL, lam = q0.T, jnp.moveaxis(w0, 0, -1), jnp.zeros(B, jnp.float32)
 
-def pb(ci, ji): return gather_problem(data, ci, ji, T)
-f_points = jax.jit(jax.vmap(lambda ci, ji, q, w: problem_points(pb(ci, ji), q, w)))
-f_corr = jax.jit(jax.vmap(lambda ci, ji, q, w: _correspondences(pb(ci, ji), problem_points(pb(ci, ji), q, w), True)))
-corr = f_corr(*cj, q0, w0)
-f_cost = jax.jit(jax.vmap(lambda ci, ji, q, w: jnp.sum(_residuals(pb(ci, ji), q, w, _correspondences(pb(ci, ji), problem_points(pb(ci, ji), q, w), True), 0.0, rho, True)[0] ** 2)))
-f_jac = jax.jit(jax.vmap(lambda ci, ji, q, w, c1, c2: residuals_and_jacobian(pb(ci, ji), q, w, (c1, c2), 0.0, rho, True)))
-def local(ci, ji, w):
-    p = pb(ci, ji)
-    ident = jnp.array([1.0, 0, 0, 0], jnp.float32)
-    f = lambda wf: chain_points(ident, jnp.zeros(3, jnp.float32), wf.reshape(K, 2), p.part_length, p.part_actuator, p.sample_part, p.sample_s)
-    return jax.jacfwd(f)(w.ravel())
-f_local = jax.jit(jax.vmap(local))
-f_gather = jax.jit(jax.vmap(lambda ci, ji: pb(ci, ji).window))
-def hsolve(ci, ji, q, w, c1, c2):
-    r, J = residuals_and_jacobian(pb(ci, ji), q, w, (c1, c2), 0.0, rho, True)
-    H = J.T @ J; g = J.T @ r
-    return jnp.linalg.solve(H + 1e-3 * jnp.eye(7), -g)
-f_step = jax.jit(jax.vmap(hsolve))
-for name, f, args in [("gather window", f_gather, cj), ("chain points", f_points, (*cj, q0, w0)), ("points+correspondences", f_corr, (*cj, q0, w0)),
-                      ("trial cost (points+corr+residuals)", f_cost, (*cj, q0, w0)), ("jacfwd of local chain only", f_local, (*cj, w0)),
-                      ("residuals_and_jacobian", f_jac, (*cj, q0, w0, *corr)), ("jacobian + normal eqs + solve", f_step, (*cj, q0, w0, *corr))]:
-    jax.block_until_ready(f(*args))
-    t = time.perf_counter()
-    for _ in range(10):
-        jax.block_until_ready(f(*args))
-    print(f"{name:40s} {(time.perf_counter() - t) / 10 * 1e3:7.2f} ms / 512 lanes")
-print("P", b.sample_part.shape, "T", T, "NP", b.part_length.shape)
+
+def bench(f, *a):
+    f = jax.jit(f)
+    r = jax.block_until_ready(f(*a))
+    best = np.inf
+    for _ in range(5):
+        t0 = time.perf_counter()
+        for _ in range(10):
+            r = f(*a)
+        jax.block_until_ready(r)
+        best = min(best, (time.perf_counter() - t0) / 10 * 1e3)
+    return best, r
+
+
+V = jax.vmap
+pv = lambda pb, q, w: problem_points(pb, q, w)
+corr_v = bench(V(lambda pb, q, w: _correspondences(pb, pv(pb, q, w), True)), pbs, q0, w0)[1]
+corr_l = bench(lambda L, q, w: ls.correspondences(L, lc.points(q, L.origin, w, L.chain), True), L, qL, wL)[1]
+
+
+def normal_v(pb, q, w, c1, c2):
+    r, J = residuals_and_jacobian(pb, q, w, (c1, c2), 0.0, rho, True)
+    return J.T @ J, J.T @ r
+
+
+rows = [
+    ("chain points", (V(pv), pbs, q0, w0), (lambda L, q, w: lc.points(q, L.origin, w, L.chain), L, qL, wL)),
+    ("points + correspondences", (V(lambda pb, q, w: _correspondences(pb, pv(pb, q, w), True)), pbs, q0, w0),
+     (lambda L, q, w: ls.correspondences(L, lc.points(q, L.origin, w, L.chain), True), L, qL, wL)),
+    ("trial: points + corr + cost",
+     (V(lambda pb, q, w: jnp.sum(_residuals(pb, q, w, _correspondences(pb, pv(pb, q, w), True), 0.0, rho, True)[0] ** 2)),
+      pbs, q0, w0),
+     (lambda L, q, w: ls.cost(L, q, w, ls.correspondences(L, lc.points(q, L.origin, w, L.chain), True), lam, rho, True),
+      L, qL, wL)),
+    ("normal equations (J^T J, J^T r)", (V(normal_v), pbs, q0, w0, *corr_v),
+     (lambda L, q, w, c: ls.normal_equations(L, q, w, c, lam, rho, True)[:2], L, qL, wL, corr_l)),
+]
+print(f"{B} lanes, one device; ms per call (best of 5 x 10)")
+print(f"{'kernel':34s} {'vmap':>9s} {'lane-minor':>11s} {'speed-up':>9s}")
+for name, (fv, *av), (fl, *al) in rows:
+    tv, tl = bench(fv, *av)[0], bench(fl, *al)[0]
+    print(f"{name:34s} {tv:9.2f} {tl:11.2f} {tv / tl:8.1f}x")
+opts = FitOptions(iterations=2, outer_iterations=2, polish_iterations=2)
+tv = bench(V(lambda pb, q, w: solve_problem(pb, q, w, opts)), pbs, q0, w0)[0]
+tl = bench(lambda L, q, w: ls.solve_lanes(L, q, w, opts), L, qL, wL)[0]
+print(f"{'whole solve (2 x 2 + 2 polish)':34s} {tv:9.2f} {tl:11.2f} {tv / tl:8.1f}x")

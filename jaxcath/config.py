@@ -151,30 +151,36 @@ class FitConfig:
     A projected Levenberg-Marquardt inner solver (``iterations`` steps) inside
     ``outer_iterations`` augmented-Lagrangian rounds for constraint (6), penalty ``rho``;
     ``neighbour_passes`` extra rounds restart every problem from its neighbouring positions'
-    solutions. ``starts`` names the geometric initial guesses of the first pass
+    solutions, with ``neighbour_iterations`` LM steps in each of ``neighbour_rounds``
+    augmented-Lagrangian rounds (they start close). ``starts`` names the geometric initial guesses of the first pass
     (comma-separated, from ``shape``, ``shape-extended``, ``chord``). ``chunk_size`` lanes (problem x start) are solved per compiled call.
     ``distance`` is the point-to-curve distance the solver minimises: ``segment`` (to the
-    polyline) or ``point`` (to its vertices, eq. (3) as written).
+    polyline) or ``point`` (to its vertices, eq. (3) as written); with ``segment``,
+    ``polish_iterations`` final LM steps minimise eq. (4) point-to-point as written.
     """
 
-    iterations: int = 3
+    iterations: int = 2
     outer_iterations: int = 2
     neighbour_passes: int = 1
+    neighbour_iterations: int = 1
+    neighbour_rounds: int = 2
     starts: str = "shape,chord"
-    chunk_size: int = 512
+    chunk_size: int = 256
     dtype: str = "float32"
     distance: str = "segment"
+    polish_iterations: int = 2
     rho: float = 10.0
     damping: float = 1e-3
     ftol: float = 1e-4
     constraint_tol: float = 1e-3
 
     def _check(self, key: str) -> None:
-        for name in ("iterations", "outer_iterations", "chunk_size"):
+        for name in ("iterations", "outer_iterations", "chunk_size", "neighbour_iterations", "neighbour_rounds"):
             if getattr(self, name) < 1:
                 raise JaxcathError(f"{key}.{name} must be >= 1, got {getattr(self, name)}")
-        if self.neighbour_passes < 0:
-            raise JaxcathError(f"{key}.neighbour_passes must be >= 0")
+        for name in ("neighbour_passes", "polish_iterations"):
+            if getattr(self, name) < 0:
+                raise JaxcathError(f"{key}.{name} must be >= 0, got {getattr(self, name)}")
         kinds = [k.strip() for k in self.starts.split(",") if k.strip()]
         valid = ("shape", "shape-extended", "chord")
         bad = [k for k in kinds if k not in valid]

@@ -2,7 +2,8 @@
 
 A lane is one (configuration, aorta position, initial guess). Each lane runs the same fixed
 number of iterations of a projected Levenberg-Marquardt method inside a few augmented-
-Lagrangian rounds, so a whole chunk of lanes is one compiled, ``vmap``-ped program:
+Lagrangian rounds, then a few polish steps on eq. (4) point-to-point as written, so a whole
+chunk of lanes is one compiled program:
 
 * (5) and (7): the rotation is a unit quaternion updated through the exponential map
   (:func:`~jaxcath.kinematics.quat_retract`), so it never leaves the unit sphere;
@@ -16,12 +17,16 @@ Why our own solver: library solvers under ``vmap`` run a ``while_loop`` until th
 finishes and carry general-purpose machinery that costs about 10x here; jaxopt is no longer
 maintained. A fixed-iteration LM with per-lane accept/reject is small, tested, and batches
 perfectly. Solvers return results, not exceptions: every lane gets a status code.
+
+Two implementations of the same method: :func:`solve_problem` here is the readable
+per-problem kernel (``vmap`` it), and the reference in the tests; the sweep runs
+:func:`~jaxcath.lane_solver.solve_lanes`, the same arithmetic with the lane axis last, which
+XLA:CPU runs about 3x faster (``benchmarks/lane_profile.py``). Tests hold them equal.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import jax
@@ -29,27 +34,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from .aorta import arc_length
+from .lane_solver import penalty, solve_lanes, to_lanes
 from .kinematics import chain_points, hat, quat_retract, quat_to_matrix, safe_norm
+from .solution import CONVERGED, INFEASIBLE, ITERATION_LIMIT, NON_FINITE, STATUS_NAMES, FitOptions, LaneResult  # noqa: F401
 from .objective import (closest_on_segment, correspondences, curve_residuals, half_mean_weights, point_residual,
                         point_to_point_objective)
-
-#: Status codes per lane/problem.
-CONVERGED, ITERATION_LIMIT, NON_FINITE, INFEASIBLE = 0, 1, 2, 3
-STATUS_NAMES = {CONVERGED: "converged", ITERATION_LIMIT: "iteration limit",
-                NON_FINITE: "non-finite", INFEASIBLE: "infeasible"}
-
-
-@dataclass(frozen=True)
-class FitOptions:
-    """Static solver settings (hashable; part of the compiled program)."""
-
-    iterations: int = 3
-    outer_iterations: int = 2
-    segment: bool = True
-    rho: float = 10.0
-    damping: float = 1e-3
-    ftol: float = 1e-4
-    constraint_tol: float = 1e-3
 
 
 class SweepData(NamedTuple):
@@ -72,20 +61,6 @@ class SweepData(NamedTuple):
     length: jax.Array
     aorta: jax.Array
     aorta_s: jax.Array
-
-
-class LaneResult(NamedTuple):
-    """Per-lane solution: q (4,), w (K, 2) 1/mm, objective (solver's F, mm^2), objective_point
-    (eq. 4 point-to-point as written, mm^2), constraint (value of T(z)u0 . dq_j / |dq_j|),
-    status (int), accepted (number of accepted steps)."""
-
-    q: jax.Array
-    w: jax.Array
-    objective: jax.Array
-    objective_point: jax.Array
-    constraint: jax.Array
-    status: jax.Array
-    accepted: jax.Array
 
 
 #: Stacked centre-line lengths and window sizes are rounded up to these multiples (static shapes).
@@ -245,7 +220,8 @@ def residuals_and_jacobian(pb: Problem, q, w, corr, lam, rho, segment: bool):
     return r, J
 
 
-def solve_problem(pb: Problem, q0: jax.Array, w0: jax.Array, opts: FitOptions) -> LaneResult:
+def solve_problem(pb: Problem, q0: jax.Array, w0: jax.Array, opts: FitOptions, iterations=None,
+                  rounds=None) -> LaneResult:
     """Solve one problem from one initial guess (the per-lane kernel; ``vmap`` it).
 
     Parameters
@@ -255,6 +231,10 @@ def solve_problem(pb: Problem, q0: jax.Array, w0: jax.Array, opts: FitOptions) -
         Initial unit quaternion.
     w0 : (K, 2) float, 1/mm
         Initial bending vectors.
+    iterations : int or () int array, optional
+        LM steps per augmented-Lagrangian round; default ``opts.iterations``.
+    rounds : int or () int array, optional
+        Augmented-Lagrangian rounds; default ``opts.outer_iterations``.
     """
     K = w0.shape[0]
     nd = 3 + 2 * K
@@ -263,13 +243,13 @@ def solve_problem(pb: Problem, q0: jax.Array, w0: jax.Array, opts: FitOptions) -
     seg = opts.segment
     w0 = project_bending(w0, pb.kappa_max, pb.amask)
 
-    def cost_at(q, w, lam):
+    def cost_at(q, w, lam, seg=seg):
         p = problem_points(pb, q, w)
         corr = _correspondences(pb, p, seg)
         r, _, _ = _residuals(pb, q, w, corr, lam, rho, seg)
         return corr, jnp.sum(r * r)
 
-    def body(_, st):
+    def body(_, st, seg=seg):
         q, w, corr, cost, mu, lam, pred, acc = st
 
         r, J = residuals_and_jacobian(pb, q, w, corr, lam, rho, seg)
@@ -283,7 +263,7 @@ def solve_problem(pb: Problem, q0: jax.Array, w0: jax.Array, opts: FitOptions) -
         pred = -(g @ delta + 0.5 * delta @ (H @ delta)) / jnp.maximum(cost, 1e-12)
         q_new = quat_retract(q, delta[:3])
         w_new = project_bending(w + delta[3:].reshape(K, 2), pb.kappa_max, pb.amask)
-        corr_new, cost_new = cost_at(q_new, w_new, lam)
+        corr_new, cost_new = cost_at(q_new, w_new, lam, seg)
         ok = jnp.isfinite(cost_new) & (cost_new < cost) & jnp.all(jnp.isfinite(delta))
         pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(ok, x, y), a, b)
         q, w, corr, cost = pick((q_new, w_new, corr_new, cost_new), (q, w, corr, cost))
@@ -291,22 +271,31 @@ def solve_problem(pb: Problem, q0: jax.Array, w0: jax.Array, opts: FitOptions) -
         return q, w, corr, cost, mu, lam, pred, acc + ok.astype(jnp.int32)
 
     def outer(_, st):
-        q, w, corr, cost, mu, lam, pred, acc = st
-        corr, cost = cost_at(q, w, lam)  # the multiplier changed: re-evaluate
-        q, w, corr, cost, mu, lam, pred, acc = jax.lax.fori_loop(
-            0, opts.iterations, body, (q, w, corr, cost, mu, lam, pred, acc))
+        q, w, corr, cost, mu, lam, pred, acc = jax.lax.fori_loop(0, n_inner, body, st)
         cval = quat_to_matrix(q)[:, 0] @ pb.direction
-        return q, w, corr, cost, mu, jnp.maximum(0.0, lam - rho * cval), pred, acc
+        lam_new = jnp.maximum(0.0, lam - rho * cval)
+        # only eq. (6)'s term depends on the multiplier: update it rather than re-evaluate
+        cost = cost + penalty(cval, lam_new, rho) - penalty(cval, lam, rho)
+        return q, w, corr, cost, mu, lam_new, pred, acc
 
+    n_inner = opts.iterations if iterations is None else iterations
     lam = jnp.zeros((), dtype)
     corr, cost = cost_at(q0, w0, lam)
     init = (q0, w0, corr, cost, jnp.asarray(opts.damping, dtype), lam, jnp.asarray(jnp.inf, dtype),
             jnp.zeros((), jnp.int32))
-    q, w, corr, cost, mu, lam, pred, acc = jax.lax.fori_loop(0, opts.outer_iterations, outer, init)
+    n_outer = opts.outer_iterations if rounds is None else rounds
+    q, w, corr, cost, mu, lam, pred, acc = jax.lax.fori_loop(0, n_outer, outer, init)
+    if opts.polish_iterations and seg:
+        # a few steps on eq. (4) point-to-point as written (nearest vertices), from the
+        # point-to-segment optimum: the objective the paper (and SLSQP) minimises
+        pcorr, pcost = cost_at(q, w, lam, False)
+        q, w, _, _, mu, lam, pred, acc = jax.lax.fori_loop(
+            0, opts.polish_iterations, lambda i, s_: body(i, s_, False), (q, w, pcorr, pcost, mu, lam, pred, acc))
 
     r, p, cval = _residuals(pb, q, w, corr, jnp.zeros((), dtype), rho, seg)
-    F = jnp.sum(r * r)
     F_point = point_to_point_objective(p, pb.pmask, pb.window, pb.qmask)
+    # the solver's objective at lam = 0: after the polish it is eq. (4) point-to-point itself
+    F = F_point + penalty(cval, jnp.zeros((), dtype), rho) if opts.polish_iterations and seg else jnp.sum(r * r)
     finite = jnp.isfinite(F) & jnp.all(jnp.isfinite(q)) & jnp.all(jnp.isfinite(w))
     # converged: the last step's predicted relative decrease was below ftol (first-order
     # stationary in the LM metric), the cost vanished, or no step can make progress any more
@@ -317,11 +306,13 @@ def solve_problem(pb: Problem, q0: jax.Array, w0: jax.Array, opts: FitOptions) -
     return LaneResult(q, w, F, F_point, cval, status.astype(jnp.int32), acc)
 
 
-def _solve_chunk(data: SweepData, c, j, q0, w0, opts: FitOptions, T: int) -> LaneResult:
-    def one(ci, ji, qi, wi):
-        return solve_problem(gather_problem(data, ci, ji, T), qi, wi, opts)
-
-    return jax.vmap(one)(c, j, q0, w0)
+def _solve_chunk(data: SweepData, c, j, q0, w0, opts: FitOptions, T: int, iterations=None,
+                 rounds=None) -> LaneResult:
+    """Lanes (B,) of problems from initial guesses q0 (B, 4), w0 (B, K, 2): the lane-minor
+    kernel (:func:`~jaxcath.lane_solver.solve_lanes`), equal to ``vmap`` of
+    :func:`solve_problem` (tested) and about 3x faster on the CPU."""
+    pbs = jax.vmap(lambda ci, ji: gather_problem(data, ci, ji, T))(c, j)
+    return solve_lanes(to_lanes(pbs), q0.T, jnp.moveaxis(w0, 0, -1), opts, iterations, rounds)
 
 
 def _chunk_program(opts: FitOptions, T: int):
@@ -331,15 +322,28 @@ def _chunk_program(opts: FitOptions, T: int):
     device per core (``--xla_force_host_platform_device_count``) and lanes are split between
     them; on one device this is a plain ``jit``.
     """
-    fn = lambda data, c, j, q0, w0: _solve_chunk(data, c, j, q0, w0, opts, T)
+    fn = lambda data, c, j, q0, w0, n, m: _solve_chunk(data, c, j, q0, w0, opts, T, n, m)
     devices = jax.local_devices()
     if len(devices) > 1:
         from jax.sharding import Mesh, PartitionSpec as P
 
         mesh = Mesh(np.array(devices), ("lanes",))
-        fn = jax.shard_map(fn, mesh=mesh, in_specs=(P(), P("lanes"), P("lanes"), P("lanes"), P("lanes")),
+        fn = jax.shard_map(fn, mesh=mesh, in_specs=(P(), P("lanes"), P("lanes"), P("lanes"), P("lanes"), P(), P()),
                            out_specs=P("lanes"), check_vma=False)
-    return jax.jit(fn)
+    return jax.jit(fn, compiler_options=solver_compiler_options())
+
+
+def solver_compiler_options() -> dict:
+    """XLA options for the solver's programs: on the CPU, no YNNPACK fusions.
+
+    XLA:CPU's YNNPACK reduction fusion (on by default in jaxlib 0.10) miscompiles the
+    lane-minor chain in float32: two fused reductions feeding one sum came out wrong by
+    hundreds of mm. ``tests/test_pipeline.py`` found it: its sweep runs in a process where
+    JAX started with XLA's default flags. The CLI also turns the reduce fusion off
+    process-wide, but a library user may have started JAX first, so the solver's own programs
+    say it.
+    """
+    return {"xla_cpu_experimental_ynn_fusion_type": ""} if jax.default_backend() == "cpu" else {}
 
 
 #: Compiled chunk programs by (options, window, devices, argument shapes): a new sweep with the
@@ -368,9 +372,11 @@ class LaneSolver:
         self._compiled = None
         self.compile_s = 0.0
 
-    def _args(self, c, j, q0, w0):
-        return (self.data, jnp.asarray(c, jnp.int32), jnp.asarray(j, jnp.int32),
-                jnp.asarray(q0, self.dtype), jnp.asarray(w0, self.dtype))
+    def _args(self, c, j, q0, w0, iterations=None, rounds=None):
+        n = self.opts.iterations if iterations is None else iterations
+        m = self.opts.outer_iterations if rounds is None else rounds
+        return (self.data, jnp.asarray(c, jnp.int32), jnp.asarray(j, jnp.int32), jnp.asarray(q0, self.dtype),
+                jnp.asarray(w0, self.dtype), jnp.asarray(n, jnp.int32), jnp.asarray(m, jnp.int32))
 
     def compile(self) -> float:
         """Compile the chunk program (or reuse one of the same shapes); returns the seconds
@@ -388,8 +394,10 @@ class LaneSolver:
         return self.compile_s
 
     def solve(self, c: np.ndarray, j: np.ndarray, q0: np.ndarray, w0: np.ndarray,
-              progress=None) -> dict[str, np.ndarray]:
-        """Solve lanes (N,) from initial guesses q0 (N, 4), w0 (N, K, 2); numpy results."""
+              progress=None, iterations: int | None = None, rounds: int | None = None) -> dict[str, np.ndarray]:
+        """Solve lanes (N,) from initial guesses q0 (N, 4), w0 (N, K, 2); numpy results.
+        ``iterations`` and ``rounds`` override the LM steps per round and the number of
+        augmented-Lagrangian rounds (same compiled program)."""
         self.compile()
         N = len(c)
         B = self.chunk
@@ -406,7 +414,7 @@ class LaneSolver:
             sl = slice(start, min(start + B, N))
             n = sl.stop - sl.start
             pad = lambda a: np.concatenate([a[sl], np.repeat(a[sl][:1], B - n, axis=0)]) if n < B else a[sl]
-            res = self._compiled(*self._args(pad(c), pad(j), pad(q0), pad(w0)))
+            res = self._compiled(*self._args(pad(c), pad(j), pad(q0), pad(w0), iterations, rounds))
             if pending is not None:
                 collect(pending)
             pending = (res, n)

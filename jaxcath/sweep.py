@@ -82,7 +82,7 @@ def geometric_kinds(cfg: SweepConfig) -> np.ndarray:
 def fit_options(cfg: SweepConfig) -> FitOptions:
     f = cfg.fit
     return FitOptions(iterations=f.iterations, outer_iterations=f.outer_iterations,
-                      segment=f.distance == "segment", rho=f.rho, damping=f.damping, ftol=f.ftol,
+                      segment=f.distance == "segment", polish_iterations=f.polish_iterations, rho=f.rho, damping=f.damping, ftol=f.ftol,
                       constraint_tol=f.constraint_tol)
 
 
@@ -200,7 +200,8 @@ def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0) -> li
     best["start_kind"] = kinds[idx].astype(np.int32)
     for _ in range(cfg.fit.neighbour_passes):
         qn, wn = neighbour_starts(c, jg, best["q"], best["w"])
-        lanes = solver.solve(np.repeat(c, 2), np.repeat(jg, 2), qn.reshape(N * 2, 4), wn.reshape(N * 2, K, 2), bar)
+        lanes = solver.solve(np.repeat(c, 2), np.repeat(jg, 2), qn.reshape(N * 2, 4), wn.reshape(N * 2, K, 2), bar,
+                             iterations=cfg.fit.neighbour_iterations, rounds=cfg.fit.neighbour_rounds)
         lane_status.append(lanes["status"])
         idx = _select_best(lanes["objective"], lanes["status"], 2)
         _merge(best, _take(lanes, idx, 2), 3 + idx.astype(np.int32))

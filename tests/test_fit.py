@@ -108,7 +108,8 @@ def test_jit_equals_eager_and_vmap_equals_loop(setup):
     batch, ci, q_true, w_true, cl, T = setup
     data = make_sweep_data(batch, cl, T, jnp.float64)
     c, j, q0, w0 = _lanes(setup, n_per=2)
-    opts = FitOptions(iterations=1, outer_iterations=1)  # short programs: this test compiles twice
+    # short programs (this test compiles twice), with the point-to-point polish step
+    opts = FitOptions(iterations=1, outer_iterations=1, polish_iterations=1)
     batched = jax.jit(lambda *a: _solve_chunk(data, *a, opts, T))(c, j, q0, w0)
     one = jax.jit(lambda ci, ji, q, w: solve_problem(gather_problem(data, ci, ji, T), q, w, opts))
     for k in range(len(c)):

@@ -1,0 +1,349 @@
+"""The batched fit in lane-minor layout: :func:`~jaxcath.fit.solve_problem` for B lanes at once.
+
+Same method, same iterations, same accept/reject as the per-problem kernel in
+:mod:`~jaxcath.fit` (which stays as the readable reference and is tested equal to this), but
+every array carries the lane axis last (see :mod:`~jaxcath.lane_chain` for why), and:
+
+* the point Jacobian comes from the chain rule (:func:`~jaxcath.lane_chain.points_and_jacobian`);
+* the residual Jacobians are written out (projection onto a segment), and the normal
+  equations ``J^T J``, ``J^T r`` are formed directly, without materialising J;
+* the 7x7 damped system is solved by an unrolled Cholesky factorisation on lane rows;
+* nearest vertices come from one min and one "first index at the min" per direction:
+  XLA:CPU's variadic argmin reduction was 8x slower than that.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from . import lane_chain as lc
+from .kinematics import quat_retract
+from .solution import CONVERGED, INFEASIBLE, ITERATION_LIMIT, NON_FINITE, FitOptions, LaneResult
+
+#: Masked points are moved this far away (mm) instead of masking the distance matrix.
+_FAR = 1e6
+
+
+class Lanes(NamedTuple):
+    """The geometry of B problems, lane axis last (fields as :class:`~jaxcath.fit.Problem`).
+
+    chain : Chain; pmask : (P, B) bool; kappa_max : (K, B) 1/mm; amask : (K, B) bool;
+    origin : (3, B) mm; direction : (3, B); window : (3, T, B) mm; qmask : (T, B) bool.
+    """
+
+    chain: lc.Chain
+    pmask: jax.Array
+    kappa_max: jax.Array
+    amask: jax.Array
+    origin: jax.Array
+    direction: jax.Array
+    window: jax.Array
+    qmask: jax.Array
+
+
+def to_lanes(pb) -> Lanes:
+    """:class:`Lanes` from a ``vmap``-ped :class:`~jaxcath.fit.Problem` (lane axis first)."""
+    mv = lambda x: jnp.moveaxis(x, 0, -1)
+    chain = lc.Chain(mv(pb.part_length), mv(pb.part_actuator), mv(pb.sample_part), mv(pb.sample_s))
+    return Lanes(chain, mv(pb.pmask), mv(pb.kappa_max), mv(pb.amask), mv(pb.origin), mv(pb.direction),
+                 jnp.transpose(pb.window, (2, 1, 0)), mv(pb.qmask))
+
+
+def gather(curve: jax.Array, idx: jax.Array) -> jax.Array:
+    """Rows ``curve[:, idx[m, b], b]``: (C, n, B) gathered at (m, B) indices to (C, m, B)."""
+    return jnp.take_along_axis(curve, idx[None], axis=1)
+
+
+def nearest(p: jax.Array, pmask: jax.Array, q: jax.Array, qmask: jax.Array):
+    """Nearest real vertices both ways between p (3, P, B) and q (3, T, B).
+
+    Returns indices (P, B) into q and (T, B) into p (the first at the minimum, as argmin), and
+    the squared distances (P, B), (T, B) to them (mm^2).
+    """
+    pf = jnp.where(pmask[None], p, -_FAR)
+    qf = jnp.where(qmask[None], q, _FAR)
+    d2 = jnp.sum((pf[:, :, None] - qf[:, None]) ** 2, axis=0)  # (P, T, B)
+    # why: without it XLA recomputes the matrix inside each of the four reductions below
+    d2 = jax.lax.optimization_barrier(d2)
+    P, T = d2.shape[0], d2.shape[1]
+    m_p, m_q = jnp.min(d2, axis=1), jnp.min(d2, axis=0)
+    iq = jnp.arange(T, dtype=d2.dtype)[None, :, None]
+    ip = jnp.arange(P, dtype=d2.dtype)[:, None, None]
+    a_p = jnp.min(jnp.where(d2 == m_p[:, None], iq, T), axis=1).astype(jnp.int32)
+    a_q = jnp.min(jnp.where(d2 == m_q[None], ip, P), axis=0).astype(jnp.int32)
+    return a_p, a_q, m_p, m_q
+
+
+def segment_ends(curve: jax.Array, mask: jax.Array, g: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Ends (C, m, B) of segments g (m, B) of ``curve`` (C, n, B); past the last real point a
+    segment degenerates to its first point."""
+    g1 = jnp.minimum(g + 1, curve.shape[1] - 1)
+    a = gather(curve, g)
+    b = jnp.where(jnp.take_along_axis(mask, g1, axis=0)[None], gather(curve, g1), a)
+    return a, b
+
+
+def project(x: jax.Array, a: jax.Array, b: jax.Array):
+    """Closest points on segments [a, b] to x, all (3, m, B); also t (m, B), b - a and
+    ``|b - a|^2 + 1e-12``."""
+    ab = b - a
+    n2 = jnp.sum(ab * ab, axis=0) + 1e-12
+    t = jnp.clip(jnp.sum((x - a) * ab, axis=0) / n2, 0.0, 1.0)
+    return a + t * ab, t, ab, n2
+
+
+def refine(x: jax.Array, curve: jax.Array, mask: jax.Array, near: jax.Array) -> jax.Array:
+    """Closest segment (m, B) of ``curve`` for points x (3, m, B) whose nearest real vertex is
+    ``near``: the closer of the segments before and after it."""
+    prev = jnp.maximum(near - 1, 0)
+    dist = lambda g: jnp.sum((x - project(x, *segment_ends(curve, mask, g))[0]) ** 2, axis=0)
+    return jnp.where(dist(prev) < dist(near), prev, near)
+
+
+def correspondences(lanes: Lanes, p: jax.Array, segment: bool, keep_nearest: bool = False):
+    """Frozen correspondences both ways: (P, B) segments of the window, (T, B) of the catheter
+    (with ``segment=False``, nearest vertices). ``keep_nearest`` appends the nearest vertices
+    to the segments (4 arrays): the point-to-point polish starts from them."""
+    a_p, a_q, _, _ = nearest(p, lanes.pmask, lanes.window, lanes.qmask)
+    if not segment:
+        return a_p, a_q
+    seg = refine(p, lanes.window, lanes.qmask, a_p), refine(lanes.window, p, lanes.pmask, a_q)
+    return seg + (a_p, a_q) if keep_nearest else seg
+
+
+def half_mean_weights(mask: jax.Array) -> jax.Array:
+    """(n, B) weights ``sqrt(1 / (2 n_real))`` on real points, 0 on padding."""
+    n = jnp.maximum(jnp.sum(mask, axis=0), 1)
+    return jnp.where(mask, jnp.sqrt(0.5 / n), 0.0)
+
+
+def constraint(lanes: Lanes, q: jax.Array) -> jax.Array:
+    """Eq. (6)'s value ``T(z) u0 . d`` (B,) at the proximal end."""
+    return jnp.sum(lc.quat_matrix(q)[:, 0] * lanes.direction, axis=0)
+
+
+def cost(lanes: Lanes, q, w, corr, lam, rho, segment: bool) -> jax.Array:
+    """The solver's objective (B,): eq. (4) with frozen correspondences plus the
+    augmented-Lagrangian term of eq. (6)."""
+    p = lc.points(q, lanes.origin, w, lanes.chain)
+    a, b = segment_ends(lanes.window, lanes.qmask, corr[0])
+    r1 = p - (project(p, a, b)[0] if segment else a)
+    pa, pb = segment_ends(p, lanes.pmask, corr[1])
+    r2 = lanes.window - (project(lanes.window, pa, pb)[0] if segment else pa)
+    wp2 = half_mean_weights(lanes.pmask) ** 2
+    wq2 = half_mean_weights(lanes.qmask) ** 2
+    return (jnp.sum(wp2 * jnp.sum(r1 * r1, axis=0), axis=0) + jnp.sum(wq2 * jnp.sum(r2 * r2, axis=0), axis=0)
+            + penalty(constraint(lanes, q), lam, rho))
+
+
+def penalty(cval: jax.Array, lam: jax.Array, rho: jax.Array) -> jax.Array:
+    """Eq. (6)'s augmented-Lagrangian term of the cost (B,), mm^2."""
+    return 0.5 * rho * jnp.maximum(0.0, lam / rho - cval) ** 2
+
+
+def normal_equations(lanes: Lanes, q, w, corr, lam, rho, segment: bool):
+    """Gauss-Newton normal equations at (q, w): H (nd, nd, B), g (nd, B) and the cost (B,).
+
+    The same model as :func:`cost`; ``H = J^T J`` and ``g = J^T r`` for the residuals of
+    :func:`~jaxcath.fit.residuals_and_jacobian`, assembled without forming J.
+    """
+    p, Jp = lc.points_and_jacobian(q, lanes.origin, w, lanes.chain)  # (3, P, B), (nd, 3, P, B)
+    # why (here and below): materialise once; XLA would otherwise recompute them in every
+    # consumer fusion, which made this function 3x slower
+    p, Jp = jax.lax.optimization_barrier((p, Jp))
+    nd = Jp.shape[0]
+    wp = half_mean_weights(lanes.pmask)
+    wq = half_mean_weights(lanes.qmask)
+
+    # catheter -> window: r1 = p - proj(p); dr1/dp = I - ab ab^T / |ab|^2 inside the segment
+    a, b = segment_ends(lanes.window, lanes.qmask, corr[0])
+    if segment:
+        proj, t, ab, n2 = project(p, a, b)
+        inner = ((t > 0) & (t < 1)) / n2
+        J1 = Jp - ab[None] * (inner * jnp.sum(ab[None] * Jp, axis=1))[:, None]
+    else:
+        proj, J1 = a, Jp
+    r1, J1 = jax.lax.optimization_barrier(((p - proj) * wp, J1 * wp))
+
+    # window -> catheter: r2 = x - proj(x) onto the catheter segment [pa, pb]
+    h = corr[1]
+    h1 = jnp.minimum(h + 1, p.shape[1] - 1)
+    hb = jnp.where(jnp.take_along_axis(lanes.pmask, h1, axis=0), h1, h) if segment else h
+    stacked = jnp.concatenate([p[None], Jp]).reshape(3 * (nd + 1), *p.shape[1:])
+    gh, ghb = gather(stacked, h), gather(stacked, hb)
+    pa, Ja = gh[:3], gh[3:].reshape(nd, 3, *h.shape)
+    x = lanes.window
+    if segment:
+        pb, Jb = ghb[:3], ghb[3:].reshape(nd, 3, *h.shape)
+        proj, t, ab, n2 = project(x, pa, pb)
+        e = x - proj
+        G = Ja + t * (Jb - Ja)
+        inner = ((t > 0) & (t < 1)) / n2
+        corr_t = jnp.sum(ab[None] * G, axis=1) - jnp.sum(e[None] * (Jb - Ja), axis=1)
+        J2 = -(G - ab[None] * (inner * corr_t)[:, None])
+    else:
+        proj, J2 = pa, -Ja
+    r2, J2 = jax.lax.optimization_barrier(((x - proj) * wq, J2 * wq))
+
+    # eq. (6) term: a body rotation delta changes u0 . d by delta . (e1 x R^T d)
+    R0 = lc.quat_matrix(q)
+    c = jnp.sum(R0[:, 0] * lanes.direction, axis=0)
+    v = jnp.sum(R0 * lanes.direction[:, None], axis=0)  # R^T d
+    active = lam / rho - c > 0
+    r3 = jnp.sqrt(rho / 2) * jnp.maximum(0.0, lam / rho - c)
+    zero = jnp.zeros_like(c)
+    j3 = jnp.where(active, -jnp.sqrt(rho / 2), 0.0) * jnp.stack([zero, -v[2], v[1]] + [zero] * (nd - 3))
+
+    H = _gram(J1) + _gram(J2) + j3[:, None] * j3[None]
+    g = _dots(J1, r1) + _dots(J2, r2) + j3 * r3
+    f = jnp.sum(r1 * r1, axis=(0, 1)) + jnp.sum(r2 * r2, axis=(0, 1)) + r3 * r3
+    return H, g, f
+
+
+def _gram(J: jax.Array) -> jax.Array:
+    """``J^T J`` (nd, nd, B) of J (nd, 3, m, B), one reduction per entry of the upper triangle:
+    about 5x faster on XLA:CPU than one reduction over an (nd, nd, 3, m, B) product."""
+    nd = J.shape[0]
+    up = {(i, j): jnp.sum(J[i] * J[j], axis=(0, 1)) for i in range(nd) for j in range(i, nd)}
+    return jnp.stack([jnp.stack([up[min(i, j), max(i, j)] for j in range(nd)]) for i in range(nd)])
+
+
+def _dots(J: jax.Array, r: jax.Array) -> jax.Array:
+    """``J^T r`` (nd, B) of J (nd, 3, m, B) and r (3, m, B)."""
+    return jnp.stack([jnp.sum(J[i] * r, axis=(0, 1)) for i in range(J.shape[0])])
+
+
+def cholesky_solve(A: jax.Array, b: jax.Array) -> jax.Array:
+    """Solve ``A x = b`` for symmetric positive definite A (n, n, B), b (n, B), unrolled over
+    the small static n; a matrix that is not positive definite gives NaN (the step is then
+    rejected)."""
+    n = A.shape[0]
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        d = jnp.sqrt(A[j, j] - sum((L[j][k] ** 2 for k in range(j)), jnp.zeros_like(b[0])))
+        L[j][j] = d
+        for i in range(j + 1, n):
+            L[i][j] = (A[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), jnp.zeros_like(b[0]))) / d
+    y = []
+    for i in range(n):
+        y.append((b[i] - sum((L[i][k] * y[k] for k in range(i)), jnp.zeros_like(b[0]))) / L[i][i])
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = (y[i] - sum((L[k][i] * x[k] for k in range(i + 1, n)), jnp.zeros_like(b[0]))) / L[i][i]
+    return jnp.stack(x)
+
+
+def project_bending(w: jax.Array, kappa_max: jax.Array, amask: jax.Array) -> jax.Array:
+    """Project bending vectors (K, 2, B) onto ``|w| <= kappa_max`` (eq. 8); padding slots to 0."""
+    norm = jnp.sqrt(jnp.sum(w * w, axis=1))
+    scale = jnp.minimum(1.0, kappa_max / jnp.maximum(norm, 1e-30))
+    return jnp.where(amask[:, None], w * scale[:, None], 0.0)
+
+
+#: quat_retract for (4, B) quaternions and (3, B) increments (per lane, tiny: vmap is fine)
+retract = jax.vmap(quat_retract, in_axes=-1, out_axes=-1)
+
+
+def solve_lanes(lanes: Lanes, q0: jax.Array, w0: jax.Array, opts: FitOptions, iterations=None,
+                rounds=None) -> LaneResult:
+    """Solve B problems from one initial guess each: :func:`~jaxcath.fit.solve_problem`'s
+    method (projected LM in augmented-Lagrangian rounds, fixed iteration counts, per-lane
+    accept/reject), lane axis last.
+
+    Parameters
+    ----------
+    lanes : Lanes
+    q0 : (4, B) float
+        Initial unit quaternions.
+    w0 : (K, 2, B) float, 1/mm
+        Initial bending vectors.
+    iterations : int or () int array, optional
+        LM steps per round, default ``opts.iterations``; may be traced (one program serves
+        the first pass and the cheaper neighbour passes).
+    rounds : int or () int array, optional
+        Augmented-Lagrangian rounds, default ``opts.outer_iterations``; may be traced.
+
+    Returns
+    -------
+    LaneResult
+        Lane axis first (q (B, 4), w (B, K, 2), the rest (B,)), as the per-problem kernel.
+    """
+    K = w0.shape[0]
+    nd = 3 + 2 * K
+    dtype = w0.dtype
+    rho = jnp.asarray(opts.rho, dtype)
+    seg = opts.segment
+    w0 = project_bending(w0, lanes.kappa_max, lanes.amask)
+
+    polish = bool(opts.polish_iterations) and seg
+
+    def cost_at(q, w, lam, seg=seg):
+        p = lc.points(q, lanes.origin, w, lanes.chain)
+        corr = correspondences(lanes, p, seg, keep_nearest=polish and seg)
+        return corr, cost(lanes, q, w, corr[:2], lam, rho, seg)
+
+    def body(_, st, seg=seg):
+        q, w, corr, f, mu, lam, pred, acc = st
+        H, g, _ = normal_equations(lanes, q, w, corr[:2], lam, rho, seg)
+        dg = jnp.diagonal(H, axis1=0, axis2=1).T  # (nd, B)
+        floor = 1e-6 * jnp.max(dg, axis=0) + 1e-12
+        eye = jnp.eye(nd, dtype=dtype)[:, :, None]
+        A = H + eye * (mu * (dg + floor) + floor)[:, None]
+        delta = cholesky_solve(A, -g)
+        Hd = jnp.sum(H * delta[None], axis=1)
+        # Gauss-Newton predicted decrease of this step, relative: small means stationary
+        pred = -jnp.sum(delta * (g + 0.5 * Hd), axis=0) / jnp.maximum(f, 1e-12)
+        q_new = retract(q, delta[:3])
+        w_new = project_bending(w + delta[3:].reshape(K, 2, -1), lanes.kappa_max, lanes.amask)
+        corr_new, f_new = cost_at(q_new, w_new, lam, seg)
+        ok = jnp.isfinite(f_new) & (f_new < f) & jnp.all(jnp.isfinite(delta), axis=0)
+        pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(ok, x, y), a, b)
+        q, w, corr, f = pick((q_new, w_new, corr_new, f_new), (q, w, corr, f))
+        mu = jnp.where(ok, jnp.maximum(mu / 3, 1e-9), jnp.minimum(mu * 4, 1e9))
+        return q, w, corr, f, mu, lam, pred, acc + ok.astype(jnp.int32)
+
+    def outer(_, st):
+        q, w, corr, f, mu, lam, pred, acc = jax.lax.fori_loop(0, n_inner, body, st)
+        cval = constraint(lanes, q)
+        lam_new = jnp.maximum(0.0, lam - rho * cval)
+        # only eq. (6)'s term depends on the multiplier: update it rather than re-evaluate
+        f = f + penalty(cval, lam_new, rho) - penalty(cval, lam, rho)
+        return q, w, corr, f, mu, lam_new, pred, acc
+
+    n_inner = opts.iterations if iterations is None else iterations
+    B = q0.shape[-1]
+    lam = jnp.zeros((B,), dtype)
+    corr, f = cost_at(q0, w0, lam)
+    init = (q0, w0, corr, f, jnp.full((B,), opts.damping, dtype), lam, jnp.full((B,), jnp.inf, dtype),
+            jnp.zeros((B,), jnp.int32))
+    n_outer = opts.outer_iterations if rounds is None else rounds
+    q, w, corr, f, mu, lam, pred, acc = jax.lax.fori_loop(0, n_outer, outer, init)
+    if polish:
+        # a few steps on eq. (4) point-to-point as written (nearest vertices, kept from the
+        # last correspondences), from the point-to-segment optimum: the objective the paper
+        # (and SLSQP) minimises
+        pcorr = corr[2:]
+        st = (q, w, pcorr, cost(lanes, q, w, pcorr, lam, rho, False), mu, lam, pred, acc)
+        st = jax.lax.fori_loop(0, opts.polish_iterations, lambda i, s_: body(i, s_, False), st)
+        q, w, _, _, mu, lam, pred, acc = st  # status: from the last step, as without polish
+
+    p = lc.points(q, lanes.origin, w, lanes.chain)
+    _, _, m_p, m_q = nearest(p, lanes.pmask, lanes.window, lanes.qmask)
+    mean = lambda m, mask: jnp.sum(jnp.where(mask, m, 0.0), axis=0) / jnp.maximum(jnp.sum(mask, axis=0), 1)
+    F_point = 0.5 * (mean(m_p, lanes.pmask) + mean(m_q, lanes.qmask))
+    cval = constraint(lanes, q)
+    zero = jnp.zeros((B,), dtype)
+    # the solver's objective at lam = 0: after the polish it is eq. (4) point-to-point itself
+    F = F_point + penalty(cval, zero, rho) if polish else cost(lanes, q, w, corr, zero, rho, seg)
+    finite = jnp.isfinite(F) & jnp.all(jnp.isfinite(q), axis=0) & jnp.all(jnp.isfinite(w), axis=(0, 1))
+    # converged: the last step's predicted relative decrease was below ftol (first-order
+    # stationary in the LM metric), the cost vanished, or no step can make progress any more
+    converged = (pred <= opts.ftol) | (f <= 1e-10) | (mu >= 1e8)
+    status = jnp.where(~finite, NON_FINITE,
+                       jnp.where(cval < -opts.constraint_tol, INFEASIBLE,
+                                 jnp.where(converged, CONVERGED, ITERATION_LIMIT)))
+    mv = lambda x: jnp.moveaxis(x, -1, 0)
+    return LaneResult(mv(q), mv(w), F, F_point, cval, status.astype(jnp.int32), acc)
