@@ -35,7 +35,7 @@ import numpy as np
 
 from .aorta import arc_length
 from .lane_solver import penalty, solve_lanes, to_lanes
-from .kinematics import chain_points, hat, quat_retract, quat_to_matrix, safe_norm
+from .kinematics import chain_points, hat, project_bending, quat_retract, quat_to_matrix, safe_norm
 from .solution import CONVERGED, INFEASIBLE, ITERATION_LIMIT, NON_FINITE, STATUS_NAMES, FitOptions, LaneResult  # noqa: F401
 from .objective import (closest_on_segment, correspondences, curve_residuals, half_mean_weights, point_residual,
                         point_to_point_objective)
@@ -143,13 +143,6 @@ def gather_problem(data: SweepData, c: jax.Array, j: jax.Array, T: int) -> Probl
 def problem_points(pb: Problem, q: jax.Array, w: jax.Array) -> jax.Array:
     """Catheter centre line (P, 3) of a problem's parameters."""
     return chain_points(q, pb.origin, w, pb.part_length, pb.part_actuator, pb.sample_part, pb.sample_s)
-
-
-def project_bending(w: jax.Array, kappa_max: jax.Array, amask: jax.Array) -> jax.Array:
-    """Project bending vectors (K, 2) onto ``|w| <= kappa_max`` (eq. 8); padding slots to 0."""
-    norm = safe_norm(w)
-    scale = jnp.minimum(1.0, kappa_max / jnp.maximum(norm, 1e-30))
-    return jnp.where(amask[:, None], w * scale[:, None], 0.0)
 
 
 def _correspondences(pb: Problem, p: jax.Array, segment: bool):

@@ -95,6 +95,14 @@ def quat_retract(q: jax.Array, omega: jax.Array) -> jax.Array:
     return jnp.where(out[0] < 0, -out, out)
 
 
+def project_bending(w: jax.Array, kappa_max: jax.Array, amask: jax.Array) -> jax.Array:
+    """Project bending vectors (K, 2) 1/mm onto ``|w| <= kappa_max`` (K,) (eq. 8); padding
+    slots (``amask`` false) to 0. A trailing lane axis (K, 2, B), (K, B) rides along."""
+    norm = safe_norm(w, axis=1)
+    scale = jnp.minimum(1.0, kappa_max / jnp.maximum(norm, 1e-30))
+    return jnp.where(amask[:, None], w * scale[:, None], 0.0)
+
+
 def arc_transform(s: jax.Array, w: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Pose after arc length ``s`` along a constant-curvature arc, in its proximal frame.
 

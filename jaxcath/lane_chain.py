@@ -75,8 +75,8 @@ def arc_rotation(s: jax.Array, w: jax.Array) -> jax.Array:
     b = 0.5 * half * half
     z = jnp.zeros_like(theta)
     K = jnp.stack([jnp.stack([z, -o[2], o[1]]), jnp.stack([o[2], z, -o[0]]), jnp.stack([-o[1], o[0], z])])
-    K2 = o[:, None] * o[None, :] - jnp.eye(3, dtype=theta.dtype).reshape((3, 3) + (1,) * theta.ndim) * theta2
     eye = jnp.eye(3, dtype=theta.dtype).reshape((3, 3) + (1,) * theta.ndim)
+    K2 = o[:, None] * o[None, :] - eye * theta2
     return eye + a * K + b * K2
 
 
@@ -134,10 +134,19 @@ def points(q: jax.Array, origin: jax.Array, w: jax.Array, chain: Chain) -> jax.A
         Actuator bending vectors in their transported frames.
     chain : Chain
     """
+    return _pose(q, origin, w, chain)[0]
+
+
+def _pose(q, origin, w, chain: Chain):
+    """The samples (3, P, B) and what their Jacobian reuses: the proximal frame (3, 3, B), the
+    parts' frames, origins and bending vectors, and each sample's frame and bending vector."""
+    R0 = quat_matrix(q)
     pw = part_bending(chain, w)
-    Rs, ts = frames(quat_matrix(q), origin, chain, pw)
-    local = arc_position(chain.sample_s, select(chain, pw))
-    return select(chain, ts) + matvec(select(chain, Rs), local)
+    Rs, ts = frames(R0, origin, chain, pw)
+    ws = select(chain, pw)
+    Rsel = select(chain, Rs)
+    p = select(chain, ts) + matvec(Rsel, arc_position(chain.sample_s, ws))
+    return p, R0, Rs, ts, ws, Rsel
 
 
 def _tangent(x: jax.Array, c: int) -> jax.Array:
@@ -156,13 +165,8 @@ def points_and_jacobian(q: jax.Array, origin: jax.Array, w: jax.Array, chain: Ch
     """
     K = w.shape[0]
     NP = chain.part_length.shape[0]
-    R0 = quat_matrix(q)
-    pw = part_bending(chain, w)
-    Rs, ts = frames(R0, origin, chain, pw)
-    ws = select(chain, pw)
-    Rsel = select(chain, Rs)
+    p, R0, Rs, ts, ws, Rsel = _pose(q, origin, w, chain)
     s = chain.sample_s
-    p = select(chain, ts) + matvec(Rsel, arc_position(s, ws))
     d = p - origin[:, None]
     cols = [cross(R0[:, i][:, None], d) for i in range(3)]
     # an arc's own points: R_k d(local position)/dw_c, the same for every actuator

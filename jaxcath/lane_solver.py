@@ -20,7 +20,8 @@ import jax
 import jax.numpy as jnp
 
 from . import lane_chain as lc
-from .kinematics import quat_retract
+from .kinematics import project_bending, quat_retract
+from .objective import half_mean_weights
 from .solution import CONVERGED, INFEASIBLE, ITERATION_LIMIT, NON_FINITE, FitOptions, LaneResult
 
 #: Masked points are moved this far away (mm) instead of masking the distance matrix.
@@ -114,12 +115,6 @@ def correspondences(lanes: Lanes, p: jax.Array, segment: bool, keep_nearest: boo
     return seg + (a_p, a_q) if keep_nearest else seg
 
 
-def half_mean_weights(mask: jax.Array) -> jax.Array:
-    """(n, B) weights ``sqrt(1 / (2 n_real))`` on real points, 0 on padding."""
-    n = jnp.maximum(jnp.sum(mask, axis=0), 1)
-    return jnp.where(mask, jnp.sqrt(0.5 / n), 0.0)
-
-
 def constraint(lanes: Lanes, q: jax.Array) -> jax.Array:
     """Eq. (6)'s value ``T(z) u0 . d`` (B,) at the proximal end."""
     return jnp.sum(lc.quat_matrix(q)[:, 0] * lanes.direction, axis=0)
@@ -188,10 +183,9 @@ def normal_equations(lanes: Lanes, q, w, corr, lam, rho, segment: bool):
         proj, J2 = pa, -Ja
     r2, J2 = jax.lax.optimization_barrier(((x - proj) * wq, J2 * wq))
 
-    # eq. (6) term: a body rotation delta changes u0 . d by delta . (e1 x R^T d)
-    R0 = lc.quat_matrix(q)
-    c = jnp.sum(R0[:, 0] * lanes.direction, axis=0)
-    v = jnp.sum(R0 * lanes.direction[:, None], axis=0)  # R^T d
+    # eq. (6) term: a body rotation delta changes u0 . d by delta . (e1 x R^T d); c = (R^T d)_0
+    v = jnp.sum(lc.quat_matrix(q) * lanes.direction[:, None], axis=0)  # R^T d
+    c = v[0]
     active = lam / rho - c > 0
     r3 = jnp.sqrt(rho / 2) * jnp.maximum(0.0, lam / rho - c)
     zero = jnp.zeros_like(c)
@@ -234,13 +228,6 @@ def cholesky_solve(A: jax.Array, b: jax.Array) -> jax.Array:
     for i in reversed(range(n)):
         x[i] = (y[i] - sum((L[k][i] * x[k] for k in range(i + 1, n)), jnp.zeros_like(b[0]))) / L[i][i]
     return jnp.stack(x)
-
-
-def project_bending(w: jax.Array, kappa_max: jax.Array, amask: jax.Array) -> jax.Array:
-    """Project bending vectors (K, 2, B) onto ``|w| <= kappa_max`` (eq. 8); padding slots to 0."""
-    norm = jnp.sqrt(jnp.sum(w * w, axis=1))
-    scale = jnp.minimum(1.0, kappa_max / jnp.maximum(norm, 1e-30))
-    return jnp.where(amask[:, None], w * scale[:, None], 0.0)
 
 
 #: quat_retract for (4, B) quaternions and (3, B) increments (per lane, tiny: vmap is fine)

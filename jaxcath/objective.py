@@ -94,8 +94,8 @@ def correspondences(p: jax.Array, pmask: jax.Array, q: jax.Array, qmask: jax.Arr
 
 def half_mean_weights(mask: jax.Array) -> jax.Array:
     """(n,) weights ``sqrt(1 / (2 n_real))`` on real points, 0 on padding: the squared sum of
-    weighted residuals is one half-term of eq. (4)."""
-    n = jnp.maximum(jnp.sum(mask), 1)
+    weighted residuals is one half-term of eq. (4). A trailing lane axis (n, B) rides along."""
+    n = jnp.maximum(jnp.sum(mask, axis=0), 1)
     return jnp.where(mask, jnp.sqrt(0.5 / n), 0.0)
 
 
