@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import CubicSpline, PchipInterpolator
 
+from .polyline import arc_length, interp_polyline, resample_polyline
+
 __all__ = ["Aorta", "arc_length", "resample_polyline", "builtin_aorta"]
 
 
@@ -76,51 +78,6 @@ class Aorta:
     def centerline_length_mm(self) -> float:
         """Polyline length of ``centerline`` in mm (float)."""
         return float(np.linalg.norm(np.diff(self.centerline, axis=0), axis=1).sum())
-
-
-def arc_length(points: np.ndarray) -> np.ndarray:
-    """Cumulative arc length (n,) in mm of a polyline (n, d), starting at 0."""
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
-
-
-def _interp_polyline(points: np.ndarray, s: np.ndarray, s_query: np.ndarray) -> np.ndarray:
-    """Linear interpolation of a polyline (n, d) with arc length ``s`` (n,) at ``s_query`` (q,)."""
-    return np.stack([np.interp(s_query, s, points[:, k]) for k in range(points.shape[1])], axis=1)
-
-
-def resample_polyline(points, spacing_mm) -> np.ndarray:
-    """Resample a polyline at equal arc length.
-
-    Parameters
-    ----------
-    points : (n, 3) array_like, mm
-        Polyline vertices, ``n >= 2`` (any dimension ``d`` works, ``(n, d)``).
-    spacing_mm : float, mm
-        Target spacing along the polyline.
-
-    Returns
-    -------
-    (M, 3) float64, mm
-        Points at equal arc length along the input polyline, ``M - 1 = max(1,
-        round(L / spacing_mm))`` intervals where ``L`` is the polyline length. Both end
-        points are kept exactly. The realised spacing is ``L / (M - 1)`` (measured along
-        the input polyline; chords are shorter on curved parts by O(spacing^3)).
-    """
-    p = np.asarray(points, dtype=np.float64)
-    if p.ndim != 2 or p.shape[0] < 2:
-        raise ValueError(f"points must be (n, d) with n >= 2, got {p.shape}")
-    if not spacing_mm > 0:
-        raise ValueError(f"spacing_mm must be > 0, got {spacing_mm}")
-    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
-    keep = np.concatenate([[True], seg > 0])  # drop repeated points (zero-length segments)
-    p = p[keep]
-    if p.shape[0] < 2:
-        raise ValueError("polyline has zero length")
-    s = arc_length(p)
-    n_int = max(1, int(round(s[-1] / float(spacing_mm))))
-    out = _interp_polyline(p, s, np.linspace(0.0, s[-1], n_int + 1))
-    out[0], out[-1] = p[0], p[-1]
-    return out
 
 
 # --------------------------------------------------------------------------- built-in
@@ -379,9 +336,9 @@ def builtin_aorta(seed: int = 0, spacing_mm: float = 3.97, mesh_spacing_mm: floa
     ext = np.linspace(0.0, _EXTENSION_MM, n_ext + 1)[1:]
     s_mid = np.linspace(0.0, length, max(1, int(round(length / mesh_spacing_mm))) + 1)
     s_st = np.concatenate([-ext[::-1], s_mid, length + ext])
-    tan = _interp_polyline(tangent, s, np.clip(s_st, 0.0, length))
+    tan = interp_polyline(tangent, s, np.clip(s_st, 0.0, length))
     tan /= np.linalg.norm(tan, axis=1, keepdims=True)
-    cen = _interp_polyline(pts, s, np.clip(s_st, 0.0, length))
+    cen = interp_polyline(pts, s, np.clip(s_st, 0.0, length))
     cen += (np.minimum(s_st, 0.0)[:, None] * tangent[0]
             + np.maximum(s_st - length, 0.0)[:, None] * tangent[-1])
     r_st = _radius_profile(s_st, length, s_hiatus, s_isthmus)
