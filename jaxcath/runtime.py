@@ -1,0 +1,144 @@
+"""The JAX runtime jaxcath wants: XLA flags, host devices, and a self-repairing compile cache.
+
+:func:`setup` is what the CLI calls first; scripts and notebooks call it before their first
+JAX computation (``import jaxcath.runtime; jaxcath.runtime.setup()``). It is idempotent.
+
+* **XLA flags** (read once, when JAX starts its backend): XLA:CPU's YNNPACK reduction fusion
+  off (it made the distance kernels about 1.4x slower). ``JAXCATH_XLA_DEFAULTS=0`` leaves
+  ``XLA_FLAGS`` alone. No virtual host devices: the solver runs one single-device program from
+  several threads (:class:`~jaxcath.fit.LaneSolver`), so results do not depend on the device
+  count, and a ``devices`` argument is only for experiments.
+* **Persistent compile cache** in ``JAXCATH_CACHE_DIR`` (default ``~/.cache/jaxcath/xla``;
+  empty turns it off): a second run with the same shapes loads the program in seconds instead
+  of compiling it. JAX writes an entry in place and never rewrites one that exists, so a
+  process killed mid-write leaves a truncated entry that every later run warns about and
+  compiles around. :func:`repair_cache` finds such entries (they no longer decompress) and
+  removes them, so the next compile writes them whole again.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import zlib
+from pathlib import Path
+
+__all__ = ["setup", "xla_flags", "default_cache_dir", "enable_cache", "repair_cache"]
+
+_CACHE_SUFFIX = "-cache"  # jax._src.lru_cache's entry suffix
+_VERIFIED = ".jaxcath-verified.json"
+
+
+def xla_flags(devices: int | None = None) -> str:
+    """Add jaxcath's XLA:CPU options to ``XLA_FLAGS`` (unless set already) and return them.
+
+    Only effective before JAX initialises its backend (the first computation or device query).
+    ``devices`` asks for that many virtual host devices (the default is XLA's, one).
+    """
+    flags = os.environ.get("XLA_FLAGS", "")
+    if os.environ.get("JAXCATH_XLA_DEFAULTS", "1") != "1":
+        return flags
+    if "ynn_fusion_type" not in flags:
+        flags += " --xla_cpu_experimental_ynn_fusion_type=-reduce"
+    if devices is not None and "host_platform_device_count" not in flags:
+        flags += f" --xla_force_host_platform_device_count={int(devices)}"
+    os.environ["XLA_FLAGS"] = flags.strip()
+    return os.environ["XLA_FLAGS"]
+
+
+def default_cache_dir() -> str:
+    """``JAXCATH_CACHE_DIR``, or ``~/.cache/jaxcath/xla``; empty means no cache."""
+    return os.environ.get("JAXCATH_CACHE_DIR", str(Path.home() / ".cache" / "jaxcath" / "xla"))
+
+
+def enable_cache(path: str | None = None, min_compile_time_s: float = 0.5) -> Path | None:
+    """Use JAX's persistent compile cache in ``path`` (default :func:`default_cache_dir`),
+    after removing damaged entries; returns the folder, or None when off or not writable."""
+    path = default_cache_dir() if path is None else path
+    if not path:
+        return None
+    import jax
+
+    folder = Path(path)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None  # a read-only home: run without the cache
+    repair_cache(folder)
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", min_compile_time_s)
+    return folder
+
+
+def setup(cache: bool = True, devices: int | None = None) -> None:
+    """XLA flags (:func:`xla_flags`) and, with ``cache``, the compile cache (:func:`enable_cache`)."""
+    xla_flags(devices)
+    if cache:
+        enable_cache()
+
+
+def _decompress(data: bytes) -> bytes:
+    try:  # the codec JAX chose (zstandard when installed, else zlib)
+        from jax._src.compilation_cache import decompress_executable
+    except ImportError:  # pragma: no cover - a JAX without it: try both
+        decompress_executable = None
+    if decompress_executable is not None:
+        return decompress_executable(data)
+    try:
+        import zstandard
+
+        return zstandard.ZstdDecompressor().decompress(data)
+    except ImportError:
+        return zlib.decompress(data)
+
+
+def repair_cache(folder: str | Path) -> list[str]:
+    """Remove the entries of a JAX cache folder that no longer decompress; return their names.
+
+    Entries checked before, unchanged since (same size and modification time, recorded in
+    ``.jaxcath-verified.json``), are not read again, so a large healthy cache costs little.
+    """
+    folder = Path(folder)
+    record_path = folder / _VERIFIED
+    try:
+        record = json.loads(record_path.read_text())
+        if not isinstance(record, dict):
+            record = {}
+    except (OSError, ValueError):
+        record = {}
+    removed, seen = [], {}
+    try:
+        entries = [e for e in os.scandir(folder) if e.name.endswith(_CACHE_SUFFIX) and e.is_file()]
+    except OSError:
+        return removed
+    for e in entries:
+        try:
+            st = e.stat()
+        except OSError:
+            continue
+        stamp = [st.st_size, st.st_mtime_ns]
+        if record.get(e.name) == stamp:
+            seen[e.name] = stamp
+            continue
+        try:
+            with open(e.path, "rb") as fh:
+                data = fh.read()
+            _decompress(data)
+            seen[e.name] = stamp
+        except OSError:
+            continue
+        except Exception:  # truncated or damaged: the next compile writes it again
+            for p in (e.path, e.path[: -len(_CACHE_SUFFIX)] + "-atime"):
+                try:
+                    os.unlink(p)
+                except OSError:
+                    pass
+            removed.append(e.name)
+    if seen != record:
+        tmp = record_path.with_name(f"{_VERIFIED}.{os.getpid()}")
+        try:
+            tmp.write_text(json.dumps(seen))
+            os.replace(tmp, record_path)
+        except OSError:
+            pass
+    return removed
