@@ -26,7 +26,10 @@ XLA:CPU runs about 3x faster (``benchmarks/lane_profile.py``). Tests hold them e
 
 from __future__ import annotations
 
+import os
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import jax
@@ -334,20 +337,15 @@ def _solve_chunk(data: SweepData, c, j, q0, w0, opts: FitOptions, T: int, iterat
 
 
 def _chunk_program(opts: FitOptions, T: int):
-    """The jitted chunk solver; lanes split across every local device (``shard_map``).
+    """The jitted chunk solver: one single-device program.
 
-    On the CPU, XLA runs one device's program on one core, so the CLI asks for one virtual host
-    device per core (``--xla_force_host_platform_device_count``) and lanes are split between
-    them; on one device this is a plain ``jit``.
+    Not split across devices with ``shard_map``: XLA compiles an SPMD-partitioned program
+    differently from a single-device one (other fusions, other float32 rounding), so results
+    then depended on the device count (1 device against 2 or 4 moved a score by 6e-4 and could
+    swap close ranks). :class:`LaneSolver` runs this one program from several host threads
+    instead, so every lane gets bitwise the same result on any machine with the same build.
     """
     fn = lambda data, c, j, q0, w0, n, m: _solve_chunk(data, c, j, q0, w0, opts, T, n, m)
-    devices = jax.local_devices()
-    if len(devices) > 1:
-        from jax.sharding import Mesh, PartitionSpec as P
-
-        mesh = Mesh(np.array(devices), ("lanes",))
-        fn = jax.shard_map(fn, mesh=mesh, in_specs=(P(), P("lanes"), P("lanes"), P("lanes"), P("lanes"), P(), P()),
-                           out_specs=P("lanes"), check_vma=False)
     return jax.jit(fn, compiler_options=solver_compiler_options())
 
 
@@ -364,13 +362,27 @@ def solver_compiler_options() -> dict:
     return {"xla_cpu_experimental_ynn_fusion_type": ""} if jax.default_backend() == "cpu" else {}
 
 
-#: Compiled chunk programs by (options, window, devices, argument shapes): a new sweep with the
-#: same padded shapes (other configurations, another aorta of the same size) reuses its program.
+#: Compiled chunk programs by (options, window, argument shapes): a new sweep with the same
+#: padded shapes (other configurations, another aorta of the same size) reuses its program.
 _COMPILED: dict = {}
+
+
+def default_workers() -> int:
+    """Host threads that feed the solver: the cores this process may use, at most 8."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        n = os.cpu_count() or 1
+    return max(1, min(n, 8))
 
 
 class LaneSolver:
     """Solves any number of lanes in fixed-size chunks with one compiled program.
+
+    ``workers`` host threads each take the next chunk and run the compiled program on it; XLA
+    runs the calls concurrently (one per core), and as each lane's arithmetic does not depend
+    on the others in its chunk, the result is bitwise the same for any number of workers,
+    chunk size or device count (tested).
 
     Parameters
     ----------
@@ -380,12 +392,15 @@ class LaneSolver:
         Aorta window size (static).
     chunk : int
         Lanes per compiled call; the last chunk is padded.
+    n_actuators : int
+    workers : int, optional
+        Host threads (default :func:`default_workers`).
     """
 
-    def __init__(self, data: SweepData, opts: FitOptions, T: int, chunk: int, n_actuators: int):
-        n_dev = len(jax.local_devices())
-        chunk = -(-chunk // n_dev) * n_dev  # a multiple of the device count
+    def __init__(self, data: SweepData, opts: FitOptions, T: int, chunk: int, n_actuators: int,
+                 workers: int | None = None):
         self.data, self.opts, self.T, self.chunk, self.K = data, opts, T, chunk, n_actuators
+        self.workers = default_workers() if workers is None else max(1, int(workers))
         self.dtype = data.aorta.dtype
         self._compiled = None
         self.compile_s = 0.0
@@ -403,7 +418,7 @@ class LaneSolver:
             t0 = time.perf_counter()
             B, K = self.chunk, self.K
             args = self._args(np.zeros(B), np.zeros(B), np.tile([1.0, 0, 0, 0], (B, 1)), np.zeros((B, K, 2)))
-            key = (self.opts, self.T, len(jax.local_devices()),
+            key = (self.opts, self.T, str(jax.devices()[0].platform),
                    tuple((a.shape, str(a.dtype)) for a in jax.tree_util.tree_leaves(args)))
             if key not in _COMPILED:
                 _COMPILED[key] = _chunk_program(self.opts, self.T).lower(*args).compile()
@@ -419,25 +434,31 @@ class LaneSolver:
         self.compile()
         N = len(c)
         B = self.chunk
-        outs = []
-        pending = None  # one chunk in flight: the next is prepared and dispatched while it runs
+        if N == 0:
+            return {k: np.zeros((0,)) for k in LaneResult._fields}
+        starts = list(range(0, N, B))
+        outs: list = [None] * len(starts)
+        lock = threading.Lock()
 
-        def collect(item):
-            res, n = item
-            outs.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], res._asdict()))
-            if progress is not None:
-                progress.update(n)
-
-        for start in range(0, N, B):
-            sl = slice(start, min(start + B, N))
+        def run(k: int) -> None:
+            sl = slice(starts[k], min(starts[k] + B, N))
             n = sl.stop - sl.start
             pad = lambda a: np.concatenate([a[sl], np.repeat(a[sl][:1], B - n, axis=0)]) if n < B else a[sl]
             res = self._compiled(*self._args(pad(c), pad(j), pad(q0), pad(w0), iterations, rounds))
-            if pending is not None:
-                collect(pending)
-            pending = (res, n)
-        if pending is not None:
-            collect(pending)
-        if not outs:
-            return {k: np.zeros((0,)) for k in LaneResult._fields}
+            outs[k] = {f: np.asarray(x)[:n] for f, x in res._asdict().items()}
+            if progress is not None:
+                with lock:
+                    progress.update(n)
+
+        workers = min(self.workers, len(starts))
+        if workers == 1:
+            for k in range(len(starts)):
+                run(k)
+        else:
+            pool = ThreadPoolExecutor(workers, thread_name_prefix="jaxcath-solve")
+            try:
+                for f in [pool.submit(run, k) for k in range(len(starts))]:
+                    f.result()
+            finally:  # on Ctrl-C or SIGTERM: drop the queued chunks, wait only for the running ones
+                pool.shutdown(wait=True, cancel_futures=True)
         return {k: np.concatenate([o[k] for o in outs]) for k in LaneResult._fields}
