@@ -35,9 +35,10 @@ def main(argv):
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args(argv)
 
-    from jaxcath.cli import _xla_env
+    from jaxcath import runtime
+    from jaxcath.fit import default_workers
 
-    _xla_env()
+    runtime.xla_flags()
     import jax
     import jax.numpy as jnp
 
@@ -139,7 +140,7 @@ def main(argv):
     slsqp_s = time.perf_counter() - t0
 
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores; jax {jax.__version__} "
-          f"({jax.default_backend()}, {len(jax.local_devices())} devices)")
+          f"({jax.default_backend()}, {default_workers()} solver threads)")
     print(f"sample: {N} problems over {len(set(sc.tolist()))} configurations, {sq.shape[1]} starts each "
           f"(seed {args.seed}); SLSQP maxiter {args.maxiter}, {np.mean(nit):.1f} iterations on average, "
           f"{viol} infeasible SLSQP results discarded")

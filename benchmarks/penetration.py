@@ -29,10 +29,10 @@ def main(argv):
     ap.add_argument("--every", type=int, default=5, help="take every n-th configuration")
     ap.add_argument("--grid-mm", type=float, default=1.0)
     args = ap.parse_args(argv)
-    from jaxcath.cli import _compilation_cache, _xla_env
+    from jaxcath import runtime
 
-    _xla_env()
-    _compilation_cache()
+    runtime.xla_flags()
+    runtime.enable_cache()
     import jax
     import jax.numpy as jnp
 

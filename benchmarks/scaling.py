@@ -20,8 +20,8 @@ import sys
 CHILD = r"""
 import json, resource, sys, time
 import numpy as np
-from jaxcath.cli import _compilation_cache, _xla_env
-_xla_env(); _compilation_cache()
+from jaxcath import runtime
+runtime.setup()
 import jax.numpy as jnp
 from jaxcath import load_config
 from jaxcath.design import enumerate_configurations, pack_designs

@@ -23,11 +23,12 @@ import time
 def main(argv: list[str]) -> int:
     warm = "--warm" in argv
     overrides = [a for a in argv if a != "--warm"]
-    from jaxcath.cli import _compilation_cache, _xla_env
+    from jaxcath import runtime
+    from jaxcath.fit import default_workers
 
-    _xla_env()
+    runtime.xla_flags()
     if warm:
-        _compilation_cache()
+        runtime.enable_cache()
     import jax
 
     from jaxcath import load_config, run_sweep, write_run
@@ -44,7 +45,7 @@ def main(argv: list[str]) -> int:
     peak_gib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     t = dict(result.timings_s)
     print(f"machine: {platform.machine()} {os.cpu_count()} cores, {platform.processor() or 'cpu'}; "
-          f"jax {jax.__version__} on {jax.default_backend()} ({len(jax.local_devices())} devices)")
+          f"jax {jax.__version__} on {jax.default_backend()} ({default_workers()} solver threads)")
     print(f"sweep: {result.batch.n_configs} configurations, {result.n_problems} problems, "
           f"{result.n_lanes} lanes ({'warm cache' if warm else 'cold, no cache'})")
     for k in ("aorta", "compile", "fit", "centerlines", "meshes", "penetration", "score"):

@@ -80,9 +80,9 @@ def main(argv=None) -> int:
     ap.add_argument("--no-study", action="store_true", help="centre lines only")
     ap.add_argument("overrides", nargs="*", help="config overrides for the study, e.g. fit.iterations=3")
     args = ap.parse_args(argv)
-    from jaxcath.cli import _compilation_cache, _xla_env
+    from jaxcath import runtime
 
-    _xla_env()
+    runtime.xla_flags()
     from jaxcath.anatomy import spline_through
     from jaxcath.centerline import extract_centerline
     from jaxcath.repair import load_mesh
@@ -132,7 +132,7 @@ def main(argv=None) -> int:
     from jaxcath.config import load_config
 
     cfg = load_config(ROOT / "configs" / "default.toml", ["output.progress=false", *args.overrides])
-    _compilation_cache()
+    runtime.enable_cache()
     specs = [f"synthaorta:{synth}#{n}" for n in available_cases(synth)] + [str(cathsim)]
     t0 = time.perf_counter()
     results = run_cohort(cfg, specs, log=lambda s: None)

@@ -76,6 +76,16 @@ def load_surface(spec: str, units: str = "auto") -> Surface:
                    (units_msg, f"{Path(spec).name}: {report.summary()}"))
 
 
+def check_spacing(centerline: np.ndarray, spacing_mm: float, name: str) -> None:
+    """A centre line resampled at ``spacing_mm`` needs at least 5 points (a catheter's window,
+    its direction and its neighbours); one line naming the key otherwise."""
+    if len(centerline) < 5:
+        length = arc_length(centerline)[-1]
+        raise JaxcathError(f"aorta.spacing_mm={spacing_mm:g} leaves {len(centerline)} points on the {length:.0f} mm "
+                           f"centre line of {name}; at least 5 are needed, so use aorta.spacing_mm <= "
+                           f"{length / 4:.3g} (the paper: 3.97)")
+
+
 def load_anatomy(acfg: AortaConfig, mesh: str | None = None) -> Aorta:
     """The anatomy named by ``acfg`` (or by ``mesh``, which replaces ``acfg.mesh``).
 
@@ -100,6 +110,7 @@ def load_anatomy(acfg: AortaConfig, mesh: str | None = None) -> Aorta:
             except ValueError:
                 raise JaxcathError(f"'{spec}': a built-in aorta is 'builtin' or 'builtin:SEED' (an integer)") from None
         a = builtin_aorta(seed=seed, spacing_mm=acfg.spacing_mm, mesh_spacing_mm=acfg.mesh_spacing_mm)
+        check_spacing(a.centerline, acfg.spacing_mm, anatomy_name(spec))
         return a if spec == "builtin" else replace(a, name=anatomy_name(spec), source=spec,
                                                    notes=(f"built-in aorta, seed {seed}",))
     from .penetration import AortaScene
@@ -130,8 +141,7 @@ def load_anatomy(acfg: AortaConfig, mesh: str | None = None) -> Aorta:
         cl = res.points
         notes.append(f"centre line extracted: {res.message}")
     cl = resample_polyline(cl, acfg.spacing_mm)
-    if len(cl) < 5:
-        raise JaxcathError(f"{surf.name}: the centre line is {arc_length(cl)[-1]:.0f} mm long, too short for a catheter")
+    check_spacing(cl, acfg.spacing_mm, surf.name)
     n_out = check_centerline_inside(scene, cl, Path(acfg.centerline).name or surf.name)
     notes.append(f"centre line {arc_length(cl)[-1]:.0f} mm, {len(cl)} points at {acfg.spacing_mm} mm"
                  + (f", {n_out} end points on or outside the wall" if n_out else ", all inside the lumen"))

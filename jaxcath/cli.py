@@ -1,47 +1,61 @@
 """Command line: ``jaxcath sweep``, ``cohort``, ``centerline`` and ``export``.
 
-User errors (a typo in a key, a bad value, a missing file) print one line and exit with status
-2; no traceback, no run folder.
+Exit status:
+
+* 0: done; the run folder is complete and every configuration's fits were sound.
+* 2: a user error (a typo in a key, a value out of range, a bad file, a run id in use, a study
+  too large for the memory limit): one ``jaxcath: error: ...`` line, no traceback, no run folder.
+* 3: the run folder is complete, but some configurations have non-finite or infeasible fits;
+  they are not ranked (``scores.csv``'s ``note`` column says which), so check them before
+  trusting the ranking.
+* 130, 143, 129: interrupted by SIGINT, SIGTERM or SIGHUP; no partial output is left (a run
+  folder is complete or absent).
 """
 
 from __future__ import annotations
 
 import argparse
-import os
+import contextlib
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from .errors import JaxcathError
 
+#: Exit status of a complete run whose ranking leaves out configurations with failed fits.
+EXIT_UNTRUSTED = 3
 
-def _xla_env() -> None:
-    """Set XLA:CPU options before JAX starts (see benchmarks/README.md for the measurements)."""
-    if os.environ.get("JAXCATH_XLA_DEFAULTS", "1") != "1":
+
+class Terminated(BaseException):
+    """Raised in the main thread by SIGTERM or SIGHUP, like KeyboardInterrupt for SIGINT: every
+    ``finally`` and ``except BaseException`` on the way out runs (staging folders go)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+@contextlib.contextmanager
+def _signals_raise():
+    """SIGTERM and SIGHUP raise :class:`Terminated` while the block runs (main thread only);
+    the previous handlers come back after it."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
         return
-    flags = os.environ.get("XLA_FLAGS", "")
-    # XLA:CPU's YNNPACK reduction fusion makes the all-pairs distance kernels ~1.4x slower here
-    if "ynn_fusion_type" not in flags:
-        flags += " --xla_cpu_experimental_ynn_fusion_type=-reduce"
-    # one virtual host device per core: lanes are split between them (shard_map), ~1.4-1.7x
-    if "host_platform_device_count" not in flags:
-        flags += f" --xla_force_host_platform_device_count={max(1, min(os.cpu_count() or 1, 8))}"
-    os.environ["XLA_FLAGS"] = flags.strip()
+    sigs = [s for s in (getattr(signal, "SIGTERM", None), getattr(signal, "SIGHUP", None)) if s is not None]
 
+    def handler(signum, frame):
+        for s in sigs:  # a second signal while cleaning up must not interrupt the clean-up
+            signal.signal(s, signal.SIG_IGN)
+        raise Terminated(signum)
 
-def _compilation_cache() -> None:
-    """Keep compiled programs between runs (JAX's persistent cache): a second sweep with the
-    same shapes skips compilation. ``JAXCATH_CACHE_DIR=`` (empty) turns it off."""
-    path = os.environ.get("JAXCATH_CACHE_DIR", str(Path.home() / ".cache" / "jaxcath" / "xla"))
-    if not path:
-        return
-    import jax
-
+    old = {s: signal.signal(s, handler) for s in sigs}
     try:
-        Path(path).mkdir(parents=True, exist_ok=True)
-    except OSError:
-        return  # a read-only home: run without the cache
-    jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 def _load(args: argparse.Namespace):
@@ -49,11 +63,16 @@ def _load(args: argparse.Namespace):
 
     if args.config is not None and not Path(args.config).exists() and not args.config.endswith(".toml"):
         raise JaxcathError(f"'{args.config}' is neither a config file nor a key=value override")
-    cfg = load_config(args.config, args.overrides)
-    if cfg.output.run_id and (Path(cfg.output.root) / cfg.output.run_id).exists():
-        raise JaxcathError(f"output.run_id: '{Path(cfg.output.root) / cfg.output.run_id}' already exists; "
-                           "choose another run id")
-    return cfg
+    return load_config(args.config, args.overrides)
+
+
+def _size_check(cfg, aortas) -> None:
+    """Print the study's estimated size; refuse it (one line) past the memory limit."""
+    from .estimate import check_budget, estimate_study
+
+    size = estimate_study(cfg, [a.centerline for a in aortas])
+    print(f"size: {size.describe()}")
+    check_budget(cfg, size)
 
 
 def _print_summary(result) -> None:
@@ -61,6 +80,7 @@ def _print_summary(result) -> None:
 
     s = result.scores
     order = s["rank"].argsort()
+    fmt_rank = lambda i: f"{s['rank'][i]:>4}" if s["ranked"][i] else "   -"
     print(f"{result.batch.n_configs} configurations, {result.n_problems} problems, "
           f"{result.n_lanes} solver lanes; fit {result.timings_s['fit']:.1f} s "
           f"(compile {result.timings_s['compile']:.1f} s), penetration {result.timings_s['penetration']:.1f} s, "
@@ -69,30 +89,51 @@ def _print_summary(result) -> None:
     print(f"problem status: {counts}")
     print(f"{'rank':>4}  {'name':<14} {'d_p':>9} {'theta':>7} {'score':>7}")
     for i in order[: min(10, len(order))]:
-        print(f"{s['rank'][i]:>4}  {result.batch.names[i]:<14} {s['d_p'][i]:9.3f} {s['theta'][i]:7.3f} "
+        print(f"{fmt_rank(i)}  {result.batch.names[i]:<14} {s['d_p'][i]:9.3f} {s['theta'][i]:7.3f} "
               f"{s['score'][i]:7.4f}")
+
+
+def _trust(results) -> int:
+    """Print one warning line and return :data:`EXIT_UNTRUSTED` when any ranking left out
+    configurations with failed fits; 0 otherwise."""
+    from .rundir import trust_note
+
+    notes = [(r.aorta.name, trust_note(r)) for r in results]
+    notes = [(n, t) for n, t in notes if t]
+    if not notes:
+        return 0
+    where = notes[0][1] if len(results) == 1 else f"{notes[0][0]}: {notes[0][1]}" + (
+        f" (and {len(notes) - 1} more patients)" if len(notes) > 1 else "")
+    print(f"jaxcath: warning: {where}; exit status {EXIT_UNTRUSTED}", file=sys.stderr)
+    return EXIT_UNTRUSTED
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
     import time
 
+    from . import runtime
     from .rundir import write_run
+    from .staging import claim_run_folder
     from .sweep import load_aorta, run_sweep
 
     cfg = _load(args)
-    _compilation_cache()
-    t0 = time.perf_counter()
-    aorta = load_aorta(cfg)
-    for line in aorta.notes:
-        print(f"aorta: {line}")
-    t_aorta = time.perf_counter() - t0
-    result = run_sweep(cfg, aorta)
-    result.timings_s["aorta"] = t_aorta  # loading, repair and centre-line extraction
-    result.timings_s["total"] += t_aorta
-    folder = write_run(result, cfg.output.root, cfg.output.run_id, figures=cfg.output.figures)
-    print(f"run folder: {folder}")
+    runtime.enable_cache()
+    # claimed before the work: a clash with another run, or an unwritable output.root, is
+    # found now rather than after the sweep
+    with claim_run_folder(cfg.output.root, cfg.output.run_id) as folder:
+        t0 = time.perf_counter()
+        aorta = load_aorta(cfg)
+        for line in aorta.notes:
+            print(f"aorta: {line}")
+        t_aorta = time.perf_counter() - t0
+        _size_check(cfg, [aorta])
+        result = run_sweep(cfg, aorta)
+        result.timings_s["aorta"] = t_aorta  # loading, repair and centre-line extraction
+        result.timings_s["total"] += t_aorta
+        path = write_run(result, figures=cfg.output.figures, folder=folder)
+    print(f"run folder: {path}")
     _print_summary(result)
-    return 0
+    return _trust([result])
 
 
 def _cmd_cohort(args: argparse.Namespace) -> int:
@@ -104,10 +145,14 @@ def _cmd_cohort(args: argparse.Namespace) -> int:
         raise JaxcathError(f"'{bad[0]}' after --patients looks like a key=value override; put overrides before "
                            "--patients")
     specs = expand_patients(args.patients)
-    print(f"cohort: {len(specs)} patients")
-    _compilation_cache()
-    results = run_cohort(cfg, specs)
-    folder = write_cohort(results, cfg.output.root, cfg.output.run_id, figures=cfg.output.figures)
+    from . import runtime
+    from .staging import claim_run_folder
+
+    runtime.enable_cache()
+    with claim_run_folder(cfg.output.root, cfg.output.run_id, prefix="cohort-") as claimed:
+        print(f"cohort: {len(specs)} patients")
+        results = run_cohort(cfg, specs, check=lambda aortas: _size_check(cfg, aortas))
+        folder = write_cohort(results, figures=cfg.output.figures, folder=claimed)
     t = cohort_table(results)
     r0 = results[0]
     print(f"cohort folder: {folder}")
@@ -123,7 +168,7 @@ def _cmd_cohort(args: argparse.Namespace) -> int:
               f"{t['worst'][t['pick']]:.4f})")
     else:
         print("no configuration fits every patient")
-    return 0
+    return _trust(results)
 
 
 def _cmd_centerline(args: argparse.Namespace) -> int:
@@ -217,15 +262,22 @@ def main(argv: list[str] | None = None) -> int:
     if args.command in ("sweep", "cohort") and args.config is not None and "=" in args.config:
         args.overrides = [args.config] + list(args.overrides)
         args.config = None
-    _xla_env()
+    from . import runtime
+
+    runtime.xla_flags()
     try:
-        return args.func(args)
+        with _signals_raise():
+            return args.func(args)
     except JaxcathError as exc:
         print(f"jaxcath: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("jaxcath: interrupted; no run folder was written", file=sys.stderr)
+        print("jaxcath: interrupted (SIGINT); no partial output was left", file=sys.stderr)
         return 130
+    except Terminated as exc:
+        name = signal.Signals(exc.signum).name
+        print(f"jaxcath: terminated ({name}); no partial output was left", file=sys.stderr)
+        return 128 + exc.signum
 
 
 if __name__ == "__main__":

@@ -76,8 +76,11 @@ def patient_names(specs: list[str]) -> list[str]:
     return out
 
 
-def run_cohort(cfg: SweepConfig, specs: list[str], log=print):
+def run_cohort(cfg: SweepConfig, specs: list[str], log=print, check=None):
     """Load every patient of ``specs`` and solve the study on all of them at once.
+
+    ``check``, if given, is called with the loaded anatomies before the solve (the CLI prints
+    the study's size there and refuses one past the memory limit).
 
     Returns the list of :class:`~jaxcath.sweep.SweepResult` (one per patient, in order), with
     unique patient names.
@@ -97,6 +100,8 @@ def run_cohort(cfg: SweepConfig, specs: list[str], log=print):
         for line in a.notes:
             log(f"  {name}: {line}")
         aortas.append(a)
+    if check is not None:
+        check(aortas)
     results = run_study(cfg, aortas, t_aorta=time.perf_counter() - t0)
     for r in results:  # each run folder's config.toml reruns that patient alone
         r.cfg = dataclasses.replace(cfg, aorta=dataclasses.replace(cfg.aorta, mesh=r.aorta.source))
@@ -128,38 +133,50 @@ def cohort_table(results) -> dict:
             "order": order, "pick": pick}
 
 
-def write_cohort(results, root: str | Path, run_id: str = "", figures: bool = True) -> Path:
+def write_cohort(results, root: str | Path = "outputs", run_id: str = "", figures: bool = True,
+                 folder=None) -> Path:
     """Write ``root/<run-id>/`` with ``cohort.csv``, ``cohort.json``, ``cohort.png`` and one complete
-    run folder per patient; all of it appears at once or not at all."""
-    from .rundir import atomic_folder, new_run_id, write_run
+    run folder per patient; all of it appears at once or not at all.
 
-    root = Path(root)
-    run_id = run_id or f"cohort-{new_run_id()}"
-    final = root / run_id
-    if final.exists():
-        raise JaxcathError(f"output.run_id: '{final}' already exists; choose another run id")
-    with atomic_folder(root, run_id) as tmp:
-        for r in results:
-            write_run(r, tmp, r.aorta.name, figures=figures)
-        t = cohort_table(results)
-        _write_table(t, results, tmp / "cohort.csv")
-        pick = t["pick"]
-        summary = {
-            "run_id": run_id,
-            "patients": [{"name": r.aorta.name, "source": r.aorta.source, "problems": int(r.n_problems),
-                          "centerline_length_mm": round(float(r.aorta.centerline_length_mm), 1),
-                          "best": str(r.batch.names[int(np.argmin(r.scores["rank"]))])} for r in results],
-            "pick": None if pick < 0 else {"name": t["names"][pick], "worst_score": float(t["worst"][pick]),
-                                           "mean_score": float(t["mean"][pick])},
-            "pick_rule": "lowest worst-case eq. (11) score over the patients, ties by the mean",
-            "configurations_complete": int(t["complete"].sum()),
-            "timings_s": {k: round(float(v), 3) for k, v in results[0].timings_s.items()
-                          if k in ("aorta", "compile", "fit")},
-        }
-        (tmp / "cohort.json").write_text(json.dumps(summary, indent=2) + "\n")
-        if figures:
-            plot_cohort(t, tmp / "cohort.png")
-    return final
+    ``run_id`` empty means ``cohort-<time>-<random>``; ``folder`` is a
+    :class:`~jaxcath.staging.RunFolder` claimed before the work (then ``root`` and ``run_id``
+    are not used). Returns the folder's path.
+    """
+    from .staging import claim_run_folder
+
+    folder = folder if folder is not None else claim_run_folder(root, run_id, prefix="cohort-")
+    return folder.fill(lambda staging, name: _write_cohort_contents(results, staging, name, figures))
+
+
+def _best_name(r) -> str | None:
+    ranked = np.nonzero(r.scores["ranked"])[0]
+    return str(r.batch.names[ranked[np.argmin(r.scores["rank"][ranked])]]) if len(ranked) else None
+
+
+def _write_cohort_contents(results, tmp: Path, run_id: str, figures: bool) -> None:
+    from .rundir import trust_note, write_run
+
+    for r in results:
+        write_run(r, tmp, r.aorta.name, figures=figures)
+    t = cohort_table(results)
+    _write_table(t, results, tmp / "cohort.csv")
+    pick = t["pick"]
+    summary = {
+        "run_id": run_id,
+        "patients": [{"name": r.aorta.name, "source": r.aorta.source, "problems": int(r.n_problems),
+                      "centerline_length_mm": round(float(r.aorta.centerline_length_mm), 1),
+                      "best": _best_name(r)} for r in results],
+        "pick": None if pick < 0 else {"name": t["names"][pick], "worst_score": float(t["worst"][pick]),
+                                       "mean_score": float(t["mean"][pick])},
+        "pick_rule": "lowest worst-case eq. (11) score over the patients, ties by the mean",
+        "configurations_complete": int(t["complete"].sum()),
+        "notes": [f"{r.aorta.name}: {note}" for r in results if (note := trust_note(r))],
+        "timings_s": {k: round(float(v), 3) for k, v in results[0].timings_s.items()
+                      if k in ("aorta", "compile", "fit")},
+    }
+    (tmp / "cohort.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if figures:
+        plot_cohort(t, tmp / "cohort.png")
 
 
 def _write_table(t: dict, results, path: Path) -> None:

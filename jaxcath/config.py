@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import JaxcathError
+from .staging import check_run_id
 
 
 @dataclass(frozen=True)
@@ -27,8 +28,8 @@ class ComponentConfig:
     length_mm: float
 
     def _check(self, key: str) -> None:
-        _positive(f"{key}.diameter_mm", self.diameter_mm)
-        _positive(f"{key}.length_mm", self.length_mm)
+        _in_range(f"{key}.diameter_mm", self.diameter_mm, 0.0, 50.0, low_open=True)
+        _in_range(f"{key}.length_mm", self.length_mm, 0.0, 500.0, low_open=True)
 
 
 @dataclass(frozen=True)
@@ -44,7 +45,7 @@ class ComponentsConfig:
     def _check(self, key: str) -> None:
         for name in ("force", "ivus", "valve", "spacer"):
             getattr(self, name)._check(f"{key}.{name}")
-        _positive(f"{key}.actuator_diameter_mm", self.actuator_diameter_mm)
+        _in_range(f"{key}.actuator_diameter_mm", self.actuator_diameter_mm, 0.0, 50.0, low_open=True)
 
 
 @dataclass(frozen=True)
@@ -79,10 +80,14 @@ class DesignConfig:
             )
         if self.max_actuators > 4:
             raise JaxcathError(f"{key}.max_actuators must be <= 4, got {self.max_actuators}")
-        for name in ("length_min_mm", "length_step_mm", "intrusion_limit_mm", "point_spacing_mm",
-                     "mesh_resolution_mm"):
+        for name in ("length_min_mm", "length_step_mm", "intrusion_limit_mm"):
             _positive(f"{key}.{name}", getattr(self, name))
-        _nonnegative(f"{key}.delta_mm", self.delta_mm)
+        _in_range(f"{key}.length_max_mm", self.length_max_mm, 0.0, 1000.0, low_open=True)
+        # the catheter's sample spacing and mesh resolution set every padded shape: below
+        # 0.2 mm a catheter has thousands of points, above 10 mm an actuator is one segment
+        _in_range(f"{key}.point_spacing_mm", self.point_spacing_mm, 0.2, 10.0)
+        _in_range(f"{key}.mesh_resolution_mm", self.mesh_resolution_mm, 0.2, 10.0)
+        _in_range(f"{key}.delta_mm", self.delta_mm, 0.0, 1000.0)
         if self.length_max_mm < self.length_min_mm:
             raise JaxcathError(f"{key}.length_max_mm must be >= {key}.length_min_mm")
 
@@ -126,8 +131,12 @@ class AortaConfig:
         if self.start.strip() and self.centerline:
             raise JaxcathError(f"{key}.start/end seed the centre-line extraction, but {key}.centerline "
                                "gives the centre line; set one or the other")
-        _positive(f"{key}.spacing_mm", self.spacing_mm)
-        _positive(f"{key}.mesh_spacing_mm", self.mesh_spacing_mm)
+        if not 0 <= self.seed < 2**32:
+            raise JaxcathError(f"{key}.seed must be an integer from 0 to {2**32 - 1}, got {self.seed}")
+        # the upper bound against the centre line's length is checked when it is known (at
+        # least 5 points); this range only keeps the numbers physical
+        _in_range(f"{key}.spacing_mm", self.spacing_mm, 0.5, 100.0)
+        _in_range(f"{key}.mesh_spacing_mm", self.mesh_spacing_mm, 0.1, 5.0)
 
 
 def seed_point(key: str, value: str) -> tuple[float, float, float] | None:
@@ -153,7 +162,8 @@ class FitConfig:
     ``neighbour_passes`` extra rounds restart every problem from its neighbouring positions'
     solutions, with ``neighbour_iterations`` LM steps in each of ``neighbour_rounds``
     augmented-Lagrangian rounds (they start close). ``starts`` names the geometric initial guesses of the first pass
-    (comma-separated, from ``shape``, ``shape-extended``, ``chord``). ``chunk_size`` lanes (problem x start) are solved per compiled call.
+    (comma-separated, from ``shape``, ``shape-extended``, ``chord``). ``chunk_size`` lanes (problem x start) are solved per compiled call, by ``workers`` host
+    threads (0: one per core, at most 8; results do not depend on it).
     ``distance`` is the point-to-curve distance the solver minimises: ``segment`` (to the
     polyline) or ``point`` (to its vertices, eq. (3) as written); with ``segment``,
     ``polish_iterations`` final LM steps minimise eq. (4) point-to-point as written.
@@ -166,6 +176,7 @@ class FitConfig:
     neighbour_rounds: int = 2
     starts: str = "shape,chord"
     chunk_size: int = 256
+    workers: int = 0
     dtype: str = "float32"
     distance: str = "segment"
     polish_iterations: int = 2
@@ -175,12 +186,12 @@ class FitConfig:
     constraint_tol: float = 1e-3
 
     def _check(self, key: str) -> None:
-        for name in ("iterations", "outer_iterations", "chunk_size", "neighbour_iterations", "neighbour_rounds"):
-            if getattr(self, name) < 1:
-                raise JaxcathError(f"{key}.{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("neighbour_passes", "polish_iterations"):
-            if getattr(self, name) < 0:
-                raise JaxcathError(f"{key}.{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("iterations", "outer_iterations", "neighbour_iterations", "neighbour_rounds"):
+            _int_range(f"{key}.{name}", getattr(self, name), 1, 1000)
+        _int_range(f"{key}.polish_iterations", self.polish_iterations, 0, 1000)
+        _int_range(f"{key}.neighbour_passes", self.neighbour_passes, 0, 20)
+        _int_range(f"{key}.chunk_size", self.chunk_size, 1, 65536)
+        _int_range(f"{key}.workers", self.workers, 0, 256)
         kinds = [k.strip() for k in self.starts.split(",") if k.strip()]
         valid = ("shape", "shape-extended", "chord")
         bad = [k for k in kinds if k not in valid]
@@ -200,8 +211,7 @@ class PenetrationConfig:
     chunk_vertices: int = 2_000_000
 
     def _check(self, key: str) -> None:
-        if self.chunk_vertices < 1000:
-            raise JaxcathError(f"{key}.chunk_vertices must be >= 1000")
+        _int_range(f"{key}.chunk_vertices", self.chunk_vertices, 1000, 100_000_000)
 
 
 @dataclass(frozen=True)
@@ -230,10 +240,23 @@ class OutputConfig:
     progress: bool = True
 
     def _check(self, key: str) -> None:
-        if self.top < 1:
-            raise JaxcathError(f"{key}.top must be >= 1")
-        if any(c in self.run_id for c in "/\\") or self.run_id.startswith("."):
-            raise JaxcathError(f"{key}.run_id must be a plain folder name, got {self.run_id!r}")
+        _int_range(f"{key}.top", self.top, 1, 1000)
+        if not self.root.strip():
+            raise JaxcathError(f"{key}.root is empty; name the folder run folders go in (default 'outputs')")
+        if "\0" in self.root or any(ord(ch) < 32 for ch in self.root):
+            raise JaxcathError(f"{key}.root contains control characters: {self.root!r}")
+        check_run_id(f"{key}.run_id", self.run_id)
+
+
+@dataclass(frozen=True)
+class LimitsConfig:
+    """What a study may use. ``memory_gib``: the estimated peak memory a sweep or cohort may
+    need before it is refused (GiB; 0 = 90% of this machine's memory)."""
+
+    memory_gib: float = 0.0
+
+    def _check(self, key: str) -> None:
+        _nonnegative(f"{key}.memory_gib", self.memory_gib)
 
 
 @dataclass(frozen=True)
@@ -247,6 +270,7 @@ class SweepConfig:
     penetration: PenetrationConfig = field(default_factory=PenetrationConfig)
     score: ScoreConfig = field(default_factory=ScoreConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
 
     def _check(self, key: str = "") -> None:
         for f in dataclasses.fields(self):
@@ -264,6 +288,18 @@ def _positive(key: str, value: float) -> None:
 def _nonnegative(key: str, value: float) -> None:
     if not (math.isfinite(value) and value >= 0):
         raise JaxcathError(f"{key} must be a finite number >= 0, got {value}")
+
+
+def _in_range(key: str, value: float, low: float, high: float, low_open: bool = False) -> None:
+    ok = math.isfinite(value) and (value > low if low_open else value >= low) and value <= high
+    if not ok:
+        lo = f"> {low:g}" if low_open else f">= {low:g}"
+        raise JaxcathError(f"{key} must be {lo} and <= {high:g}, got {value}")
+
+
+def _int_range(key: str, value: int, low: int, high: int) -> None:
+    if not low <= value <= high:
+        raise JaxcathError(f"{key} must be an integer from {low} to {high}, got {value}")
 
 
 def _choice(key: str, value: str, choices: tuple[str, ...]) -> None:
@@ -441,5 +477,16 @@ def _toml_value(value: object) -> str:
         return "true" if value else "false"
     if isinstance(value, (int, float)):
         return repr(value)
-    return '"' + str(value).replace("\\", "\\\\").replace('"', '\\"') + '"'
+    # a TOML basic string: escape backslash, quote and every control character
+    out = []
+    for ch in str(value):
+        if ch == "\\":
+            out.append("\\\\")
+        elif ch == '"':
+            out.append('\\"')
+        elif ord(ch) < 32 or ord(ch) == 127:
+            out.append(f"\\u{ord(ch):04x}")
+        else:
+            out.append(ch)
+    return '"' + "".join(out) + '"'
 

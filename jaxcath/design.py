@@ -8,8 +8,10 @@ fixed per compiled program); the solver gathers rows of it per problem.
 
 from __future__ import annotations
 
+import difflib
 import itertools
 import math
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -121,8 +123,15 @@ def enumerate_configurations(comps: ComponentsConfig, design: DesignConfig) -> l
     Family 1 is force-IVUS-valve-n actuators; family 2 is force-IVUS-m actuators-valve-p
     actuators with m >= 1; ``min_actuators <= m + p <= max_actuators``; every ordered choice of
     lengths from the length grid; the part distal to the valve strictly shorter than
-    ``intrusion_limit_mm``. ``design.only`` filters by name (unknown names are an error).
+    ``intrusion_limit_mm``. ``design.only`` lists names instead, each checked against these
+    rules (:func:`configuration_from_name`).
     """
+    if design.only.strip():
+        # built from the names, not filtered from the whole space: a fine length step can
+        # allow millions of configurations
+        wanted = [w.strip() for w in design.only.split(",") if w.strip()]
+        out = [configuration_from_name(w, comps, design) for w in wanted]
+        return list({c.name: c for c in out}.values())
     n_steps = int(math.floor((design.length_max_mm - design.length_min_mm) / design.length_step_mm + 1e-9))
     grid = [design.length_min_mm + i * design.length_step_mm for i in range(n_steps + 1)]
     out: list[Configuration] = []
@@ -135,21 +144,63 @@ def enumerate_configurations(comps: ComponentsConfig, design: DesignConfig) -> l
                 if cfg.distal_length_mm < design.intrusion_limit_mm - 1e-9:
                     out.append(cfg)
     out = [c for c in out if c.distal_length_mm < design.intrusion_limit_mm - 1e-9]
-    if design.only.strip():
-        wanted = [w.strip() for w in design.only.split(",") if w.strip()]
-        by_name = {c.name: c for c in out}
-        missing = [w for w in wanted if w not in by_name]
-        if missing:
-            import difflib
-
-            hint = difflib.get_close_matches(missing[0], list(by_name), n=1)
-            more = f" (did you mean '{hint[0]}'?)" if hint else ""
-            raise JaxcathError(f"design.only: no configuration named '{missing[0]}'{more}")
-        out = [by_name[w] for w in dict.fromkeys(wanted)]
     if not out:
         raise JaxcathError("design: these settings allow no configuration; relax design.intrusion_limit_mm "
                            "or the actuator length range")
     return out
+
+
+_NAME_RE = re.compile(r"(m*)v(m*)if-([0-9.]+(?:-[0-9.]+)*)\Z")
+
+
+def configuration_from_name(name: str, comps: ComponentsConfig, design: DesignConfig) -> Configuration:
+    """The configuration called ``name`` (``mvmif-20-10``), checked against the design space
+    of ``design`` (actuator count, length grid, intrusion rule); a one-line
+    :class:`JaxcathError` naming ``design.only`` otherwise."""
+    m = _NAME_RE.match(name)
+    lengths: list[float] = []
+    if m:
+        try:
+            lengths = [float(x) for x in m.group(3).split("-")]
+        except ValueError:
+            m = None
+    if not m or len(lengths) != len(m.group(1)) + len(m.group(2)) or not m.group(1) + m.group(2):
+        raise JaxcathError(f"design.only: no configuration named '{name}' (a name is the letters m, v, i, f from "
+                           "the proximal end, then the actuator lengths in mm, e.g. mvmif-20-10)")
+    p, d = len(m.group(1)), len(m.group(2))
+    n = p + d
+    if not design.min_actuators <= n <= design.max_actuators:
+        raise JaxcathError(f"design.only: '{name}' has {n} actuators; the design allows "
+                           f"{design.min_actuators}-{design.max_actuators} (design.min_actuators/max_actuators)")
+    lo, hi, step = design.length_min_mm, design.length_max_mm, design.length_step_mm
+    n_steps = int(math.floor((hi - lo) / step + 1e-9))
+    limit = design.intrusion_limit_mm - 1e-9
+
+    def hint() -> str:  # the closest valid names that change one length
+        ks = [min(max(round((L - lo) / step), 0), n_steps) for L in lengths]
+        cands = set()
+        for i in range(n):
+            for k in range(max(0, ks[i] - 500), min(n_steps, ks[i] + 500) + 1):
+                trial = [lo + kk * step for kk in ks]
+                trial[i] = lo + k * step
+                c = make_configuration(2 if d else 1, tuple(trial[:p]), tuple(trial[p:]), comps)
+                if c.distal_length_mm < limit:
+                    cands.add(c.name)
+        match = difflib.get_close_matches(name, sorted(cands), n=1, cutoff=0.5)
+        return f" (did you mean '{match[0]}'?)" if match else ""
+
+    for L in lengths:
+        k = (L - lo) / step
+        if not (lo - 1e-9 <= L <= hi + 1e-9 and abs(k - round(k)) < 1e-6):
+            raise JaxcathError(f"design.only: no configuration named '{name}': {_fmt_mm(L)} mm is not on the length "
+                               f"grid {_fmt_mm(lo)}..{_fmt_mm(hi)} mm in steps of {_fmt_mm(step)}{hint()}")
+    grid = [lo + round((L - lo) / step) * step for L in lengths]
+    cfg = make_configuration(2 if d else 1, tuple(grid[:p]), tuple(grid[p:]), comps)
+    if cfg.distal_length_mm >= limit:
+        raise JaxcathError(f"design.only: no configuration named '{name}': it reaches {cfg.distal_length_mm:g} mm "
+                           f"past the valve, and design.intrusion_limit_mm allows less than "
+                           f"{design.intrusion_limit_mm:g}{hint()}")
+    return cfg
 
 
 @dataclass(frozen=True)

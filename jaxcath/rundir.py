@@ -1,17 +1,19 @@
-"""Run folders: written whole into a hidden temporary folder, then renamed into place.
+"""Run folders: what a sweep writes, into a claimed staging folder renamed into place.
 
-A run folder is complete or absent: if anything fails while writing, the temporary folder is
-removed and nothing appears under ``outputs/``. See ``outputs/README.md`` for the contract.
+A run folder is complete or absent (:mod:`jaxcath.staging`): if anything fails while writing,
+the staging folder is removed and nothing appears under ``outputs/``. ``manifest.json`` holds
+the SHA-256 of every other file, so a reader (``jaxcath export``) can tell an edited or
+damaged file. See ``outputs/README.md`` for the contract.
 """
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import datetime as _dt
+import hashlib
 import json
+import os
 import platform
-import shutil
 import time
 from importlib import metadata
 from pathlib import Path
@@ -20,12 +22,14 @@ import numpy as np
 
 from .aorta import arc_length
 from .config import to_toml
+from .fit import default_workers
 from .design import Configuration
-from .errors import JaxcathError
 from .kinematics import paper_eta, w_to_radius_eta
+from .solution import STATUS_NAMES
+from .staging import RunFolder, claim_run_folder
 
 SCORE_COLUMNS = ["rank", "name", "family", "lengths_mm", "catheter_length_mm", "positions", "d_p",
-                 "theta_rad", "score"]
+                 "theta_rad", "score", "problems_failed", "note"]
 
 
 def _versions() -> dict[str, str]:
@@ -83,91 +87,122 @@ def _score_rows(result) -> list[dict]:
     rows = []
     for i in np.argsort(s["rank"]):
         cfg: Configuration = b.configurations[i]
-        rows.append({"rank": int(s["rank"][i]), "name": cfg.name, "family": cfg.family,
+        n_pos, n_bad = int(s["positions"][i]), int(s["problems_failed"][i])
+        if n_bad:
+            note = f"not ranked: {n_bad} of {n_pos} fits non-finite or infeasible"
+        elif n_pos == 0:
+            note = "not ranked: longer than the aorta (no positions)"
+        else:
+            note = ""
+        rows.append({"rank": int(s["rank"][i]) if s["ranked"][i] else "", "name": cfg.name, "family": cfg.family,
                      "lengths_mm": cfg.lengths_label, "catheter_length_mm": f"{cfg.length_mm:g}",
-                     "positions": int(s["positions"][i]), "d_p": f"{s['d_p'][i]:.6g}",
-                     "theta_rad": f"{s['theta'][i]:.6g}", "score": f"{s['score'][i]:.6g}"})
+                     "positions": n_pos, "d_p": f"{s['d_p'][i]:.6g}", "theta_rad": f"{s['theta'][i]:.6g}",
+                     "score": f"{s['score'][i]:.6g}", "problems_failed": n_bad, "note": note})
     return rows
 
 
-def new_run_id() -> str:
-    return _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+def write_run(result, root: str | Path = "outputs", run_id: str = "", figures: bool = True,
+              folder: RunFolder | None = None) -> Path:
+    """Write a complete run folder and return its path.
+
+    Parameters
+    ----------
+    result : SweepResult
+    root : str or Path
+        Where run folders go; ignored when ``folder`` is given.
+    run_id : str
+        Explicit id (an existing folder, or one another run is writing, is refused with one line)
+        or empty for a generated id unique to this process.
+    figures : bool
+        Also write the PNG figures.
+    folder : RunFolder, optional
+        A folder claimed before the work started (:func:`~jaxcath.staging.claim_run_folder`),
+        as the CLI does, so a clash is found before computing. It is committed here.
+    """
+    folder = folder if folder is not None else claim_run_folder(root, run_id)
+    return folder.fill(lambda staging, name: _write_contents(result, staging, name, figures))
 
 
-def write_run(result, root: str | Path, run_id: str = "", figures: bool = True) -> Path:
-    """Write a complete run folder ``root/<run-id>`` and return its path."""
+def _write_contents(result, tmp: Path, run_id: str, figures: bool) -> None:
     import trimesh
 
-    root = Path(root)
-    run_id = run_id or new_run_id()
-    final = root / run_id
-    if final.exists():
-        if run_id == result.cfg.output.run_id:
-            raise JaxcathError(f"output.run_id: '{final}' already exists; choose another run id")
-        run_id = f"{run_id}-{int(time.time() * 1000) % 100000:05d}"
-        final = root / run_id
-    with atomic_folder(root, run_id) as tmp:
-        t0 = time.perf_counter()
-        rows = _score_rows(result)
-        with open(tmp / "scores.csv", "w", newline="") as fh:
-            wr = csv.DictWriter(fh, SCORE_COLUMNS)
-            wr.writeheader()
-            wr.writerows(rows)
-        arrays = trajectory_arrays(result)
-        np.savez_compressed(tmp / "trajectories.npz", **arrays)
-        np.savetxt(tmp / "aorta_centerline.csv", result.aorta.centerline, delimiter=",", header="x,y,z",
-                   comments="", fmt="%.6f")
-        trimesh.Trimesh(result.aorta.vertices, result.aorta.faces, process=False).export(tmp / "aorta.ply")
-        (tmp / "config.toml").write_text(to_toml(result.cfg))
-        timings = dict(result.timings_s)
-        timings["write"] = time.perf_counter() - t0
-        if figures:
-            t1 = time.perf_counter()
-            from .report import make_figures
+    t0 = time.perf_counter()
+    rows = _score_rows(result)
+    with open(tmp / "scores.csv", "w", newline="") as fh:
+        wr = csv.DictWriter(fh, SCORE_COLUMNS)
+        wr.writeheader()
+        wr.writerows(rows)
+    arrays = trajectory_arrays(result)
+    np.savez_compressed(tmp / "trajectories.npz", **arrays)
+    np.savetxt(tmp / "aorta_centerline.csv", result.aorta.centerline, delimiter=",", header="x,y,z",
+               comments="", fmt="%.6f")
+    trimesh.Trimesh(result.aorta.vertices, result.aorta.faces, process=False).export(tmp / "aorta.ply")
+    (tmp / "config.toml").write_text(to_toml(result.cfg))
+    timings = dict(result.timings_s)
+    timings["write"] = time.perf_counter() - t0
+    if figures:
+        t1 = time.perf_counter()
+        from .report import make_figures
 
-            make_figures(result, arrays, tmp, top=result.cfg.output.top)
-            timings["figures"] = time.perf_counter() - t1
-        timings["sweep"] = result.timings_s["total"]
-        timings["total"] = result.timings_s["total"] + (time.perf_counter() - t0)
-        status_names = ["converged", "iteration_limit", "non_finite", "infeasible"]
-        manifest = {
-            "run_id": run_id,
-            "created": _dt.datetime.now().isoformat(timespec="seconds"),
-            "aorta": result.aorta.name,
-            "aorta_source": result.aorta.source,
-            "aorta_notes": list(result.aorta.notes),
-            "centerline_length_mm": round(float(result.aorta.centerline_length_mm), 3),
-            "configurations": int(result.batch.n_configs),
-            "problems": int(result.n_problems),
-            "lanes": int(result.n_lanes),
-            "status_counts": {n: int(np.sum(result.status == k)) for k, n in enumerate(status_names)},
-            "lane_status_counts": {n: int(np.sum(result.lane_status == k)) for k, n in enumerate(status_names)},
-            "timings_s": {k: round(float(v), 4) for k, v in timings.items()},
-            "versions": _versions(),
-            "platform": {"machine": platform.machine(), "system": platform.system(),
-                         "jax_backend": _backend()},
-        }
-        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
-    return final
+        make_figures(result, arrays, tmp, top=result.cfg.output.top)
+        timings["figures"] = time.perf_counter() - t1
+    timings["sweep"] = result.timings_s["total"]
+    timings["total"] = result.timings_s["total"] + (time.perf_counter() - t0)
+    s = result.scores
+    manifest = {
+        "run_id": run_id,
+        "created": _dt.datetime.now().isoformat(timespec="seconds"),
+        "aorta": result.aorta.name,
+        "aorta_source": result.aorta.source,
+        "aorta_notes": list(result.aorta.notes),
+        "centerline_length_mm": round(float(result.aorta.centerline_length_mm), 3),
+        "configurations": int(result.batch.n_configs),
+        "problems": int(result.n_problems),
+        "lanes": int(result.n_lanes),
+        "status_counts": {_key(n): int(np.sum(result.status == k)) for k, n in STATUS_NAMES.items()},
+        "lane_status_counts": {_key(n): int(np.sum(result.lane_status == k)) for k, n in STATUS_NAMES.items()},
+        "configurations_unranked": int(np.sum(s["problems_failed"] > 0)),
+        "trust": trust_note(result),
+        "timings_s": {k: round(float(v), 4) for k, v in timings.items()},
+        "versions": _versions(),
+        "platform": {"machine": platform.machine(), "system": platform.system(),
+                     "jax_backend": _backend(), "devices": _device_count(),
+                     "solver_workers": int(result.cfg.fit.workers or default_workers()),
+                     "xla_flags": os.environ.get("XLA_FLAGS", "")},
+        "files": {f.name: sha256_file(f) for f in sorted(tmp.iterdir()) if f.is_file() and not f.name.startswith(".")},
+    }
+    (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
 
 
-@contextlib.contextmanager
-def atomic_folder(root: Path, name: str):
-    """Yield a hidden staging folder ``root/.tmp-<name>``; rename it to ``root/<name>`` when the
-    block succeeds, remove it when anything fails (even Ctrl-C): complete or absent."""
-    try:
-        root.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise JaxcathError(f"output.root: cannot create '{root}': {exc.strerror}") from None
-    tmp = root / f".tmp-{name}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    try:
-        yield tmp
-        tmp.rename(root / name)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+def _key(status_name: str) -> str:  # "iteration limit" -> "iteration_limit"
+    return status_name.replace(" ", "_").replace("-", "_")
+
+
+def trust_note(result) -> str:
+    """One line on whether the ranking can be trusted (empty when it can): configurations with
+    non-finite or infeasible fits are not ranked (see :func:`~jaxcath.score.score_configurations`)."""
+    s = result.scores
+    bad = np.nonzero(s["problems_failed"] > 0)[0]
+    if len(bad) == 0:
+        return ""
+    names = ", ".join(str(result.batch.names[i]) for i in bad[:3]) + (", ..." if len(bad) > 3 else "")
+    return (f"{len(bad)} of {result.batch.n_configs} configurations ({names}) have non-finite or infeasible "
+            f"fits ({int(s['problems_failed'].sum())} problems) and are not ranked")
+
+
+def sha256_file(path: Path) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _device_count() -> int:
+    import jax
+
+    return len(jax.local_devices())
 
 
 def _backend() -> str:

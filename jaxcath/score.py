@@ -1,12 +1,32 @@
-"""Eq. (11): characterise and rank configurations."""
+"""Eq. (11): characterise and rank configurations, trusting only sound fits.
+
+A configuration is ranked only when every one of its problems ended finite and feasible (status
+converged or iteration limit, finite objective and penetration). One with a non-finite or
+infeasible fit keeps its d_p and theta for inspection but gets no score and no rank, and
+``problems_failed`` says how many of its problems failed; it also stays out of eq. (11)'s
+normalisers, so it cannot shift the scores of the sound ones. A configuration longer than the
+aorta has no positions and no score either (``positions`` 0).
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
+from .solution import INFEASIBLE, NON_FINITE
+
+__all__ = ["score_configurations", "failed_problems"]
+
+
+def failed_problems(status: np.ndarray, objective: np.ndarray, penetration: np.ndarray) -> np.ndarray:
+    """(N,) bool: problems whose fit cannot be trusted (non-finite or infeasible)."""
+    status = np.asarray(status)
+    return ((status == NON_FINITE) | (status == INFEASIBLE) | ~np.isfinite(objective)
+            | ~np.isfinite(penetration))
+
 
 def score_configurations(batch, c: np.ndarray, penetration: np.ndarray, w: np.ndarray,
-                         alpha: float = 0.7, beta: float = 0.3) -> dict[str, np.ndarray]:
+                         alpha: float = 0.7, beta: float = 0.3, failed: np.ndarray | None = None
+                         ) -> dict[str, np.ndarray]:
     """Scores of every configuration.
 
     Parameters
@@ -20,33 +40,44 @@ def score_configurations(batch, c: np.ndarray, penetration: np.ndarray, w: np.nd
         Bending vectors at the solutions.
     alpha, beta : float
         Weights of eq. (11).
+    failed : (N,) bool, optional
+        Problems whose fit failed (:func:`failed_problems`); default: those with a non-finite
+        penetration or bending vector.
 
     Returns
     -------
     dict of (C,) arrays
         ``d_p`` (mm, ``sqrt(sum_j d_pj)``), ``theta`` (rad, ``max_k L_k / R_k,min``), ``r_min``
-        (C, K) mm (inf for a straight or absent actuator), ``score``, ``rank`` (1 = best,
-        ascending score; NaN scores last), ``positions`` (number of positions).
+        (C, K) mm (inf for a straight or absent actuator), ``score`` (NaN when not ranked),
+        ``ranked`` (bool), ``rank`` (1 = best, ascending score; the unranked follow, in
+        configuration order), ``positions`` (number of positions), ``problems_failed``.
     """
     C, K = batch.actuator_length.shape
+    c = np.asarray(c)
+    if failed is None:
+        failed = ~np.isfinite(penetration) | ~np.all(np.isfinite(w), axis=(1, 2))
     n_pos = np.bincount(c, minlength=C)
+    n_failed = np.bincount(c, weights=np.asarray(failed, float), minlength=C).astype(np.int64)
     d_p = np.sqrt(np.bincount(c, weights=np.nan_to_num(penetration, nan=0.0), minlength=C))
     bad = np.bincount(c, weights=~np.isfinite(penetration), minlength=C) > 0
     d_p = np.where(bad | (n_pos == 0), np.nan, d_p)
     kappa = np.hypot(w[..., 0], w[..., 1])  # (N, K)
     kmax = np.zeros((C, K))
-    np.maximum.at(kmax, c, np.where(batch.actuator_mask[c], kappa, 0.0))
+    np.maximum.at(kmax, c, np.where(batch.actuator_mask[c], np.nan_to_num(kappa, nan=np.inf), 0.0))
     with np.errstate(divide="ignore"):
         r_min = np.where(kmax > 0, 1.0 / np.maximum(kmax, 1e-300), np.inf)
-    theta = np.max(batch.actuator_length * kmax, axis=1)
-    theta = np.where(n_pos == 0, np.nan, theta)
+    with np.errstate(invalid="ignore"):
+        theta = np.max(batch.actuator_length * kmax, axis=1)
+    theta = np.where((n_pos == 0) | ~np.isfinite(theta), np.nan, theta)
+    ranked = (n_pos > 0) & (n_failed == 0) & np.isfinite(d_p) & np.isfinite(theta)
 
     def norm(x):
-        m = np.nanmax(x) if np.any(np.isfinite(x)) else 0.0
+        m = np.max(x[ranked]) if ranked.any() else 0.0
         return x / m if m > 0 else np.zeros_like(x)
 
-    score = alpha * norm(d_p) + beta * norm(theta)
-    order = np.argsort(np.where(np.isfinite(score), score, np.inf), kind="stable")
+    score = np.where(ranked, alpha * norm(d_p) + beta * norm(theta), np.nan)
+    order = np.argsort(np.where(ranked, score, np.inf), kind="stable")
     rank = np.empty(C, np.int64)
     rank[order] = np.arange(1, C + 1)
-    return {"d_p": d_p, "theta": theta, "r_min": r_min, "score": score, "rank": rank, "positions": n_pos}
+    return {"d_p": d_p, "theta": theta, "r_min": r_min, "score": score, "rank": rank, "ranked": ranked,
+            "positions": n_pos, "problems_failed": n_failed}

@@ -23,12 +23,13 @@ from .objective import pairwise_sq
 from .config import SweepConfig
 from .design import DesignBatch, enumerate_configurations, pack_designs
 from .errors import JaxcathError
+from .estimate import check_budget, estimate_study
 from .fit import (INFEASIBLE, NON_FINITE, FitOptions, LaneSolver, centerline_offsets, make_sweep_data,
                   window_size)
 from .initial import START_KINDS, geometric_starts, neighbour_starts, positions
 from .kinematics import chain_points
 from .penetration import AortaScene, check_watertight
-from .score import score_configurations
+from .score import failed_problems, score_configurations
 
 
 @dataclass
@@ -158,6 +159,7 @@ def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0) -> li
     """
     t_start = time.perf_counter()
     timings: dict[str, float] = {"aorta": t_aorta}
+    check_budget(cfg, estimate_study(cfg, [a.centerline for a in aortas]))  # before enumerating anything
     K = cfg.design.max_actuators
     configs = enumerate_configurations(cfg.components, cfg.design)
     batch = pack_designs(configs, cfg.design, n_parts=3 * K + 3, n_actuators=K)
@@ -182,7 +184,7 @@ def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0) -> li
     data = make_sweep_data(batch, cls, T, dtype)
     jg = (centerline_offsets(cls, T)[p_of] + j).astype(np.int32)  # index into the stacked centre lines
     stacked = np.asarray(data.aorta, np.float64)
-    solver = LaneSolver(data, fit_options(cfg), T, cfg.fit.chunk_size, K)
+    solver = LaneSolver(data, fit_options(cfg), T, cfg.fit.chunk_size, K, workers=cfg.fit.workers or None)
     timings["compile"] = solver.compile()
 
     t0 = time.perf_counter()
@@ -232,7 +234,8 @@ def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0) -> li
         pen, n_out = _penetration(cfg, scene, meshes, batch, c[m], cl[j[m]], bp, dtype, cl)
         tp = dict(timings, penetration=time.perf_counter() - t0)
         t0 = time.perf_counter()
-        scores = score_configurations(batch, c[m], pen, bp["w"], cfg.score.alpha, cfg.score.beta)
+        failed = failed_problems(bp["status"], bp["objective_point"], pen)
+        scores = score_configurations(batch, c[m], pen, bp["w"], cfg.score.alpha, cfg.score.beta, failed)
         tp["score"] = time.perf_counter() - t0
         tp["total"] = shared + t_aorta + (time.perf_counter() - t_p)
         n_lanes_p = int((lane_patient == p).sum())
