@@ -151,7 +151,8 @@ def test_sweep_success_message(small_run):
     """The shared small sweep went through the CLI: exit 0, a summary on stdout, no error."""
     assert small_run.rc == 0
     assert "jaxcath: error" not in small_run.stderr and "Traceback" not in small_run.stderr
-    lines = small_run.stdout.splitlines()
+    size, *lines = small_run.stdout.splitlines()
+    assert size.startswith("size: 3 configurations, ")  # printed before the work starts
     assert lines[0] == f"run folder: {small_run.folder}"
     assert lines[1].startswith("3 configurations, ")
     assert f"{small_run.result.n_problems} problems" in lines[1]

@@ -23,7 +23,7 @@ from jaxcath.design import enumerate_configurations
 from jaxcath.errors import JaxcathError
 from jaxcath.rundir import write_run
 
-HEADER = "rank,name,family,lengths_mm,catheter_length_mm,positions,d_p,theta_rad,score"
+HEADER = "rank,name,family,lengths_mm,catheter_length_mm,positions,d_p,theta_rad,score,problems_failed,note"
 SPACING = 6.0  # aorta.spacing_mm of the small run
 # Table I (configs/default.toml), used as an independent check of the packaged lengths
 RIGID_MM = {"valve": 25.0, "ivus": 15.0, "force": 20.0}
@@ -262,7 +262,7 @@ def test_figures(run, name):
 
 
 def test_stdout_matches_scores(small_run, rows):
-    lines = small_run.stdout.splitlines()
+    lines = small_run.stdout.splitlines()[1:]  # after the size estimate
     assert lines[0] == f"run folder: {small_run.folder}"
     table = [ln.split() for ln in lines[4:]]
     assert [t[1] for t in table] == [r["name"] for r in rows]
@@ -290,14 +290,16 @@ def test_write_run_failure_leaves_nothing(small_run, tmp_path, monkeypatch):
     monkeypatch.setattr(jaxcath.report, "make_figures", boom)
     with pytest.raises(RuntimeError, match="figure failure"):
         write_run(small_run.result, tmp_path / "out", "x", figures=True)
-    assert list((tmp_path / "out").iterdir()) == []  # neither the run folder nor .tmp-x
+    assert not (tmp_path / "out").exists()  # neither the run folder nor .tmp-x, nor the root it made
 
 
 def test_write_run_generated_id_never_overwrites(small_run, tmp_path):
-    a = write_run(small_run.result, tmp_path, "auto", figures=False)
-    b = write_run(small_run.result, tmp_path, "auto", figures=False)  # not cfg.output.run_id: suffixed
-    assert a.name == "auto" and b.name.startswith("auto-") and a != b
+    a = write_run(small_run.result, tmp_path, figures=False)
+    b = write_run(small_run.result, tmp_path, figures=False)  # a generated id is unique per call
+    assert a != b and re.fullmatch(r"\d{8}-\d{6}-[0-9a-f]{8}", a.name)
     assert (a / "scores.csv").read_text() == (b / "scores.csv").read_text()
+    with pytest.raises(JaxcathError, match="already exists"):  # an explicit id is never suffixed
+        write_run(small_run.result, tmp_path, a.name, figures=False)
     assert not list(tmp_path.glob(".tmp-*"))
 
 
@@ -383,6 +385,14 @@ def test_export_not_a_run_folder(tmp_path, capsys):
     assert rc == 2 and "\n" not in err and "not a run folder" in err
 
 
+def _sign(run):
+    """A manifest with the checksums of the folder's files (as a run writes it)."""
+    from jaxcath.rundir import sha256_file
+
+    files = {p.name: sha256_file(p) for p in run.iterdir() if p.name != "manifest.json"}
+    (run / "manifest.json").write_text(json.dumps({"files": files}))
+
+
 def test_export_configuration_without_positions(small_run, tmp_path, capsys):
     # a run folder in which mmvif-40-10 has no position (as a real run with a catheter longer than
     # the centre line has, e.g. design.length_max_mm=400 design.only=mvif-400,mvif-10)
@@ -395,6 +405,7 @@ def test_export_configuration_without_positions(small_run, tmp_path, capsys):
     arrays["valid"][ci] = False
     arrays["position_index"][ci] = -1
     np.savez(run / "trajectories.npz", **arrays)
+    _sign(run)
     rc = cli.main(["export", str(run), "--config", "mmvif-40-10", "--position", "0", "-o", str(tmp_path / "c.ply")])
     err = capsys.readouterr().err.rstrip("\n")
     assert rc == 2 and "\n" not in err and "--position" in err
