@@ -163,7 +163,7 @@ class FitConfig:
     solutions, with ``neighbour_iterations`` LM steps in each of ``neighbour_rounds``
     augmented-Lagrangian rounds (they start close). ``starts`` names the geometric initial guesses of the first pass
     (comma-separated, from ``shape``, ``shape-extended``, ``chord``). ``chunk_size`` lanes (problem x start) are solved per compiled call, by ``workers`` host
-    threads (0: one per core, at most 8; results do not depend on it).
+    threads (0: two per core, at most 16; results do not depend on it).
     ``distance`` is the point-to-curve distance the solver minimises: ``segment`` (to the
     polyline) or ``point`` (to its vertices, eq. (3) as written); with ``segment``,
     ``polish_iterations`` final LM steps minimise eq. (4) point-to-point as written.
@@ -175,7 +175,7 @@ class FitConfig:
     neighbour_iterations: int = 1
     neighbour_rounds: int = 2
     starts: str = "shape,chord"
-    chunk_size: int = 256
+    chunk_size: int = 128
     workers: int = 0
     dtype: str = "float32"
     distance: str = "segment"

@@ -368,19 +368,25 @@ _COMPILED: dict = {}
 
 
 def default_workers() -> int:
-    """Host threads that feed the solver: the cores this process may use, at most 8."""
+    """Host threads that feed the solver: two per core this process may use, at most 16.
+
+    Two per core, because each call also has host work (padding, transfers) that holds the GIL:
+    while one thread's chunk runs in XLA, another prepares its own. On 2 cores, with 256-lane
+    chunks, the default sweep's fit took 5.8 s with 2 threads and 4.7 s with 3, 4 or 6 (the
+    old ``shard_map`` over 2 devices: 5.0 s, same session); 128-lane chunks with 4 threads
+    were as fast or faster (``benchmarks/README.md``)."""
     try:
         n = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
         n = os.cpu_count() or 1
-    return max(1, min(n, 8))
+    return max(2, min(2 * n, 16))
 
 
 class LaneSolver:
     """Solves any number of lanes in fixed-size chunks with one compiled program.
 
     ``workers`` host threads each take the next chunk and run the compiled program on it; XLA
-    runs the calls concurrently (one per core), and as each lane's arithmetic does not depend
+    runs the calls concurrently, and as each lane's arithmetic does not depend
     on the others in its chunk, the result is bitwise the same for any number of workers,
     chunk size or device count (tested).
 
