@@ -5,10 +5,12 @@ step can allow millions of configurations), :func:`estimate_study` adds the posi
 anatomy's centre line, and :func:`check_budget` refuses, with one line, a study whose estimated
 peak memory is past ``limits.memory_gib`` (by default 90% of this machine's memory).
 
-The memory model is linear, fitted to peak resident sizes measured on the reference machine
-(``benchmarks/README.md``): a fixed part (JAX, XLA, the compiled program, the aorta scene),
-a part per configuration (its padded topology and catheter mesh) and a part per problem (its
-lanes, its solution and its catheter points, held until the run folder is written).
+The memory model is linear, fitted to peak resident sizes measured on the reference machine:
+a fixed part (JAX, XLA, the compiled program, the aorta scene), a part per configuration (its
+padded topology and catheter mesh) and a part per problem (its lanes, its solution and its
+catheter points, held until the run folder is written). It errs high: the default sweep is
+estimated at 1.8 GiB and peaked at 1.68-1.77 GiB cold; ``design.max_actuators=3`` (1,001
+configurations, 56,161 problems) at 3.4 GiB and peaked at 3.07 GiB.
 """
 
 from __future__ import annotations
