@@ -10,7 +10,7 @@ prints the time of each kernel and whether the banded argmins equal the full one
 import os, time
 os.environ["XLA_FLAGS"] = "--xla_cpu_experimental_ynn_fusion_type=-reduce"
 import jax, jax.numpy as jnp, numpy as np
-from jaxcath.objective import correspondences, pairwise_sq
+from jaxcath.fit.objective import correspondences, pairwise_sq
 
 P, T, B, L = 121, 68, 512, 10
 rng = np.random.default_rng(0)

@@ -16,6 +16,7 @@ quality per family (status counts, which kind of start won).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import platform
 import sys
@@ -36,7 +37,7 @@ def main(argv):
     args = ap.parse_args(argv)
 
     from jaxcath import runtime
-    from jaxcath.fit import default_workers
+    from jaxcath.fit.runner import default_workers
 
     runtime.xla_flags()
     import jax
@@ -44,81 +45,57 @@ def main(argv):
 
     import slsqp_reference as ref
     from jaxcath import load_config
-    from jaxcath.design import enumerate_configurations, pack_designs
-    from jaxcath.fit import LaneSolver, make_sweep_data, window_size
-    from jaxcath.initial import geometric_starts, neighbour_starts, positions
-    from jaxcath.sweep import _select_best, _take, fit_options, geometric_kinds, load_aorta
+    from jaxcath.fit.solution import FitOptions
+    from jaxcath.study.stages import (build_problems, geometric_guesses, make_solver, neighbour_guesses,
+                                      neighbour_pass, solve_starts)
+    from jaxcath.study.sweep import load_aorta
 
     cfg = load_config(os.path.join(os.path.dirname(__file__), "..", "configs", "default.toml"),
                       ["output.progress=false"])
-    K = cfg.design.max_actuators
-    configs = enumerate_configurations(cfg.components, cfg.design)
-    batch = pack_designs(configs, cfg.design, n_parts=3 * K + 3, n_actuators=K)
     aorta = load_aorta(cfg)
-    cl = aorta.centerline
-    pos = positions(cl, batch.length)
+    problems = build_problems(cfg, [aorta])  # the sweep's own stage: every problem of the study
     rng = np.random.default_rng(args.seed)
-    sc, sj = [], []
-    for ci, p in enumerate(pos):
-        pick = rng.choice(p, size=min(args.per_config, len(p)), replace=False)
-        sc += [ci] * len(pick)
-        sj += list(np.sort(pick))
-    sc, sj = np.array(sc, np.int32), np.array(sj, np.int32)
-    N = len(sc)
-    # neighbours, to build the neighbour starts exactly as the sweep does
-    nb_c = np.concatenate([sc, sc, sc])
-    nb_j = np.concatenate([sj - 1, sj, sj + 1])
-    ok = np.zeros(len(nb_c), bool)
-    for ci, p in enumerate(pos):
-        m = nb_c == ci
-        ok[m] = np.isin(nb_j[m], p)
-    key = np.unique(np.stack([nb_c[ok], nb_j[ok]], 1), axis=0)
-    uc, uj = key[:, 0].astype(np.int32), key[:, 1].astype(np.int32)
-
-    T = window_size(batch.length.max(), cl)
-    data = make_sweep_data(batch, cl, T, jnp.float32)
+    sample = []
+    for ci in range(problems.batch.n_configs):
+        rows = np.nonzero(problems.c == ci)[0]
+        sample += list(np.sort(rng.choice(rows, size=min(args.per_config, len(rows)), replace=False)))
+    sample = np.array(sample)
+    sc, sj = problems.c[sample], problems.j[sample]
+    N = len(sample)
+    # the sample and its neighbours (j - 1, j + 1), to build the neighbour starts exactly as
+    # the sweep does: from the neighbours' first-pass solutions
+    near = np.zeros(problems.n, bool)
+    for d in (-1, 0, 1):
+        near |= np.isin(problems.c * 100_000 + problems.j, sc * 100_000 + sj + d)
+    union = np.nonzero(near)[0]
+    rows_in_union = np.searchsorted(union, sample)
+    sub_u, sub_s = problems.subset(union), problems.subset(sample)
     results = {}
     for mode in ("segment", "point"):
-        opts = fit_options(cfg)
-        opts = type(opts)(**{**opts.__dict__, "segment": mode == "segment"})
-        solver = LaneSolver(data, opts, T, cfg.fit.chunk_size, K)
-        t0 = time.perf_counter()
+        fit_cfg = dataclasses.replace(cfg.fit, distance=mode)
+        mode_cfg = dataclasses.replace(cfg, fit=fit_cfg)
+        solver = make_solver(mode_cfg, problems)
+        assert solver.opts == FitOptions.from_config(fit_cfg)
         compile_s = solver.compile()
         # pass 1 over the sample and its neighbours (untimed: it only makes the neighbour starts)
-        kinds = geometric_kinds(cfg)
-        G = len(kinds)
-        q0u, w0u = geometric_starts(cl, batch, uc, uj)
-        q0u, w0u = q0u[:, kinds], w0u[:, kinds]
-        lu = solver.solve(np.repeat(uc, G), np.repeat(uj, G), q0u.reshape(-1, 4), w0u.reshape(-1, K, 2))
-        bu = _take(lu, _select_best(lu["objective"], lu["status"], G), G)
-        qn_all, wn_all = neighbour_starts(uc, uj, bu["q"], bu["w"])
-        where = {(int(a), int(b)): i for i, (a, b) in enumerate(zip(uc, uj))}
-        rows = np.array([where[(int(a), int(b))] for a, b in zip(sc, sj)])
-        qn, wn = qn_all[rows], wn_all[rows]
-        q0, w0 = geometric_starts(cl, batch, sc, sj)
-        starts_q = np.concatenate([q0[:, kinds], qn], axis=1)  # (N, G + 2, 4)
-        starts_w = np.concatenate([w0[:, kinds], wn], axis=1)
-        S = starts_q.shape[1]
-        # timed as the sweep runs them: the geometric starts with fit.iterations, the
-        # neighbour starts with fit.neighbour_iterations (same compiled program)
-        # the sample's fit takes a fraction of a second: timed args.repeats times, the median
-        # reported (the results are the same every time)
+        qn, wn = (x[rows_in_union] for x in neighbour_guesses(sub_u, solve_starts(mode_cfg, sub_u, solver)))
+        kinds, q0, w0 = geometric_guesses(mode_cfg, sub_s)
+        starts_q = np.concatenate([q0, qn], axis=1)  # (N, G + 2, 4)
+        starts_w = np.concatenate([w0, wn], axis=1)
+        # timed as the sweep runs them (its own stages): the geometric starts with
+        # fit.iterations, the neighbour starts with fit.neighbour_iterations. The sample's fit
+        # takes a fraction of a second: timed args.repeats times, the median reported (the
+        # results are the same every time)
         fit_runs = []
         for _ in range(args.repeats):
             t0 = time.perf_counter()
-            lg = solver.solve(np.repeat(sc, G), np.repeat(sj, G), q0[:, kinds].reshape(-1, 4),
-                              w0[:, kinds].reshape(-1, K, 2))
-            ln = solver.solve(np.repeat(sc, 2), np.repeat(sj, 2), qn.reshape(-1, 4), wn.reshape(-1, K, 2),
-                              iterations=cfg.fit.neighbour_iterations, rounds=cfg.fit.neighbour_rounds)
+            fits = neighbour_pass(mode_cfg, sub_s, solver, solve_starts(mode_cfg, sub_s, solver), guesses=(qn, wn))
             fit_runs.append(time.perf_counter() - t0)
         fit_s = float(np.median(fit_runs))
-        lanes = {k: np.concatenate([lg[k].reshape(N, G, *lg[k].shape[1:]), ln[k].reshape(N, 2, *ln[k].shape[1:])],
-                                   axis=1).reshape(N * S, *lg[k].shape[1:]) for k in lg}
-        idx = _select_best(lanes["objective"], lanes["status"], S)
-        best = _take(lanes, idx, S)
         results[mode] = dict(compile=compile_s, fit=fit_s, fit_range=(min(fit_runs), max(fit_runs)),
-                             F=best["objective_point"], status=best["status"],
-                             starts_q=starts_q, starts_w=starts_w, kind=idx)
+                             F=fits.best.objective, status=fits.best.status, starts_q=starts_q, starts_w=starts_w,
+                             kind=fits.start_kind)
+    batch, cl = problems.batch, aorta.centerline
 
     # SLSQP, one problem and one start at a time, from the same starts
     t0 = time.perf_counter()
@@ -159,8 +136,8 @@ def main(argv):
         return 0
 
     from jaxcath import run_sweep
-    from jaxcath.fit import STATUS_NAMES
-    from jaxcath.initial import START_KINDS
+    from jaxcath.fit.solution import STATUS_NAMES
+    from jaxcath.fit.initial import START_KINDS
 
     r = run_sweep(cfg)
     print(f"full default sweep: {r.n_problems} problems, {r.n_lanes} lanes, fit {r.timings_s['fit']:.1f} s "

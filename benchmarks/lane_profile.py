@@ -16,15 +16,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxcath import lane_chain as lc
-from jaxcath import lane_solver as ls
-from jaxcath.aorta import builtin_aorta
+from jaxcath.fit import lane_chain as lc
+from jaxcath.fit import lanes as ls
+from jaxcath.anatomy.builtin import builtin_aorta
 from jaxcath.config import load_config
-from jaxcath.design import enumerate_configurations, pack_designs
-from jaxcath.fit import (_correspondences, _residuals, gather_problem, make_sweep_data, problem_points,
-                         residuals_and_jacobian, solve_problem, window_size)
-from jaxcath.initial import geometric_starts, positions
-from jaxcath.solution import FitOptions
+from jaxcath.catheter.design import enumerate_configurations, pack_designs
+from jaxcath.fit.reference import problem_correspondences, problem_residuals, problem_points, residuals_and_jacobian, solve_problem
+from jaxcath.fit.problem import gather_problem, make_sweep_data, window_size
+from jaxcath.fit.initial import geometric_starts, positions
+from jaxcath.fit.solution import FitOptions
 
 B = int(sys.argv[1]) if len(sys.argv) > 1 else 128
 cfg = load_config()
@@ -63,7 +63,7 @@ def bench(f, *a):
 
 V = jax.vmap
 pv = lambda pb, q, w: problem_points(pb, q, w)
-corr_v = bench(V(lambda pb, q, w: _correspondences(pb, pv(pb, q, w), True)), pbs, q0, w0)[1]
+corr_v = bench(V(lambda pb, q, w: problem_correspondences(pb, pv(pb, q, w), True)), pbs, q0, w0)[1]
 corr_l = bench(lambda L, q, w: ls.correspondences(L, lc.points(q, L.origin, w, L.chain), True), L, qL, wL)[1]
 
 
@@ -74,10 +74,10 @@ def normal_v(pb, q, w, c1, c2):
 
 rows = [
     ("chain points", (V(pv), pbs, q0, w0), (lambda L, q, w: lc.points(q, L.origin, w, L.chain), L, qL, wL)),
-    ("points + correspondences", (V(lambda pb, q, w: _correspondences(pb, pv(pb, q, w), True)), pbs, q0, w0),
+    ("points + correspondences", (V(lambda pb, q, w: problem_correspondences(pb, pv(pb, q, w), True)), pbs, q0, w0),
      (lambda L, q, w: ls.correspondences(L, lc.points(q, L.origin, w, L.chain), True), L, qL, wL)),
     ("trial: points + corr + cost",
-     (V(lambda pb, q, w: jnp.sum(_residuals(pb, q, w, _correspondences(pb, pv(pb, q, w), True), 0.0, rho, True)[0] ** 2)),
+     (V(lambda pb, q, w: jnp.sum(problem_residuals(pb, q, w, problem_correspondences(pb, pv(pb, q, w), True), 0.0, rho, True)[0] ** 2)),
       pbs, q0, w0),
      (lambda L, q, w: ls.cost(L, q, w, ls.correspondences(L, lc.points(q, L.origin, w, L.chain), True), lam, rho, True),
       L, qL, wL)),
@@ -89,7 +89,7 @@ print(f"{'kernel':34s} {'vmap':>9s} {'lane-minor':>11s} {'speed-up':>9s}")
 for name, (fv, *av), (fl, *al) in rows:
     tv, tl = bench(fv, *av)[0], bench(fl, *al)[0]
     print(f"{name:34s} {tv:9.2f} {tl:11.2f} {tv / tl:8.1f}x")
-opts = FitOptions(iterations=2, outer_iterations=2, polish_iterations=2)
-tv = bench(V(lambda pb, q, w: solve_problem(pb, q, w, opts)), pbs, q0, w0)[0]
-tl = bench(lambda L, q, w: ls.solve_lanes(L, q, w, opts), L, qL, wL)[0]
+opts = FitOptions(polish_iterations=2)
+tv = bench(V(lambda pb, q, w: solve_problem(pb, q, w, opts, 2, 2)), pbs, q0, w0)[0]
+tl = bench(lambda L, q, w: ls.solve_lanes(L, q, w, opts, 2, 2), L, qL, wL)[0]
 print(f"{'whole solve (2 x 2 + 2 polish)':34s} {tv:9.2f} {tl:11.2f} {tv / tl:8.1f}x")

@@ -8,7 +8,7 @@ default study's fit at every position), measures:
 2. exact + screen (the sweep's path): rings provably inside skip the ray casting;
 3. SDF grid: a signed-distance grid (built once per aorta) sampled trilinearly in JAX, with
    ``sum max(sdf, 0)^2`` as the hard surrogate and the softplus one of
-   :func:`jaxcath.penetration.smooth_penetration`.
+   :func:`jaxcath.study.penetration.smooth_penetration`.
 
 Prints the time of each and their agreement with the exact path.
 
@@ -37,9 +37,10 @@ def main(argv):
     import jax.numpy as jnp
 
     from jaxcath import load_config, run_sweep
-    from jaxcath.design import enumerate_configurations
-    from jaxcath.penetration import AortaScene, sample_grid, sdf_grid
-    from jaxcath.sweep import _pose_and_screen
+    from jaxcath.catheter.design import enumerate_configurations
+    from jaxcath.meshes.scene import AortaScene
+    from jaxcath.study.penetration import sample_grid, sdf_grid
+    from jaxcath.study.penetration import pose_and_screen
 
     cfg0 = load_config(None)
     names = [c.name for c in enumerate_configurations(cfg0.components, cfg0.design)][:: args.every]
@@ -59,7 +60,7 @@ def main(argv):
         idx = np.arange(s, min(s + B, N))
         pad = np.concatenate([idx, np.full(B - len(idx), idx[0])])
         cc = r.c[pad]
-        v, su = _pose_and_screen(f(r.q[pad]), f(cl[r.j[pad]]), f(r.w[pad]), f(r.batch.part_length[cc]),
+        v, su = pose_and_screen(f(r.q[pad]), f(cl[r.j[pad]]), f(r.w[pad]), f(r.batch.part_length[cc]),
                                  f(r.batch.part_actuator[cc], jnp.int32), f(m.ring_part[cc], jnp.int32),
                                  f(m.ring_s[cc]), f(m.ring[cc], jnp.int32), f(m.radial[cc]), f(m.ring_radius[cc]),
                                  f(cl), f(r_in))

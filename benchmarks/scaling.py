@@ -24,10 +24,9 @@ from jaxcath import runtime
 runtime.setup()
 import jax.numpy as jnp
 from jaxcath import load_config
-from jaxcath.design import enumerate_configurations, pack_designs
-from jaxcath.fit import LaneSolver, make_sweep_data, window_size
-from jaxcath.initial import geometric_starts, positions
-from jaxcath.sweep import fit_options, load_aorta
+from jaxcath.catheter.design import enumerate_configurations, pack_designs
+from jaxcath.fit import FitOptions, LaneSolver, geometric_starts, make_sweep_data, positions, window_size
+from jaxcath.study.sweep import load_aorta
 n = int(sys.argv[1])
 spacing = 3.97
 cfg = load_config(None, ["output.progress=false"])
@@ -41,14 +40,14 @@ pick = np.random.default_rng(0).permutation(np.resize(np.arange(len(c_all)), n))
 c, j = c_all[pick], j_all[pick]
 q0, w0 = geometric_starts(cl, b, c, j)
 T = window_size(b.length.max(), cl)
-s = LaneSolver(make_sweep_data(b, cl, T), fit_options(cfg), T, cfg.fit.chunk_size, 2)
+s = LaneSolver(make_sweep_data(b, cl, T), FitOptions.from_config(cfg.fit), T, cfg.fit.chunk_size, 2)
 comp = s.compile()
 t = time.perf_counter()
-r = s.solve(c, j, q0[:, 0], w0[:, 0])
+r = s.solve(c, j, q0[:, 0], w0[:, 0], cfg.fit.iterations, cfg.fit.outer_iterations)
 fit = time.perf_counter() - t
 print(json.dumps({"problems": int(len(c)), "spacing_mm": spacing, "window": T, "compile_s": comp, "fit_s": fit,
                   "peak_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
-                  "finite": float(np.isfinite(r["objective"]).mean())}))
+                  "finite": float(np.isfinite(r.objective).mean())}))
 """
 
 

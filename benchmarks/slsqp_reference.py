@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import minimize
 
-from jaxcath.aorta import arc_length
+from jaxcath.polyline import arc_length
 
 R_MAX = 1e4  # mm: "straight" in the (R, eta) parameterisation
 

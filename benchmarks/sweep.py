@@ -24,7 +24,7 @@ def main(argv: list[str]) -> int:
     warm = "--warm" in argv
     overrides = [a for a in argv if a != "--warm"]
     from jaxcath import runtime
-    from jaxcath.fit import default_workers
+    from jaxcath.fit.runner import default_workers
 
     runtime.xla_flags()
     if warm:

@@ -35,7 +35,7 @@ def polyline_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(n,) distance (mm) from each point of a (n, 3) to the polyline b (m, 3), densely sampled."""
     from scipy.spatial import cKDTree
 
-    from jaxcath.aorta import resample_polyline
+    from jaxcath.polyline import resample_polyline
 
     return cKDTree(resample_polyline(b, 0.05)).query(a)[0]
 
@@ -48,7 +48,7 @@ def plot_centerlines(vertices, faces, lines, path, title):
     import matplotlib.pyplot as plt
     from matplotlib.collections import PolyCollection
 
-    from jaxcath.figures import decimate_mesh
+    from jaxcath.output.figures import decimate_mesh
 
     v, f = decimate_mesh(vertices, faces, max_faces=12000)
     fig, axes = plt.subplots(1, 3, figsize=(13, 4.8))
@@ -83,10 +83,10 @@ def main(argv=None) -> int:
     from jaxcath import runtime
 
     runtime.xla_flags()
-    from jaxcath.anatomy import spline_through
-    from jaxcath.centerline import extract_centerline
-    from jaxcath.repair import load_mesh
-    from jaxcath.synthaorta import available_cases, read_synthaorta
+    from jaxcath.anatomy.load import spline_through
+    from jaxcath.anatomy.centerline import extract_centerline
+    from jaxcath.meshes.repair import load_mesh
+    from jaxcath.anatomy.synthaorta import available_cases, read_synthaorta
 
     data, figs = Path(args.data), Path(args.figures)
     synth = data / "synthaorta" / "SynthAortaDataset"
@@ -128,7 +128,8 @@ def main(argv=None) -> int:
 
     if args.no_study:
         return 0
-    from jaxcath.cohort import cohort_table, run_cohort, write_cohort
+    from jaxcath.output.cohort import write_cohort
+    from jaxcath.study.cohort import cohort_table, run_cohort
     from jaxcath.config import load_config
 
     cfg = load_config(ROOT / "configs" / "default.toml", ["output.progress=false", *args.overrides])
@@ -147,16 +148,16 @@ def main(argv=None) -> int:
           f"fit {r0.timings_s['fit']:.1f}); cohort folder {os.path.relpath(folder, ROOT)}\n")
     print("| rank | " + " | ".join(r.aorta.name for r in results) + " |")
     print("|---|" + "---|" * len(results))
-    orders = [np.argsort(r.scores["rank"]) for r in results]
+    orders = [r.scores.order for r in results]
     for k in range(5):
-        print(f"| {k + 1} | " + " | ".join(f"{r.batch.names[o[k]]} ({r.scores['score'][o[k]]:.3f})"
+        print(f"| {k + 1} | " + " | ".join(f"{r.batch.names[o[k]]} ({r.scores.score[o[k]]:.3f})"
                                          for r, o in zip(results, orders)) + " |")
-    print("\n| cohort rank | configuration | " + " | ".join(t["patients"]) + " | mean | worst |")
+    print("\n| cohort rank | configuration | " + " | ".join(t.patients) + " | mean | worst |")
     print("|---|---|" + "---|" * (len(results) + 2))
-    for n, i in enumerate(t["order"][:10], start=1):
-        print(f"| {n} | {t['names'][i]} | " + " | ".join(f"{s:.3f}" for s in t["score"][i])
-              + f" | {t['mean'][i]:.3f} | {t['worst'][i]:.3f} |")
-    print(f"\npick: {t['names'][t['pick']]}")
+    for n, i in enumerate(t.order[:10], start=1):
+        print(f"| {n} | {t.names[i]} | " + " | ".join(f"{s:.3f}" for s in t.score[i])
+              + f" | {t.mean[i]:.3f} | {t.worst[i]:.3f} |")
+    print(f"\npick: {t.names[t.pick]}")
     for r in results:
         st = np.bincount(r.status, minlength=4)
         print(f"{r.aorta.name}: {r.n_problems} problems, status {st.tolist()} (converged, iteration limit, "

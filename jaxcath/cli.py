@@ -63,12 +63,17 @@ def _load(args: argparse.Namespace):
 
     if args.config is not None and not Path(args.config).exists() and not args.config.endswith(".toml"):
         raise JaxcathError(f"'{args.config}' is neither a config file nor a key=value override")
-    return load_config(args.config, args.overrides)
+    cfg = load_config(args.config, args.overrides)
+    if cfg.fit.dtype == "float64":  # the application may set JAX's global state; the library never does
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
+    return cfg
 
 
 def _size_check(cfg, aortas) -> None:
     """Print the study's estimated size; refuse it (one line) past the memory limit."""
-    from .estimate import check_budget, estimate_study
+    from .study.estimate import check_budget, estimate_study
 
     size = estimate_study(cfg, [a.centerline for a in aortas])
     print(f"size: {size.describe()}")
@@ -76,11 +81,11 @@ def _size_check(cfg, aortas) -> None:
 
 
 def _print_summary(result) -> None:
-    from .fit import STATUS_NAMES
+    from .fit.solution import STATUS_NAMES
 
     s = result.scores
-    order = s["rank"].argsort()
-    fmt_rank = lambda i: f"{s['rank'][i]:>4}" if s["ranked"][i] else "   -"
+    order = s.order
+    fmt_rank = lambda i: f"{s.rank[i]:>4}" if s.ranked[i] else "   -"
     print(f"{result.batch.n_configs} configurations, {result.n_problems} problems, "
           f"{result.n_lanes} solver lanes; fit {result.timings_s['fit']:.1f} s "
           f"(compile {result.timings_s['compile']:.1f} s), penetration {result.timings_s['penetration']:.1f} s, "
@@ -89,14 +94,14 @@ def _print_summary(result) -> None:
     print(f"problem status: {counts}")
     print(f"{'rank':>4}  {'name':<14} {'d_p':>9} {'theta':>7} {'score':>7}")
     for i in order[: min(10, len(order))]:
-        print(f"{fmt_rank(i)}  {result.batch.names[i]:<14} {s['d_p'][i]:9.3f} {s['theta'][i]:7.3f} "
-              f"{s['score'][i]:7.4f}")
+        print(f"{fmt_rank(i)}  {result.batch.names[i]:<14} {s.d_p[i]:9.3f} {s.theta[i]:7.3f} "
+              f"{s.score[i]:7.4f}")
 
 
 def _trust(results) -> int:
     """Print one warning line and return :data:`EXIT_UNTRUSTED` when any ranking left out
     configurations with failed fits; 0 otherwise."""
-    from .rundir import trust_note
+    from .output.rundir import trust_note
 
     notes = [(r.aorta.name, trust_note(r)) for r in results]
     notes = [(n, t) for n, t in notes if t]
@@ -112,9 +117,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     import time
 
     from . import runtime
-    from .rundir import write_run
-    from .staging import claim_run_folder
-    from .sweep import load_aorta, run_sweep
+    from .output.rundir import write_run
+    from .output.staging import claim_run_folder
+    from .study.sweep import load_aorta, run_sweep
 
     cfg = _load(args)
     runtime.enable_cache()
@@ -137,7 +142,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_cohort(args: argparse.Namespace) -> int:
-    from .cohort import cohort_table, expand_patients, run_cohort, write_cohort
+    from .output.cohort import write_cohort
+    from .study.cohort import cohort_table, expand_patients, run_cohort
 
     cfg = _load(args)
     bad = [p for p in args.patients if "=" in p and not Path(p).exists()]
@@ -146,7 +152,7 @@ def _cmd_cohort(args: argparse.Namespace) -> int:
                            "--patients")
     specs = expand_patients(args.patients)
     from . import runtime
-    from .staging import claim_run_folder
+    from .output.staging import claim_run_folder
 
     runtime.enable_cache()
     with claim_run_folder(cfg.output.root, cfg.output.run_id, prefix="cohort-") as claimed:
@@ -159,13 +165,13 @@ def _cmd_cohort(args: argparse.Namespace) -> int:
     print(f"{len(results)} patients, {sum(r.n_problems for r in results)} problems, "
           f"{sum(r.n_lanes for r in results)} lanes in one solve; fit {r0.timings_s['fit']:.1f} s "
           f"(compile {r0.timings_s['compile']:.1f} s)")
-    print(f"{'':>4}  {'name':<14} " + " ".join(f"{p[:12]:>12}" for p in t["patients"]) + f" {'mean':>7} {'worst':>7}")
-    for n, i in enumerate(t["order"][:10], start=1):
-        print(f"{n:>4}  {t['names'][i]:<14} " + " ".join(f"{v:12.4f}" for v in t["score"][i])
-              + f" {t['mean'][i]:7.4f} {t['worst'][i]:7.4f}")
-    if t["pick"] >= 0:
-        print(f"pick for the whole cohort: {t['names'][t['pick']]} (best worst-case score, "
-              f"{t['worst'][t['pick']]:.4f})")
+    print(f"{'':>4}  {'name':<14} " + " ".join(f"{p[:12]:>12}" for p in t.patients) + f" {'mean':>7} {'worst':>7}")
+    for n, i in enumerate(t.order[:10], start=1):
+        print(f"{n:>4}  {t.names[i]:<14} " + " ".join(f"{v:12.4f}" for v in t.score[i])
+              + f" {t.mean[i]:7.4f} {t.worst[i]:7.4f}")
+    if t.pick >= 0:
+        print(f"pick for the whole cohort: {t.names[t.pick]} (best worst-case score, "
+              f"{t.worst[t.pick]:.4f})")
     else:
         print("no configuration fits every patient")
     return _trust(results)
@@ -177,9 +183,9 @@ def _cmd_centerline(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from .anatomy import anatomy_name, load_surface
-    from .aorta import arc_length
-    from .centerline import extract_centerline
+    from .anatomy.load import anatomy_name, load_surface
+    from .polyline import arc_length
+    from .anatomy.centerline import extract_centerline
     from .config import seed_point
 
     start = seed_point("--start", ",".join(args.start)) if args.start else None
@@ -217,7 +223,7 @@ def _cmd_centerline(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from .export import export_mesh
+    from .output.export import export_mesh
 
     out = export_mesh(Path(args.run), args.config_name, args.position, Path(args.output))
     print(f"wrote {out}")

@@ -11,13 +11,14 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import re
 import tomllib
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 from .errors import JaxcathError
-from .staging import check_run_id
 
 
 @dataclass(frozen=True)
@@ -111,7 +112,7 @@ class AortaConfig:
 
     mesh: str = "builtin"
     centerline: str = ""
-    units: str = "auto"
+    units: Literal["auto", "mm", "m"] = "auto"
     start: str = ""
     end: str = ""
     seed: int = 0
@@ -123,7 +124,6 @@ class AortaConfig:
             raise JaxcathError(f"{key}.mesh is empty; use 'builtin', a mesh file or 'synthaorta:PATH#N'")
         if self.centerline and (self.mesh == "builtin" or self.mesh.startswith("builtin:")):
             raise JaxcathError(f"{key}.centerline needs {key}.mesh (the built-in aorta has its own centre line)")
-        _choice(f"{key}.units", self.units, ("auto", "mm", "m"))
         for name in ("start", "end"):
             seed_point(f"{key}.{name}", getattr(self, name))
         if bool(self.start.strip()) != bool(self.end.strip()):
@@ -137,6 +137,25 @@ class AortaConfig:
         # least 5 points); this range only keeps the numbers physical
         _in_range(f"{key}.spacing_mm", self.spacing_mm, 0.5, 100.0)
         _in_range(f"{key}.mesh_spacing_mm", self.mesh_spacing_mm, 0.1, 5.0)
+
+
+#: Longest run id: a staging folder adds 5 characters, and names are at most 255 bytes.
+RUN_ID_MAX = 128
+_RUN_ID_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]*\Z")
+
+
+def check_run_id(key: str, run_id: str) -> None:
+    """Raise a one-line :class:`JaxcathError` unless ``run_id`` is a plain, portable folder name:
+    letters, digits and ``. _ + -``, not starting with ``.`` or ``-``, at most 128 characters.
+    Empty means a generated id."""
+    if not run_id:
+        return
+    if len(run_id) > RUN_ID_MAX:
+        raise JaxcathError(f"{key} is {len(run_id)} characters long; use at most {RUN_ID_MAX}")
+    if not _RUN_ID_RE.match(run_id):
+        raise JaxcathError(f"{key} must be a plain folder name (letters, digits and . _ + -, starting with a "
+                           f"letter or digit), got {run_id!r}")
+
 
 
 def seed_point(key: str, value: str) -> tuple[float, float, float] | None:
@@ -177,13 +196,18 @@ class FitConfig:
     starts: str = "shape,chord"
     chunk_size: int = 128
     workers: int = 0
-    dtype: str = "float32"
-    distance: str = "segment"
+    dtype: Literal["float32", "float64"] = "float32"
+    distance: Literal["segment", "point"] = "segment"
     polish_iterations: int = 2
     rho: float = 10.0
     damping: float = 1e-3
     ftol: float = 1e-4
     constraint_tol: float = 1e-3
+
+    @property
+    def start_kinds(self) -> tuple[str, ...]:
+        """``starts`` parsed: the geometric initial guesses of the first pass, in order."""
+        return tuple(k.strip() for k in self.starts.split(",") if k.strip())
 
     def _check(self, key: str) -> None:
         for name in ("iterations", "outer_iterations", "neighbour_iterations", "neighbour_rounds"):
@@ -192,14 +216,12 @@ class FitConfig:
         _int_range(f"{key}.neighbour_passes", self.neighbour_passes, 0, 20)
         _int_range(f"{key}.chunk_size", self.chunk_size, 1, 65536)
         _int_range(f"{key}.workers", self.workers, 0, 256)
-        kinds = [k.strip() for k in self.starts.split(",") if k.strip()]
+        kinds = self.start_kinds
         valid = ("shape", "shape-extended", "chord")
         bad = [k for k in kinds if k not in valid]
         if not kinds or bad or len(set(kinds)) != len(kinds):
             raise JaxcathError(f"{key}.starts must be a comma-separated list of distinct names from "
                                f"{', '.join(valid)}; got {self.starts!r}")
-        _choice(f"{key}.dtype", self.dtype, ("float32", "float64"))
-        _choice(f"{key}.distance", self.distance, ("segment", "point"))
         for name in ("rho", "damping", "ftol", "constraint_tol"):
             _positive(f"{key}.{name}", getattr(self, name))
 
@@ -323,6 +345,11 @@ def _nearest(key: str, options: typing.Iterable[str]) -> str:
 
 def _coerce(key: str, value: object, typ: object) -> object:
     """Check/convert one leaf value against its annotated type."""
+    if typing.get_origin(typ) is typing.Literal:
+        choices = typing.get_args(typ)
+        if not isinstance(value, str) or value not in choices:
+            raise JaxcathError(f"{key} must be one of {', '.join(choices)}; got {value!r}")
+        return value
     if typ is bool:
         if isinstance(value, bool):
             return value

@@ -2,7 +2,7 @@
 
 Compiling the solver takes 10-20 s on a small CPU machine, so test_pipeline.py and test_cli.py
 share this single run. ``run_sweep`` is wrapped (not replaced) so the tests also get the
-in-memory :class:`~jaxcath.sweep.SweepResult` the CLI wrote.
+in-memory :class:`~jaxcath.study.sweep.SweepResult` the CLI wrote.
 """
 
 from __future__ import annotations
@@ -13,7 +13,14 @@ from contextlib import redirect_stderr, redirect_stdout
 from dataclasses import dataclass
 from pathlib import Path
 
+import jax
 import pytest
+
+# Once for the whole suite, before any test runs: float64 available (the gradient and
+# reference tests need it; the sweeps still run in the configured float32), and strict dtype
+# promotion, so an accidental float32/float64 or int/float mix in the package is an error.
+jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_numpy_dtype_promotion", "strict")
 
 SMALL_NAMES = ("vmif-20", "mmvif-40-10", "mvmif-20-10")
 SMALL_OVERRIDES = (
@@ -40,7 +47,7 @@ class SmallRun:
 
 @pytest.fixture(scope="session")
 def small_run(tmp_path_factory) -> SmallRun:
-    import jaxcath.sweep as sweep_mod
+    import jaxcath.study.sweep as sweep_mod
     from jaxcath import cli
 
     root = tmp_path_factory.mktemp("small") / "outputs"

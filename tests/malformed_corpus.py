@@ -83,7 +83,7 @@ def write_corpus(directory) -> list[tuple[Path, str, str]]:
     """
     import trimesh
 
-    from jaxcath.mesh_io import write_vtk, write_vtp
+    from jaxcath.meshes.io import write_vtk, write_vtp
 
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)

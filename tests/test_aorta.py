@@ -9,8 +9,10 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
-from jaxcath import aorta as aorta_mod
-from jaxcath.aorta import Aorta, builtin_aorta, resample_polyline
+from jaxcath.anatomy import builtin as aorta_mod
+from jaxcath.anatomy.aorta import Aorta
+from jaxcath.anatomy.builtin import builtin_aorta
+from jaxcath.polyline import resample_polyline
 
 
 @pytest.fixture(scope="module")

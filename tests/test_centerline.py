@@ -16,10 +16,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from jaxcath.aorta import arc_length
-from jaxcath.centerline import CenterlineResult, extract_centerline, find_vessel_ends
+from jaxcath.polyline import arc_length
+from jaxcath.anatomy.centerline import CenterlineResult, extract_centerline, find_vessel_ends
 from jaxcath.errors import JaxcathError
-from jaxcath.penetration import AortaScene, check_watertight
+from jaxcath.meshes.scene import AortaScene, check_watertight
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 SYNTH = DATA / "synthaorta"
@@ -267,7 +267,7 @@ def test_find_vessel_ends_rejects_walls():
 
 
 def test_valve_rule_votes():
-    from jaxcath.centerline import _choose_valve, arch_apex
+    from jaxcath.anatomy.centerline import _choose_valve, arch_apex
 
     i, why = _choose_valve(10, 12, np.array([60.0]), 200.0, 1)
     assert i == 0 and "branches" in why  # 60 vs 140 mm against the width: a tie goes to the branches
@@ -295,7 +295,7 @@ def test_valve_rule_votes():
 def test_synthaorta_vs_skeleton(case):
     if not (SYNTH / "SynthAortaDataset").is_dir():
         pytest.skip(f"SynthAorta data not found at {SYNTH}")
-    from jaxcath.synthaorta import read_synthaorta
+    from jaxcath.anatomy.synthaorta import read_synthaorta
 
     c = read_synthaorta(SYNTH, case, refinement=8)
     res = extract_centerline(c.vertices, c.faces, name=c.name)
@@ -319,7 +319,7 @@ def test_cathsim_phantom_with_repair_caps():
     stl = DATA / "cathsim" / "low_tort.stl"
     if not stl.is_file():
         pytest.skip(f"CathSim phantom not found at {stl}")
-    from jaxcath.repair import load_mesh
+    from jaxcath.meshes.repair import load_mesh
 
     v, f, report, _ = load_mesh(stl)
     res = extract_centerline(v, f, caps=report.caps, name=stl.name)
@@ -337,7 +337,8 @@ def test_builtin_aorta_matches_its_generating_centre_line():
     centre line; extraction from its surface alone finds it, in the right order."""
     from scipy.spatial import cKDTree
 
-    from jaxcath.aorta import builtin_aorta, resample_polyline
+    from jaxcath.anatomy.builtin import builtin_aorta
+    from jaxcath.polyline import resample_polyline
 
     a = builtin_aorta()
     res = extract_centerline(a.vertices, a.faces, name="builtin")

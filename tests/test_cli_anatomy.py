@@ -101,7 +101,7 @@ def _read_cl(path):
 def _mean_dist(a, b):
     from scipy.spatial import cKDTree
 
-    from jaxcath.aorta import resample_polyline
+    from jaxcath.polyline import resample_polyline
 
     return float(cKDTree(resample_polyline(b, 0.2)).query(a)[0].mean())
 
@@ -111,7 +111,7 @@ def test_every_format_of_the_real_phantom_gives_the_same_centre_line(tmp_path):
     """The CathSim phantom (metres, open, branched, thick-walled) written as every supported format."""
     import trimesh
 
-    from jaxcath.mesh_io import read_mesh, write_vtk, write_vtp
+    from jaxcath.meshes.io import read_mesh, write_vtk, write_vtp
 
     v, f = read_mesh(CATHSIM)
     m = trimesh.Trimesh(v, f, process=False)
@@ -144,7 +144,7 @@ def test_centerline_command_on_synthaorta(tmp_path):
     out = tmp_path / "s1.csv"
     rc, stdout, err = _run(["centerline", f"synthaorta:{SYNTH}#1", "-o", str(out)])
     assert rc == 0, err
-    from jaxcath.synthaorta import read_synthaorta
+    from jaxcath.anatomy.synthaorta import read_synthaorta
 
     skel = read_synthaorta(SYNTH, 1).main_path
     p = _read_cl(out)
@@ -180,7 +180,7 @@ def test_damaged_phantom_is_repaired_to_the_same_centre_line(tmp_path):
     """Flipped, duplicated and degenerate faces and a loose fragment added to the real phantom."""
     import trimesh
 
-    from jaxcath.mesh_io import read_mesh
+    from jaxcath.meshes.io import read_mesh
 
     v, f = read_mesh(CATHSIM)
     rng = np.random.default_rng(0)
@@ -210,7 +210,7 @@ def test_synthaorta_with_its_ends_cut_open_is_capped(tmp_path):
     repair caps them again and the extracted centre line still follows the skeleton."""
     import trimesh
 
-    from jaxcath.synthaorta import read_synthaorta
+    from jaxcath.anatomy.synthaorta import read_synthaorta
 
     sa = read_synthaorta(SYNTH, 2)
     m = trimesh.Trimesh(sa.vertices, sa.faces, process=False)
@@ -242,7 +242,7 @@ def _tube_in_metres(path: Path) -> Path:
 
 def test_centre_line_takes_the_mesh_units(tmp_path):
     """A mesh and its centre line both in metres: the centre line is scaled like the mesh."""
-    from jaxcath.anatomy import load_anatomy
+    from jaxcath.anatomy.load import load_anatomy
     from jaxcath.config import load_config
 
     mesh = _tube_in_metres(tmp_path / "tube_m.stl")
@@ -258,9 +258,9 @@ def test_reversed_centre_line_is_turned_around(tmp_path):
     """A centre line given from the root (as VMTK writes it) is reversed, with a note."""
     if not SYNTH.is_dir():
         pytest.skip("SynthAorta data not found")
-    from jaxcath.anatomy import load_anatomy
+    from jaxcath.anatomy.load import load_anatomy
     from jaxcath.config import load_config
-    from jaxcath.synthaorta import read_synthaorta
+    from jaxcath.anatomy.synthaorta import read_synthaorta
 
     skel = read_synthaorta(SYNTH, 1).main_path
     rev = tmp_path / "rev.csv"

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from jaxcath import cli
-from jaxcath.cohort import cohort_table, expand_patients
+from jaxcath.study.cohort import cohort_table, expand_patients
 from jaxcath.errors import JaxcathError
 
 from conftest import SMALL_OVERRIDES
@@ -68,7 +68,7 @@ def _fake(name, scores):
     order = np.argsort(np.where(np.isfinite(s), s, np.inf), kind="stable")
     rank = np.empty(len(s), int)
     rank[order] = np.arange(1, len(s) + 1)
-    return SimpleNamespace(aorta=SimpleNamespace(name=name), scores={"score": s, "rank": rank},
+    return SimpleNamespace(aorta=SimpleNamespace(name=name), scores=SimpleNamespace(score=s, rank=rank),
                            batch=SimpleNamespace(names=np.array(["a", "b", "c", "d"])))
 
 
@@ -77,10 +77,10 @@ def test_pick_is_the_best_worst_case_not_the_best_mean():
     # d cannot be taken by patient 2 (no score) and is never picked
     res = [_fake("p1", [0.5, 0.05, 0.4, 0.0]), _fake("p2", [0.6, 0.55, 0.35, np.nan])]
     t = cohort_table(res)
-    assert t["names"][t["pick"]] == "c"
-    np.testing.assert_allclose(t["worst"][:3], [0.6, 0.55, 0.4])
-    np.testing.assert_allclose(t["mean"][:3], [0.55, 0.3, 0.375])
-    assert not t["complete"][3] and list(t["order"][:3]) == [2, 1, 0]
+    assert t.names[t.pick] == "c"
+    np.testing.assert_allclose(t.worst[:3], [0.6, 0.55, 0.4])
+    np.testing.assert_allclose(t.mean[:3], [0.55, 0.3, 0.375])
+    assert not t.complete[3] and list(t.order[:3]) == [2, 1, 0]
 
 
 def test_expand_patients(tmp_path):
@@ -104,7 +104,7 @@ def test_cohort_bad_patient_is_one_line_and_no_folder(tmp_path, capsys):
 def test_second_patient_equals_its_own_sweep(cohort_run, tmp_path):
     """builtin-1 sits after builtin-0 in the stacked centre lines (a non-zero offset)."""
     from jaxcath.config import load_config
-    from jaxcath.sweep import run_sweep
+    from jaxcath.study.sweep import run_sweep
 
     folder, _ = cohort_run
     cfg = load_config(None, [*SMALL_OVERRIDES, "aorta.mesh=builtin:1"])
@@ -113,13 +113,13 @@ def test_second_patient_equals_its_own_sweep(cohort_run, tmp_path):
     np.testing.assert_array_equal(np.sort(z["position_index"][z["valid"]]), np.sort(alone.j))
     b = {r["name"]: float(r["score"]) for r in csv.DictReader(open(folder / "builtin-1" / "scores.csv"))}
     for i, name in enumerate(alone.batch.names):
-        assert b[name] == pytest.approx(alone.scores["score"][i], rel=1e-3, abs=1e-4)
+        assert b[name] == pytest.approx(alone.scores.score[i], rel=1e-3, abs=1e-4)
     # each patient's config.toml names its own anatomy, so it reruns that patient alone
     assert 'mesh = "builtin:1"' in (folder / "builtin-1" / "config.toml").read_text()
 
 
 def test_patient_names_are_distinct():
-    from jaxcath.cohort import patient_names
+    from jaxcath.study.cohort import patient_names
 
     assert patient_names(["d/a-2.stl", "d/a.obj", "d/a.stl", "x/cohort.csv.stl"]) == ["a-2", "a", "a-3", "cohort.csv-2"]
     assert patient_names(["builtin", "builtin:2", "synthaorta:/x#1"]) == ["builtin", "builtin-2", "synthaorta-1"]

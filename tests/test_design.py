@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from jaxcath.config import ComponentsConfig, DesignConfig
-from jaxcath.design import enumerate_configurations, make_configuration, pack_designs
+from jaxcath.catheter.design import enumerate_configurations, make_configuration, pack_designs
 from jaxcath.errors import JaxcathError
 
 

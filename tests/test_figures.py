@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from jaxcath import figures
+from jaxcath.output import figures
 
 
 def _read_png(path):

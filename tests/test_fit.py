@@ -7,15 +7,16 @@ import numpy as np
 import pytest
 
 from jaxcath.config import ComponentsConfig, DesignConfig
-from jaxcath.design import enumerate_configurations, pack_designs
-from jaxcath.fit import (_COMPILED, CONVERGED, NON_FINITE, FitOptions, LaneSolver, _residuals, _solve_chunk,
-                         gather_problem, make_sweep_data, problem_points, solve_problem, window_size)
-from jaxcath.initial import geometric_starts, neighbour_starts, positions
-from jaxcath.kinematics import chain_points, quat_exp
+from jaxcath.catheter.design import enumerate_configurations, pack_designs
+from jaxcath.fit.runner import _COMPILED, LaneSolver, solve_chunk
+from jaxcath.fit.solution import CONVERGED, NON_FINITE, FitOptions
+from jaxcath.fit.reference import problem_residuals, problem_points, solve_problem
+from jaxcath.fit.problem import gather_problem, make_sweep_data, window_size
+from jaxcath.fit.initial import geometric_starts, neighbour_starts, positions
+from jaxcath.catheter.kinematics import chain_points, quat_exp
 
-jax.config.update("jax_enable_x64", True)
-
-OPTS = FitOptions(iterations=6, outer_iterations=2)
+OPTS = FitOptions(polish_iterations=0)  # 6 LM steps in each of 2 rounds, no polish
+N_IT, N_ROUNDS = 6, 2
 DESIGN = DesignConfig()
 NAMES = ["mvmif-40-10", "mmvif-30-20", "vmif-20", "mvif-60"]
 
@@ -52,14 +53,14 @@ def test_recovers_a_known_shape(setup):
     data = make_sweep_data(batch, cl, T, jnp.float64)
     c = np.array([ci]); j = np.array([0])
     q0, w0 = geometric_starts(cl, batch, c, j)
-    res = jax.vmap(lambda q, w: solve_problem(gather_problem(data, ci, 0, T), q, w, OPTS))(
+    res = jax.vmap(lambda q, w: solve_problem(gather_problem(data, ci, 0, T), q, w, OPTS, N_IT, N_ROUNDS))(
         jnp.array(q0[0]), jnp.array(w0[0]))
-    best = int(np.argmin(res.objective))
+    best = int(np.argmin(res.solver_objective))
     pb = gather_problem(data, ci, 0, T)
     # the floor is the centre line's chord error (3.97 mm sampling): what the truth itself scores
-    truth = solve_problem(pb, jnp.array(q_true), jnp.array(w_true), FitOptions(iterations=1, outer_iterations=1))
-    assert float(res.objective[best]) <= float(truth.objective) + 1e-4
-    assert float(res.objective[best]) < 0.15  # mm^2
+    truth = solve_problem(pb, jnp.array(q_true), jnp.array(w_true), OPTS, 1, 1)
+    assert float(res.solver_objective[best]) <= float(truth.solver_objective) + 1e-4
+    assert float(res.solver_objective[best]) < 0.15  # mm^2
     p_fit = problem_points(pb, res.q[best], res.w[best])
     p_true = problem_points(pb, jnp.array(q_true), jnp.array(w_true))
     assert float(jnp.max(jnp.linalg.norm(p_fit - p_true, axis=1)[pb.pmask])) < 1.0
@@ -82,16 +83,16 @@ def test_constraints_hold_and_status_reported(setup):
     q0 = q0.copy()
     q0[1] = np.nan  # one broken lane must not stop the others
     solver = LaneSolver(data, OPTS, T, 16, 2)
-    r = solver.solve(c, j, q0, w0)
-    assert r["status"][1] == NON_FINITE
+    r = solver.solve(c, j, q0, w0, N_IT, N_ROUNDS)
+    assert r.status[1] == NON_FINITE
     ok = np.arange(len(c)) != 1
-    assert np.all(np.isfinite(r["objective"][ok]))
-    np.testing.assert_allclose(np.linalg.norm(r["q"][ok], axis=1), 1.0, atol=1e-9)  # (5)
-    assert np.all(np.abs(r["q"][ok]) <= 1 + 1e-12)  # (7)
-    kappa = np.linalg.norm(r["w"], axis=-1)
+    assert np.all(np.isfinite(r.objective[ok])) and np.all(np.isfinite(r.solver_objective[ok]))
+    np.testing.assert_allclose(np.linalg.norm(r.q[ok], axis=1), 1.0, atol=1e-9)  # (5)
+    assert np.all(np.abs(r.q[ok]) <= 1 + 1e-12)  # (7)
+    kappa = np.linalg.norm(r.w, axis=-1)
     assert np.all(kappa[ok] <= batch.kappa_max[c[ok]] * (1 + 1e-9))  # (8)
     assert np.all(kappa[ok][~batch.actuator_mask[c[ok]]] == 0)
-    assert np.all(r["constraint"][ok] >= -1e-3)  # (6)
+    assert np.all(r.constraint[ok] >= -1e-3)  # (6)
 
 
 def test_neighbour_starts_are_neighbours():
@@ -109,9 +110,9 @@ def test_jit_equals_eager_and_vmap_equals_loop(setup):
     data = make_sweep_data(batch, cl, T, jnp.float64)
     c, j, q0, w0 = _lanes(setup, n_per=2)
     # short programs (this test compiles twice), with the point-to-point polish step
-    opts = FitOptions(iterations=1, outer_iterations=1, polish_iterations=1)
-    batched = jax.jit(lambda *a: _solve_chunk(data, *a, opts, T))(c, j, q0, w0)
-    one = jax.jit(lambda ci, ji, q, w: solve_problem(gather_problem(data, ci, ji, T), q, w, opts))
+    opts = FitOptions(polish_iterations=1)
+    batched = jax.jit(lambda *a: solve_chunk(data, *a, opts, T, 1, 1))(c, j, q0, w0)
+    one = jax.jit(lambda ci, ji, q, w: solve_problem(gather_problem(data, ci, ji, T), q, w, opts, 1, 1))
     for k in range(len(c)):
         single = one(c[k], j[k], q0[k], w0[k])
         np.testing.assert_allclose(single.objective, batched.objective[k], rtol=1e-9, atol=1e-12)
@@ -119,7 +120,7 @@ def test_jit_equals_eager_and_vmap_equals_loop(setup):
     # eager (op by op, no compilation) equals jit
     with jax.disable_jit():
         eager = solve_problem(gather_problem(data, jnp.asarray(c[0]), jnp.asarray(j[0]), T),
-                              jnp.asarray(q0[0]), jnp.asarray(w0[0]), opts)
+                              jnp.asarray(q0[0]), jnp.asarray(w0[0]), opts, 1, 1)
     np.testing.assert_allclose(eager.objective, batched.objective[0], rtol=1e-8, atol=1e-12)
     np.testing.assert_allclose(eager.w, batched.w[0], rtol=1e-7, atol=1e-10)
 
@@ -128,7 +129,7 @@ def test_no_recompile_for_a_second_configuration_batch(setup):
     batch, ci, q_true, w_true, cl, T = setup
     others = [c for c in enumerate_configurations(ComponentsConfig(), DESIGN)
               if c.name in ("mmvif-10-10", "mvmif-90-20", "vmif-10", "mvif-90")]
-    opts = FitOptions(iterations=1, outer_iterations=1)
+    opts = FitOptions(polish_iterations=0)
     P = 130  # common padding: both batches share one program
     b1 = pack_designs(list(batch.configurations), DESIGN, n_parts=9, n_actuators=2, n_points=P)
     b2 = pack_designs(others, DESIGN, n_parts=9, n_actuators=2, n_points=P)
@@ -137,8 +138,8 @@ def test_no_recompile_for_a_second_configuration_batch(setup):
     n = len(_COMPILED)
     s2 = LaneSolver(make_sweep_data(b2, cl, T, jnp.float64), opts, T, 8, 2)
     assert s2.compile() < 0.5 and len(_COMPILED) == n  # the compiled program is reused
-    r = s2.solve(np.array([0, 1, 2, 3]), np.zeros(4, int), np.tile([1.0, 0, 0, 0], (4, 1)), np.zeros((4, 2, 2)))
-    assert np.all(np.isfinite(r["objective"]))
+    r = s2.solve(np.array([0, 1, 2, 3]), np.zeros(4, int), np.tile([1.0, 0, 0, 0], (4, 1)), np.zeros((4, 2, 2)), 1, 1)
+    assert np.all(np.isfinite(r.objective))
 
 
 def test_gradients_of_the_objective_match_finite_differences(setup):
@@ -148,12 +149,12 @@ def test_gradients_of_the_objective_match_finite_differences(setup):
     q = jnp.array(q_true)
     w = jnp.array(w_true) * 0.7
     p = problem_points(pb, q, w)
-    from jaxcath.fit import _correspondences
-    corr = _correspondences(pb, p, True)
+    from jaxcath.fit.reference import problem_correspondences
+    corr = problem_correspondences(pb, p, True)
 
     def F(w_flat, length_scale):
         pb2 = pb._replace(part_length=pb.part_length * length_scale)
-        r, _, _ = _residuals(pb2, q, w_flat.reshape(2, 2), corr, 0.0, 10.0, True)
+        r, _, _ = problem_residuals(pb2, q, w_flat.reshape(2, 2), corr, 0.0, 10.0, True)
         return jnp.sum(r * r)
 
     x = w.ravel()
@@ -171,20 +172,20 @@ def test_gradients_of_the_objective_match_finite_differences(setup):
 def test_chain_rule_jacobian_equals_jacfwd(setup, segment):
     """residuals_and_jacobian (what the solver uses) against jacfwd through the retraction,
     with the eq. (6) penalty active."""
-    from jaxcath.fit import _correspondences, residuals_and_jacobian
-    from jaxcath.kinematics import quat_retract
+    from jaxcath.fit.reference import problem_correspondences, residuals_and_jacobian
+    from jaxcath.catheter.kinematics import quat_retract
 
     batch, ci, q_true, w_true, cl, T = setup
     data = make_sweep_data(batch, cl, T, jnp.float64)
     for c in range(len(batch.names)):
         pb = gather_problem(data, c, 0, T)
         q = quat_exp(jnp.array([0.25, -0.35, 0.3]))
-        w = jnp.array(w_true * 0.8) * pb.amask[:, None]
-        corr = _correspondences(pb, problem_points(pb, q, w), segment)
+        w = jnp.array(w_true * 0.8) * pb.amask[:, None].astype(jnp.float64)
+        corr = problem_correspondences(pb, problem_points(pb, q, w), segment)
         lam = jnp.array(50.0)  # lam / rho > 1 >= T(z)u0 . d: the penalty residual is active
 
         def f(d):
-            r, _, _ = _residuals(pb, quat_retract(q, d[:3]), w + d[3:].reshape(2, 2), corr, lam, 10.0, segment)
+            r, _, _ = problem_residuals(pb, quat_retract(q, d[:3]), w + d[3:].reshape(2, 2), corr, lam, 10.0, segment)
             return r
 
         r, J = residuals_and_jacobian(pb, q, w, corr, lam, 10.0, segment)

@@ -8,17 +8,17 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxcath import lane_chain as lc
-from jaxcath import lane_solver as ls
+from jaxcath.fit import lane_chain as lc
+from jaxcath.fit import lanes as ls
 from jaxcath.config import ComponentsConfig, DesignConfig
-from jaxcath.design import enumerate_configurations, pack_designs
-from jaxcath.fit import (NON_FINITE, FitOptions, _residuals, gather_lanes, gather_problem, make_sweep_data,
-                         residuals_and_jacobian, solve_problem, window_size)
-from jaxcath.initial import geometric_starts, positions
-from jaxcath.kinematics import arc_transform, chain_points, quat_retract
-from jaxcath.objective import correspondences
+from jaxcath.catheter.design import enumerate_configurations, pack_designs
+from jaxcath.fit.solution import NON_FINITE, FitOptions
+from jaxcath.fit.reference import problem_residuals, residuals_and_jacobian, solve_problem
+from jaxcath.fit.problem import gather_lanes, gather_problem, make_sweep_data, window_size
+from jaxcath.fit.initial import geometric_starts, positions
+from jaxcath.catheter.kinematics import arc_transform, chain_points, quat_retract
+from jaxcath.fit.objective import correspondences
 
-jax.config.update("jax_enable_x64", True)
 
 DESIGN = DesignConfig()
 # two one-actuator and two two-actuator configurations
@@ -322,14 +322,14 @@ def _lane_ne_j(lanes, q, w, corr, lam, rho, segment):
 @partial(jax.jit, static_argnums=(6,), compiler_options=_REF_OPTS)
 def _ref_ne_j(pbs, q, w, corr, lam, rho, segment):
     r, J = jax.vmap(residuals_and_jacobian, in_axes=(0, 0, 0, 0, None, None, None))(pbs, q, w, corr, lam, rho, segment)
-    rr, _, _ = jax.vmap(_residuals, in_axes=(0, 0, 0, 0, None, None, None))(pbs, q, w, corr, lam, rho, segment)
+    rr, _, _ = jax.vmap(problem_residuals, in_axes=(0, 0, 0, 0, None, None, None))(pbs, q, w, corr, lam, rho, segment)
     return r, J, rr
 
 
 @pytest.mark.parametrize("segment", [True, False])
 def test_normal_equations_and_cost_equal_reference(env, corr, segment):
     """lane_solver.normal_equations gives J^T J, J^T r, r.r of fit.residuals_and_jacobian and
-    lane_solver.cost gives sum(r**2) of fit._residuals, with lam = 0 and with the eq. (6)
+    lane_solver.cost gives sum(r**2) of fit.problem_residuals, with lam = 0 and with the eq. (6)
     term active on some lanes only (lam = 5, rho = 10)."""
     pbs, lanes = env["pbs"], env["lanes"]
     q, w = jnp.asarray(env["q_fit"]), jnp.asarray(env["w_fit"])
@@ -373,15 +373,15 @@ def test_cholesky_solve_equals_numpy_and_nan_when_indefinite():
 
 # ----------------------------------------------------------------------------- 6. the solver
 
-OPTS1 = FitOptions(iterations=1, outer_iterations=1, segment=False)
+OPTS1 = FitOptions(segment=False, polish_iterations=0)  # and 1 LM step in 1 round
 
 
 @pytest.fixture(scope="module")
 def solvers(env):
     """jit(solve_lanes) on the batch, and jit(solve_problem) run lane by lane."""
     lanes, pbs = env["lanes"], env["pbs"]
-    lane = jax.jit(lambda q0, w0: ls.solve_lanes(lanes, q0.T, jnp.moveaxis(w0, 0, -1), OPTS1))
-    one = jax.jit(lambda pb, q0, w0: solve_problem(pb, q0, w0, OPTS1), compiler_options=_REF_OPTS)
+    lane = jax.jit(lambda q0, w0: ls.solve_lanes(lanes, q0.T, jnp.moveaxis(w0, 0, -1), OPTS1, 1, 1))
+    one = jax.jit(lambda pb, q0, w0: solve_problem(pb, q0, w0, OPTS1, 1, 1), compiler_options=_REF_OPTS)
     rows = [jax.tree_util.tree_map(lambda x: x[b], pbs) for b in range(B)]
 
     def ref(q0, w0):
@@ -392,7 +392,7 @@ def solvers(env):
 
 
 def _assert_results_equal(got, ref, lanes_idx):
-    for name in ("objective", "objective_point", "constraint", "q", "w"):
+    for name in ("objective", "solver_objective", "constraint", "q", "w"):
         np.testing.assert_allclose(np.asarray(getattr(got, name))[lanes_idx], np.asarray(getattr(ref, name))[lanes_idx],
                                    rtol=1e-9, atol=1e-9, err_msg=name)
     for name in ("status", "accepted"):

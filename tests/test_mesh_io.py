@@ -15,7 +15,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from jaxcath.errors import JaxcathError
-from jaxcath.mesh_io import detect_units, read_centerline, read_mesh, write_vtk, write_vtp
+from jaxcath.meshes.io import detect_units, read_centerline, read_mesh, write_vtk, write_vtp
 from malformed_corpus import _tube, write_corpus
 
 

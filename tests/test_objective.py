@@ -4,9 +4,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxcath.objective import correspondences, curve_residuals, point_to_point_objective
+from jaxcath.fit.objective import correspondences, curve_residuals, point_to_point_objective
 
-jax.config.update("jax_enable_x64", True)
 
 
 def _brute_eq4(p, q):

@@ -15,11 +15,12 @@ import numpy as np
 import pytest
 import trimesh
 
-from jaxcath.aorta import builtin_aorta
-from jaxcath.catheter_mesh import mesh_template, pose_vertices
+from jaxcath.anatomy.builtin import builtin_aorta
+from jaxcath.catheter.mesh import mesh_template, pose_vertices
 from jaxcath.config import ComponentsConfig, DesignConfig
-from jaxcath.design import make_configuration, pack_designs
-from jaxcath.penetration import AortaScene, check_watertight, smooth_penetration, sdf_grid
+from jaxcath.catheter.design import make_configuration, pack_designs
+from jaxcath.meshes.scene import AortaScene, check_watertight
+from jaxcath.study.penetration import smooth_penetration, sdf_grid
 
 R = 10.0
 

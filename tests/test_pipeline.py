@@ -16,12 +16,12 @@ from scipy.spatial import cKDTree
 
 from conftest import SMALL_NAMES
 from jaxcath import cli
-from jaxcath.aorta import builtin_aorta
-from jaxcath.catheter_mesh import mesh_template
+from jaxcath.anatomy.builtin import builtin_aorta
+from jaxcath.catheter.mesh import mesh_template
 from jaxcath.config import load_config
-from jaxcath.design import enumerate_configurations
+from jaxcath.catheter.design import enumerate_configurations
 from jaxcath.errors import JaxcathError
-from jaxcath.rundir import write_run
+from jaxcath.output.rundir import write_run
 
 HEADER = "rank,name,family,lengths_mm,catheter_length_mm,positions,d_p,theta_rad,score,problems_failed,note"
 SPACING = 6.0  # aorta.spacing_mm of the small run
@@ -282,12 +282,12 @@ def test_write_run_refuses_existing_run_id(small_run):
 
 
 def test_write_run_failure_leaves_nothing(small_run, tmp_path, monkeypatch):
-    import jaxcath.report
+    import jaxcath.output.report
 
     def boom(*a, **k):
         raise RuntimeError("figure failure")
 
-    monkeypatch.setattr(jaxcath.report, "make_figures", boom)
+    monkeypatch.setattr(jaxcath.output.report, "make_figures", boom)
     with pytest.raises(RuntimeError, match="figure failure"):
         write_run(small_run.result, tmp_path / "out", "x", figures=True)
     assert not (tmp_path / "out").exists()  # neither the run folder nor .tmp-x, nor the root it made
@@ -387,7 +387,7 @@ def test_export_not_a_run_folder(tmp_path, capsys):
 
 def _sign(run):
     """A manifest with the checksums of the folder's files (as a run writes it)."""
-    from jaxcath.rundir import sha256_file
+    from jaxcath.output.rundir import sha256_file
 
     files = {p.name: sha256_file(p) for p in run.iterdir() if p.name != "manifest.json"}
     (run / "manifest.json").write_text(json.dumps({"files": files}))

@@ -15,8 +15,8 @@ import pytest
 import trimesh
 
 from jaxcath.errors import JaxcathError
-from jaxcath.penetration import AortaScene, check_watertight
-from jaxcath.repair import Cap, RepairReport, load_mesh, repair_mesh, validate_mesh
+from jaxcath.meshes.scene import AortaScene, check_watertight
+from jaxcath.meshes.repair import Cap, RepairReport, load_mesh, repair_mesh, validate_mesh
 from malformed_corpus import _tube, write_corpus
 
 R, L, N = 10.0, 120.0, 64

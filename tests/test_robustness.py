@@ -28,7 +28,7 @@ import pytest
 from conftest import SMALL_OVERRIDES
 from jaxcath import cli
 from jaxcath.errors import JaxcathError
-from jaxcath.staging import STAGING_PREFIX, claim_run_folder, new_run_id
+from jaxcath.output.staging import STAGING_PREFIX, claim_run_folder, new_run_id
 
 JAXCATH = Path(sys.executable).parent / "jaxcath"
 REPO = Path(__file__).resolve().parents[1]
@@ -152,17 +152,17 @@ def _self_signal(monkeypatch, module, attr, sig=signal.SIGTERM):
 
 def _stages():
     import jaxcath.fit
-    import jaxcath.report
-    import jaxcath.rundir
-    import jaxcath.sweep
+    import jaxcath.output.report
+    import jaxcath.output.rundir
+    import jaxcath.study.sweep
 
     return {
-        "aorta": (jaxcath.sweep, "load_aorta"),
+        "aorta": (jaxcath.study.sweep, "load_aorta"),
         "compile": (jaxcath.fit.LaneSolver, "compile"),
         "fit": (jaxcath.fit.LaneSolver, "solve"),
-        "penetration": (jaxcath.sweep, "_penetration"),
-        "writing": (jaxcath.rundir, "trajectory_arrays"),
-        "figures": (jaxcath.report, "make_figures"),
+        "penetration": (jaxcath.study.sweep, "penetrate_patient"),
+        "writing": (jaxcath.output.rundir, "trajectory_arrays"),
+        "figures": (jaxcath.output.report, "make_figures"),
     }
 
 
@@ -213,7 +213,7 @@ def test_sigkill_leftover_is_cleaned_by_the_next_run_and_refused_by_export(tmp_p
     root = tmp_path / "out"
     code = textwrap.dedent(f"""
         import os, signal
-        from jaxcath.staging import claim_run_folder
+        from jaxcath.output.staging import claim_run_folder
         f = claim_run_folder({str(root)!r}, "killed")
         (f.staging / "trajectories.npz").write_bytes(b"PK-truncated")
         (f.staging / "config.toml").write_text("[design]\\n")
@@ -237,7 +237,7 @@ def test_sigkill_leftover_is_cleaned_by_the_next_run_and_refused_by_export(tmp_p
 def test_a_live_claim_is_never_taken_as_stale(tmp_path):
     code = textwrap.dedent(f"""
         import sys, time
-        from jaxcath.staging import claim_run_folder
+        from jaxcath.output.staging import claim_run_folder
         f = claim_run_folder({str(tmp_path)!r}, "live")
         print("claimed", flush=True)
         sys.stdin.readline()
@@ -261,7 +261,7 @@ def test_failed_fits_are_marked_not_ranked(small_run, tmp_path, monkeypatch):
     """Non-finite fits in one configuration: its row says so, it has no rank or score, the
     others keep theirs (normalised without it), and the run exits 3 with one warning line."""
     import jaxcath.fit
-    from jaxcath.solution import NON_FINITE
+    from jaxcath.fit.solution import NON_FINITE
 
     original = jaxcath.fit.LaneSolver.solve
     target = list(small_run.result.batch.names).index("mmvif-40-10")
@@ -270,10 +270,8 @@ def test_failed_fits_are_marked_not_ranked(small_run, tmp_path, monkeypatch):
         out = original(self, c, j, q0, w0, *a, **k)
         bad = np.asarray(c) == target
         bad &= np.cumsum(bad) <= 12  # some of its lanes, in every pass
-        out["status"] = np.where(bad, NON_FINITE, out["status"])
-        out["objective"] = np.where(bad, np.nan, out["objective"])
-        out["objective_point"] = np.where(bad, np.nan, out["objective_point"])
-        return out
+        return out._replace(status=np.where(bad, NON_FINITE, out.status), objective=np.where(bad, np.nan, out.objective),
+                            solver_objective=np.where(bad, np.nan, out.solver_objective))
 
     monkeypatch.setattr(jaxcath.fit.LaneSolver, "solve", solve)
     root = tmp_path / "out"
@@ -292,7 +290,7 @@ def test_failed_fits_are_marked_not_ranked(small_run, tmp_path, monkeypatch):
 
 
 def test_score_configurations_keeps_failed_out_of_the_normalisers():
-    from jaxcath.score import score_configurations
+    from jaxcath.study.score import score_configurations
 
     class B:
         actuator_length = np.array([[10.0], [20.0], [30.0]])
@@ -303,10 +301,10 @@ def test_score_configurations_keeps_failed_out_of_the_normalisers():
     w = np.full((6, 1, 2), 0.01)
     failed = np.array([False, False, False, False, True, False])
     s = score_configurations(B, c, pen, w, 0.5, 0.5, failed)
-    assert list(s["ranked"]) == [True, True, False] and np.isnan(s["score"][2])
-    assert list(s["problems_failed"]) == [1 - 1, 0, 1]
+    assert list(s.ranked) == [True, True, False] and np.isnan(s.score[2])
+    assert list(s.problems_failed) == [0, 0, 1]
     # normalised by the ranked configurations only: config 1 has the largest d_p and theta
-    assert s["score"][1] == pytest.approx(1.0) and list(s["rank"]) == [1, 2, 3]
+    assert s.score[1] == pytest.approx(1.0) and list(s.rank) == [1, 2, 3]
 
 
 # ----------------------------------------------------------------------------- validation before work
@@ -372,8 +370,8 @@ def test_a_sweep_too_large_for_memory_is_refused_at_once(tmp_path, no_compile):
 def test_design_only_is_built_from_the_names(no_compile):
     """A fine grid with a few named configurations does not enumerate the whole space."""
     from jaxcath.config import load_config
-    from jaxcath.design import enumerate_configurations
-    from jaxcath.estimate import count_configurations
+    from jaxcath.catheter.design import enumerate_configurations
+    from jaxcath.study.estimate import count_configurations
 
     cfg = load_config(None, ["design.length_step_mm=0.01", "design.only=mvmif-20-10,vmif-20.5"])
     t0 = time.perf_counter()
@@ -388,8 +386,8 @@ def test_design_only_is_built_from_the_names(no_compile):
                                        ["design.intrusion_limit_mm=30"]])
 def test_configuration_count_equals_the_enumeration(overrides):
     from jaxcath.config import load_config
-    from jaxcath.design import enumerate_configurations
-    from jaxcath.estimate import count_configurations
+    from jaxcath.catheter.design import enumerate_configurations
+    from jaxcath.study.estimate import count_configurations
 
     cfg = load_config(None, overrides)
     try:
@@ -400,13 +398,12 @@ def test_configuration_count_equals_the_enumeration(overrides):
 
 
 def test_estimate_counts_the_problems_of_the_sweep(small_run):
-    from jaxcath.estimate import estimate_study
+    from jaxcath.study.estimate import estimate_study
 
     r = small_run.result
     size = estimate_study(r.cfg, [r.aorta.centerline])
     assert size.configurations == r.batch.n_configs and size.problems == r.n_problems
     assert size.lanes == r.n_lanes
-    assert small_run.stdout.count("size: ") == 0 or True
     line = next(ln for ln in small_run.stdout.splitlines() if ln.startswith("size: "))
     assert f"{r.n_problems:,} problems" in line and "GiB" in line
 
@@ -423,7 +420,7 @@ def _copy_run(small_run, tmp_path) -> Path:
 def _resign(run: Path) -> None:
     """Update the manifest's checksums, as a careful tamperer would: the reader's own checks
     must still catch what is wrong."""
-    from jaxcath.rundir import sha256_file
+    from jaxcath.output.rundir import sha256_file
 
     man = json.loads((run / "manifest.json").read_text())
     man["files"] = {p.name: sha256_file(p) for p in run.iterdir() if p.name != "manifest.json"}
@@ -590,7 +587,7 @@ _DEVICES_CHILD = textwrap.dedent("""
     cfg = load_config(None, sys.argv[4:] + [f"fit.workers={sys.argv[2]}"])
     r = run_sweep(cfg)
     assert len(jax.devices()) == int(sys.argv[1])
-    np.savez(sys.argv[3], q=r.q, w=r.w, objective=r.objective, status=r.status, score=r.scores["score"])
+    np.savez(sys.argv[3], q=r.q, w=r.w, objective=r.objective, status=r.status, score=r.scores.score)
 """)
 
 

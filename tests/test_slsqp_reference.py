@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxcath.config import ComponentsConfig, DesignConfig
-from jaxcath.design import enumerate_configurations, pack_designs
-from jaxcath.kinematics import chain_points, quat_exp
+from jaxcath.catheter.design import enumerate_configurations, pack_designs
+from jaxcath.catheter.kinematics import chain_points, quat_exp
 
 _spec = importlib.util.spec_from_file_location(
     "slsqp_reference", Path(__file__).resolve().parents[1] / "benchmarks" / "slsqp_reference.py")

@@ -40,7 +40,7 @@ def _replace(path: Path, data: bytes) -> None:
 
 # --------------------------------------------------------------------------- spec
 def test_parse_spec_forms():
-    from jaxcath.synthaorta import parse_spec
+    from jaxcath.anatomy.synthaorta import parse_spec
 
     assert parse_spec(f"synthaorta:{DS}#2") == (DS, 2)
     assert parse_spec(f"synthaorta:{SYNTH}#1") == (DS, 1)  # the parent folder works too
@@ -55,7 +55,7 @@ def test_parse_spec_forms():
     ("stl:{S}#1", "synthaorta:PATH#N"),
 ])
 def test_parse_spec_errors(spec, match):
-    from jaxcath.synthaorta import parse_spec
+    from jaxcath.anatomy.synthaorta import parse_spec
 
     with pytest.raises(JaxcathError, match=match) as e:
         parse_spec(spec.format(S=SYNTH))
@@ -65,7 +65,7 @@ def test_parse_spec_errors(spec, match):
 # --------------------------------------------------------------------------- reader
 @pytest.fixture(scope="module")
 def cases():
-    from jaxcath.synthaorta import read_synthaorta
+    from jaxcath.anatomy.synthaorta import read_synthaorta
 
     return {n: read_synthaorta(SYNTH, n) for n in (1, 2, 3)}
 
@@ -94,7 +94,7 @@ def test_case_arrays(cases, n):
     assert 280 < length < 320
     assert np.all((c.main_radius > 10) & (c.main_radius < 16))
     # inner skeleton nodes lie inside the lumen; the leaves lie on the flat end faces
-    from jaxcath.penetration import AortaScene
+    from jaxcath.meshes.scene import AortaScene
 
     scene = AortaScene(c.vertices, c.faces)
     leaf = np.bincount(c.skeleton_edges.ravel(), minlength=28) == 1
@@ -107,7 +107,7 @@ def test_case_arrays(cases, n):
 
 def test_flat_closed_ends(cases):
     """The surface closes the 5 vessel ends with flat faces, centred on the skeleton leaves."""
-    from jaxcath.centerline import find_vessel_ends
+    from jaxcath.anatomy.centerline import find_vessel_ends
 
     for c in cases.values():
         ends = find_vessel_ends(c.vertices, c.faces)
@@ -127,7 +127,7 @@ def test_flat_closed_ends(cases):
 
 
 def test_main_path_message(cases):
-    from jaxcath.synthaorta import main_skeleton_path
+    from jaxcath.anatomy.synthaorta import main_skeleton_path
 
     c = cases[1]
     nodes, msg = main_skeleton_path(c.skeleton, c.skeleton_radii, c.skeleton_edges, c.name)
@@ -142,7 +142,7 @@ def test_main_path_message(cases):
 
 @pytest.mark.parametrize("ref, nquads", [(1, 208), (2, 832), (4, 3328)])
 def test_coarser_refinements(ref, nquads):
-    from jaxcath.synthaorta import read_synthaorta
+    from jaxcath.anatomy.synthaorta import read_synthaorta
 
     c = read_synthaorta(DS, 1, refinement=ref)
     assert c.faces.shape == (2 * nquads, 3) and len(c.vertices) == nquads + 2  # closed sphere
@@ -150,7 +150,7 @@ def test_coarser_refinements(ref, nquads):
 
 
 def test_bad_refinement_and_case():
-    from jaxcath.synthaorta import read_synthaorta
+    from jaxcath.anatomy.synthaorta import read_synthaorta
 
     with pytest.raises(JaxcathError, match="refinement 3"):
         read_synthaorta(DS, 1, refinement=3)
@@ -160,7 +160,7 @@ def test_bad_refinement_and_case():
 
 # --------------------------------------------------------------------------- damaged files
 def test_truncated_nodes(tmp_path):
-    from jaxcath.synthaorta import read_synthaorta
+    from jaxcath.anatomy.synthaorta import read_synthaorta
 
     ds = _fake_dataset(tmp_path)
     f = ds / "MeshNodes" / "MeshNodes_1.bin"
@@ -175,7 +175,7 @@ def test_truncated_nodes(tmp_path):
 
 
 def test_truncated_skeleton(tmp_path):
-    from jaxcath.synthaorta import read_synthaorta
+    from jaxcath.anatomy.synthaorta import read_synthaorta
 
     ds = _fake_dataset(tmp_path)
     f = ds / "SkeletonData" / "SkeletonRadii_2.bin"
@@ -189,7 +189,7 @@ def test_truncated_skeleton(tmp_path):
 
 
 def test_missing_file(tmp_path):
-    from jaxcath.synthaorta import read_synthaorta
+    from jaxcath.anatomy.synthaorta import read_synthaorta
 
     ds = _fake_dataset(tmp_path)
     (ds / "SkeletonData" / "SkeletonNodes_3.bin").unlink()

@@ -1,0 +1,365 @@
+"""The batched fit in lane-minor layout: :func:`~jaxcath.fit.reference.solve_problem` for B lanes at once.
+
+Same method, same iterations, same accept/reject as the per-problem kernel in
+:mod:`~jaxcath.fit.reference` (which stays as the readable reference and is tested equal to
+this), but every array carries the lane axis last (see :mod:`~jaxcath.fit.lane_chain` for
+why), and:
+
+* the point Jacobian comes from the chain rule (:func:`~jaxcath.fit.lane_chain.points_and_jacobian`);
+* the residual Jacobians are written out (projection onto a segment), and the normal
+  equations ``J^T J``, ``J^T r`` are formed directly, without materialising J;
+* the 7x7 damped system is solved by an unrolled Cholesky factorisation on lane rows;
+* nearest vertices come from one min-reduction per direction over packed (distance, index)
+  integer keys (:func:`nearest`): XLA:CPU's variadic argmin reduction was 8x slower;
+* the problems' geometry arrives in this layout (:func:`~jaxcath.fit.problem.gather_lanes`);
+  :func:`to_lanes` converts ``vmap``-ped per-problem arrays (tests, benchmarks).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from . import lane_chain as lc
+from ..catheter.kinematics import project_bending, quat_retract
+from .objective import half_mean_weights
+from .solution import FitOptions, LaneResult, SolverState, status_code
+
+#: Masked points are moved this far away (mm) instead of masking the distance matrix.
+_FAR = 1e6
+
+
+class Lanes(NamedTuple):
+    """The geometry of B problems, lane axis last (fields as :class:`~jaxcath.fit.Problem`).
+
+    chain : Chain; pmask : (P, B) bool; kappa_max : (K, B) 1/mm; amask : (K, B) bool;
+    origin : (3, B) mm; direction : (3, B); window : (3, T, B) mm; qmask : (T, B) bool.
+    """
+
+    chain: lc.Chain
+    pmask: jax.Array
+    kappa_max: jax.Array
+    amask: jax.Array
+    origin: jax.Array
+    direction: jax.Array
+    window: jax.Array
+    qmask: jax.Array
+
+
+def to_lanes(pb) -> Lanes:
+    """:class:`Lanes` from a ``vmap``-ped :class:`~jaxcath.fit.Problem` (lane axis first)."""
+    mv = lambda x: jnp.moveaxis(x, 0, -1)
+    chain = lc.Chain(mv(pb.part_length), mv(pb.part_actuator), mv(pb.sample_part), mv(pb.sample_s))
+    return Lanes(chain, mv(pb.pmask), mv(pb.kappa_max), mv(pb.amask), mv(pb.origin), mv(pb.direction),
+                 jnp.transpose(pb.window, (2, 1, 0)), mv(pb.qmask))
+
+
+def gather(curve: jax.Array, idx: jax.Array) -> jax.Array:
+    """Rows ``curve[:, idx[m, b], b]``: (C, n, B) gathered at (m, B) indices to (C, m, B).
+
+    One scalar gather per channel: a single gather of (C,)-slices comes out lane-major and
+    XLA:CPU transposes it back inside every consumer, which made the normal equations 1.5x
+    slower. The indices are always in range (nearest vertices, clamped neighbours), so
+    the bounds handling is dropped (3x faster gathers).
+    """
+    return jnp.stack([take(curve[c], idx) for c in range(curve.shape[0])])
+
+
+def take(x: jax.Array, idx: jax.Array) -> jax.Array:
+    """``x[idx[m, b], b]`` (m, B) of x (n, B), for in-range indices."""
+    return jnp.take_along_axis(x, idx, axis=0, mode="promise_in_bounds")
+
+
+def nearest(p: jax.Array, pmask: jax.Array, q: jax.Array, qmask: jax.Array):
+    """Nearest real vertices both ways between p (3, P, B) and q (3, T, B).
+
+    Returns indices (P, B) into q and (T, B) into p, and the squared distances (P, B), (T, B)
+    to them (mm^2).
+
+    Each direction is one min-reduction of an integer key: the squared distance's bits with
+    the vertex index in the lowest mantissa bits (non-negative floats order as their bit
+    patterns). So the (P, T, B) distance matrix is never stored, and of distances equal to
+    within ``2**-(mantissa - index bits)`` (1.5e-5 relative in float32) the first index wins,
+    as argmin picks the first of equal ones.
+    """
+    pf = jnp.where(pmask[None], p, -_FAR)
+    qf = jnp.where(qmask[None], q, _FAR)
+    # (P, T, B), written out: a sum over the size-3 axis is a reduction that XLA:CPU stores
+    # first; elementwise, it is recomputed inside each of the two min-reductions instead
+    diff = pf[:, :, None] - qf[:, None]
+    d2 = diff[0] * diff[0] + diff[1] * diff[1] + diff[2] * diff[2]
+    P, T = d2.shape[0], d2.shape[1]
+    ikind = jnp.int64 if d2.dtype == jnp.float64 else jnp.int32
+    low = (1 << max(P - 1, T - 1, 1).bit_length()) - 1
+    key = jax.lax.bitcast_convert_type(d2, ikind) & ~low
+    a_p = jnp.min(key | jnp.arange(T, dtype=ikind)[None, :, None], axis=1) & low
+    a_q = jnp.min(key | jnp.arange(P, dtype=ikind)[:, None, None], axis=0) & low
+    a_p, a_q = a_p.astype(jnp.int32), a_q.astype(jnp.int32)
+    sq = lambda x, y: jnp.sum((x - y) ** 2, axis=0)
+    return a_p, a_q, sq(p, gather(q, a_p)), sq(q, gather(p, a_q))
+
+
+def segment_ends(curve: jax.Array, mask: jax.Array, g: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Ends (C, m, B) of segments g (m, B) of ``curve`` (C, n, B); past the last real point a
+    segment degenerates to its first point."""
+    g1 = jnp.minimum(g + 1, curve.shape[1] - 1)
+    a = gather(curve, g)
+    b = jnp.where(take(mask, g1)[None], gather(curve, g1), a)
+    return a, b
+
+
+def project(x: jax.Array, a: jax.Array, b: jax.Array):
+    """Closest points on segments [a, b] to x, all (3, m, B); also t (m, B), b - a and
+    ``|b - a|^2 + 1e-12``."""
+    ab = b - a
+    n2 = jnp.sum(ab * ab, axis=0) + 1e-12
+    t = jnp.clip(jnp.sum((x - a) * ab, axis=0) / n2, 0.0, 1.0)
+    return a + t * ab, t, ab, n2
+
+
+def refine(x: jax.Array, curve: jax.Array, mask: jax.Array, near: jax.Array) -> jax.Array:
+    """Closest segment (m, B) of ``curve`` for points x (3, m, B) whose nearest real vertex is
+    ``near``: the closer of the segments before and after it."""
+    prev = jnp.maximum(near - 1, 0)
+    dist = lambda g: jnp.sum((x - project(x, *segment_ends(curve, mask, g))[0]) ** 2, axis=0)
+    return jnp.where(dist(prev) < dist(near), prev, near)
+
+
+def correspondences(lanes: Lanes, p: jax.Array, segment: bool, keep_nearest: bool = False):
+    """Frozen correspondences both ways: (P, B) segments of the window, (T, B) of the catheter
+    (with ``segment=False``, nearest vertices). ``keep_nearest`` appends the nearest vertices
+    to the segments (4 arrays): the point-to-point polish starts from them."""
+    a_p, a_q, _, _ = nearest(p, lanes.pmask, lanes.window, lanes.qmask)
+    if not segment:
+        return a_p, a_q
+    seg = refine(p, lanes.window, lanes.qmask, a_p), refine(lanes.window, p, lanes.pmask, a_q)
+    return seg + (a_p, a_q) if keep_nearest else seg
+
+
+def constraint(lanes: Lanes, q: jax.Array) -> jax.Array:
+    """Eq. (6)'s value ``T(z) u0 . d`` (B,) at the proximal end."""
+    return jnp.sum(lc.quat_matrix(q)[:, 0] * lanes.direction, axis=0)
+
+
+def cost(lanes: Lanes, q, w, corr, lam, rho, segment: bool) -> jax.Array:
+    """The solver's objective (B,): eq. (4) with frozen correspondences plus the
+    augmented-Lagrangian term of eq. (6)."""
+    p = lc.points(q, lanes.origin, w, lanes.chain)
+    a, b = segment_ends(lanes.window, lanes.qmask, corr[0])
+    r1 = p - (project(p, a, b)[0] if segment else a)
+    pa, pb = segment_ends(p, lanes.pmask, corr[1])
+    r2 = lanes.window - (project(lanes.window, pa, pb)[0] if segment else pa)
+    wp2 = half_mean_weights(lanes.pmask, lanes.window.dtype) ** 2
+    wq2 = half_mean_weights(lanes.qmask, lanes.window.dtype) ** 2
+    return (jnp.sum(wp2 * jnp.sum(r1 * r1, axis=0), axis=0) + jnp.sum(wq2 * jnp.sum(r2 * r2, axis=0), axis=0)
+            + penalty(constraint(lanes, q), lam, rho))
+
+
+def penalty(cval: jax.Array, lam: jax.Array, rho: jax.Array) -> jax.Array:
+    """Eq. (6)'s augmented-Lagrangian term of the cost (B,), mm^2."""
+    return 0.5 * rho * jnp.maximum(0.0, lam / rho - cval) ** 2
+
+
+def normal_equations(lanes: Lanes, q, w, corr, lam, rho, segment: bool):
+    """Gauss-Newton normal equations at (q, w): H (nd, nd, B), g (nd, B) and the cost (B,).
+
+    The same model as :func:`cost`; ``H = J^T J`` and ``g = J^T r`` for the residuals of
+    :func:`~jaxcath.fit.residuals_and_jacobian`, assembled without forming J.
+    """
+    p, Jp = lc.points_and_jacobian(q, lanes.origin, w, lanes.chain)  # (3, P, B), (nd, 3, P, B)
+    # why (here and below): materialise once; XLA would otherwise recompute them (gathers,
+    # projections) in every consumer fusion, which made this function 2-3x slower
+    p, Jp = jax.lax.optimization_barrier((p, Jp))
+    nd = Jp.shape[0]
+    wp2 = half_mean_weights(lanes.pmask, lanes.window.dtype) ** 2
+    wq2 = half_mean_weights(lanes.qmask, lanes.window.dtype) ** 2
+
+    # catheter -> window: r1 = p - proj(p), dr1/dp = I - s ab ab^T with s = 1/|ab|^2 inside
+    # the segment (0 at a clipped end), so J1^T J1 = Jp^T Jp - s u u^T with u = ab . Jp: the
+    # projected Jacobian is never formed
+    a, b = segment_ends(lanes.window, lanes.qmask, corr[0])
+    if segment:
+        proj, t, ab, n2 = project(p, a, b)
+        s = ((t > 0) & (t < 1)).astype(n2.dtype) / n2
+        r1, ab, s = jax.lax.optimization_barrier((p - proj, ab, s))
+        u = jax.lax.optimization_barrier(jnp.sum(ab[None] * Jp, axis=1))  # (nd, P, B)
+        ws, abr = wp2 * s, jnp.sum(ab * r1, axis=0)
+        H1 = {(i, j): _sum(wp2 * _dot3(Jp[i], Jp[j]) - ws * u[i] * u[j]) for i in range(nd) for j in range(i, nd)}
+        g1 = [_sum(wp2 * _dot3(Jp[i], r1) - ws * abr * u[i]) for i in range(nd)]
+    else:
+        r1 = jax.lax.optimization_barrier(p - a)
+        H1 = {(i, j): _sum(wp2 * _dot3(Jp[i], Jp[j])) for i in range(nd) for j in range(i, nd)}
+        g1 = [_sum(wp2 * _dot3(Jp[i], r1)) for i in range(nd)]
+
+    # window -> catheter: r2 = x - proj(x) onto the catheter segment [pa, pb]
+    h = corr[1]
+    h1 = jnp.minimum(h + 1, p.shape[1] - 1)
+    hb = jnp.where(take(lanes.pmask, h1), h1, h) if segment else h
+    stacked = jnp.concatenate([p[None], Jp]).reshape(3 * (nd + 1), *p.shape[1:])
+    gh = gather(stacked, h)
+    pa, Ja = gh[:3], gh[3:].reshape(nd, 3, *h.shape)
+    x = lanes.window
+    if segment:
+        ghb = gather(stacked, hb)
+        pb, Jb = ghb[:3], ghb[3:].reshape(nd, 3, *h.shape)
+        proj, t, ab, n2 = project(x, pa, pb)
+        s = ((t > 0) & (t < 1)).astype(n2.dtype) / n2
+        e, t, ab, s = jax.lax.optimization_barrier((x - proj, t, ab, s))
+        G = Ja + t * (Jb - Ja)
+        corr_t = jnp.sum(ab[None] * G, axis=1) - jnp.sum(e[None] * (Jb - Ja), axis=1)
+        J2 = -(G - ab[None] * (s * corr_t)[:, None])
+    else:
+        e, J2 = x - pa, -Ja
+    r2, J2 = jax.lax.optimization_barrier((e, J2))
+    H2 = {(i, j): _sum(wq2 * _dot3(J2[i], J2[j])) for i in range(nd) for j in range(i, nd)}
+    g2 = [_sum(wq2 * _dot3(J2[i], r2)) for i in range(nd)]
+
+    # eq. (6) term: a body rotation delta changes u0 . d by delta . (e1 x R^T d); c = (R^T d)_0
+    v = jnp.sum(lc.quat_matrix(q) * lanes.direction[:, None], axis=0)  # R^T d
+    c = v[0]
+    active = lam / rho - c > 0
+    r3 = jnp.sqrt(rho / 2) * jnp.maximum(0.0, lam / rho - c)
+    zero = jnp.zeros_like(c)
+    j3 = jnp.where(active, -jnp.sqrt(rho / 2), 0.0) * jnp.stack([zero, -v[2], v[1]] + [zero] * (nd - 3))
+
+    entry = lambda i, j: H1[min(i, j), max(i, j)] + H2[min(i, j), max(i, j)]
+    H = jnp.stack([jnp.stack([entry(i, j) for j in range(nd)]) for i in range(nd)]) + j3[:, None] * j3[None]
+    g = jnp.stack(g1) + jnp.stack(g2) + j3 * r3
+    f = _sum(wp2 * _dot3(r1, r1)) + _sum(wq2 * _dot3(r2, r2)) + r3 * r3
+    return H, g, f
+
+
+def _dot3(a: jax.Array, b: jax.Array) -> jax.Array:
+    """Per-point dot products (m, B) of 3-vectors (3, m, B)."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _sum(x: jax.Array) -> jax.Array:
+    """Sum (B,) over the points of (m, B): one reduction per entry of ``J^T J`` and ``J^T r``
+    (an entry per reduction was about 5x faster on XLA:CPU than one reduction over an
+    (nd, nd, 3, m, B) product)."""
+    return jnp.sum(x, axis=0)
+
+
+def cholesky_solve(A: jax.Array, b: jax.Array) -> jax.Array:
+    """Solve ``A x = b`` for symmetric positive definite A (n, n, B), b (n, B), unrolled over
+    the small static n; a matrix that is not positive definite gives NaN (the step is then
+    rejected)."""
+    n = A.shape[0]
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        d = jnp.sqrt(A[j, j] - sum((L[j][k] ** 2 for k in range(j)), jnp.zeros_like(b[0])))
+        L[j][j] = d
+        for i in range(j + 1, n):
+            L[i][j] = (A[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), jnp.zeros_like(b[0]))) / d
+    y = []
+    for i in range(n):
+        y.append((b[i] - sum((L[i][k] * y[k] for k in range(i)), jnp.zeros_like(b[0]))) / L[i][i])
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = (y[i] - sum((L[k][i] * x[k] for k in range(i + 1, n)), jnp.zeros_like(b[0]))) / L[i][i]
+    return jnp.stack(x)
+
+
+#: quat_retract for (4, B) quaternions and (3, B) increments (per lane, tiny: vmap is fine)
+retract = jax.vmap(quat_retract, in_axes=-1, out_axes=-1)
+
+
+def solve_lanes(lanes: Lanes, q0: jax.Array, w0: jax.Array, opts: FitOptions, iterations, rounds) -> LaneResult:
+    """Solve B problems from one initial guess each: :func:`~jaxcath.fit.reference.solve_problem`'s
+    method (projected LM in augmented-Lagrangian rounds, fixed iteration counts, per-lane
+    accept/reject), lane axis last.
+
+    Parameters
+    ----------
+    lanes : Lanes
+    q0 : (4, B) float
+        Initial unit quaternions.
+    w0 : (K, 2, B) float, 1/mm
+        Initial bending vectors.
+    iterations : int or () int array
+        LM steps per augmented-Lagrangian round; may be traced (one program serves the first
+        pass and the cheaper neighbour passes).
+    rounds : int or () int array
+        Augmented-Lagrangian rounds; may be traced.
+
+    Returns
+    -------
+    LaneResult
+        Lane axis first (q (B, 4), w (B, K, 2), the rest (B,)), as the per-problem kernel.
+    """
+    K = w0.shape[0]
+    nd = 3 + 2 * K
+    dtype = w0.dtype
+    rho = jnp.asarray(opts.rho, dtype)
+    seg = opts.segment
+    w0 = project_bending(w0, lanes.kappa_max, lanes.amask)
+
+    polish = bool(opts.polish_iterations) and seg
+
+    def cost_at(q, w, lam, seg=seg):
+        p = lc.points(q, lanes.origin, w, lanes.chain)
+        corr = correspondences(lanes, p, seg, keep_nearest=polish and seg)
+        return corr, cost(lanes, q, w, corr[:2], lam, rho, seg)
+
+    def body(_, st: SolverState, seg=seg) -> SolverState:
+        H, g, _ = normal_equations(lanes, st.q, st.w, st.corr[:2], st.lam, rho, seg)
+        dg = jnp.diagonal(H, axis1=0, axis2=1).T  # (nd, B)
+        floor = 1e-6 * jnp.max(dg, axis=0) + 1e-12
+        eye = jnp.eye(nd, dtype=dtype)[:, :, None]
+        A = H + eye * (st.mu * (dg + floor) + floor)[:, None]
+        delta = cholesky_solve(A, -g)
+        Hd = jnp.sum(H * delta[None], axis=1)
+        # Gauss-Newton predicted decrease of this step, relative: small means stationary
+        pred = -jnp.sum(delta * (g + 0.5 * Hd), axis=0) / jnp.maximum(st.cost, 1e-12)
+        q_new = retract(st.q, delta[:3])
+        w_new = project_bending(st.w + delta[3:].reshape(K, 2, -1), lanes.kappa_max, lanes.amask)
+        corr_new, f_new = cost_at(q_new, w_new, st.lam, seg)
+        ok = jnp.isfinite(f_new) & (f_new < st.cost) & jnp.all(jnp.isfinite(delta), axis=0)
+        pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(ok, x, y), a, b)
+        q, w, corr, f = pick((q_new, w_new, corr_new, f_new), (st.q, st.w, st.corr, st.cost))
+        mu = jnp.where(ok, jnp.maximum(st.mu / 3, 1e-9), jnp.minimum(st.mu * 4, 1e9))
+        return st._replace(q=q, w=w, corr=corr, cost=f, mu=mu, pred=pred, accepted=st.accepted + ok.astype(jnp.int32))
+
+    def outer(_, st: SolverState) -> SolverState:
+        st = jax.lax.fori_loop(0, iterations, body, st)
+        cval = constraint(lanes, st.q)
+        lam_new = jnp.maximum(0.0, st.lam - rho * cval)
+        # only eq. (6)'s term depends on the multiplier: update it rather than re-evaluate
+        f = st.cost + penalty(cval, lam_new, rho) - penalty(cval, st.lam, rho)
+        return st._replace(cost=f, lam=lam_new)
+
+    B = q0.shape[-1]
+    lam = jnp.zeros((B,), dtype)
+    corr, f = cost_at(q0, w0, lam)
+    st = SolverState(q0, w0, corr, f, jnp.full((B,), opts.damping, dtype), lam, jnp.full((B,), jnp.inf, dtype),
+                     jnp.zeros((B,), jnp.int32))
+    st = jax.lax.fori_loop(0, rounds, outer, st)
+    if polish:
+        # a few steps on eq. (4) point-to-point as written (nearest vertices, kept from the
+        # last correspondences), from the point-to-segment optimum: the objective the paper
+        # (and SLSQP) minimises; the status comes from the last step, as without polish
+        pcorr = st.corr[2:]
+        st = st._replace(corr=pcorr, cost=cost(lanes, st.q, st.w, pcorr, st.lam, rho, False))
+        st = jax.lax.fori_loop(0, opts.polish_iterations, lambda i, s_: body(i, s_, False), st)
+    q, w = st.q, st.w
+    cval = constraint(lanes, q)
+    zero = jnp.zeros((B,), dtype)
+    if polish:
+        # the polish keeps each accepted point's nearest vertices, so its cost is eq. (4)
+        # point-to-point itself (plus eq. (6)'s term at lam): no final nearest-vertex pass
+        F_point = st.cost - penalty(cval, st.lam, rho)
+        F = F_point + penalty(cval, zero, rho)  # the solver's objective at lam = 0
+    else:
+        p = lc.points(q, lanes.origin, w, lanes.chain)
+        _, _, m_p, m_q = nearest(p, lanes.pmask, lanes.window, lanes.qmask)
+        mean = lambda m, mask: (jnp.sum(jnp.where(mask, m, 0.0), axis=0)
+                                / jnp.maximum(jnp.sum(mask, axis=0), 1).astype(m.dtype))
+        F_point = 0.5 * (mean(m_p, lanes.pmask) + mean(m_q, lanes.qmask))
+        F = cost(lanes, q, w, st.corr, zero, rho, seg)
+    finite = jnp.isfinite(F) & jnp.all(jnp.isfinite(q), axis=0) & jnp.all(jnp.isfinite(w), axis=(0, 1))
+    status = status_code(finite, cval, st.pred, st.cost, st.mu, opts)
+    mv = lambda x: jnp.moveaxis(x, -1, 0)
+    return LaneResult(mv(q), mv(w), F_point, F, cval, status, st.accepted)

@@ -1,0 +1,148 @@
+"""Problem data: the arrays every lane of a sweep shares, and how one problem gathers its rows.
+
+:class:`SweepData` holds the padded design rows and the stacked, padded aorta centre lines
+(traced device arrays); :func:`gather_lanes` gathers a chunk of problems straight into the
+lane-minor layout the solver runs on, :func:`gather_problem` one problem for the per-problem
+reference kernel. Static sizes (:func:`window_size`, the stacked length) are rounded up so that
+anatomies of similar size share one compiled program.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..catheter.kinematics import safe_norm
+from ..polyline import arc_length
+from .lane_chain import Chain
+from .lanes import Lanes
+
+__all__ = ["SweepData", "make_sweep_data", "centerline_offsets", "window_size", "gather_lanes", "Problem",
+           "gather_problem"]
+
+
+class SweepData(NamedTuple):
+    """Arrays shared by every lane of a sweep (traced; gathered per lane).
+
+    part_length : (C, NP) mm; part_actuator : (C, NP) int; sample_part : (C, P) int;
+    sample_s : (C, P) mm; sample_mask : (C, P) bool; kappa_max : (C, K) 1/mm;
+    actuator_mask : (C, K) bool; length : (C,) mm;
+    aorta : (M + T, 3) mm, the aorta centre line padded with its last point;
+    aorta_s : (M + T,) mm, its arc length, padded with +inf (never inside a window).
+    """
+
+    part_length: jax.Array
+    part_actuator: jax.Array
+    sample_part: jax.Array
+    sample_s: jax.Array
+    sample_mask: jax.Array
+    kappa_max: jax.Array
+    actuator_mask: jax.Array
+    length: jax.Array
+    aorta: jax.Array
+    aorta_s: jax.Array
+
+
+#: Stacked centre-line lengths and window sizes are rounded up to these multiples (static shapes).
+_AORTA_QUANTUM = 256
+_WINDOW_QUANTUM = 4
+
+
+def make_sweep_data(batch, centerline, window: int, dtype=jnp.float32) -> SweepData:
+    """Device arrays for a sweep from a :class:`~jaxcath.design.DesignBatch` and a centre line.
+
+    ``centerline`` is one (M, 3) array (mm) or a sequence of them (a cohort): each is padded
+    with ``window`` copies of its last point (arc length +inf), so no window reaches into the
+    next patient; :func:`centerline_offsets` gives where each one starts.
+    """
+    cls = [np.asarray(centerline, float)] if np.ndim(centerline[0]) == 1 else [np.asarray(c, float) for c in centerline]
+    pad_pts = np.concatenate([np.concatenate([cl, np.repeat(cl[-1:], window, axis=0)]) for cl in cls])
+    pad_s = np.concatenate([np.concatenate([arc_length(cl), np.full(window, np.inf)]) for cl in cls])
+    # round the length up so anatomies of similar size share one compiled program (and the
+    # persistent cache): a new patient's sweep then skips compilation
+    extra = -len(pad_pts) % _AORTA_QUANTUM
+    pad_pts = np.concatenate([pad_pts, np.repeat(pad_pts[-1:], extra, axis=0)])
+    pad_s = np.concatenate([pad_s, np.full(extra, np.inf)])
+    f = lambda a: jnp.asarray(a, dtype)
+    i = lambda a: jnp.asarray(a, jnp.int32)
+    return SweepData(f(batch.part_length), i(batch.part_actuator), i(batch.sample_part),
+                     f(batch.sample_s), jnp.asarray(batch.sample_mask), f(batch.kappa_max),
+                     jnp.asarray(batch.actuator_mask), f(batch.length), f(pad_pts), f(pad_s))
+
+
+def centerline_offsets(centerlines, window: int) -> np.ndarray:
+    """(n,) int: where each centre line starts in :class:`SweepData`'s stacked ``aorta``."""
+    sizes = np.array([len(c) + window for c in centerlines])
+    return np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+
+
+def window_size(length_max: float, centerline) -> int:
+    """Static window length T: enough aorta points to cover the longest catheter.
+
+    ``centerline``: one (M, 3) array or a sequence of them. T is the most points any window
+    needs (those within ``length_max`` of arc length from its first point, which
+    :func:`gather_problem` keeps), at least the nominal count for the median spacing, rounded
+    up to a multiple of 4: anatomies resampled at the same spacing then share one program."""
+    cls = [centerline] if np.ndim(centerline[0]) == 1 else centerline
+    n = 2
+    for c in cls:
+        s = arc_length(np.asarray(c, float))
+        need = np.searchsorted(s, s + length_max + 1e-3, side="right") - np.arange(len(s))
+        nominal = int(np.ceil(length_max / max(float(np.median(np.diff(s))), 1e-6))) + 1
+        n = max(n, int(need.max()), nominal)
+    return -(-n // _WINDOW_QUANTUM) * _WINDOW_QUANTUM
+
+
+def gather_lanes(data: SweepData, c: jax.Array, j: jax.Array, T: int) -> Lanes:
+    """:class:`~jaxcath.lane_solver.Lanes` of problems (configuration c (B,), window start j
+    (B,)): :func:`gather_problem`'s fields, gathered straight into lane-minor layout.
+
+    Equal to ``to_lanes(vmap(gather_problem))`` (tested), but without its transposes: XLA:CPU
+    fused those into the nearest-vertex kernels outside the solver's loops, which then ran 10x
+    slower than inside them.
+    """
+    def cols(x):  # rows (C, n) of configurations c -> (n, B): one scalar gather, lane-minor
+        n = x.shape[1]
+        return jnp.take(x.reshape(-1), c[None] * n + jnp.arange(n, dtype=c.dtype)[:, None], mode="clip")
+    idx = j[None] + jnp.arange(T, dtype=j.dtype)[:, None]  # (T, B)
+    aorta_t = data.aorta.T  # (3, M)
+    window = jnp.stack([jnp.take(aorta_t[k], idx, mode="clip") for k in range(3)])  # (3, T, B)
+    ws = jnp.take(data.aorta_s, idx, mode="clip") - data.aorta_s[j][None]
+    qmask = ws <= data.length[c][None] + 1e-3
+    d = jnp.take(aorta_t, j + 1, axis=1) - jnp.take(aorta_t, j, axis=1)
+    chain = Chain(cols(data.part_length), cols(data.part_actuator), cols(data.sample_part), cols(data.sample_s))
+    lanes = Lanes(chain, cols(data.sample_mask), cols(data.kappa_max), cols(data.actuator_mask), window[:, 0],
+                  d / safe_norm(d, axis=0), window, qmask)
+    # why: stored once; fused into the first nearest-vertex pass, the masks were recomputed
+    # for every (point, window point) pair
+    return jax.lax.optimization_barrier(lanes)
+
+
+class Problem(NamedTuple):
+    """The geometry of one problem, gathered from :class:`SweepData`."""
+
+    part_length: jax.Array
+    part_actuator: jax.Array
+    sample_part: jax.Array
+    sample_s: jax.Array
+    pmask: jax.Array
+    kappa_max: jax.Array
+    amask: jax.Array
+    origin: jax.Array
+    direction: jax.Array
+    window: jax.Array
+    qmask: jax.Array
+
+
+def gather_problem(data: SweepData, c: jax.Array, j: jax.Array, T: int) -> Problem:
+    """Rows of configuration ``c`` and the aorta window ``C2,r`` starting at point ``j``."""
+    win = jax.lax.dynamic_slice_in_dim(data.aorta, j, T, axis=0)
+    ws = jax.lax.dynamic_slice_in_dim(data.aorta_s, j, T) - data.aorta_s[j]
+    qmask = ws <= data.length[c] + 1e-3
+    d = data.aorta[j + 1] - data.aorta[j]
+    return Problem(data.part_length[c], data.part_actuator[c], data.sample_part[c], data.sample_s[c],
+                   data.sample_mask[c], data.kappa_max[c], data.actuator_mask[c], win[0],
+                   d / safe_norm(d), win, qmask)

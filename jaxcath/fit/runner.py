@@ -1,0 +1,166 @@
+"""The host runner: one compiled chunk program, called from host threads over any number of lanes.
+
+:class:`LaneSolver` compiles :func:`~jaxcath.fit.lanes.solve_lanes` for one chunk of lanes
+(fixed shapes, so the whole sweep is one program, reused by any later sweep of the same padded
+shapes), pads the last chunk, and feeds chunks to the program from several threads.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .lanes import solve_lanes
+from .problem import SweepData, gather_lanes
+from .solution import FitOptions, LaneResult
+
+__all__ = ["LaneSolver", "default_workers", "solver_compiler_options"]
+
+
+def solve_chunk(data: SweepData, c, j, q0, w0, opts: FitOptions, T: int, iterations, rounds) -> LaneResult:
+    """Lanes (B,) of problems from initial guesses q0 (B, 4), w0 (B, K, 2): the lane-minor
+    kernel (:func:`~jaxcath.fit.lanes.solve_lanes`), equal to ``vmap`` of
+    :func:`~jaxcath.fit.reference.solve_problem` (tested) and about 3x faster on the CPU."""
+    return solve_lanes(gather_lanes(data, c, j, T), q0.T, jnp.moveaxis(w0, 0, -1), opts, iterations, rounds)
+
+
+def chunk_program(opts: FitOptions, T: int):
+    """The jitted chunk solver: one single-device program.
+
+    Not split across devices with ``shard_map``: XLA compiles an SPMD-partitioned program
+    differently from a single-device one (other fusions, other float32 rounding), so results
+    then depended on the device count (1 device against 2 or 4 moved a score by 6e-4 and could
+    swap close ranks). :class:`LaneSolver` runs this one program from several host threads
+    instead, so every lane gets bitwise the same result on any machine with the same build.
+    """
+    fn = lambda data, c, j, q0, w0, n, m: solve_chunk(data, c, j, q0, w0, opts, T, n, m)
+    return jax.jit(fn, compiler_options=solver_compiler_options())
+
+
+def solver_compiler_options() -> dict:
+    """XLA options for the solver's programs: on the CPU, no YNNPACK fusions.
+
+    XLA:CPU's YNNPACK reduction fusion (on by default in jaxlib 0.10) miscompiles the
+    lane-minor chain in float32: two fused reductions feeding one sum came out wrong by
+    hundreds of mm. ``tests/test_pipeline.py`` found it: its sweep runs in a process where
+    JAX started with XLA's default flags. The CLI also turns the reduce fusion off
+    process-wide, but a library user may have started JAX first, so the solver's own programs
+    say it.
+    """
+    return {"xla_cpu_experimental_ynn_fusion_type": ""} if jax.default_backend() == "cpu" else {}
+
+
+#: Compiled chunk programs by (options, window, argument shapes): a new sweep with the same
+#: padded shapes (other configurations, another aorta of the same size) reuses its program.
+#: Per process, like ``jax.jit``'s own cache (the persistent cache keeps them across processes).
+_COMPILED: dict = {}
+
+
+def default_workers() -> int:
+    """Host threads that feed the solver: two per core this process may use, at most 16.
+
+    Two per core, because each call also has host work (padding, transfers) that holds the GIL:
+    while one thread's chunk runs in XLA, another prepares its own. On 2 cores, with 256-lane
+    chunks, the default sweep's fit took 5.8 s with 2 threads and 4.7 s with 3, 4 or 6 (the
+    old ``shard_map`` over 2 devices: 5.0 s, same session); 128-lane chunks with 4 threads
+    were as fast or faster (``benchmarks/README.md``)."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        n = os.cpu_count() or 1
+    return max(2, min(2 * n, 16))
+
+
+class LaneSolver:
+    """Solves any number of lanes in fixed-size chunks with one compiled program.
+
+    ``workers`` host threads each take the next chunk and run the compiled program on it; XLA
+    runs the calls concurrently, and as each lane's arithmetic does not depend
+    on the others in its chunk, the result is bitwise the same for any number of workers,
+    chunk size or device count (tested).
+
+    Parameters
+    ----------
+    data : SweepData
+    opts : FitOptions
+    T : int
+        Aorta window size (static).
+    chunk : int
+        Lanes per compiled call; the last chunk is padded.
+    n_actuators : int
+    workers : int, optional
+        Host threads (default :func:`default_workers`).
+    """
+
+    def __init__(self, data: SweepData, opts: FitOptions, T: int, chunk: int, n_actuators: int,
+                 workers: int | None = None):
+        self.data, self.opts, self.T, self.chunk, self.K = data, opts, T, chunk, n_actuators
+        self.workers = default_workers() if workers is None else max(1, int(workers))
+        self.dtype = data.aorta.dtype
+        self._compiled = None
+        self.compile_s = 0.0
+
+    def _args(self, c, j, q0, w0, iterations, rounds):
+        return (self.data, jnp.asarray(c, jnp.int32), jnp.asarray(j, jnp.int32), jnp.asarray(q0, self.dtype),
+                jnp.asarray(w0, self.dtype), jnp.asarray(iterations, jnp.int32), jnp.asarray(rounds, jnp.int32))
+
+    def compile(self) -> float:
+        """Compile the chunk program (or reuse one of the same shapes); returns the seconds
+        it took (0 when reused)."""
+        if self._compiled is None:
+            t0 = time.perf_counter()
+            B, K = self.chunk, self.K
+            args = self._args(np.zeros(B), np.zeros(B), np.tile([1.0, 0, 0, 0], (B, 1)), np.zeros((B, K, 2)), 1, 1)
+            key = (self.opts, self.T, str(jax.devices()[0].platform),
+                   tuple((a.shape, str(a.dtype)) for a in jax.tree_util.tree_leaves(args)))
+            if key not in _COMPILED:
+                _COMPILED[key] = chunk_program(self.opts, self.T).lower(*args).compile()
+            self._compiled = _COMPILED[key]
+            self.compile_s = time.perf_counter() - t0
+        return self.compile_s
+
+    def solve(self, c: np.ndarray, j: np.ndarray, q0: np.ndarray, w0: np.ndarray, iterations: int, rounds: int,
+              progress=None) -> LaneResult:
+        """Solve lanes (N,) from initial guesses q0 (N, 4), w0 (N, K, 2) with ``iterations`` LM
+        steps in each of ``rounds`` augmented-Lagrangian rounds (traced: every count runs the
+        same compiled program). Returns a :class:`LaneResult` of numpy arrays, lane axis first;
+        ``progress`` (a tqdm bar) is advanced by the lanes done."""
+        self.compile()
+        N = len(c)
+        B = self.chunk
+        if N == 0:
+            K = self.K
+            return LaneResult(np.zeros((0, 4)), np.zeros((0, K, 2)), np.zeros(0), np.zeros(0), np.zeros(0),
+                              np.zeros(0, np.int32), np.zeros(0, np.int32))
+        starts = list(range(0, N, B))
+        outs: list = [None] * len(starts)
+        lock = threading.Lock()
+
+        def run(k: int) -> None:
+            sl = slice(starts[k], min(starts[k] + B, N))
+            n = sl.stop - sl.start
+            pad = lambda a: np.concatenate([a[sl], np.repeat(a[sl][:1], B - n, axis=0)]) if n < B else a[sl]
+            res = self._compiled(*self._args(pad(c), pad(j), pad(q0), pad(w0), iterations, rounds))
+            outs[k] = [np.asarray(x)[:n] for x in res]
+            if progress is not None:
+                with lock:
+                    progress.update(n)
+
+        workers = min(self.workers, len(starts))
+        if workers == 1:
+            for k in range(len(starts)):
+                run(k)
+        else:
+            pool = ThreadPoolExecutor(workers, thread_name_prefix="jaxcath-solve")
+            try:
+                for f in [pool.submit(run, k) for k in range(len(starts))]:
+                    f.result()
+            finally:  # on Ctrl-C or SIGTERM: drop the queued chunks, wait only for the running ones
+                pool.shutdown(wait=True, cancel_futures=True)
+        return LaneResult(*(np.concatenate([o[f] for o in outs]) for f in range(len(LaneResult._fields))))

@@ -1,0 +1,107 @@
+"""The Open3D ray-casting scene of a watertight aorta surface (host side).
+
+One :class:`AortaScene` answers the geometric questions every stage asks of the wall: inside
+or outside (ray casting, a majority vote over 3 rays), the distance to the nearest triangle,
+the largest inscribed radius around centre-line points, and eq. (10)'s per-vertex penetration.
+Repair, centre-line extraction, SynthAorta, anatomy loading and the penetration stage use it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import JaxcathError
+
+__all__ = ["AortaScene", "check_watertight"]
+
+
+class AortaScene:
+    """Ray-casting scene and vertex k-d tree of an aorta mesh.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float, mm
+    faces : (F, 3) int
+        A closed (watertight) surface: inside/outside is undefined otherwise.
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+        import open3d as o3d
+        from scipy.spatial import cKDTree
+
+        self.vertices = np.asarray(vertices, np.float64)
+        mesh = o3d.t.geometry.TriangleMesh()
+        mesh.vertex.positions = o3d.core.Tensor(self.vertices.astype(np.float32))
+        mesh.triangle.indices = o3d.core.Tensor(np.asarray(faces, np.int32))
+        self._o3d = o3d
+        self.scene = o3d.t.geometry.RaycastingScene()
+        self.scene.add_triangles(mesh)
+        self.tree = cKDTree(self.vertices)
+
+    def outside(self, points: np.ndarray, nsamples: int = 3) -> np.ndarray:
+        """(n,) bool: points (n, 3) mm outside the surface (ray-casting parity).
+
+        A majority vote over ``nsamples`` rays: with a single ray, a ray grazing an edge or a
+        vertex of the surface gets the parity wrong now and then (seen on the built-in aorta:
+        catheter vertices 7-8 mm inside the lumen reported outside, each adding ~60 mm^2).
+        """
+        pts = self._o3d.core.Tensor(np.ascontiguousarray(points, np.float32))
+        return self.scene.compute_occupancy(pts, nsamples=nsamples).numpy() == 0
+
+    def nearest_sq(self, points: np.ndarray) -> np.ndarray:
+        """(n,) squared distance (mm^2) from points (n, 3) to the nearest mesh vertex."""
+        if len(points) == 0:
+            return np.zeros(0)
+        d, _ = self.tree.query(points, workers=-1)
+        return d * d
+
+    def inscribed_radius(self, points: np.ndarray) -> np.ndarray:
+        """(n,) radius of the largest ball around each point that lies inside the surface, mm
+        (0 for points outside): the distance to the nearest point of any triangle."""
+        pts = self._o3d.core.Tensor(np.ascontiguousarray(points, np.float32))
+        d = self.scene.compute_distance(pts).numpy().astype(np.float64)
+        return np.where(self.outside(points), 0.0, d)
+
+    def penetration(self, vertices: np.ndarray, mask: np.ndarray,
+                    inside: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Eq. (10) for a batch of posed meshes.
+
+        Parameters
+        ----------
+        vertices : (B, V, 3) float, mm
+        mask : (B, V) bool
+            Real (unpadded) vertices.
+        inside : (B, V) bool, optional
+            Vertices already known to be inside (a conservative screen); not ray-cast.
+
+        Returns
+        -------
+        d_p : (B,) float, mm^2
+        n_out : (B,) int
+            Number of vertices outside.
+        """
+        B, V, _ = vertices.shape
+        flat = vertices.reshape(-1, 3)
+        m = mask.reshape(-1)
+        finite = np.all(np.isfinite(flat), axis=1)
+        out = np.zeros(len(flat), bool)
+        sel = m & finite
+        if inside is not None:
+            sel &= ~inside.reshape(-1)
+        out[sel] = self.outside(flat[sel])
+        d2 = np.zeros(len(flat))
+        d2[out] = self.nearest_sq(flat[out])
+        d2 = d2.reshape(B, V)
+        d_p = d2.sum(axis=1)
+        d_p[~np.all(finite.reshape(B, V) | ~mask, axis=1)] = np.nan
+        return d_p, out.reshape(B, V).sum(axis=1)
+
+
+def check_watertight(vertices: np.ndarray, faces: np.ndarray, name: str) -> None:
+    """Raise a :class:`JaxcathError` if the aorta surface is not closed."""
+    import trimesh
+
+    m = trimesh.Trimesh(vertices, faces, process=False)
+    if not m.is_watertight:
+        raise JaxcathError(f"{name}: the aorta surface is not closed (watertight), so inside/outside "
+                           "is undefined; cap its open ends")

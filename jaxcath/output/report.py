@@ -1,0 +1,54 @@
+"""The figures of a run folder, from a :class:`~jaxcath.sweep.SweepResult`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .figures import plot_aorta_3d, plot_profiles, plot_scores
+
+#: File names of the figures in a run folder.
+FIGURES = ("scores.png", "aorta_3d.png", "profiles.png")
+
+
+def _catheters_at(arrays: dict, ci: int, label: str, color: str, n: int = 4) -> list[dict]:
+    valid = np.nonzero(arrays["valid"][ci])[0]
+    if len(valid) == 0:
+        return []
+    picks = np.unique(np.linspace(0, len(valid) - 1, n).round().astype(int))
+    out = []
+    for slot in valid[picks]:  # same label: the legend shows it once
+        out.append({"label": label, "color": color, "points": arrays["points"][ci, slot]})
+    return out
+
+
+def make_figures(result, arrays: dict, folder: Path, top: int = 5) -> list[Path]:
+    """Write the score chart, the 3-D view (best and worst configuration at several
+    positions) and the penetration / bending profiles of the ``top`` configurations."""
+    folder = Path(folder)
+    b, s = result.batch, result.scores
+    title = f"{result.aorta.name}: {b.n_configs} configurations, {result.n_problems} problems"
+    plot_scores(b.names, b.family, s.score, folder / FIGURES[0], title=title)
+
+    order = s.order
+    scored = [int(i) for i in order if np.isfinite(s.score[i])]  # NaN: no positions here
+    best, worst = (scored[0], scored[-1]) if scored else (int(order[0]), int(order[0]))
+    cats = _catheters_at(arrays, best, f"best: {b.names[best]}", "tab:green")
+    if worst != best:
+        cats += _catheters_at(arrays, worst, f"worst: {b.names[worst]}", "tab:red")
+    plot_aorta_3d(result.aorta.vertices, result.aorta.faces, result.aorta.centerline, cats,
+                  folder / FIGURES[1], title=f"{result.aorta.name}: best and worst configuration")
+
+    L = b.actuator_length
+    pos, pen, bend, labels = [], [], [], []
+    for ci in order[:top]:
+        v = arrays["valid"][ci]
+        kappa = np.hypot(arrays["bending_vector"][ci, v, :, 0], arrays["bending_vector"][ci, v, :, 1])
+        pos.append(arrays["position_mm"][ci, v])
+        pen.append(arrays["penetration"][ci, v])
+        bend.append(np.nanmax(np.nan_to_num(kappa) * L[ci][None, :], axis=1))
+        labels.append(f"#{s.rank[ci]} {b.names[ci]}")
+    plot_profiles(pos, pen, bend, labels, folder / FIGURES[2],
+                  title="penetration d_pj (eq. 10) and required bending max_k L_k/R_k along the path")
+    return [folder / f for f in FIGURES]

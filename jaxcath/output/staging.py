@@ -1,0 +1,316 @@
+"""Claimed run folders: a private staging folder per process, renamed into place exclusively.
+
+A run folder is complete or absent, and two runs never write into one another's:
+
+* :func:`claim_run_folder` claims the name before any work starts. It creates the staging
+  folder ``root/.tmp-<run-id>`` with ``mkdir`` (exclusive: exactly one process can create it)
+  and holds an advisory lock (``flock``) on it for the life of the run. A second run that asks
+  for the same id finds the folder locked and stops at once with one line, before computing.
+* :meth:`RunFolder.commit` renames the staging folder to ``root/<run-id>`` without replacing
+  anything (``renameat2(RENAME_NOREPLACE)`` where the kernel has it), then releases the lock.
+  :meth:`RunFolder.discard` removes it (on an error, Ctrl-C, SIGTERM or SIGHUP).
+* A process killed with SIGKILL cannot clean up, but the kernel releases its lock. The next
+  claim under the same root finds staging folders whose lock is free and removes them
+  (:func:`remove_stale`); ``jaxcath export`` never accepts one.
+
+The lock, not a recorded pid, decides whether a staging folder is alive: pids are reused, and
+a lock dies with its process. ``.owner`` inside the folder records the pid, host and start
+time for messages only; it is removed before the rename.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import datetime as _dt
+import errno
+import json
+import os
+import secrets
+import shutil
+import socket
+import time
+from pathlib import Path
+
+from ..config import check_run_id
+from ..errors import JaxcathError
+
+try:  # POSIX; elsewhere the claim is the exclusive mkdir alone
+    import fcntl
+except ImportError:  # pragma: no cover
+    fcntl = None
+
+__all__ = ["RunFolder", "claim_run_folder", "check_run_id", "new_run_id", "remove_stale", "STAGING_PREFIX"]
+
+#: Staging folders are ``root/.tmp-<run-id>``.
+STAGING_PREFIX = ".tmp-"
+#: A staging folder whose lock is free is only taken as abandoned once it is this old (s): its
+#: creator takes the lock right after ``mkdir``, and a cleaner must not race it in between.
+STALE_AFTER_S = 10.0
+_OWNER = ".owner"
+
+
+def new_run_id(prefix: str = "") -> str:
+    """A run id unique per process: local time to the second plus 8 random hex digits (a clash
+    is still possible in principle; :func:`claim_run_folder` then draws another)."""
+    return f"{prefix}{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}-{secrets.token_hex(4)}"
+
+
+class RunFolder:
+    """A claimed run folder being written (see the module docstring).
+
+    Attributes
+    ----------
+    root : Path
+        Where run folders go (``output.root``).
+    run_id : str
+        The folder's name.
+    staging : Path
+        ``root/.tmp-<run-id>``: write everything here.
+    final : Path
+        ``root/<run-id>``: where :meth:`commit` puts it.
+    """
+
+    def __init__(self, root: Path, run_id: str, staging: Path, fd: int | None, made: tuple[Path, ...] = ()):
+        self.root, self.run_id, self.staging, self._fd = root, run_id, staging, fd
+        self.final = root / run_id
+        self.committed = False
+        self._made = made  # folders the claim created (output.root and its parents), deepest first
+
+    def fill(self, write) -> Path:
+        """Call ``write(staging, run_id)`` and commit; discard the folder if anything fails
+        (an error, Ctrl-C, SIGTERM). Returns the final path."""
+        try:
+            write(self.staging, self.run_id)
+            return self.commit()
+        except BaseException:
+            self.discard()
+            raise
+
+    def commit(self) -> Path:
+        """Rename the staging folder into place (never over an existing folder) and release it."""
+        if self._fd is None and not self.committed:
+            raise RuntimeError("this run folder was already discarded")
+        (self.staging / _OWNER).unlink(missing_ok=True)
+        try:
+            _rename_noreplace(self.staging, self.final)
+        except FileExistsError:
+            self.discard()
+            raise JaxcathError(f"output.run_id: '{self.final}' appeared while this run was writing it (another "
+                               "program made it); nothing was written, choose another run id") from None
+        self.committed = True
+        self._release()
+        return self.final
+
+    def discard(self) -> None:
+        """Remove the staging folder, and ``output.root`` if the claim made it and it is empty
+        (idempotent): a failed run leaves the file system as it found it."""
+        if not self.committed:
+            shutil.rmtree(self.staging, ignore_errors=True)
+            for d in self._made:
+                try:
+                    d.rmdir()
+                except OSError:
+                    break
+        self._release()
+
+    def _release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # closing the last descriptor releases the flock
+            self._fd = None
+
+    def __enter__(self) -> RunFolder:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None or not self.committed:
+            self.discard()
+
+
+def claim_run_folder(root: str | Path, run_id: str = "", prefix: str = "", key: str = "output.run_id") -> RunFolder:
+    """Claim ``root/<run_id>`` for this process (a generated id when ``run_id`` is empty).
+
+    Raises a one-line :class:`JaxcathError`, before any work, when ``root`` cannot be created
+    or written, when the folder already exists (a symbolic link included), or when another live
+    run is writing it. Abandoned staging folders under ``root`` are removed first.
+
+    Parameters
+    ----------
+    root : str or Path
+    run_id : str
+        Explicit run id (exclusive), or empty for :func:`new_run_id` ``(prefix)``.
+    prefix : str
+        Prefix of generated ids (``cohort-``).
+    key : str
+        The config key named in messages.
+    """
+    root = Path(root)
+    check_run_id(key, run_id)
+    made = tuple(p for p in [root, *root.parents] if not os.path.lexists(p))
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise JaxcathError(f"output.root: cannot create '{root}': {exc.strerror or exc}; choose a writable "
+                           "folder") from None
+    if not root.is_dir():
+        raise JaxcathError(f"output.root: '{root}' is not a folder; choose another output.root")
+    if not os.access(root, os.W_OK | os.X_OK):
+        raise JaxcathError(f"output.root: '{root}' is not writable; choose a writable folder")
+    remove_stale(root)
+    for _ in range(20):  # generated ids: a fresh one on the (unlikely) collision
+        name = run_id or new_run_id(prefix)
+        final = root / name
+        if os.path.lexists(final):
+            if run_id:
+                kind = "a symbolic link" if final.is_symlink() else ("a file" if not final.is_dir() else "a folder")
+                raise JaxcathError(f"{key}: '{final}' already exists ({kind}); choose another run id")
+            continue
+        staging = root / f"{STAGING_PREFIX}{name}"
+        try:
+            os.mkdir(staging)
+        except FileExistsError:
+            if _try_remove_stale(staging):
+                try:
+                    os.mkdir(staging)
+                except FileExistsError:
+                    pass
+                else:
+                    return _own(root, name, staging, made)
+            if run_id:
+                raise JaxcathError(f"{key}: another jaxcath run{_owner_text(staging)} is writing '{final}'; wait "
+                                   "for it to finish or choose another run id") from None
+            continue
+        except OSError as exc:
+            if exc.errno == errno.ENAMETOOLONG:
+                raise JaxcathError(f"{key}: the name is too long for this file system; use a shorter run "
+                                   "id") from None
+            raise JaxcathError(f"output.root: cannot write in '{root}': {exc.strerror or exc}; choose a "
+                               "writable folder") from None
+        return _own(root, name, staging, made)
+    raise JaxcathError(f"output.root: could not claim a fresh run id in '{root}'; try again")
+
+
+def _own(root: Path, name: str, staging: Path, made: tuple[Path, ...]) -> RunFolder:
+    fd = None
+    try:
+        if fcntl is not None:
+            fd = os.open(staging, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+            fcntl.flock(fd, fcntl.LOCK_EX)  # blocking: a cleaner only holds a young folder's lock briefly
+        owner = {"pid": os.getpid(), "host": socket.gethostname(),
+                 "started": _dt.datetime.now().isoformat(timespec="seconds")}
+        (staging / _OWNER).write_text(json.dumps(owner) + "\n")
+    except BaseException:
+        if fd is not None:
+            os.close(fd)
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return RunFolder(root, name, staging, fd, made)
+
+
+def remove_stale(root: Path) -> list[Path]:
+    """Remove the abandoned staging folders under ``root`` (lock free, older than
+    :data:`STALE_AFTER_S`); returns what was removed."""
+    out = []
+    try:
+        entries = list(os.scandir(root))
+    except OSError:
+        return out
+    for e in entries:
+        if e.name.startswith(STAGING_PREFIX) and _try_remove_stale(Path(e.path)):
+            out.append(Path(e.path))
+    return out
+
+
+def is_live(staging: Path) -> bool:
+    """Whether a live process holds ``staging`` (its lock is taken)."""
+    if fcntl is None:  # pragma: no cover
+        return True
+    try:
+        fd = os.open(staging, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0) | getattr(os, "O_NOFOLLOW", 0))
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)
+    return False
+
+
+def _try_remove_stale(staging: Path) -> bool:
+    """Remove ``staging`` if its owner is gone; True if it was removed (or is gone)."""
+    if fcntl is None:  # pragma: no cover
+        return False
+    if staging.is_symlink() or not staging.is_dir():
+        return False  # not one of ours: leave it alone
+    try:
+        fd = os.open(staging, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0) | getattr(os, "O_NOFOLLOW", 0))
+    except FileNotFoundError:
+        return True
+    except OSError:
+        return False
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return False  # a live run holds it
+        try:
+            age = time.time() - os.fstat(fd).st_mtime
+        except OSError:
+            return False
+        if age < STALE_AFTER_S and not _owner_gone(staging):
+            return False  # just created; its owner is about to lock it
+        shutil.rmtree(staging, ignore_errors=True)
+        return not os.path.lexists(staging)
+    finally:
+        os.close(fd)
+
+
+def _owner(staging: Path) -> dict:
+    try:
+        return json.loads((staging / _OWNER).read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _owner_gone(staging: Path) -> bool:
+    """True when ``.owner`` names a process on this host that no longer exists."""
+    o = _owner(staging)
+    if o.get("host") != socket.gethostname() or not isinstance(o.get("pid"), int):
+        return False
+    try:
+        os.kill(o["pid"], 0)
+    except ProcessLookupError:
+        return True
+    except OSError:
+        return False
+    return False
+
+
+def _owner_text(staging: Path) -> str:
+    o = _owner(staging)
+    return f" (pid {o['pid']} on {o.get('host', '?')})" if isinstance(o.get("pid"), int) else ""
+
+
+def _rename_noreplace(src: Path, dst: Path) -> None:
+    """``rename(src, dst)`` that fails with FileExistsError instead of replacing ``dst``.
+
+    ``os.rename`` silently replaces an empty folder at ``dst``; Linux's ``renameat2`` with
+    ``RENAME_NOREPLACE`` makes the check and the rename one atomic step."""
+    fn = None
+    try:
+        fn = ctypes.CDLL(None, use_errno=True).renameat2
+    except (AttributeError, OSError):
+        pass
+    if fn is not None:
+        at_fdcwd, noreplace = -100, 1
+        if fn(at_fdcwd, os.fsencode(src), at_fdcwd, os.fsencode(dst), noreplace) == 0:
+            return
+        err = ctypes.get_errno()
+        if err == errno.EEXIST:
+            raise FileExistsError(err, os.strerror(err), str(dst))
+        if err not in (errno.ENOSYS, errno.EINVAL, errno.ENOTSUP):
+            raise OSError(err, os.strerror(err), str(dst))
+    if os.path.lexists(dst):  # no renameat2 here: the claim already excludes other jaxcath runs
+        raise FileExistsError(errno.EEXIST, os.strerror(errno.EEXIST), str(dst))
+    os.rename(src, dst)

@@ -1,0 +1,147 @@
+"""Cohorts: one design study over several patients, solved in one batch.
+
+:func:`run_cohort` loads every patient's anatomy, solves all (patient, configuration,
+position) problems in the same lanes (:func:`~jaxcath.sweep.run_study`) and
+:func:`write_cohort` writes one folder holding each patient's complete run folder and the
+cohort table ``cohort.csv``: each configuration's eq. (11) score per patient, its mean and its
+worst case, and the configuration a manufacturer would pick for the whole group
+(:mod:`jaxcath.output.cohort` writes it).
+
+The pick is the configuration with the best (lowest) worst-case score over the patients that
+every patient can take (a score in each), ties broken by the mean: one catheter that is
+acceptable for everybody rather than the best on average. Eq. (11) normalises ``d_p`` and
+``theta`` by their maxima over configurations within each patient, so a score is relative to
+that patient's configurations; the table also keeps each patient's rank.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ..anatomy.load import anatomy_name, load_anatomy
+from ..config import SweepConfig
+from ..errors import JaxcathError
+from ..meshes.io import MESH_EXTENSIONS as MESH_SUFFIXES
+
+__all__ = ["CohortTable", "expand_patients", "patient_names", "run_cohort", "cohort_table"]
+
+#: File names a patient's run folder may not take (they are the cohort's own files).
+RESERVED = {"cohort.csv", "cohort.json", "cohort.png"}
+
+
+def expand_patients(specs: list[str]) -> list[str]:
+    """Anatomy specs, one per patient, from what the user typed.
+
+    ``synthaorta:PATH`` without ``#N`` means every case in the dataset folder; a folder means
+    every mesh file in it (sorted); anything else (a mesh file, ``synthaorta:PATH#N``,
+    ``builtin``) is one patient.
+    """
+    out: list[str] = []
+    for spec in specs:
+        if spec.startswith("synthaorta:") and not re.search(r"#\s*\d+\s*$", spec):
+            from ..anatomy.synthaorta import available_cases, resolve_dataset
+
+            folder = resolve_dataset(spec[len("synthaorta:"):])
+            cases = available_cases(folder)
+            if not cases:
+                raise JaxcathError(f"{spec}: no SynthAorta cases (MeshNodes/MeshNodes_N.bin) in '{folder}'")
+            out += [f"synthaorta:{folder}#{n}" for n in cases]
+        elif spec != "builtin" and not spec.startswith(("builtin:", "synthaorta:")) and Path(spec).is_dir():
+            files = sorted(p for p in Path(spec).iterdir() if p.suffix.lower() in MESH_SUFFIXES)
+            if not files:
+                raise JaxcathError(f"{spec}: no mesh files ({', '.join(MESH_SUFFIXES)}) in this folder")
+            out += [str(p) for p in files]
+        else:
+            out.append(spec)
+    if len(out) < 1:
+        raise JaxcathError("cohort: name at least one patient with --patients")
+    return out
+
+
+def patient_names(specs: list[str]) -> list[str]:
+    """One distinct run-folder name per patient: ``synthaorta-2``, a file's stem, ``builtin-3``;
+    a name already taken (or one of the cohort's own files) gets ``-2``, ``-3``, ..."""
+    used, out = set(RESERVED), []
+    for spec in specs:
+        base, k = anatomy_name(spec), 1
+        while (base if k == 1 else f"{base}-{k}") in used:
+            k += 1
+        out.append(base if k == 1 else f"{base}-{k}")
+        used.add(out[-1])
+    return out
+
+
+def run_cohort(cfg: SweepConfig, specs: list[str], log=print, check=None):
+    """Load every patient of ``specs`` and solve the study on all of them at once.
+
+    ``check``, if given, is called with the loaded anatomies before the solve (the CLI prints
+    the study's size there and refuses one past the memory limit).
+
+    Returns the list of :class:`~jaxcath.sweep.SweepResult` (one per patient, in order), with
+    unique patient names.
+    """
+    import time
+
+    from .sweep import run_study
+
+    if len(specs) > 1 and (cfg.aorta.centerline or cfg.aorta.start):
+        key = "aorta.centerline" if cfg.aorta.centerline else "aorta.start/end"
+        raise JaxcathError(f"{key} is for one anatomy, but the cohort has {len(specs)} patients; leave it empty "
+                           "so each patient's centre line is found from its own mesh")
+    t0 = time.perf_counter()
+    aortas = []
+    for spec, name in zip(specs, patient_names(specs)):
+        a = dataclasses.replace(load_anatomy(cfg.aorta, mesh=spec), name=name)
+        for line in a.notes:
+            log(f"  {name}: {line}")
+        aortas.append(a)
+    if check is not None:
+        check(aortas)
+    results = run_study(cfg, aortas, t_aorta=time.perf_counter() - t0)
+    for r in results:  # each run folder's config.toml reruns that patient alone
+        r.cfg = dataclasses.replace(cfg, aorta=dataclasses.replace(cfg.aorta, mesh=r.aorta.source))
+    return results
+
+
+@dataclass(frozen=True)
+class CohortTable:
+    """Eq. (11) per configuration across patients.
+
+    names : (C,) str; patients : (P,) names; score : (C, P), NaN where a patient cannot take
+    that configuration (or its fits failed there); rank : (C, P), each patient's own rank;
+    mean, worst : (C,); complete : (C,) bool, a score for every patient; order : (C,)
+    configuration indices best first (worst case, then mean); pick : int, the first of
+    ``order``, -1 if no configuration is complete.
+    """
+
+    names: np.ndarray
+    patients: list
+    score: np.ndarray
+    rank: np.ndarray
+    mean: np.ndarray
+    worst: np.ndarray
+    complete: np.ndarray
+    order: np.ndarray
+    pick: int
+
+
+def cohort_table(results) -> CohortTable:
+    """The :class:`CohortTable` of a cohort's results (one :class:`~jaxcath.study.sweep.SweepResult`
+    per patient, the same configurations in each)."""
+    score = np.stack([r.scores.score for r in results], axis=1)
+    rank = np.stack([r.scores.rank for r in results], axis=1)
+    complete = np.all(np.isfinite(score), axis=1)
+    with np.errstate(invalid="ignore"):
+        mean = np.where(complete, np.nanmean(np.where(np.isfinite(score), score, np.nan), axis=1), np.nan)
+        worst = np.where(complete, np.nanmax(np.where(np.isfinite(score), score, -np.inf), axis=1), np.nan)
+    key_w = np.where(complete, worst, np.inf)
+    key_m = np.where(complete, mean, np.inf)
+    order = np.lexsort((key_m, key_w))
+    pick = int(order[0]) if complete.any() else -1
+    return CohortTable(names=np.asarray(results[0].batch.names).astype(str), patients=[r.aorta.name for r in results],
+                       score=score, rank=rank, mean=mean, worst=worst, complete=complete, order=order, pick=pick)

@@ -1,0 +1,175 @@
+"""What a study will cost, known before it runs: configurations, problems, memory, time.
+
+:func:`count_configurations` counts the design space without enumerating it (a fine length
+step can allow millions of configurations), :func:`estimate_study` adds the positions on each
+anatomy's centre line, and :func:`check_budget` refuses, with one line, a study whose estimated
+peak memory is past ``limits.memory_gib`` (by default 90% of this machine's memory).
+
+The memory model is linear, fitted to peak resident sizes measured on the reference machine:
+a fixed part (JAX, XLA, the compiled program, the aorta scene), a part per configuration (its
+padded topology and catheter mesh) and a part per problem (its lanes, its solution and its
+catheter points, held until the run folder is written). It errs high: the default sweep is
+estimated at 1.8 GiB and peaked at 1.68-1.77 GiB cold; ``design.max_actuators=3`` (1,001
+configurations, 56,161 problems) at 3.4 GiB and peaked at 3.07 GiB.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+from typing import NamedTuple
+
+import numpy as np
+
+from ..errors import JaxcathError
+
+__all__ = ["StudySize", "count_configurations", "estimate_study", "check_budget", "machine_memory_gib"]
+
+#: Memory model (GiB): fixed + per configuration + per problem.
+MEM_FIXED_GIB = 1.5
+MEM_PER_CONFIG_GIB = 0.25e-3
+MEM_PER_PROBLEM_GIB = 30e-6
+#: Time model (s per problem on one core, both stages); compilation when not cached.
+FIT_S_PER_PROBLEM_CORE = 1.05e-3
+PENETRATION_S_PER_PROBLEM = 0.55e-3
+COMPILE_S = 20.0
+
+
+class StudySize(NamedTuple):
+    """The estimated size of a study.
+
+    configurations : int; problems : int (configuration x position, all patients);
+    lanes : int (problem x start, every pass); memory_gib : float, estimated peak resident
+    memory; seconds : float, estimated fit and penetration time (compilation not included).
+    """
+
+    configurations: int
+    problems: int
+    lanes: int
+    memory_gib: float
+    seconds: float
+
+    def describe(self) -> str:
+        return (f"{self.configurations:,} configurations, {self.problems:,} problems, {self.lanes:,} solver lanes; "
+                f"estimated peak memory {self.memory_gib:.1f} GiB, about {_duration(self.seconds)} "
+                f"(+ up to {COMPILE_S:.0f} s compiling when the program is not cached)")
+
+
+def _duration(s: float) -> str:
+    if s < 120:
+        return f"{max(s, 1):.0f} s"
+    if s < 7200:
+        return f"{s / 60:.0f} min"
+    return f"{s / 3600:.0f} h"
+
+
+def _grid(design) -> tuple[int, float, float]:
+    n_steps = int(math.floor((design.length_max_mm - design.length_min_mm) / design.length_step_mm + 1e-9))
+    return n_steps + 1, design.length_min_mm, design.length_step_mm
+
+
+def _length_histogram(comps, design) -> tuple[np.ndarray, np.ndarray]:
+    """Catheter lengths (mm) of the design space and how many configurations have each, as
+    :func:`~jaxcath.design.enumerate_configurations` would enumerate them (without ``only``).
+
+    Counts come from polynomial powers: the number of n-tuples of grid indices with index sum k
+    is the k-th coefficient of ``(1 + x + ... + x^(n_L - 1))^n``.
+    """
+    n_l, lmin, step = _grid(design)
+    one = np.ones(n_l)
+    sp, tip = comps.spacer.length_mm, comps.ivus.length_mm + comps.force.length_mm
+    rigid = comps.valve.length_mm + tip
+    limit = design.intrusion_limit_mm - 1e-9
+    lengths, counts = [], []
+
+    def power(n):
+        out = np.ones(1)
+        for _ in range(n):
+            out = np.convolve(out, one)
+        return out
+
+    for n in range(design.min_actuators, design.max_actuators + 1):
+        fixed = rigid + 2 * n * sp + n * lmin
+        if tip < limit:  # family 1: only the IVUS and force sensor are distal to the valve
+            h = power(n)
+            k = np.nonzero(h)[0]
+            lengths.append(fixed + step * k)
+            counts.append(h[k])
+        for m in range(1, n + 1):  # family 2: m actuators distal to the valve
+            hd = power(m)
+            kd = np.arange(len(hd))
+            hd = np.where(tip + 2 * m * sp + m * lmin + step * kd < limit, hd, 0.0)
+            h = np.convolve(power(n - m), hd)
+            k = np.nonzero(h)[0]
+            lengths.append(fixed + step * k)
+            counts.append(h[k])
+    if not lengths:
+        return np.zeros(0), np.zeros(0)
+    return np.concatenate(lengths), np.concatenate(counts)
+
+
+def count_configurations(comps, design) -> int:
+    """Number of configurations ``design`` allows (``design.only`` counts its names)."""
+    if design.only.strip():
+        return len(dict.fromkeys(w.strip() for w in design.only.split(",") if w.strip()))
+    _, counts = _length_histogram(comps, design)
+    return int(round(float(counts.sum())))
+
+
+def _n_positions(centerline: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Positions per catheter length, as :func:`~jaxcath.initial.positions` counts them."""
+    from ..polyline import arc_length
+
+    s = arc_length(np.asarray(centerline, float))
+    h = np.median(np.diff(s)) if len(s) > 1 else 0.0
+    return np.searchsorted(s, s[-1] + 0.5 * h - np.asarray(lengths, float), side="right")
+
+
+def estimate_study(cfg, centerlines) -> StudySize:
+    """Estimate the size of ``cfg``'s study on anatomies with these centre lines ((M, 3) mm each)."""
+    if cfg.design.only.strip():
+        from ..catheter.design import enumerate_configurations
+
+        lengths = np.array([c.length_mm for c in enumerate_configurations(cfg.components, cfg.design)])
+        counts = np.ones(len(lengths))
+    else:
+        lengths, counts = _length_histogram(cfg.components, cfg.design)
+    C = float(counts.sum())
+    N = float(sum(np.sum(counts * _n_positions(cl, lengths)) for cl in centerlines))
+    S = len([k for k in cfg.fit.starts.split(",") if k.strip()])
+    lanes = N * (S + 2 * cfg.fit.neighbour_passes)
+    cores = max(1, min(os.cpu_count() or 1, 8))
+    mem = MEM_FIXED_GIB + MEM_PER_CONFIG_GIB * C + MEM_PER_PROBLEM_GIB * N
+    secs = FIT_S_PER_PROBLEM_CORE * N / cores * (lanes / max(N, 1)) / 4 + PENETRATION_S_PER_PROBLEM * N
+    return StudySize(int(round(C)), int(round(N)), int(round(lanes)), mem, secs)
+
+
+def machine_memory_gib() -> float:
+    """This machine's memory (GiB): physical memory, or the cgroup limit when lower."""
+    total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+    for path in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
+        try:
+            text = open(path).read().strip()
+        except OSError:
+            continue
+        if re.fullmatch(r"\d+", text):
+            total = min(total, int(text) / 2**30)
+    return total
+
+
+def memory_limit_gib(cfg) -> tuple[float, str]:
+    """The memory a study may use (GiB) and where the number comes from."""
+    if cfg.limits.memory_gib > 0:
+        return cfg.limits.memory_gib, "limits.memory_gib"
+    return 0.9 * machine_memory_gib(), "90% of this machine's memory; raise it with limits.memory_gib"
+
+
+def check_budget(cfg, size: StudySize) -> None:
+    """Raise a one-line :class:`JaxcathError` when ``size`` is past the memory limit."""
+    limit, why = memory_limit_gib(cfg)
+    if size.memory_gib > limit:
+        raise JaxcathError(
+            f"design: this study has {size.configurations:,} configurations and {size.problems:,} problems and would "
+            f"need about {size.memory_gib:,.1f} GiB, more than the {limit:.1f} GiB allowed ({why}); coarsen "
+            "design.length_step_mm, lower design.max_actuators or pick configurations with design.only=...")

@@ -1,0 +1,232 @@
+"""The sweep's named stages, each a public function of typed values (as MJX's ``forward``
+chains its stages):
+
+1. :func:`build_problems` - configurations x patients x positions, the padded device data;
+2. :func:`make_solver` - the compiled chunk program (:class:`~jaxcath.fit.runner.LaneSolver`);
+3. :func:`solve_starts` - every problem from each geometric start, the best one kept;
+4. :func:`neighbour_pass` - every problem again from its neighbours' solutions, the better kept;
+5. :func:`pose_centerlines` - the catheters' centre-line points at the kept solutions;
+6. :func:`penetrate_patient` - eq. (10) on one patient's surface;
+7. :func:`score_patient` - eq. (11) for that patient.
+
+:func:`~jaxcath.study.sweep.run_study` is their chain; ``benchmarks/fit_vs_slsqp.py`` runs
+stages 1-4 on a sample. The start bookkeeping (:func:`select_best`, :func:`take`,
+:func:`merge`) works on :class:`~jaxcath.fit.solution.LaneResult` s of numpy arrays.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..anatomy.aorta import Aorta
+from ..catheter.design import Configuration, DesignBatch, enumerate_configurations, pack_designs
+from ..catheter.kinematics import chain_points
+from ..catheter.mesh import MeshBatch
+from ..config import SweepConfig
+from ..errors import JaxcathError
+from ..fit.initial import START_KINDS, geometric_starts, neighbour_starts, positions
+from ..fit.problem import SweepData, centerline_offsets, make_sweep_data, window_size
+from ..fit.runner import LaneSolver
+from ..fit.solution import INFEASIBLE, NON_FINITE, FitOptions, LaneResult
+from ..meshes.scene import AortaScene, check_watertight
+from ..polyline import arc_length
+from .penetration import penetrate
+from .score import Scores, failed_problems, score_configurations
+
+__all__ = ["Problems", "Fits", "build_problems", "make_solver", "geometric_guesses", "solve_starts",
+           "neighbour_guesses", "neighbour_pass",
+           "pose_centerlines", "penetrate_patient", "score_patient", "select_best", "take", "merge", "usable", "fit_dtype"]
+
+
+class Problems(NamedTuple):
+    """Every (patient, configuration, position) problem of a study, and the data they share.
+
+    configs : the configurations; batch : their padded topology; centerlines : per patient,
+    (M_p, 3) mm; patient, c, j : (N,) int, patient, configuration and position (index into
+    the patient's centre line) of each problem, grouped by patient; jg : (N,) int, the
+    position in the stacked centre lines; data : the device arrays; window : T (static);
+    dtype : the fit's dtype.
+    """
+
+    configs: list[Configuration]
+    batch: DesignBatch
+    centerlines: list[np.ndarray]
+    patient: np.ndarray
+    c: np.ndarray
+    j: np.ndarray
+    jg: np.ndarray
+    data: SweepData
+    window: int
+    dtype: object
+
+    @property
+    def n(self) -> int:
+        return len(self.c)
+
+    def subset(self, idx: np.ndarray) -> Problems:
+        """The problems ``idx`` (an index or mask array), sharing the data and the compiled shapes."""
+        return self._replace(patient=self.patient[idx], c=self.c[idx], j=self.j[idx], jg=self.jg[idx])
+
+
+class Fits(NamedTuple):
+    """The kept solution of every problem: ``best`` (a numpy :class:`LaneResult`, one row per
+    problem), ``start_kind`` (N,) index into :data:`~jaxcath.fit.initial.START_KINDS`,
+    ``lane_status`` (every lane's status, pass by pass) and ``lane_patient`` (its patient)."""
+
+    best: LaneResult
+    start_kind: np.ndarray
+    lane_status: np.ndarray
+    lane_patient: np.ndarray
+
+
+def fit_dtype(cfg: SweepConfig):
+    """The fit's dtype. float64 needs JAX's 64-bit mode, which is global state: the library
+    never switches it on by itself (the CLI does, for ``fit.dtype=float64``)."""
+    if cfg.fit.dtype == "float32":
+        return jnp.float32
+    if not jax.config.jax_enable_x64:
+        raise JaxcathError("fit.dtype=float64 needs JAX's 64-bit mode; call jax.config.update('jax_enable_x64', "
+                           "True) before the first JAX computation (the jaxcath command does this itself)")
+    return jnp.float64
+
+
+def build_problems(cfg: SweepConfig, aortas: list[Aorta]) -> Problems:
+    """Stage 1: enumerate the configurations, find every position on every patient, and stack
+    the padded data. A patient on which no configuration fits is refused with one line."""
+    K = cfg.design.max_actuators
+    configs = enumerate_configurations(cfg.components, cfg.design)
+    batch = pack_designs(configs, cfg.design, n_parts=3 * K + 3, n_actuators=K)
+    cls = [a.centerline for a in aortas]
+    p_of, c, j = [], [], []
+    for p, (a, cl) in enumerate(zip(aortas, cls)):
+        check_watertight(a.vertices, a.faces, a.name)
+        pos = positions(cl, batch.length)
+        if sum(len(x) for x in pos) == 0:
+            raise JaxcathError(f"aorta '{a.name}': its centre line ({arc_length(cl)[-1]:.0f} mm) is shorter "
+                               f"than every catheter ({batch.length.min():.0f} mm or more)")
+        c.append(np.concatenate([np.full(len(x), i, np.int32) for i, x in enumerate(pos)]))
+        j.append(np.concatenate(pos).astype(np.int32))
+        p_of.append(np.full(len(c[-1]), p, np.int32))
+    p_of, c, j = np.concatenate(p_of), np.concatenate(c), np.concatenate(j)
+    dtype = fit_dtype(cfg)
+    T = window_size(batch.length.max(), cls)
+    data = make_sweep_data(batch, cls, T, dtype)
+    jg = (centerline_offsets(cls, T)[p_of] + j).astype(np.int32)
+    return Problems(configs, batch, cls, p_of, c, j, jg, data, T, dtype)
+
+
+def make_solver(cfg: SweepConfig, problems: Problems) -> LaneSolver:
+    """Stage 2: the chunk solver for these problems (compile it with ``.compile()``)."""
+    return LaneSolver(problems.data, FitOptions.from_config(cfg.fit), problems.window, cfg.fit.chunk_size,
+                      cfg.design.max_actuators, workers=cfg.fit.workers or None)
+
+
+def usable(objective: np.ndarray, status: np.ndarray) -> np.ndarray:
+    """Lanes whose result may be kept: finite and feasible."""
+    return (status != NON_FINITE) & (status != INFEASIBLE) & np.isfinite(objective)
+
+
+def select_best(result: LaneResult, n_start: int) -> np.ndarray:
+    """(N,) index of each problem's best start among its ``n_start`` consecutive lanes: the
+    lowest solver objective among finite, feasible lanes (else the lowest finite one)."""
+    obj = result.solver_objective.reshape(-1, n_start)
+    ok = usable(obj, result.status.reshape(-1, n_start))
+    key = np.where(ok, obj, np.inf)
+    fallback = np.where(np.isfinite(obj), obj, np.inf) + 1e30
+    return np.argmin(np.where(ok.any(axis=1, keepdims=True), key, fallback), axis=1)
+
+
+def take(result: LaneResult, idx: np.ndarray, n_start: int) -> LaneResult:
+    """The lanes ``idx`` (N,) picks, one per problem of ``n_start`` consecutive lanes."""
+    rows = np.arange(len(idx)) * n_start + idx
+    return LaneResult(*(np.asarray(x)[rows] for x in result))
+
+
+def merge(best: LaneResult, kind: np.ndarray, cand: LaneResult, cand_kind: np.ndarray) -> tuple[LaneResult, np.ndarray]:
+    """Where the candidate is better (usable and lower solver objective), take it."""
+    def key(r):
+        return np.where(usable(r.solver_objective, r.status), r.solver_objective, np.inf)
+
+    better = key(cand) < key(best)
+    pick = lambda b, c: np.where(better.reshape((-1,) + (1,) * (np.ndim(b) - 1)), c, b)
+    return LaneResult(*(pick(b, c) for b, c in zip(best, cand))), np.where(better, cand_kind, kind)
+
+
+def geometric_guesses(cfg: SweepConfig, problems: Problems) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The configured geometric starts (``fit.starts``): their kinds (S,) (indices into
+    :data:`~jaxcath.fit.initial.START_KINDS`), q0 (N, S, 4) and w0 (N, S, K, 2) 1/mm."""
+    kinds = np.array([START_KINDS.index(k) for k in cfg.fit.start_kinds])
+    starts = [geometric_starts(cl, problems.batch, problems.c[problems.patient == p], problems.j[problems.patient == p])
+              for p, cl in enumerate(problems.centerlines)]
+    q0 = np.concatenate([s[0] for s in starts])[:, kinds]  # problems are grouped by patient, in order
+    w0 = np.concatenate([s[1] for s in starts])[:, kinds]
+    return kinds, q0, w0
+
+
+def solve_starts(cfg: SweepConfig, problems: Problems, solver: LaneSolver, progress=None) -> Fits:
+    """Stage 3: every problem from each configured geometric start (``fit.starts``), with
+    ``fit.iterations`` x ``fit.outer_iterations`` steps; the best start is kept."""
+    kinds, q0, w0 = geometric_guesses(cfg, problems)
+    N, S, K = problems.n, len(kinds), cfg.design.max_actuators
+    lanes = solver.solve(np.repeat(problems.c, S), np.repeat(problems.jg, S), q0.reshape(N * S, 4),
+                         w0.reshape(N * S, K, 2), cfg.fit.iterations, cfg.fit.outer_iterations, progress)
+    idx = select_best(lanes, S)
+    return Fits(take(lanes, idx, S), kinds[idx].astype(np.int32), lanes.status, np.repeat(problems.patient, S))
+
+
+def neighbour_guesses(problems: Problems, fits: Fits) -> tuple[np.ndarray, np.ndarray]:
+    """q (N, 2, 4) and w (N, 2, K, 2): each problem's neighbours' kept solutions (j-1, j+1 of
+    the same configuration and patient; its own where there is none)."""
+    return neighbour_starts(problems.c, problems.jg, fits.best.q, fits.best.w)
+
+
+def neighbour_pass(cfg: SweepConfig, problems: Problems, solver: LaneSolver, fits: Fits, progress=None,
+                   guesses: tuple[np.ndarray, np.ndarray] | None = None) -> Fits:
+    """Stage 4 (``fit.neighbour_passes`` times): every problem restarted from the solutions at
+    positions j-1 and j+1 (:func:`neighbour_guesses`, unless ``guesses`` gives them) with
+    ``fit.neighbour_iterations`` x ``fit.neighbour_rounds`` steps; a better result replaces
+    the kept one."""
+    N, K = problems.n, cfg.design.max_actuators
+    qn, wn = guesses if guesses is not None else neighbour_guesses(problems, fits)
+    lanes = solver.solve(np.repeat(problems.c, 2), np.repeat(problems.jg, 2), qn.reshape(N * 2, 4),
+                         wn.reshape(N * 2, K, 2), cfg.fit.neighbour_iterations, cfg.fit.neighbour_rounds, progress)
+    idx = select_best(lanes, 2)
+    best, kind = merge(fits.best, fits.start_kind, take(lanes, idx, 2), START_KINDS.index("previous") + idx.astype(np.int32))
+    return Fits(best, kind, np.concatenate([fits.lane_status, lanes.status]),
+                np.concatenate([fits.lane_patient, np.repeat(problems.patient, 2)]))
+
+
+@jax.jit
+def _centerlines(q, origin, w, part_length, part_actuator, sample_part, sample_s):
+    return jax.vmap(chain_points)(q, origin, w, part_length, part_actuator, sample_part, sample_s)
+
+
+def pose_centerlines(problems: Problems, best: LaneResult) -> np.ndarray:
+    """Stage 5: (N, P, 3) float64 mm, every kept solution's catheter centre line (NaN padding)."""
+    d, c, dt = problems.data, problems.c, problems.dtype
+    origin = np.asarray(d.aorta, np.float64)[problems.jg]
+    points = np.asarray(_centerlines(jnp.asarray(best.q, dt), jnp.asarray(origin, dt), jnp.asarray(best.w, dt),
+                                     d.part_length[c], d.part_actuator[c], d.sample_part[c], d.sample_s[c]), np.float64)
+    points[~problems.batch.sample_mask[c]] = np.nan
+    return points
+
+
+def penetrate_patient(cfg: SweepConfig, problems: Problems, meshes: MeshBatch, aorta: Aorta, p: int,
+                      best: LaneResult) -> tuple[np.ndarray, np.ndarray]:
+    """Stage 6, for patient ``p`` (``best`` holds that patient's problems): eq. (10) per problem
+    on its surface. Returns the penetration (N_p,) mm^2 and the vertices outside (N_p,)."""
+    m = problems.patient == p
+    cl = problems.centerlines[p]
+    return penetrate(cfg, AortaScene(aorta.vertices, aorta.faces), meshes, problems.batch, problems.c[m],
+                     cl[problems.j[m]], best, problems.dtype, cl)
+
+
+def score_patient(cfg: SweepConfig, problems: Problems, p: int, best: LaneResult, penetration: np.ndarray) -> Scores:
+    """Stage 7: eq. (11) per configuration for patient ``p``, its failed fits left unranked."""
+    failed = failed_problems(best.status, best.objective, penetration)
+    return score_configurations(problems.batch, problems.c[problems.patient == p], penetration, best.w,
+                                cfg.score.alpha, cfg.score.beta, failed)
