@@ -7,9 +7,14 @@ band of candidates around the arc-length-matched index (+-10 aorta points, +-20 
 prints the time of each kernel and whether the banded argmins equal the full ones on this
 (gently curved) test case. The band is not used by the solver: see benchmarks/README.md.
 """
-import os, time
+import os
+import time
+
 os.environ["XLA_FLAGS"] = "--xla_cpu_experimental_ynn_fusion_type=-reduce"
-import jax, jax.numpy as jnp, numpy as np
+import jax
+import jax.numpy as jnp
+import numpy as np
+
 from jaxcath.fit.objective import correspondences, pairwise_sq
 
 P, T, B, L = 121, 68, 512, 10
@@ -18,7 +23,8 @@ s_q = np.arange(T) * 3.97
 q = np.stack([np.cos(s_q / 60) * 60, np.sin(s_q / 60) * 60, 0 * s_q], -1)
 s_p = np.arange(P) * 2.15
 p = np.stack([np.cos(s_p / 60) * 58, np.sin(s_p / 60) * 58, 1 + 0 * s_p], -1)
-pm = np.ones(P, bool); qm = np.ones(T, bool)
+pm = np.ones(P, bool)
+qm = np.ones(T, bool)
 qs = jnp.asarray(np.repeat(q[None], B, 0) + rng.normal(0, 0.5, (B, T, 3)), jnp.float32)
 ps = jnp.asarray(np.repeat(p[None], B, 0) + rng.normal(0, 0.5, (B, P, 3)), jnp.float32)
 
@@ -44,5 +50,6 @@ for name, f in [("full (with segment refine)", full), ("dense argmins only", den
     for _ in range(20):
         jax.block_until_ready(f(ps, qs))
     print(f"{name}: {(time.perf_counter() - t) / 20 * 1e3:.2f} ms / {B} lanes")
-a = dense_only(ps, qs); b = band(ps, qs)
+a = dense_only(ps, qs)
+b = band(ps, qs)
 print("same argmins:", bool(jnp.all(a[0] == b[0])), bool(jnp.all(a[1] == b[1])))

@@ -2,10 +2,12 @@
 
 On a seeded sample of problems across all configurations of the default study (2 per
 configuration by default, 220 problems), both solvers start from the same initial guesses
-per problem: the configured geometric starts, and the 2 neighbouring positions' first-pass solutions
-of the batched solver. Each keeps its best. The batched solver runs them as the sweep does:
-the geometric starts with ``fit.iterations`` x ``fit.outer_iterations``, the neighbour
-starts with ``fit.neighbour_iterations`` x ``fit.neighbour_rounds``; SLSQP runs every start to convergence (``maxiter`` 100). Printed: time per problem of both and their
+per problem: the configured geometric starts, and the 2 neighbouring positions' first-pass
+solutions of the batched solver. Each keeps its best. The batched solver runs them with the
+sweep's own stages (:mod:`jaxcath.study.stages`): the geometric starts with ``fit.iterations``
+x ``fit.outer_iterations``, the neighbour starts with ``fit.neighbour_iterations`` x
+``fit.neighbour_rounds``; SLSQP runs every start to convergence (``maxiter`` 100). Printed:
+time per problem of both and their
 ratio, the compile time (separately), and the distribution of F_jax / F_slsqp on eq. (4)
 point-to-point as written. Then the full default sweep's fit throughput and its solver
 quality per family (status counts, which kind of start won).
@@ -41,13 +43,18 @@ def main(argv):
 
     runtime.xla_flags()
     import jax
-    import jax.numpy as jnp
-
     import slsqp_reference as ref
+
     from jaxcath import load_config
     from jaxcath.fit.solution import FitOptions
-    from jaxcath.study.stages import (build_problems, geometric_guesses, make_solver, neighbour_guesses,
-                                      neighbour_pass, solve_starts)
+    from jaxcath.study.stages import (
+        build_problems,
+        geometric_guesses,
+        make_solver,
+        neighbour_guesses,
+        neighbour_pass,
+        solve_starts,
+    )
     from jaxcath.study.sweep import load_aorta
 
     cfg = load_config(os.path.join(os.path.dirname(__file__), "..", "configs", "default.toml"),
@@ -130,14 +137,15 @@ def main(argv):
         print(f"JAX batched, distance={mode:<7}: {ms:9.3f} ms/problem (median of {args.repeats}; {lo:.3f}-{hi:.3f}), "
               f"throughput {ms_ref / ms:7.0f}x SLSQP; compile {r['compile']:.1f} s (separate)")
         print(f"   F_jax/F_slsqp (eq. 4 point-to-point): median {np.median(ratio):.5f}, p95 "
-              f"{np.percentile(ratio, 95):.4f}, worse by >1%: {np.mean(ratio > 1.01):.1%}, no worse: {np.mean(ratio <= 1):.0%}, "
+              f"{np.percentile(ratio, 95):.4f}, worse by >1%: {np.mean(ratio > 1.01):.1%}, "
+              f"no worse: {np.mean(ratio <= 1):.0%}, "
               f"better by >1%: {np.mean(ratio < 0.99):.1%}")
     if args.no_sweep:
         return 0
 
     from jaxcath import run_sweep
-    from jaxcath.fit.solution import STATUS_NAMES
     from jaxcath.fit.initial import START_KINDS
+    from jaxcath.fit.solution import STATUS_NAMES
 
     r = run_sweep(cfg)
     print(f"full default sweep: {r.n_problems} problems, {r.n_lanes} lanes, fit {r.timings_s['fit']:.1f} s "

@@ -1,6 +1,6 @@
 """Where one LM iteration's time goes: each kernel of the solver timed alone, per-problem
 (``vmap`` of :mod:`jaxcath.fit`'s reference kernels) against lane-minor
-(:mod:`jaxcath.lane_solver`, what the sweep runs), on the same sampled problems of the default
+(:mod:`jaxcath.fit.lanes`, what the sweep runs), on the same sampled problems of the default
 study (float32, one XLA:CPU device, no shard_map).
 
     .venv/bin/python benchmarks/lane_profile.py [lanes, default 128]
@@ -16,14 +16,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxcath.anatomy.builtin import builtin_aorta
+from jaxcath.catheter.design import enumerate_configurations, pack_designs
+from jaxcath.config import load_config
 from jaxcath.fit import lane_chain as lc
 from jaxcath.fit import lanes as ls
-from jaxcath.anatomy.builtin import builtin_aorta
-from jaxcath.config import load_config
-from jaxcath.catheter.design import enumerate_configurations, pack_designs
-from jaxcath.fit.reference import problem_correspondences, problem_residuals, problem_points, residuals_and_jacobian, solve_problem
-from jaxcath.fit.problem import gather_problem, make_sweep_data, window_size
 from jaxcath.fit.initial import geometric_starts, positions
+from jaxcath.fit.problem import gather_problem, make_sweep_data, window_size
+from jaxcath.fit.reference import (
+    problem_correspondences,
+    problem_points,
+    problem_residuals,
+    residuals_and_jacobian,
+    solve_problem,
+)
 from jaxcath.fit.solution import FitOptions
 
 B = int(sys.argv[1]) if len(sys.argv) > 1 else 128
@@ -77,7 +83,8 @@ rows = [
     ("points + correspondences", (V(lambda pb, q, w: problem_correspondences(pb, pv(pb, q, w), True)), pbs, q0, w0),
      (lambda L, q, w: ls.correspondences(L, lc.points(q, L.origin, w, L.chain), True), L, qL, wL)),
     ("trial: points + corr + cost",
-     (V(lambda pb, q, w: jnp.sum(problem_residuals(pb, q, w, problem_correspondences(pb, pv(pb, q, w), True), 0.0, rho, True)[0] ** 2)),
+     (V(lambda pb, q, w: jnp.sum(problem_residuals(pb, q, w, problem_correspondences(pb, pv(pb, q, w), True), 0.0,
+                                                   rho, True)[0] ** 2)),
       pbs, q0, w0),
      (lambda L, q, w: ls.cost(L, q, w, ls.correspondences(L, lc.points(q, L.origin, w, L.chain), True), lam, rho, True),
       L, qL, wL)),

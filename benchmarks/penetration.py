@@ -39,8 +39,7 @@ def main(argv):
     from jaxcath import load_config, run_sweep
     from jaxcath.catheter.design import enumerate_configurations
     from jaxcath.meshes.scene import AortaScene
-    from jaxcath.study.penetration import sample_grid, sdf_grid
-    from jaxcath.study.penetration import pose_and_screen
+    from jaxcath.study.penetration import pose_and_screen, sample_grid, sdf_grid
 
     cfg0 = load_config(None)
     names = [c.name for c in enumerate_configurations(cfg0.components, cfg0.design)][:: args.every]

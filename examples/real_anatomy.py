@@ -83,10 +83,10 @@ def main(argv=None) -> int:
     from jaxcath import runtime
 
     runtime.xla_flags()
-    from jaxcath.anatomy.load import spline_through
     from jaxcath.anatomy.centerline import extract_centerline
-    from jaxcath.meshes.repair import load_mesh
+    from jaxcath.anatomy.load import spline_through
     from jaxcath.anatomy.synthaorta import available_cases, read_synthaorta
+    from jaxcath.meshes.repair import load_mesh
 
     data, figs = Path(args.data), Path(args.figures)
     synth = data / "synthaorta" / "SynthAortaDataset"
@@ -128,9 +128,9 @@ def main(argv=None) -> int:
 
     if args.no_study:
         return 0
+    from jaxcath.config import load_config
     from jaxcath.output.cohort import write_cohort
     from jaxcath.study.cohort import cohort_table, run_cohort
-    from jaxcath.config import load_config
 
     cfg = load_config(ROOT / "configs" / "default.toml", ["output.progress=false", *args.overrides])
     runtime.enable_cache()

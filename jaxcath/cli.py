@@ -183,10 +183,10 @@ def _cmd_centerline(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from .anatomy.load import anatomy_name, load_surface
-    from .polyline import arc_length
     from .anatomy.centerline import extract_centerline
+    from .anatomy.load import anatomy_name, load_surface
     from .config import seed_point
+    from .polyline import arc_length
 
     start = seed_point("--start", ",".join(args.start)) if args.start else None
     end = seed_point("--end", ",".join(args.end)) if args.end else None

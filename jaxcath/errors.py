@@ -3,7 +3,7 @@
 Every problem the user can fix (a bad file, a typo in a key, a value out of range) is raised as
 a :class:`JaxcathError`; the CLI prints its message on one line and exits with status 2, with
 no traceback and no run folder left behind. :func:`one_line` and :func:`parse_error` build
-such messages for the file readers (:mod:`jaxcath.mesh_io` and the VTK modules).
+such messages for the file readers (:mod:`jaxcath.meshes.io` and the VTK modules).
 """
 
 from __future__ import annotations

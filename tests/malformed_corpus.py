@@ -2,8 +2,8 @@
 
 :func:`write_corpus` writes the files into a directory and lists, for each, the substring its
 :class:`~jaxcath.errors.JaxcathError` message must contain and which loader rejects it:
-``"mesh"`` (:func:`jaxcath.repair.load_mesh`, i.e. ``aorta.mesh=FILE``) or ``"centerline"``
-(:func:`jaxcath.mesh_io.read_centerline`). Every message must also name the file
+``"mesh"`` (:func:`jaxcath.meshes.repair.load_mesh`, i.e. ``aorta.mesh=FILE``) or ``"centerline"``
+(:func:`jaxcath.meshes.io.read_centerline`). Every message must also name the file
 (``path.name``). Used by tests/test_mesh_io.py and tests/test_repair.py, and by the CLI tests
 (no run folder may be written for any of these).
 """

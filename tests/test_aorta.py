@@ -1,4 +1,4 @@
-"""Tests for jaxcath.aorta (built-in procedural aorta and polyline resampling)."""
+"""Tests for the built-in procedural aorta (jaxcath.anatomy.builtin) and polyline resampling."""
 
 from __future__ import annotations
 

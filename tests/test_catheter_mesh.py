@@ -4,9 +4,9 @@ import jax.numpy as jnp
 import numpy as np
 import trimesh
 
+from jaxcath.catheter.design import enumerate_configurations, pack_designs
 from jaxcath.catheter.mesh import mesh_template, pose_mesh, pose_vertices
 from jaxcath.config import ComponentsConfig, DesignConfig
-from jaxcath.catheter.design import enumerate_configurations, pack_designs
 
 
 def test_components_closed_outward_and_ring_posing_matches():

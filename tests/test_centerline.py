@@ -16,10 +16,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from jaxcath.polyline import arc_length
 from jaxcath.anatomy.centerline import CenterlineResult, extract_centerline, find_vessel_ends
 from jaxcath.errors import JaxcathError
 from jaxcath.meshes.scene import AortaScene, check_watertight
+from jaxcath.polyline import arc_length
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 SYNTH = DATA / "synthaorta"
@@ -315,7 +315,7 @@ def test_synthaorta_vs_skeleton(case):
 
 # --------------------------------------------------------------------------- CathSim phantom
 def test_cathsim_phantom_with_repair_caps():
-    """CT-like phantom (metres, open ends, thick wall) closed by jaxcath.repair, caps passed in."""
+    """CT-like phantom (metres, open ends, thick wall) closed by jaxcath.meshes.repair, caps passed in."""
     stl = DATA / "cathsim" / "low_tort.stl"
     if not stl.is_file():
         pytest.skip(f"CathSim phantom not found at {stl}")

@@ -12,11 +12,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from jaxcath import cli
-
 from conftest import SMALL_OVERRIDES
 from malformed_corpus import write_corpus
+
+from jaxcath import cli
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 CATHSIM = DATA / "cathsim" / "low_tort.stl"
@@ -259,8 +258,8 @@ def test_reversed_centre_line_is_turned_around(tmp_path):
     if not SYNTH.is_dir():
         pytest.skip("SynthAorta data not found")
     from jaxcath.anatomy.load import load_anatomy
-    from jaxcath.config import load_config
     from jaxcath.anatomy.synthaorta import read_synthaorta
+    from jaxcath.config import load_config
 
     skel = read_synthaorta(SYNTH, 1).main_path
     rev = tmp_path / "rev.csv"

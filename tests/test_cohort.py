@@ -11,12 +11,11 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from conftest import SMALL_OVERRIDES
 
 from jaxcath import cli
-from jaxcath.study.cohort import cohort_table, expand_patients
 from jaxcath.errors import JaxcathError
-
-from conftest import SMALL_OVERRIDES
+from jaxcath.study.cohort import cohort_table, expand_patients
 
 
 @pytest.fixture(scope="module")

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from jaxcath.config import ComponentsConfig, DesignConfig
 from jaxcath.catheter.design import enumerate_configurations, make_configuration, pack_designs
+from jaxcath.config import ComponentsConfig, DesignConfig
 from jaxcath.errors import JaxcathError
 
 

@@ -1,7 +1,6 @@
-"""Tests of jaxcath.figures: each figure writes a readable PNG, fast."""
+"""Tests of jaxcath.output.figures: each figure writes a readable PNG, fast."""
 
 from __future__ import annotations
-
 
 import matplotlib
 import matplotlib.image as mpimg

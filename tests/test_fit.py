@@ -6,14 +6,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxcath.config import ComponentsConfig, DesignConfig
 from jaxcath.catheter.design import enumerate_configurations, pack_designs
+from jaxcath.catheter.kinematics import chain_points, quat_exp
+from jaxcath.config import ComponentsConfig, DesignConfig
+from jaxcath.fit.initial import geometric_starts, neighbour_starts, positions
+from jaxcath.fit.problem import gather_problem, make_sweep_data, window_size
+from jaxcath.fit.reference import problem_points, problem_residuals, solve_problem
 from jaxcath.fit.runner import _COMPILED, LaneSolver, solve_chunk
 from jaxcath.fit.solution import CONVERGED, NON_FINITE, FitOptions
-from jaxcath.fit.reference import problem_residuals, problem_points, solve_problem
-from jaxcath.fit.problem import gather_problem, make_sweep_data, window_size
-from jaxcath.fit.initial import geometric_starts, neighbour_starts, positions
-from jaxcath.catheter.kinematics import chain_points, quat_exp
 
 OPTS = FitOptions(polish_iterations=0)  # 6 LM steps in each of 2 rounds, no polish
 N_IT, N_ROUNDS = 6, 2
@@ -51,7 +51,7 @@ def setup():
 def test_recovers_a_known_shape(setup):
     batch, ci, q_true, w_true, cl, T = setup
     data = make_sweep_data(batch, cl, T, jnp.float64)
-    c = np.array([ci]); j = np.array([0])
+    c, j = np.array([ci]), np.array([0])
     q0, w0 = geometric_starts(cl, batch, c, j)
     res = jax.vmap(lambda q, w: solve_problem(gather_problem(data, ci, 0, T), q, w, OPTS, N_IT, N_ROUNDS))(
         jnp.array(q0[0]), jnp.array(w0[0]))
@@ -172,8 +172,8 @@ def test_gradients_of_the_objective_match_finite_differences(setup):
 def test_chain_rule_jacobian_equals_jacfwd(setup, segment):
     """residuals_and_jacobian (what the solver uses) against jacfwd through the retraction,
     with the eq. (6) penalty active."""
-    from jaxcath.fit.reference import problem_correspondences, residuals_and_jacobian
     from jaxcath.catheter.kinematics import quat_retract
+    from jaxcath.fit.reference import problem_correspondences, residuals_and_jacobian
 
     batch, ci, q_true, w_true, cl, T = setup
     data = make_sweep_data(batch, cl, T, jnp.float64)

@@ -5,8 +5,20 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxcath.catheter.kinematics import arc_position, arc_transform, chain_frames, chain_points, matrix_to_quat, paper_eta, quat_exp, quat_mul, quat_retract, quat_to_matrix, rotvec_to_matrix, safe_norm
-
+from jaxcath.catheter.kinematics import (
+    arc_position,
+    arc_transform,
+    chain_frames,
+    chain_points,
+    matrix_to_quat,
+    paper_eta,
+    quat_exp,
+    quat_mul,
+    quat_retract,
+    quat_to_matrix,
+    rotvec_to_matrix,
+    safe_norm,
+)
 
 
 def _closed_arc(s, kappa, eta):

@@ -1,5 +1,5 @@
-"""The lane-minor kernels (jaxcath.lane_chain, jaxcath.lane_solver) against the per-problem
-reference (jaxcath.kinematics, jaxcath.objective, jaxcath.fit), lane by lane, in float64."""
+"""The lane-minor kernels (jaxcath.fit.lane_chain, jaxcath.fit.lanes) against the per-problem
+reference (jaxcath.catheter.kinematics, jaxcath.fit.objective, jaxcath.fit), lane by lane, in float64."""
 
 from functools import partial
 
@@ -8,17 +8,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxcath.catheter.design import enumerate_configurations, pack_designs
+from jaxcath.catheter.kinematics import arc_transform, chain_points, quat_retract
+from jaxcath.config import ComponentsConfig, DesignConfig
 from jaxcath.fit import lane_chain as lc
 from jaxcath.fit import lanes as ls
-from jaxcath.config import ComponentsConfig, DesignConfig
-from jaxcath.catheter.design import enumerate_configurations, pack_designs
-from jaxcath.fit.solution import NON_FINITE, FitOptions
-from jaxcath.fit.reference import problem_residuals, residuals_and_jacobian, solve_problem
-from jaxcath.fit.problem import gather_lanes, gather_problem, make_sweep_data, window_size
 from jaxcath.fit.initial import geometric_starts, positions
-from jaxcath.catheter.kinematics import arc_transform, chain_points, quat_retract
 from jaxcath.fit.objective import correspondences
-
+from jaxcath.fit.problem import gather_lanes, gather_problem, make_sweep_data, window_size
+from jaxcath.fit.reference import problem_residuals, residuals_and_jacobian, solve_problem
+from jaxcath.fit.solution import NON_FINITE, FitOptions
 
 DESIGN = DesignConfig()
 # two one-actuator and two two-actuator configurations

@@ -1,4 +1,4 @@
-"""Mesh and centre-line readers, writers and unit detection (jaxcath.mesh_io).
+"""Mesh and centre-line readers, writers and unit detection (jaxcath.meshes.io).
 
 Every format is checked by a round trip of one closed-form open tube (radius 10 mm, length
 100 mm, 24 sections, 11 rings): what comes back must be the same triangles on the same
@@ -12,11 +12,11 @@ import base64
 import numpy as np
 import pytest
 import trimesh
+from malformed_corpus import _tube, write_corpus
 from scipy.spatial import cKDTree
 
 from jaxcath.errors import JaxcathError
 from jaxcath.meshes.io import detect_units, read_centerline, read_mesh, write_vtk, write_vtp
-from malformed_corpus import _tube, write_corpus
 
 
 @pytest.fixture(scope="module")

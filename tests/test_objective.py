@@ -1,11 +1,9 @@
 """Eq. (4) and its residual form against brute-force numpy."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jaxcath.fit.objective import correspondences, curve_residuals, point_to_point_objective
-
 
 
 def _brute_eq4(p, q):

@@ -16,11 +16,11 @@ import pytest
 import trimesh
 
 from jaxcath.anatomy.builtin import builtin_aorta
+from jaxcath.catheter.design import make_configuration, pack_designs
 from jaxcath.catheter.mesh import mesh_template, pose_vertices
 from jaxcath.config import ComponentsConfig, DesignConfig
-from jaxcath.catheter.design import make_configuration, pack_designs
 from jaxcath.meshes.scene import AortaScene, check_watertight
-from jaxcath.study.penetration import smooth_penetration, sdf_grid
+from jaxcath.study.penetration import sdf_grid, smooth_penetration
 
 R = 10.0
 

@@ -12,14 +12,14 @@ import matplotlib.image as mpimg
 import numpy as np
 import pytest
 import trimesh
+from conftest import SMALL_NAMES
 from scipy.spatial import cKDTree
 
-from conftest import SMALL_NAMES
 from jaxcath import cli
 from jaxcath.anatomy.builtin import builtin_aorta
+from jaxcath.catheter.design import enumerate_configurations
 from jaxcath.catheter.mesh import mesh_template
 from jaxcath.config import load_config
-from jaxcath.catheter.design import enumerate_configurations
 from jaxcath.errors import JaxcathError
 from jaxcath.output.rundir import write_run
 

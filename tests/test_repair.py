@@ -1,4 +1,4 @@
-"""Repair, validation and loading of aorta surfaces (jaxcath.repair), on closed-form meshes.
+"""Repair, validation and loading of aorta surfaces (jaxcath.meshes.repair), on closed-form meshes.
 
 The tube is a regular 64-gon prism of circumradius R = 10 mm and length L = 120 mm along z,
 open at both ends: capped, it encloses the prism volume A L with A = (n/2) R^2 sin(2 pi/n),
@@ -13,11 +13,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from malformed_corpus import _tube, write_corpus
 
 from jaxcath.errors import JaxcathError
-from jaxcath.meshes.scene import AortaScene, check_watertight
 from jaxcath.meshes.repair import Cap, RepairReport, load_mesh, repair_mesh, validate_mesh
-from malformed_corpus import _tube, write_corpus
+from jaxcath.meshes.scene import AortaScene, check_watertight
 
 R, L, N = 10.0, 120.0, 64
 POLY_AREA = 0.5 * N * R * R * math.sin(2 * math.pi / N)

@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import SMALL_OVERRIDES
+
 from jaxcath import cli
 from jaxcath.errors import JaxcathError
 from jaxcath.output.staging import STAGING_PREFIX, claim_run_folder, new_run_id
@@ -270,7 +270,8 @@ def test_failed_fits_are_marked_not_ranked(small_run, tmp_path, monkeypatch):
         out = original(self, c, j, q0, w0, *a, **k)
         bad = np.asarray(c) == target
         bad &= np.cumsum(bad) <= 12  # some of its lanes, in every pass
-        return out._replace(status=np.where(bad, NON_FINITE, out.status), objective=np.where(bad, np.nan, out.objective),
+        return out._replace(status=np.where(bad, NON_FINITE, out.status),
+                            objective=np.where(bad, np.nan, out.objective),
                             solver_objective=np.where(bad, np.nan, out.solver_objective))
 
     monkeypatch.setattr(jaxcath.fit.LaneSolver, "solve", solve)
@@ -369,8 +370,8 @@ def test_a_sweep_too_large_for_memory_is_refused_at_once(tmp_path, no_compile):
 
 def test_design_only_is_built_from_the_names(no_compile):
     """A fine grid with a few named configurations does not enumerate the whole space."""
-    from jaxcath.config import load_config
     from jaxcath.catheter.design import enumerate_configurations
+    from jaxcath.config import load_config
     from jaxcath.study.estimate import count_configurations
 
     cfg = load_config(None, ["design.length_step_mm=0.01", "design.only=mvmif-20-10,vmif-20.5"])
@@ -385,8 +386,8 @@ def test_design_only_is_built_from_the_names(no_compile):
                                        ["design.min_actuators=2", "design.length_step_mm=5"],
                                        ["design.intrusion_limit_mm=30"]])
 def test_configuration_count_equals_the_enumeration(overrides):
-    from jaxcath.config import load_config
     from jaxcath.catheter.design import enumerate_configurations
+    from jaxcath.config import load_config
     from jaxcath.study.estimate import count_configurations
 
     cfg = load_config(None, overrides)
@@ -495,9 +496,9 @@ def test_export_of_an_untouched_run_still_works(small_run, tmp_path):
 
 def test_toml_strings_escape_control_characters():
     import tomllib
+    from dataclasses import replace
 
     from jaxcath.config import SweepConfig, to_toml
-    from dataclasses import replace
 
     cfg = SweepConfig()
     cfg = replace(cfg, aorta=replace(cfg.aorta, mesh='a\nb\t"c"\\d\x01'))

@@ -6,9 +6,9 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from jaxcath.config import ComponentsConfig, DesignConfig
 from jaxcath.catheter.design import enumerate_configurations, pack_designs
 from jaxcath.catheter.kinematics import chain_points, quat_exp
+from jaxcath.config import ComponentsConfig, DesignConfig
 
 _spec = importlib.util.spec_from_file_location(
     "slsqp_reference", Path(__file__).resolve().parents[1] / "benchmarks" / "slsqp_reference.py")

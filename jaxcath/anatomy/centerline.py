@@ -4,13 +4,13 @@ VMTK (the field's reference, ``vmtkcenterlines``) is not installable in this env
 this is an equivalent built on Open3D ray casting and SciPy:
 
 1. **Vessel ends.** Flat end faces are found as planar, disc-shaped, sharp-rimmed patches of
-   coplanar triangles (:func:`~jaxcath.vessel_ends.find_vessel_ends`), or taken from the
-   ``caps`` the repair step added (:mod:`jaxcath.vessel_ends`). Their faces are left out of the *wall* when distances are measured, so the radius is
-   the lumen radius right up to the ends.
+   coplanar triangles (:func:`~jaxcath.anatomy.vessel_ends.find_vessel_ends`), or taken from
+   the ``caps`` the repair step added. Their faces are left out of the *wall* when distances
+   are measured, so the radius is the lumen radius right up to the ends.
 2. **Voxel lumen.** A regular grid (about 1 mm, coarser if it would exceed ~4 M voxels) is
    classified inside/outside by ray casting (3-ray majority vote,
-   :meth:`jaxcath.penetration.AortaScene.outside`); each interior voxel gets its exact distance
-   to the wall (the inscribed-sphere radius) (:class:`~jaxcath.lumen_grid.LumenGrid`).
+   :meth:`jaxcath.study.penetration.AortaScene.outside`); each interior voxel gets its exact distance
+   to the wall (the inscribed-sphere radius) (:class:`~jaxcath.anatomy.lumen_grid.LumenGrid`).
 3. **Minimal path.** Dijkstra on the 26-connected interior-voxel graph with edge cost
    ``length / (r^2 + eps)`` between the two chosen end points: the cost keeps the path on the
    ridge of the distance field (the medial axis) and out of narrow side branches.
@@ -37,13 +37,13 @@ scipy / Open3D; no JAX.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Sequence
 
 import numpy as np
 
-from ..polyline import arc_length, resample_polyline
 from ..errors import JaxcathError
+from ..polyline import arc_length, resample_polyline
 from .lumen_grid import LumenGrid, voxel_size
 from .vessel_ends import VesselEnd, ends_from_caps, find_vessel_ends
 

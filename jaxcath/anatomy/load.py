@@ -1,8 +1,8 @@
 """The anatomy a sweep runs on: the built-in aorta, a patient mesh, or a SynthAorta case.
 
 :func:`load_anatomy` turns an :class:`~jaxcath.config.AortaConfig` into an
-:class:`~jaxcath.aorta.Aorta` in mm: it reads and repairs the mesh (:mod:`jaxcath.repair`),
-takes or extracts the centre line (:mod:`jaxcath.centerline`), orders it from the access side
+:class:`~jaxcath.anatomy.aorta.Aorta` in mm: it reads and repairs the mesh (:mod:`jaxcath.meshes.repair`),
+takes or extracts the centre line (:mod:`jaxcath.anatomy.centerline`), orders it from the access side
 to the valve, resamples it at ``spacing_mm`` and checks that it lies inside the lumen. Every
 step it took is recorded in ``Aorta.notes`` (and in the run folder's manifest).
 
@@ -16,11 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .aorta import Aorta
-from ..polyline import arc_length, resample_polyline
-from .builtin import builtin_aorta
 from ..config import AortaConfig, seed_point
 from ..errors import JaxcathError
+from ..polyline import arc_length, resample_polyline
+from .aorta import Aorta
+from .builtin import builtin_aorta
 
 __all__ = ["Surface", "load_surface", "load_anatomy", "orient_centerline", "anatomy_name",
            "check_centerline_inside", "spline_through"]
@@ -152,9 +152,9 @@ def load_anatomy(acfg: AortaConfig, mesh: str | None = None) -> Aorta:
 
 def orient_centerline(scene, centerline: np.ndarray) -> tuple[np.ndarray, str]:
     """A given centre line (M, 3) mm, reversed if the anatomy (an
-    :class:`~jaxcath.penetration.AortaScene`) says it runs from the valve.
+    :class:`~jaxcath.study.penetration.AortaScene`) says it runs from the valve.
 
-    Uses the arch and width cues of :func:`~jaxcath.centerline.valve_votes` (the lumen radius
+    Uses the arch and width cues of :func:`~jaxcath.anatomy.centerline.valve_votes` (the lumen radius
     2-12 mm in from each end, the sharpest turn) and reverses only when every cue that can
     tell says the first point is at the valve (VMTK, for one, usually seeds at the root).
 

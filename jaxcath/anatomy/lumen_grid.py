@@ -1,8 +1,8 @@
 """Voxelised vessel lumen: interior voxels, their wall distance, and the minimal-path graph.
 
-Step 2 of :func:`jaxcath.centerline.extract_centerline`: a regular grid (about 1 mm, coarser
+Step 2 of :func:`jaxcath.anatomy.centerline.extract_centerline`: a regular grid (about 1 mm, coarser
 if it would exceed ~4 M voxels) is classified inside/outside by ray casting (3-ray majority
-vote, :meth:`jaxcath.penetration.AortaScene.outside`); each interior voxel gets its exact
+vote, :meth:`jaxcath.study.penetration.AortaScene.outside`); each interior voxel gets its exact
 distance to the wall (the inscribed-sphere radius), and the 26-connected interior voxels form
 the graph the minimal path is found on. Host-side numpy / scipy / Open3D.
 """

@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..polyline import arc_length
 from ..errors import JaxcathError
 from ..meshes.geometry import signed_volume
+from ..polyline import arc_length
 
 __all__ = ["SynthAortaCase", "parse_spec", "read_synthaorta", "available_cases",
            "resolve_dataset", "main_skeleton_path"]

@@ -2,8 +2,8 @@
 
 A vessel end is either a cut face of the surface, found by :func:`find_vessel_ends` as a
 planar, disc-shaped, sharp-rimmed patch of coplanar triangles, or a cap added by
-:func:`jaxcath.repair.repair_mesh`, turned into a :class:`VesselEnd` by :func:`ends_from_caps`.
-Its faces are left out of the *wall* when :mod:`jaxcath.centerline` measures distances, so
+:func:`jaxcath.meshes.repair.repair_mesh`, turned into a :class:`VesselEnd` by :func:`ends_from_caps`.
+Its faces are left out of the *wall* when :mod:`jaxcath.anatomy.centerline` measures distances, so
 the radius is the lumen radius right up to the ends. Host-side numpy / scipy.
 """
 
@@ -36,7 +36,7 @@ class VesselEnd:
         Indices of the triangles forming the end face (empty if unknown).
     lumen_radius : float, mm
         Lumen radius just inside the end (median inscribed radius 2-12 mm along the path in),
-        filled in by :func:`jaxcath.centerline.extract_centerline` without seeds (NaN otherwise, or when the end
+        filled in by :func:`jaxcath.anatomy.centerline.extract_centerline` without seeds (NaN otherwise, or when the end
         is not connected to the others). This is the width used to pick the main ends.
     """
 
@@ -136,7 +136,7 @@ def ends_from_caps(v, f, caps) -> list[VesselEnd]:
     (``.normal``, ``.n_boundary`` and ``.face_ids`` used when present).
 
     The cap's triangles are left out of the wall, so they must be known: from ``.face_ids``;
-    else from the face order of :func:`jaxcath.repair.repair_mesh` (input faces first, then
+    else from the face order of :func:`jaxcath.meshes.repair.repair_mesh` (input faces first, then
     the caps loop after loop, each a fan of ``n_boundary`` triangles or an ear clipping of
     ``n_boundary - 2``), accepted only if each group is a disc bounded by ``n_boundary``
     edges; else as the near-coplanar triangles near the centre (exact for planar caps).
@@ -147,7 +147,7 @@ def ends_from_caps(v, f, caps) -> list[VesselEnd]:
     f : (F, 3) int64
         Closed, outward surface the caps belong to.
     caps : sequence of objects with ``.centre`` (3,) mm and ``.radius`` mm
-        E.g. the :class:`jaxcath.caps.Cap` records of a repair report.
+        E.g. the :class:`jaxcath.meshes.caps.Cap` records of a repair report.
 
     Returns
     -------

@@ -205,7 +205,8 @@ def chain_points(q: jax.Array, origin: jax.Array, w: jax.Array, part_length: jax
     Rs, ts = chain_frames(quat_to_matrix(q), origin, part_length, pw)
 
     # one-hot selection instead of gathers: much faster under vmap on XLA:CPU
-    onehot = (sample_part[:, None] == jnp.arange(part_length.shape[0], dtype=sample_part.dtype)[None, :]).astype(sample_s.dtype)
+    parts = jnp.arange(part_length.shape[0], dtype=sample_part.dtype)
+    onehot = (sample_part[:, None] == parts[None, :]).astype(sample_s.dtype)
     w_s = onehot @ pw
     t_s = onehot @ ts
     R_s = jnp.einsum("sk,kij->sij", onehot, Rs)

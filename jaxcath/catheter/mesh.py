@@ -3,7 +3,7 @@
 Each component is its own closed, outward-wound triangulated surface: a cylinder (rigid parts)
 or a torus section following the arc (actuators), closed with a disk at each end. A template
 vertex is described by its part, its arc length within the part and its offset in the
-cross-section, so the same :func:`~jaxcath.kinematics.chain_points` that gives the centre line
+cross-section, so the same :func:`~jaxcath.catheter.kinematics.chain_points` that gives the centre line
 gives the mesh at any pose (and is differentiable). Templates are padded to a common vertex
 count; padding vertices repeat vertex 0 and are masked.
 """

@@ -18,8 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..polyline import arc_length
 from ..catheter.kinematics import matrix_to_quat
+from ..polyline import arc_length
 
 START_KINDS = ("shape", "shape-extended", "chord", "previous", "next")
 
@@ -136,7 +136,8 @@ def geometric_starts(centerline: np.ndarray, batch, c: np.ndarray, j: np.ndarray
     return q, w
 
 
-def neighbour_starts(c: np.ndarray, j: np.ndarray, best_q: np.ndarray, best_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def neighbour_starts(c: np.ndarray, j: np.ndarray, best_q: np.ndarray,
+                     best_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Initial guesses of kinds 3-4: the solutions of the same configuration at ``j -/+ 1``.
 
     ``best_q`` (N, 4) and ``best_w`` (N, K, 2) are the current best per problem, in the same

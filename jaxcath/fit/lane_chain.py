@@ -4,13 +4,13 @@ Why a second layout: under ``vmap`` the lane axis is the major one, so XLA:CPU v
 the minor axes, which here are 3-vectors and 3x3 frames, and most SIMD slots idle. Written
 component-wise with the lane axis *last* (every array ``(..., B)``), every operation runs on
 contiguous rows of B lanes: the chain is about 3x faster than ``vmap`` of
-:func:`~jaxcath.kinematics.chain_points` and its Jacobian much more so
+:func:`~jaxcath.catheter.kinematics.chain_points` and its Jacobian much more so
 (``benchmarks/lane_profile.py``). The functions are still written for one problem; a lane
 axis (or none) simply rides along at the end of every shape, by broadcasting.
 
 Shapes: ``B`` lanes (1 for a single problem), ``NP`` parts, ``P`` samples,
 ``K`` actuators. Vectors are ``(3, ..., B)``, frames ``(3, 3, ..., B)`` (rows, columns).
-The model is exactly :mod:`~jaxcath.kinematics`'s (tested against it).
+The model is exactly :mod:`~jaxcath.catheter.kinematics`'s (tested against it).
 """
 
 from __future__ import annotations
@@ -50,14 +50,14 @@ def quat_matrix(q: jax.Array) -> jax.Array:
 
 def _safe_sqrt(x: jax.Array) -> jax.Array:
     """Square root with a finite (zero) derivative at 0: a straight arc (w = 0) is an
-    ordinary point of the Jacobian (as :func:`~jaxcath.kinematics.safe_norm`)."""
+    ordinary point of the Jacobian (as :func:`~jaxcath.catheter.kinematics.safe_norm`)."""
     zero = x <= 0
     return jnp.where(zero, 0.0, jnp.sqrt(jnp.where(zero, 1.0, x)))
 
 
 def arc_position(s: jax.Array, w: jax.Array) -> jax.Array:
     """Position (3, ...) mm after arc length ``s`` (...) mm on an arc of bending vector
-    ``w`` (2, ...) 1/mm, in its proximal frame (as :func:`~jaxcath.kinematics.arc_position`)."""
+    ``w`` (2, ...) 1/mm, in its proximal frame (as :func:`~jaxcath.catheter.kinematics.arc_position`)."""
     theta = _safe_sqrt(w[0] * w[0] + w[1] * w[1]) * s
     half = _sinc(theta / 2)
     lateral = 0.5 * s * s * half * half
@@ -104,7 +104,8 @@ def select(chain: Chain, x: jax.Array) -> jax.Array:
     """Per-part values (..., NP, B) to per-sample values (..., P, B): a one-hot sum, which
     XLA:CPU runs much faster than a gather."""
     NP = chain.part_length.shape[0]
-    onehot = (chain.sample_part[:, None] == jnp.arange(NP, dtype=chain.sample_part.dtype)[None, :, None]).astype(x.dtype)
+    parts = jnp.arange(NP, dtype=chain.sample_part.dtype)
+    onehot = (chain.sample_part[:, None] == parts[None, :, None]).astype(x.dtype)
     return jnp.sum(onehot * x[..., None, :, :], axis=-2)
 
 

@@ -22,8 +22,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import lane_chain as lc
 from ..catheter.kinematics import project_bending, quat_retract
+from . import lane_chain as lc
 from .objective import half_mean_weights
 from .solution import FitOptions, LaneResult, SolverState, status_code
 

@@ -52,7 +52,7 @@ _WINDOW_QUANTUM = 4
 
 
 def make_sweep_data(batch, centerline, window: int, dtype=jnp.float32) -> SweepData:
-    """Device arrays for a sweep from a :class:`~jaxcath.design.DesignBatch` and a centre line.
+    """Device arrays for a sweep from a :class:`~jaxcath.catheter.design.DesignBatch` and a centre line.
 
     ``centerline`` is one (M, 3) array (mm) or a sequence of them (a cohort): each is padded
     with ``window`` copies of its last point (arc length +inf), so no window reaches into the
@@ -97,7 +97,7 @@ def window_size(length_max: float, centerline) -> int:
 
 
 def gather_lanes(data: SweepData, c: jax.Array, j: jax.Array, T: int) -> Lanes:
-    """:class:`~jaxcath.lane_solver.Lanes` of problems (configuration c (B,), window start j
+    """:class:`~jaxcath.fit.lanes.Lanes` of problems (configuration c (B,), window start j
     (B,)): :func:`gather_problem`'s fields, gathered straight into lane-minor layout.
 
     Equal to ``to_lanes(vmap(gather_problem))`` (tested), but without its transposes: XLA:CPU

@@ -6,7 +6,7 @@ Lagrangian rounds, then a few polish steps on eq. (4) point-to-point as written,
 chunk of lanes is one compiled program:
 
 * (5) and (7): the rotation is a unit quaternion updated through the exponential map
-  (:func:`~jaxcath.kinematics.quat_retract`), so it never leaves the unit sphere;
+  (:func:`~jaxcath.catheter.kinematics.quat_retract`), so it never leaves the unit sphere;
 * (8) and (9): each actuator's bending vector ``w = (cos eta, sin eta) / R`` is projected onto
   the disk ``|w| <= 1 / R_min`` after every step; eta is its angle, so (9) holds by
   construction;
@@ -20,7 +20,7 @@ perfectly. Solvers return results, not exceptions: every lane gets a status code
 
 Two implementations of the same method: :func:`solve_problem` here is the readable
 per-problem kernel (``vmap`` it), and the reference in the tests; the sweep runs
-:func:`~jaxcath.lane_solver.solve_lanes`, the same arithmetic with the lane axis last, which
+:func:`~jaxcath.fit.lanes.solve_lanes`, the same arithmetic with the lane axis last, which
 XLA:CPU runs about 3x faster (``benchmarks/lane_profile.py``). Tests hold them equal.
 """
 
@@ -31,8 +31,14 @@ import jax.numpy as jnp
 
 from ..catheter.kinematics import chain_points, hat, project_bending, quat_retract, quat_to_matrix
 from .lanes import penalty
-from .objective import (closest_on_segment, correspondences, curve_residuals, half_mean_weights, point_residual,
-                        point_to_point_objective)
+from .objective import (
+    closest_on_segment,
+    correspondences,
+    curve_residuals,
+    half_mean_weights,
+    point_residual,
+    point_to_point_objective,
+)
 from .problem import Problem
 from .solution import FitOptions, LaneResult, SolverState, status_code
 
@@ -61,7 +67,7 @@ def residuals_and_jacobian(pb: Problem, q, w, corr, lam, rho, segment: bool):
     """Residuals r (3P + 3T + 1,) at (q, w) and their Jacobian J (.., 3 + 2K) with respect to
     the step (body rotation increment, bending-vector increment), by the chain rule.
 
-    Equal to ``jacfwd`` of :func:`problem_residuals` through :func:`~jaxcath.kinematics.quat_retract`
+    Equal to ``jacfwd`` of :func:`problem_residuals` through :func:`~jaxcath.catheter.kinematics.quat_retract`
     (tested), but cheaper: the rotation's Jacobian is analytic (``dp/domega = -R hat(x)``),
     forward mode runs only over the bending vectors of the catheter in its own frame, and each
     residual is differentiated with respect to the one or two points it depends on.

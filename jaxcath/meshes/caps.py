@@ -1,10 +1,10 @@
 """Closing the open ends of a surface: boundary loops, planar caps, and their :class:`Cap` records.
 
-Step 7 of :func:`jaxcath.repair.repair_mesh`: every open boundary loop of a consistently
+Step 7 of :func:`jaxcath.meshes.repair.repair_mesh`: every open boundary loop of a consistently
 wound surface gets a planar cap, a fan from the loop centre when the loop is star-shaped around
 it, else an ear clipping in the loop's best-fit plane (a fan again if that fails or would reuse
 an existing edge). The cap faces follow the input faces, loop after loop, which
-:mod:`jaxcath.vessel_ends` relies on to find them again. Host-side numpy.
+:mod:`jaxcath.anatomy.vessel_ends` relies on to find them again. Host-side numpy.
 """
 
 from __future__ import annotations

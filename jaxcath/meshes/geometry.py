@@ -1,7 +1,7 @@
 """Geometry of triangle meshes: per-face normals, areas and centroids, enclosed volume, size.
 
-Shared by the readers (:mod:`jaxcath.mesh_io`), the repair steps (:mod:`jaxcath.repair` and
-its helpers), vessel-end detection (:mod:`jaxcath.vessel_ends`) and the SynthAorta reader.
+Shared by the readers (:mod:`jaxcath.meshes.io`), the repair steps (:mod:`jaxcath.meshes.repair` and
+its helpers), vessel-end detection (:mod:`jaxcath.anatomy.vessel_ends`) and the SynthAorta reader.
 Host-side numpy only.
 """
 

@@ -5,8 +5,8 @@ Surface formats, chosen by extension (case-insensitive):
 - ``.stl`` (ASCII and binary; read here, so that a truncated file is reported as such),
 - ``.obj``, ``.ply`` (ASCII and binary), ``.off``, ``.glb`` (through trimesh; a glTF scene is
   flattened with its node transforms applied),
-- ``.vtp`` (VTK XML PolyData, what VMTK and SimVascular write; :mod:`jaxcath.vtk_xml`) and
-  ``.vtk`` (legacy VTK, POLYDATA or UNSTRUCTURED_GRID; :mod:`jaxcath.vtk_legacy`), read with
+- ``.vtp`` (VTK XML PolyData, what VMTK and SimVascular write; :mod:`jaxcath.meshes.vtk_xml`) and
+  ``.vtk`` (legacy VTK, POLYDATA or UNSTRUCTURED_GRID; :mod:`jaxcath.meshes.vtk_legacy`), read with
   numpy, ``xml.etree``, ``base64`` and ``zlib``.
 
 Polygons with more than three corners are fan-triangulated. :func:`read_mesh` returns the
@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..polyline import arc_length
 from ..errors import JaxcathError, one_line, parse_error
+from ..polyline import arc_length
 from .geometry import bbox_diagonal
 from .vtk_legacy import parse_vtk, write_vtk
 from .vtk_xml import parse_vtp, write_vtp
@@ -207,7 +207,7 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     vertices : (V, 3) float64, file units (not converted; see :func:`detect_units`)
     faces : (F, 3) int64
         Triangles; polygons are fan-triangulated. STL gives an unmerged triangle soup
-        (V = 3F); :func:`jaxcath.repair.repair_mesh` merges it. A point cloud gives F = 0.
+        (V = 3F); :func:`jaxcath.meshes.repair.repair_mesh` merges it. A point cloud gives F = 0.
 
     Raises
     ------

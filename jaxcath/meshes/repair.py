@@ -20,14 +20,14 @@ these steps:
 9. if the closed surface is a thick-walled vessel model (an inner lumen wall and an outer wall
    joined by rims at the open ends, as 3-D printed phantoms are, e.g. CathSim's
    ``low_tort.stl``), keep only the lumen wall and cap it again (see
-   :func:`jaxcath.thick_wall.lumen_of_wall`);
+   :func:`jaxcath.meshes.thick_wall.lumen_of_wall`);
 10. check that every edge is shared by exactly two consistently wound faces.
 
 :func:`load_mesh` is the whole chain used for ``aorta.mesh=FILE``: read, validate, detect the
 units, repair.
 
-The steps live in :mod:`jaxcath.mesh_topology` (1-6 and 10), :mod:`jaxcath.caps` (7-8, and the
-:class:`Cap` records) and :mod:`jaxcath.thick_wall` (9); this module chains them.
+The steps live in :mod:`jaxcath.meshes.topology` (1-6 and 10), :mod:`jaxcath.meshes.caps` (7-8, and the
+:class:`Cap` records) and :mod:`jaxcath.meshes.thick_wall` (9); this module chains them.
 """
 
 from __future__ import annotations
@@ -37,12 +37,21 @@ from pathlib import Path
 
 import numpy as np
 
-from .caps import Cap, cap_records, close_surface
 from ..errors import JaxcathError
+from .caps import Cap, cap_records, close_surface
 from .geometry import bbox_diagonal
 from .io import detect_units, read_mesh
-from .topology import check_closed, drop_degenerate, drop_duplicates, drop_unreferenced, keep_largest, merge_vertices, orient, resolve_nonmanifold
 from .thick_wall import lumen_of_wall
+from .topology import (
+    check_closed,
+    drop_degenerate,
+    drop_duplicates,
+    drop_unreferenced,
+    keep_largest,
+    merge_vertices,
+    orient,
+    resolve_nonmanifold,
+)
 
 __all__ = ["Cap", "RepairReport", "MIN_FACES", "validate_mesh", "repair_mesh", "load_mesh", "load_mesh_scaled"]
 
@@ -253,15 +262,15 @@ def load_mesh(path, units: str = "auto"):
     Parameters
     ----------
     path : str or Path
-        Any format :func:`jaxcath.mesh_io.read_mesh` reads.
+        Any format :func:`jaxcath.meshes.io.read_mesh` reads.
     units : {"auto", "mm", "m"}
-        See :func:`jaxcath.mesh_io.detect_units`.
+        See :func:`jaxcath.meshes.io.detect_units`.
 
     Returns
     -------
     vertices : (V, 3) float64, mm
     faces : (F, 3) int64
-        Closed and outward (passes :func:`jaxcath.penetration.check_watertight`).
+        Closed and outward (passes :func:`jaxcath.study.penetration.check_watertight`).
     report : RepairReport
     units_message : str
         One line saying which units were taken and why.

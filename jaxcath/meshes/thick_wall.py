@@ -4,7 +4,7 @@
 inner lumen surface and an outer surface joined by rims at the open ends. After capping, such a
 model is a closed surface with a handle per extra end; :func:`lumen_of_wall` recognises it
 (topology, then ray casting off each face) and picks out the faces of the lumen wall, which
-:func:`jaxcath.repair.repair_mesh` keeps, reverses and caps again. Host-side numpy / scipy /
+:func:`jaxcath.meshes.repair.repair_mesh` keeps, reverses and caps again. Host-side numpy / scipy /
 Open3D.
 """
 
@@ -135,7 +135,7 @@ def lumen_of_wall(v: np.ndarray, f: np.ndarray, n_faces: int, caps) -> np.ndarra
     n_faces : int
         Number of input (not cap) faces.
     caps : list
-        The cap ranges of :func:`jaxcath.caps.cap_loops`.
+        The cap ranges of :func:`jaxcath.meshes.caps.cap_loops`.
 
     Returns
     -------

@@ -2,7 +2,7 @@
 
 :func:`edge_table` is the one edge/face map of the package: which faces share each edge, how
 many, and in which direction each runs. On it are built the steps of
-:func:`jaxcath.repair.repair_mesh` that change the connectivity but not the shape: merging
+:func:`jaxcath.meshes.repair.repair_mesh` that change the connectivity but not the shape: merging
 coincident vertices, dropping degenerate, duplicate and unreferenced elements, resolving
 non-manifold edges, keeping the largest piece, making the winding consistent, and the final
 closed-surface check. Host-side numpy / scipy.

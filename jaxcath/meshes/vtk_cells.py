@@ -2,13 +2,13 @@
 
 A VTK cell list is a flat connectivity array plus, for every cell, where it ends (XML
 ``offsets``, legacy 5.x ``OFFSETS``) or how many points it has (legacy count-prefixed
-layout, decoded in :mod:`jaxcath.vtk_legacy`). Polygons are fan-triangulated and triangle
+layout, decoded in :mod:`jaxcath.meshes.vtk_legacy`). Polygons are fan-triangulated and triangle
 strips unrolled, keeping the cell order.
 """
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 

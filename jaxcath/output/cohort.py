@@ -23,7 +23,7 @@ def write_cohort(results, root: str | Path = "outputs", run_id: str = "", figure
     run folder per patient; all of it appears at once or not at all.
 
     ``run_id`` empty means ``cohort-<time>-<random>``; ``folder`` is a
-    :class:`~jaxcath.staging.RunFolder` claimed before the work (then ``root`` and ``run_id``
+    :class:`~jaxcath.output.staging.RunFolder` claimed before the work (then ``root`` and ``run_id``
     are not used). Returns the folder's path.
     """
     from .staging import claim_run_folder

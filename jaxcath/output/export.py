@@ -101,9 +101,9 @@ def export_mesh(run: Path, name: str, position: int, output: Path) -> Path:
     import jax.numpy as jnp
     import trimesh
 
+    from ..catheter.design import enumerate_configurations, pack_designs
     from ..catheter.mesh import mesh_template, pose_mesh
     from ..config import load_config
-    from ..catheter.design import enumerate_configurations, pack_designs
 
     run, output = Path(run), Path(output)
     if output.suffix.lower() not in (".ply", ".stl"):

@@ -19,8 +19,8 @@ is safe to call any number of times. NaN entries are skipped.
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import matplotlib
 import numpy as np

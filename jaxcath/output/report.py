@@ -1,4 +1,4 @@
-"""The figures of a run folder, from a :class:`~jaxcath.sweep.SweepResult`."""
+"""The figures of a run folder, from a :class:`~jaxcath.study.sweep.SweepResult`."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Run folders: what a sweep writes, into a claimed staging folder renamed into place.
 
-A run folder is complete or absent (:mod:`jaxcath.staging`): if anything fails while writing,
+A run folder is complete or absent (:mod:`jaxcath.output.staging`): if anything fails while writing,
 the staging folder is removed and nothing appears under ``outputs/``. ``manifest.json`` holds
 the SHA-256 of every other file, so a reader (``jaxcath export``) can tell an edited or
 damaged file. See ``outputs/README.md`` for the contract.
@@ -20,12 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..polyline import arc_length
-from ..config import to_toml
-from ..fit.runner import default_workers
 from ..catheter.design import Configuration
 from ..catheter.kinematics import paper_eta, w_to_radius_eta
+from ..config import to_toml
+from ..fit.runner import default_workers
 from ..fit.solution import STATUS_NAMES
+from ..polyline import arc_length
 from .staging import RunFolder, claim_run_folder
 
 SCORE_COLUMNS = ["rank", "name", "family", "lengths_mm", "catheter_length_mm", "positions", "d_p",
@@ -43,7 +43,7 @@ def _versions() -> dict[str, str]:
 
 
 def trajectory_arrays(result) -> dict[str, np.ndarray]:
-    """The ``trajectories.npz`` arrays (C, J, ...) of a :class:`~jaxcath.sweep.SweepResult`."""
+    """The ``trajectories.npz`` arrays (C, J, ...) of a :class:`~jaxcath.study.sweep.SweepResult`."""
     batch = result.batch
     C, K = batch.actuator_length.shape
     counts = np.bincount(result.c, minlength=C)
@@ -116,7 +116,7 @@ def write_run(result, root: str | Path = "outputs", run_id: str = "", figures: b
     figures : bool
         Also write the PNG figures.
     folder : RunFolder, optional
-        A folder claimed before the work started (:func:`~jaxcath.staging.claim_run_folder`),
+        A folder claimed before the work started (:func:`~jaxcath.output.staging.claim_run_folder`),
         as the CLI does, so a clash is found before computing. It is committed here.
     """
     folder = folder if folder is not None else claim_run_folder(root, run_id)
@@ -180,7 +180,7 @@ def _key(status_name: str) -> str:  # "iteration limit" -> "iteration_limit"
 
 def trust_note(result) -> str:
     """One line on whether the ranking can be trusted (empty when it can): configurations with
-    non-finite or infeasible fits are not ranked (see :func:`~jaxcath.score.score_configurations`)."""
+    non-finite or infeasible fits are not ranked (see :func:`~jaxcath.study.score.score_configurations`)."""
     s = result.scores
     bad = np.nonzero(s.problems_failed > 0)[0]
     if len(bad) == 0:

@@ -1,7 +1,7 @@
 """Cohorts: one design study over several patients, solved in one batch.
 
 :func:`run_cohort` loads every patient's anatomy, solves all (patient, configuration,
-position) problems in the same lanes (:func:`~jaxcath.sweep.run_study`) and
+position) problems in the same lanes (:func:`~jaxcath.study.sweep.run_study`) and
 :func:`write_cohort` writes one folder holding each patient's complete run folder and the
 cohort table ``cohort.csv``: each configuration's eq. (11) score per patient, its mean and its
 worst case, and the configuration a manufacturer would pick for the whole group
@@ -17,8 +17,8 @@ that patient's configurations; the table also keeps each patient's rank.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
 import re
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -82,7 +82,7 @@ def run_cohort(cfg: SweepConfig, specs: list[str], log=print, check=None):
     ``check``, if given, is called with the loaded anatomies before the solve (the CLI prints
     the study's size there and refuses one past the memory limit).
 
-    Returns the list of :class:`~jaxcath.sweep.SweepResult` (one per patient, in order), with
+    Returns the list of :class:`~jaxcath.study.sweep.SweepResult` (one per patient, in order), with
     unique patient names.
     """
     import time

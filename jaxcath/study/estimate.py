@@ -71,7 +71,7 @@ def _grid(design) -> tuple[int, float, float]:
 
 def _length_histogram(comps, design) -> tuple[np.ndarray, np.ndarray]:
     """Catheter lengths (mm) of the design space and how many configurations have each, as
-    :func:`~jaxcath.design.enumerate_configurations` would enumerate them (without ``only``).
+    :func:`~jaxcath.catheter.design.enumerate_configurations` would enumerate them (without ``only``).
 
     Counts come from polynomial powers: the number of n-tuples of grid indices with index sum k
     is the k-th coefficient of ``(1 + x + ... + x^(n_L - 1))^n``.
@@ -118,7 +118,7 @@ def count_configurations(comps, design) -> int:
 
 
 def _n_positions(centerline: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-    """Positions per catheter length, as :func:`~jaxcath.initial.positions` counts them."""
+    """Positions per catheter length, as :func:`~jaxcath.fit.initial.positions` counts them."""
     from ..polyline import arc_length
 
     s = arc_length(np.asarray(centerline, float))

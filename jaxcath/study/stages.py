@@ -38,8 +38,8 @@ from .penetration import penetrate
 from .score import Scores, failed_problems, score_configurations
 
 __all__ = ["Problems", "Fits", "build_problems", "make_solver", "geometric_guesses", "solve_starts",
-           "neighbour_guesses", "neighbour_pass",
-           "pose_centerlines", "penetrate_patient", "score_patient", "select_best", "take", "merge", "usable", "fit_dtype"]
+           "neighbour_guesses", "neighbour_pass", "pose_centerlines", "penetrate_patient", "score_patient",
+           "select_best", "take", "merge", "usable", "fit_dtype"]
 
 
 class Problems(NamedTuple):
@@ -195,7 +195,8 @@ def neighbour_pass(cfg: SweepConfig, problems: Problems, solver: LaneSolver, fit
     lanes = solver.solve(np.repeat(problems.c, 2), np.repeat(problems.jg, 2), qn.reshape(N * 2, 4),
                          wn.reshape(N * 2, K, 2), cfg.fit.neighbour_iterations, cfg.fit.neighbour_rounds, progress)
     idx = select_best(lanes, 2)
-    best, kind = merge(fits.best, fits.start_kind, take(lanes, idx, 2), START_KINDS.index("previous") + idx.astype(np.int32))
+    kind = START_KINDS.index("previous") + idx.astype(np.int32)
+    best, kind = merge(fits.best, fits.start_kind, take(lanes, idx, 2), kind)
     return Fits(best, kind, np.concatenate([fits.lane_status, lanes.status]),
                 np.concatenate([fits.lane_patient, np.repeat(problems.patient, 2)]))
 

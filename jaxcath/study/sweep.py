@@ -20,8 +20,15 @@ from ..catheter.mesh import MeshBatch, pack_meshes
 from ..config import SweepConfig
 from .estimate import check_budget, estimate_study
 from .score import Scores
-from .stages import (build_problems, make_solver, neighbour_pass, penetrate_patient, pose_centerlines,
-                     score_patient, solve_starts)
+from .stages import (
+    build_problems,
+    make_solver,
+    neighbour_pass,
+    penetrate_patient,
+    pose_centerlines,
+    score_patient,
+    solve_starts,
+)
 
 __all__ = ["SweepResult", "load_aorta", "run_sweep", "run_study"]
 

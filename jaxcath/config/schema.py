@@ -1,4 +1,4 @@
-"""Configuration: frozen dataclasses loaded from TOML files in ``configs/``.
+"""The configuration's schema: frozen dataclasses, their defaults and their range checks.
 
 A config file is a TOML document whose tables mirror :class:`SweepConfig`; any value can be
 overridden on the command line with dotted ``key=value`` arguments
@@ -9,16 +9,12 @@ name; values are checked for type and range, and every error names the key.
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import math
 import re
-import tomllib
-import typing
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Literal
 
-from .errors import JaxcathError
+from ..errors import JaxcathError
 
 
 @dataclass(frozen=True)
@@ -180,8 +176,9 @@ class FitConfig:
     ``outer_iterations`` augmented-Lagrangian rounds for constraint (6), penalty ``rho``;
     ``neighbour_passes`` extra rounds restart every problem from its neighbouring positions'
     solutions, with ``neighbour_iterations`` LM steps in each of ``neighbour_rounds``
-    augmented-Lagrangian rounds (they start close). ``starts`` names the geometric initial guesses of the first pass
-    (comma-separated, from ``shape``, ``shape-extended``, ``chord``). ``chunk_size`` lanes (problem x start) are solved per compiled call, by ``workers`` host
+    augmented-Lagrangian rounds (they start close). ``starts`` names the geometric initial
+    guesses of the first pass (comma-separated, from ``shape``, ``shape-extended``, ``chord``).
+    ``chunk_size`` lanes (problem x start) are solved per compiled call, by ``workers`` host
     threads (0: two per core, at most 16; results do not depend on it).
     ``distance`` is the point-to-curve distance the solver minimises: ``segment`` (to the
     polyline) or ``point`` (to its vertices, eq. (3) as written); with ``segment``,
@@ -322,198 +319,3 @@ def _in_range(key: str, value: float, low: float, high: float, low_open: bool = 
 def _int_range(key: str, value: int, low: int, high: int) -> None:
     if not low <= value <= high:
         raise JaxcathError(f"{key} must be an integer from {low} to {high}, got {value}")
-
-
-def _choice(key: str, value: str, choices: tuple[str, ...]) -> None:
-    if value not in choices:
-        raise JaxcathError(f"{key} must be one of {', '.join(choices)}; got {value!r}")
-
-
-# ----------------------------------------------------------------------------- building
-
-
-#: Keys of earlier versions, and what replaced them.
-_RENAMED = {"aorta.source": "aorta.mesh"}
-
-
-def _nearest(key: str, options: typing.Iterable[str]) -> str:
-    if key in _RENAMED:
-        return f" (did you mean '{_RENAMED[key]}'?)"
-    match = difflib.get_close_matches(key, list(options), n=1, cutoff=0.4)
-    return f" (did you mean '{match[0]}'?)" if match else ""
-
-
-def _coerce(key: str, value: object, typ: object) -> object:
-    """Check/convert one leaf value against its annotated type."""
-    if typing.get_origin(typ) is typing.Literal:
-        choices = typing.get_args(typ)
-        if not isinstance(value, str) or value not in choices:
-            raise JaxcathError(f"{key} must be one of {', '.join(choices)}; got {value!r}")
-        return value
-    if typ is bool:
-        if isinstance(value, bool):
-            return value
-        if isinstance(value, str) and value.lower() in ("true", "false", "1", "0", "yes", "no"):
-            return value.lower() in ("true", "1", "yes")
-        raise JaxcathError(f"{key} expects true or false, got {value!r}")
-    if typ is int:
-        if isinstance(value, bool):
-            raise JaxcathError(f"{key} expects an integer, got {value!r}")
-        if isinstance(value, int):
-            return value
-        if isinstance(value, float) and value.is_integer():
-            return int(value)
-        if isinstance(value, str):
-            try:
-                return int(value)
-            except ValueError:
-                pass
-        raise JaxcathError(f"{key} expects an integer, got {value!r}")
-    if typ is float:
-        if isinstance(value, bool):
-            raise JaxcathError(f"{key} expects a number, got {value!r}")
-        if isinstance(value, (int, float)):
-            out = float(value)
-        elif isinstance(value, str):
-            try:
-                out = float(value)
-            except ValueError:
-                raise JaxcathError(f"{key} expects a number, got {value!r}") from None
-        else:
-            raise JaxcathError(f"{key} expects a number, got {value!r}")
-        if not math.isfinite(out):
-            raise JaxcathError(f"{key} must be finite, got {value!r}")
-        return out
-    if typ is str:
-        if isinstance(value, (dict, list)):
-            raise JaxcathError(f"{key} expects a string, got {value!r}")
-        return str(value)
-    raise TypeError(f"unsupported config type {typ!r} for {key}")  # a bug, not user input
-
-
-def _build(cls: type, data: dict, prefix: str, base: object | None = None) -> object:
-    """Build dataclass ``cls`` from nested ``data``, starting from ``base`` (or defaults)."""
-    hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
-    for key in data:
-        if key not in names:
-            full = f"{prefix}{key}"
-            valid = [f"{prefix}{n}" for n in names]
-            raise JaxcathError(f"unknown config key '{full}'{_nearest(full, valid)}")
-    base = base if base is not None else cls()
-    values = {}
-    for name in names:
-        typ = hints[name]
-        current = getattr(base, name)
-        if name not in data:
-            values[name] = current
-            continue
-        value = data[name]
-        if dataclasses.is_dataclass(typ):
-            if not isinstance(value, dict):
-                raise JaxcathError(f"{prefix}{name} is a table; set its keys, e.g. {prefix}{name}.<key>=...")
-            values[name] = _build(typ, value, f"{prefix}{name}.", current)
-        else:
-            values[name] = _coerce(f"{prefix}{name}", value, typ)
-    return cls(**values)
-
-
-def _all_keys(cls: type, prefix: str = "") -> list[str]:
-    out = []
-    hints = typing.get_type_hints(cls)
-    for f in dataclasses.fields(cls):
-        typ = hints[f.name]
-        if dataclasses.is_dataclass(typ):
-            out += _all_keys(typ, f"{prefix}{f.name}.")
-        else:
-            out.append(f"{prefix}{f.name}")
-    return out
-
-
-def parse_overrides(overrides: typing.Sequence[str]) -> dict:
-    """Turn ``["a.b=1", "c=x"]`` into a nested dict; values stay strings until checked."""
-    valid = _all_keys(SweepConfig)
-    tables = {k.rsplit(".", 1)[0] for k in valid if "." in k}
-    tree: dict = {}
-    for item in overrides:
-        if "=" not in item:
-            raise JaxcathError(f"override '{item}' must look like key=value (e.g. score.alpha=0.5)")
-        key, value = item.split("=", 1)
-        key = key.strip()
-        if key not in valid:
-            hint = "; it is a table, set one of its keys" if key in tables else ""
-            raise JaxcathError(f"unknown config key '{key}'{_nearest(key, valid)}{hint}")
-        node = tree
-        parts = key.split(".")
-        for p in parts[:-1]:
-            node = node.setdefault(p, {})
-        node[parts[-1]] = value.strip()
-    return tree
-
-
-def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] = ()) -> SweepConfig:
-    """Load a :class:`SweepConfig` from a TOML file and dotted ``key=value`` overrides.
-
-    Parameters
-    ----------
-    path : str or Path, optional
-        TOML file; ``None`` uses the built-in defaults (identical to ``configs/default.toml``).
-    overrides : sequence of str
-        ``key=value`` strings applied after the file.
-    """
-    cfg = SweepConfig()
-    if path is not None:
-        path = Path(path)
-        if not path.is_file():
-            raise JaxcathError(f"config file '{path}' not found")
-        try:
-            data = tomllib.loads(path.read_text())
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise JaxcathError(f"config file '{path}' is not valid TOML: {exc}") from None
-        try:
-            cfg = _build(SweepConfig, data, "")
-        except JaxcathError as exc:
-            raise JaxcathError(f"{path}: {exc}") from None
-    cfg = _build(SweepConfig, parse_overrides(overrides), "", cfg)
-    cfg._check()
-    return cfg
-
-
-def to_toml(cfg: object, prefix: str = "") -> str:
-    """Write a config dataclass as TOML (the resolved config of a run)."""
-    scalars, tables = [], []
-    for f in dataclasses.fields(cfg):
-        value = getattr(cfg, f.name)
-        if dataclasses.is_dataclass(value):
-            tables.append((f.name, value))
-        else:
-            scalars.append(f"{f.name} = {_toml_value(value)}")
-    out = []
-    if scalars:
-        if prefix:
-            out.append(f"[{prefix}]")
-        out += scalars
-        out.append("")
-    for name, value in tables:
-        out.append(to_toml(value, f"{prefix}.{name}" if prefix else name))
-    return "\n".join(out)
-
-
-def _toml_value(value: object) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (int, float)):
-        return repr(value)
-    # a TOML basic string: escape backslash, quote and every control character
-    out = []
-    for ch in str(value):
-        if ch == "\\":
-            out.append("\\\\")
-        elif ch == '"':
-            out.append('\\"')
-        elif ord(ch) < 32 or ord(ch) == 127:
-            out.append(f"\\u{ord(ch):04x}")
-        else:
-            out.append(ch)
-    return '"' + "".join(out) + '"'
-
