@@ -270,7 +270,7 @@ def main(argv: list[str] | None = None) -> int:
         args.config = None
     from . import runtime
 
-    runtime.xla_flags()
+    runtime.setup(cache=False)  # XLA flags before JAX starts; sweep and cohort turn the cache on
     try:
         with _signals_raise():
             return args.func(args)
