@@ -67,7 +67,8 @@ def _fake(name, scores):
     order = np.argsort(np.where(np.isfinite(s), s, np.inf), kind="stable")
     rank = np.empty(len(s), int)
     rank[order] = np.arange(1, len(s) + 1)
-    return SimpleNamespace(aorta=SimpleNamespace(name=name), scores=SimpleNamespace(score=s, rank=rank),
+    scores = SimpleNamespace(score=s, rank=rank, positions=np.ones(len(s), int))
+    return SimpleNamespace(aorta=SimpleNamespace(name=name), scores=scores,
                            batch=SimpleNamespace(names=np.array(["a", "b", "c", "d"])))
 
 
@@ -147,3 +148,47 @@ def test_cohort_usage_errors(tmp_path, capsys, args, fragment):
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1 and fragment in err, err
     assert not root.exists() or not any(root.iterdir())
+
+
+def _short_aorta():
+    """A closed tube with a 60 mm centre line: shorter than every catheter of the small run."""
+    import trimesh
+
+    from jaxcath.anatomy import Aorta
+
+    tube = trimesh.creation.cylinder(radius=12.0, height=70.0, sections=48)
+    z = np.linspace(-30.0, 30.0, 16)
+    return Aorta(tube.vertices, tube.faces, np.column_stack([0 * z, 0 * z, z]), "short", source="short.stl")
+
+
+def test_a_short_patient_gets_empty_scores_and_the_cohort_goes_on(tmp_path, small_run):
+    """Issue 12, item 4: no positions for a patient is a note, not the end of the cohort."""
+    from jaxcath.anatomy import builtin_aorta
+    from jaxcath.config import load_config
+    from jaxcath.output.cohort import write_cohort
+    from jaxcath.study.sweep import run_study
+
+    cfg = load_config(None, list(SMALL_OVERRIDES))
+    results = run_study(cfg, [builtin_aorta(spacing_mm=6.0), _short_aorta()])
+    short = results[1]
+    assert short.n_problems == 0 and not short.scores.ranked.any()
+    assert "shorter than every catheter" in short.aorta.notes[-1]
+    t = cohort_table(results)
+    assert list(t.left_out) == [False, True] and t.complete.all() and t.pick >= 0
+    np.testing.assert_allclose(t.worst, results[0].scores.score)  # the pick is the first patient's best
+    folder = write_cohort(results, tmp_path, "c", figures=True)
+    rows = list(csv.DictReader(open(folder / "cohort.csv")))
+    assert all(r["score_short"] == "" and r["rank_short"] == "" for r in rows)
+    assert rows[0]["pick"] == "1" and rows[0]["name"] == results[0].batch.names[np.argmin(results[0].scores.rank)]
+    summary = json.loads((folder / "cohort.json").read_text())
+    assert any("short" in n and "left out" in n for n in summary["notes"])
+    assert [p["left_out"] for p in summary["patients"]] == [False, True]
+    assert (folder / "short" / "scores.csv").is_file() and (folder / "cohort.png").is_file()
+
+
+def test_a_cohort_of_only_short_patients_is_one_line(small_run):
+    from jaxcath.config import load_config
+    from jaxcath.study.sweep import run_study
+
+    with pytest.raises(JaxcathError, match="shorter than every catheter"):
+        run_study(load_config(None, list(SMALL_OVERRIDES)), [_short_aorta(), _short_aorta()])

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +33,21 @@ def write_cohort(results, root: str | Path = "outputs", run_id: str = "", figure
     return folder.fill(lambda staging, name: _write_cohort_contents(results, staging, name, figures))
 
 
+def folder_names(names: list[str]) -> list[str]:
+    """Distinct, plain folder names for patients (``run_cohort`` names them so already; a
+    library caller's ``Aorta.name`` may hold any characters)."""
+    out, used = [], {"cohort.csv", "cohort.json", "cohort.png"}
+    for name in names:
+        base = re.sub(r"[^A-Za-z0-9._+-]+", "-", name).strip("-.")[:100] or "patient"
+        k, cand = 1, base
+        while cand in used:
+            k += 1
+            cand = f"{base}-{k}"
+        used.add(cand)
+        out.append(cand)
+    return out
+
+
 def _best_name(r) -> str | None:
     ranked = np.nonzero(r.scores.ranked)[0]
     return str(r.batch.names[ranked[np.argmin(r.scores.rank[ranked])]]) if len(ranked) else None
@@ -40,8 +56,8 @@ def _best_name(r) -> str | None:
 def _write_cohort_contents(results, tmp: Path, run_id: str, figures: bool) -> None:
     from .rundir import trust_note, write_run
 
-    for r in results:
-        write_run(r, tmp, r.aorta.name, figures=figures)
+    for r, name in zip(results, folder_names([r.aorta.name for r in results])):
+        write_run(r, tmp, name, figures=figures)
     t = cohort_table(results)
     _write_table(t, results, tmp / "cohort.csv")
     pick = t.pick
@@ -49,12 +65,14 @@ def _write_cohort_contents(results, tmp: Path, run_id: str, figures: bool) -> No
         "run_id": run_id,
         "patients": [{"name": r.aorta.name, "source": r.aorta.source, "problems": int(r.n_problems),
                       "centerline_length_mm": round(float(r.aorta.centerline_length_mm), 1),
-                      "best": _best_name(r)} for r in results],
+                      "best": _best_name(r), "left_out": bool(out)} for r, out in zip(results, t.left_out)],
         "pick": None if pick < 0 else {"name": t.names[pick], "worst_score": float(t.worst[pick]),
                                        "mean_score": float(t.mean[pick])},
         "pick_rule": "lowest worst-case eq. (11) score over the patients, ties by the mean",
         "configurations_complete": int(t.complete.sum()),
-        "notes": [f"{r.aorta.name}: {note}" for r in results if (note := trust_note(r))],
+        "notes": [f"{r.aorta.name}: {note}" for r in results if (note := trust_note(r))]
+        + [f"{r.aorta.name}: {r.aorta.notes[-1]}; left out of the mean, the worst case and the pick"
+           for r, out in zip(results, t.left_out) if out],
         "timings_s": {k: round(float(v), 3) for k, v in results[0].timings_s.items()
                       if k in ("aorta", "compile", "fit")},
     }
@@ -73,7 +91,8 @@ def _write_table(t: CohortTable, results, path: Path) -> None:
         wr.writerow(cols)
         for n, i in enumerate(t.order, start=1):
             wr.writerow([n if t.complete[i] else "", t.names[i], cfgs[i].family, cfgs[i].lengths_label]
-                        + [f"{v:.6g}" for v in t.score[i]] + [int(v) for v in t.rank[i]]
+                        + ["" if out else f"{v:.6g}" for v, out in zip(t.score[i], t.left_out)]
+                        + ["" if out else int(v) for v, out in zip(t.rank[i], t.left_out)]
                         + [f"{t.mean[i]:.6g}", f"{t.worst[i]:.6g}", int(i == t.pick)])
 
 
@@ -88,7 +107,7 @@ def plot_cohort(t: CohortTable, path: Path, top: int = 20) -> None:
     y = np.arange(len(idx))[::-1]
     ax.barh(y, t.worst[idx], color="0.85", label="worst case")
     markers = "osD^v<>ph*"
-    for p in range(P):
+    for p in [p for p in range(P) if not t.left_out[p]]:
         ax.scatter(t.score[idx, p], y, s=18, marker=markers[p % len(markers)], zorder=3,
                    label=t.patients[p])
     ax.scatter(t.mean[idx], y, marker="|", s=160, color="k", zorder=4, label="mean")

@@ -105,6 +105,8 @@ def run_cohort(cfg: SweepConfig, specs: list[str], log=print, check=None):
     results = run_study(cfg, aortas, t_aorta=time.perf_counter() - t0)
     for r in results:  # each run folder's config.toml reruns that patient alone
         r.cfg = dataclasses.replace(cfg, aorta=dataclasses.replace(cfg.aorta, mesh=r.aorta.source))
+        if r.n_problems == 0:
+            log(f"  {r.aorta.name}: {r.aorta.notes[-1]}; left out of the cohort's pick")
     return results
 
 
@@ -114,9 +116,11 @@ class CohortTable:
 
     names : (C,) str; patients : (P,) names; score : (C, P), NaN where a patient cannot take
     that configuration (or its fits failed there); rank : (C, P), each patient's own rank;
-    mean, worst : (C,); complete : (C,) bool, a score for every patient; order : (C,)
-    configuration indices best first (worst case, then mean); pick : int, the first of
-    ``order``, -1 if no configuration is complete.
+    mean, worst : (C,); complete : (C,) bool, a score for every patient who has one at all;
+    order : (C,) configuration indices best first (worst case, then mean); pick : int, the
+    first of ``order``, -1 if no configuration is complete; left_out : (P,) bool, patients
+    whose centre line is shorter than every catheter (no positions, so no scores): they are
+    reported, and left out of the mean, the worst case and the pick.
     """
 
     names: np.ndarray
@@ -128,6 +132,7 @@ class CohortTable:
     complete: np.ndarray
     order: np.ndarray
     pick: int
+    left_out: np.ndarray
 
 
 def cohort_table(results) -> CohortTable:
@@ -135,13 +140,16 @@ def cohort_table(results) -> CohortTable:
     per patient, the same configurations in each)."""
     score = np.stack([r.scores.score for r in results], axis=1)
     rank = np.stack([r.scores.rank for r in results], axis=1)
-    complete = np.all(np.isfinite(score), axis=1)
+    left_out = np.array([int(np.sum(r.scores.positions)) == 0 for r in results])
+    used = score[:, ~left_out]
+    complete = np.all(np.isfinite(used), axis=1) & (used.shape[1] > 0)
     with np.errstate(invalid="ignore"):
-        mean = np.where(complete, np.nanmean(np.where(np.isfinite(score), score, np.nan), axis=1), np.nan)
-        worst = np.where(complete, np.nanmax(np.where(np.isfinite(score), score, -np.inf), axis=1), np.nan)
+        mean = np.where(complete, np.nanmean(np.where(np.isfinite(used), used, np.nan), axis=1), np.nan)
+        worst = np.where(complete, np.nanmax(np.where(np.isfinite(used), used, -np.inf), axis=1), np.nan)
     key_w = np.where(complete, worst, np.inf)
     key_m = np.where(complete, mean, np.inf)
     order = np.lexsort((key_m, key_w))
     pick = int(order[0]) if complete.any() else -1
     return CohortTable(names=np.asarray(results[0].batch.names).astype(str), patients=[r.aorta.name for r in results],
-                       score=score, rank=rank, mean=mean, worst=worst, complete=complete, order=order, pick=pick)
+                       score=score, rank=rank, mean=mean, worst=worst, complete=complete, order=order, pick=pick,
+                       left_out=left_out)

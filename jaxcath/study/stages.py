@@ -49,7 +49,8 @@ class Problems(NamedTuple):
     (M_p, 3) mm; patient, c, j : (N,) int, patient, configuration and position (index into
     the patient's centre line) of each problem, grouped by patient; jg : (N,) int, the
     position in the stacked centre lines; data : the device arrays; window : T (static);
-    dtype : the fit's dtype.
+    dtype : the fit's dtype; short : one line per patient whose centre line is shorter than
+    every catheter (it has no problems), empty for the others.
     """
 
     configs: list[Configuration]
@@ -62,6 +63,7 @@ class Problems(NamedTuple):
     data: SweepData
     window: int
     dtype: object
+    short: tuple[str, ...] = ()
 
     @property
     def n(self) -> int:
@@ -96,27 +98,31 @@ def fit_dtype(cfg: SweepConfig):
 
 def build_problems(cfg: SweepConfig, aortas: list[Aorta]) -> Problems:
     """Stage 1: enumerate the configurations, find every position on every patient, and stack
-    the padded data. A patient on which no configuration fits is refused with one line."""
+    the padded data. A patient shorter than every catheter gets no problems and a line in
+    ``short`` (a cohort goes on without it); if no patient has a problem, one line refuses it."""
     K = cfg.design.max_actuators
     configs = enumerate_configurations(cfg.components, cfg.design)
     batch = pack_designs(configs, cfg.design, n_parts=3 * K + 3, n_actuators=K)
     cls = [a.centerline for a in aortas]
-    p_of, c, j = [], [], []
+    p_of, c, j, short = [], [], [], []
     for p, (a, cl) in enumerate(zip(aortas, cls)):
         check_watertight(a.vertices, a.faces, a.name)
         pos = positions(cl, batch.length)
-        if sum(len(x) for x in pos) == 0:
-            raise JaxcathError(f"aorta '{a.name}': its centre line ({arc_length(cl)[-1]:.0f} mm) is shorter "
-                               f"than every catheter ({batch.length.min():.0f} mm or more)")
+        too_short = sum(len(x) for x in pos) == 0
+        short.append(f"its centre line ({arc_length(cl)[-1]:.0f} mm) is shorter than every catheter "
+                     f"({batch.length.min():.0f} mm or more): no positions, no scores" if too_short else "")
         c.append(np.concatenate([np.full(len(x), i, np.int32) for i, x in enumerate(pos)]))
         j.append(np.concatenate(pos).astype(np.int32))
         p_of.append(np.full(len(c[-1]), p, np.int32))
+    if all(short):
+        raise JaxcathError(f"aorta '{aortas[0].name}': {short[0].split(': no positions')[0]}"
+                           + (" (and so is every other patient's)" if len(aortas) > 1 else ""))
     p_of, c, j = np.concatenate(p_of), np.concatenate(c), np.concatenate(j)
     dtype = fit_dtype(cfg)
     T = window_size(batch.length.max(), cls)
     data = make_sweep_data(batch, cls, T, dtype)
     jg = (centerline_offsets(cls, T)[p_of] + j).astype(np.int32)
-    return Problems(configs, batch, cls, p_of, c, j, jg, data, T, dtype)
+    return Problems(configs, batch, cls, p_of, c, j, jg, data, T, dtype, tuple(short))
 
 
 def make_solver(cfg: SweepConfig, problems: Problems) -> LaneSolver:

@@ -9,7 +9,7 @@ program. The result is a :class:`SweepResult` per anatomy; writing it is
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -148,6 +148,8 @@ def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0) -> li
         tp["score"] = time.perf_counter() - t0
         tp["total"] = shared + t_aorta + (time.perf_counter() - t_p)
         lanes_p = fits.lane_patient == p
+        if problems.short[p]:
+            a = replace(a, notes=a.notes + (problems.short[p],))
         results.append(SweepResult(
             cfg=cfg, batch=problems.batch, meshes=meshes, aorta=a, c=problems.c[m], j=problems.j[m], q=best.q,
             w=best.w, objective=best.objective, solver_objective=best.solver_objective, constraint=best.constraint,
