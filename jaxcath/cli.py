@@ -71,15 +71,6 @@ def _load(args: argparse.Namespace):
     return cfg
 
 
-def _size_check(cfg, aortas) -> None:
-    """Print the study's estimated size; refuse it (one line) past the memory limit."""
-    from .study.estimate import check_budget, estimate_study
-
-    size = estimate_study(cfg, [a.centerline for a in aortas])
-    print(f"size: {size.describe()}")
-    check_budget(cfg, size)
-
-
 def _print_summary(result) -> None:
     from .fit.solution import STATUS_NAMES
 
@@ -131,8 +122,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         for line in aorta.notes:
             print(f"aorta: {line}")
         t_aorta = time.perf_counter() - t0
-        _size_check(cfg, [aorta])
-        result = run_sweep(cfg, aorta)
+        result = run_sweep(cfg, aorta, log=print)  # prints the size first; refuses one too large
         result.timings_s["aorta"] = t_aorta  # loading, repair and centre-line extraction
         result.timings_s["total"] += t_aorta
         path = write_run(result, figures=cfg.output.figures, folder=folder)
@@ -157,7 +147,7 @@ def _cmd_cohort(args: argparse.Namespace) -> int:
     runtime.enable_cache()
     with claim_run_folder(cfg.output.root, cfg.output.run_id, prefix="cohort-") as claimed:
         print(f"cohort: {len(specs)} patients")
-        results = run_cohort(cfg, specs, check=lambda aortas: _size_check(cfg, aortas))
+        results = run_cohort(cfg, specs)
         folder = write_cohort(results, figures=cfg.output.figures, folder=claimed)
     t = cohort_table(results)
     r0 = results[0]

@@ -33,6 +33,18 @@ SMALL_OVERRIDES = (
 )
 
 
+@pytest.fixture
+def no_compile(monkeypatch):
+    """Fail the test if the solver would be compiled (a bad input's error must come before any
+    JAX work)."""
+    import jaxcath.fit
+
+    def trap(self):
+        pytest.fail("a bad input reached the solver's compilation")
+
+    monkeypatch.setattr(jaxcath.fit.LaneSolver, "compile", trap)
+
+
 @dataclass
 class SmallRun:
     root: Path          # output.root (contains only the run folder)
@@ -55,8 +67,8 @@ def small_run(tmp_path_factory) -> SmallRun:
     results = []
     original = sweep_mod.run_sweep
 
-    def recording_run_sweep(cfg, aorta=None):
-        res = original(cfg, aorta)
+    def recording_run_sweep(cfg, aorta=None, log=None):
+        res = original(cfg, aorta, log)
         results.append(res)
         return res
 

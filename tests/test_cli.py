@@ -16,17 +16,6 @@ JAXCATH = Path(sys.executable).parent / "jaxcath"  # the console script of this 
 DEFAULT_TOML = Path(__file__).resolve().parents[1] / "configs" / "default.toml"
 
 
-@pytest.fixture
-def no_compile(monkeypatch):
-    """Fail the test if the solver would be compiled (the error must come before any JAX work)."""
-    import jaxcath.fit
-
-    def trap(self):
-        pytest.fail("a bad input reached the solver's compilation")
-
-    monkeypatch.setattr(jaxcath.fit.LaneSolver, "compile", trap)
-
-
 def _check_error(rc, out, err, root: Path, *fragments):
     assert rc == 2
     assert out == ""

@@ -31,13 +31,6 @@ def _run(argv):
     return rc, out.getvalue(), err.getvalue()
 
 
-@pytest.fixture
-def no_compile(monkeypatch):
-    import jaxcath.fit
-
-    monkeypatch.setattr(jaxcath.fit.LaneSolver, "compile", lambda self: pytest.fail("bad input reached the solver"))
-
-
 def _tube_stl(path: Path) -> Path:
     import trimesh
 

@@ -53,13 +53,6 @@ def _nothing_under(root: Path) -> None:
     assert not root.exists() or list(root.iterdir()) == [], list(root.iterdir())
 
 
-@pytest.fixture
-def no_compile(monkeypatch):
-    import jaxcath.fit
-
-    monkeypatch.setattr(jaxcath.fit.LaneSolver, "compile", lambda self: pytest.fail("bad input reached the solver"))
-
-
 # ----------------------------------------------------------------------------- claims
 
 

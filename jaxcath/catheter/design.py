@@ -117,6 +117,12 @@ def make_configuration(family: int, proximal: tuple[float, ...], distal: tuple[f
     return Configuration(f"{letters}-{lengths}", family, tuple(parts))
 
 
+def grid_steps(design: DesignConfig) -> int:
+    """Steps of the actuator length grid: lengths ``length_min_mm + k * length_step_mm`` for
+    ``k = 0 .. grid_steps`` (the last one at most ``length_max_mm``)."""
+    return int(math.floor((design.length_max_mm - design.length_min_mm) / design.length_step_mm + 1e-9))
+
+
 def enumerate_configurations(comps: ComponentsConfig, design: DesignConfig) -> list[Configuration]:
     """All configurations allowed by ``design`` (the paper's 110 with the defaults).
 
@@ -132,8 +138,7 @@ def enumerate_configurations(comps: ComponentsConfig, design: DesignConfig) -> l
         wanted = [w.strip() for w in design.only.split(",") if w.strip()]
         out = [configuration_from_name(w, comps, design) for w in wanted]
         return list({c.name: c for c in out}.values())
-    n_steps = int(math.floor((design.length_max_mm - design.length_min_mm) / design.length_step_mm + 1e-9))
-    grid = [design.length_min_mm + i * design.length_step_mm for i in range(n_steps + 1)]
+    grid = [design.length_min_mm + i * design.length_step_mm for i in range(grid_steps(design) + 1)]
     out: list[Configuration] = []
     for n in range(design.min_actuators, design.max_actuators + 1):
         for lengths in itertools.product(grid, repeat=n):
@@ -173,7 +178,7 @@ def configuration_from_name(name: str, comps: ComponentsConfig, design: DesignCo
         raise JaxcathError(f"design.only: '{name}' has {n} actuators; the design allows "
                            f"{design.min_actuators}-{design.max_actuators} (design.min_actuators/max_actuators)")
     lo, hi, step = design.length_min_mm, design.length_max_mm, design.length_step_mm
-    n_steps = int(math.floor((hi - lo) / step + 1e-9))
+    n_steps = grid_steps(design)
     limit = design.intrusion_limit_mm - 1e-9
 
     def hint() -> str:  # the closest valid names that change one length

@@ -14,11 +14,12 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..config import FitConfig
 
 __all__ = ["Status", "CONVERGED", "ITERATION_LIMIT", "NON_FINITE", "INFEASIBLE", "STATUS_NAMES", "FitOptions",
-           "SolverState", "LaneResult", "status_code"]
+           "SolverState", "LaneResult", "usable", "status_code"]
 
 
 class Status(IntEnum):
@@ -98,6 +99,11 @@ class LaneResult(NamedTuple):
     constraint: Any
     status: Any
     accepted: Any
+
+
+def usable(objective, status):
+    """Lanes or problems whose fit may be kept (numpy): finite and feasible."""
+    return (status != NON_FINITE) & (status != INFEASIBLE) & np.isfinite(objective)
 
 
 def status_code(finite, cval, pred, cost, mu, opts: FitOptions):

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..study.cohort import CohortTable, cohort_table
+from ..study.cohort import CohortTable, cohort_table, distinct_names
 
 __all__ = ["write_cohort", "plot_cohort"]
 
@@ -36,16 +36,7 @@ def write_cohort(results, root: str | Path = "outputs", run_id: str = "", figure
 def folder_names(names: list[str]) -> list[str]:
     """Distinct, plain folder names for patients (``run_cohort`` names them so already; a
     library caller's ``Aorta.name`` may hold any characters)."""
-    out, used = [], {"cohort.csv", "cohort.json", "cohort.png"}
-    for name in names:
-        base = re.sub(r"[^A-Za-z0-9._+-]+", "-", name).strip("-.")[:100] or "patient"
-        k, cand = 1, base
-        while cand in used:
-            k += 1
-            cand = f"{base}-{k}"
-        used.add(cand)
-        out.append(cand)
-    return out
+    return distinct_names([re.sub(r"[^A-Za-z0-9._+-]+", "-", n).strip("-.")[:100] or "patient" for n in names])
 
 
 def _best_name(r) -> str | None:

@@ -47,6 +47,8 @@ STAGING_PREFIX = ".tmp-"
 #: creator takes the lock right after ``mkdir``, and a cleaner must not race it in between.
 STALE_AFTER_S = 10.0
 _OWNER = ".owner"
+#: open() flags for a staging folder's lock: the folder itself, never through a symbolic link.
+_DIR_FLAGS = os.O_RDONLY | getattr(os, "O_DIRECTORY", 0) | getattr(os, "O_NOFOLLOW", 0)
 
 
 def new_run_id(prefix: str = "") -> str:
@@ -193,7 +195,7 @@ def _own(root: Path, name: str, staging: Path, made: tuple[Path, ...]) -> RunFol
     fd = None
     try:
         if fcntl is not None:
-            fd = os.open(staging, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+            fd = os.open(staging, _DIR_FLAGS)
             fcntl.flock(fd, fcntl.LOCK_EX)  # blocking: a cleaner only holds a young folder's lock briefly
         owner = {"pid": os.getpid(), "host": socket.gethostname(),
                  "started": _dt.datetime.now().isoformat(timespec="seconds")}
@@ -220,20 +222,29 @@ def remove_stale(root: Path) -> list[Path]:
     return out
 
 
+def _lock_if_free(staging: Path) -> int | None:
+    """A descriptor of ``staging`` holding its lock, or None when a live run holds it
+    (OSError when it cannot be opened)."""
+    fd = os.open(staging, _DIR_FLAGS)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        return None
+    return fd
+
+
 def is_live(staging: Path) -> bool:
     """Whether a live process holds ``staging`` (its lock is taken)."""
     if fcntl is None:  # pragma: no cover
         return True
     try:
-        fd = os.open(staging, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0) | getattr(os, "O_NOFOLLOW", 0))
+        fd = _lock_if_free(staging)
     except OSError:
         return False
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
+    if fd is None:
         return True
-    finally:
-        os.close(fd)
+    os.close(fd)
     return False
 
 
@@ -244,16 +255,14 @@ def _try_remove_stale(staging: Path) -> bool:
     if staging.is_symlink() or not staging.is_dir():
         return False  # not one of ours: leave it alone
     try:
-        fd = os.open(staging, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0) | getattr(os, "O_NOFOLLOW", 0))
+        fd = _lock_if_free(staging)
     except FileNotFoundError:
         return True
     except OSError:
         return False
+    if fd is None:
+        return False  # a live run holds it
     try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            return False  # a live run holds it
         try:
             age = time.time() - os.fstat(fd).st_mtime
         except OSError:

@@ -28,7 +28,7 @@ from ..config import SweepConfig
 from ..errors import JaxcathError
 from ..meshes.io import MESH_EXTENSIONS as MESH_SUFFIXES
 
-__all__ = ["CohortTable", "expand_patients", "patient_names", "run_cohort", "cohort_table"]
+__all__ = ["CohortTable", "expand_patients", "distinct_names", "patient_names", "run_cohort", "cohort_table"]
 
 #: File names a patient's run folder may not take (they are the cohort's own files).
 RESERVED = {"cohort.csv", "cohort.json", "cohort.png"}
@@ -63,12 +63,12 @@ def expand_patients(specs: list[str]) -> list[str]:
     return out
 
 
-def patient_names(specs: list[str]) -> list[str]:
-    """One distinct run-folder name per patient: ``synthaorta-2``, a file's stem, ``builtin-3``;
-    a name already taken (or one of the cohort's own files) gets ``-2``, ``-3``, ..."""
+def distinct_names(bases: list[str]) -> list[str]:
+    """``bases`` made distinct: a name already taken (or one of the cohort's own files) gets
+    ``-2``, ``-3``, ..."""
     used, out = set(RESERVED), []
-    for spec in specs:
-        base, k = anatomy_name(spec), 1
+    for base in bases:
+        k = 1
         while (base if k == 1 else f"{base}-{k}") in used:
             k += 1
         out.append(base if k == 1 else f"{base}-{k}")
@@ -76,11 +76,15 @@ def patient_names(specs: list[str]) -> list[str]:
     return out
 
 
-def run_cohort(cfg: SweepConfig, specs: list[str], log=print, check=None):
-    """Load every patient of ``specs`` and solve the study on all of them at once.
+def patient_names(specs: list[str]) -> list[str]:
+    """One distinct run-folder name per patient: ``synthaorta-2``, a file's stem, ``builtin-3``
+    (:func:`distinct_names` of :func:`~jaxcath.anatomy.load.anatomy_name`)."""
+    return distinct_names([anatomy_name(spec) for spec in specs])
 
-    ``check``, if given, is called with the loaded anatomies before the solve (the CLI prints
-    the study's size there and refuses one past the memory limit).
+
+def run_cohort(cfg: SweepConfig, specs: list[str], log=print):
+    """Load every patient of ``specs`` and solve the study on all of them at once; ``log``
+    gets one line per loading note, the study's size and each patient left out.
 
     Returns the list of :class:`~jaxcath.study.sweep.SweepResult` (one per patient, in order), with
     unique patient names.
@@ -100,9 +104,7 @@ def run_cohort(cfg: SweepConfig, specs: list[str], log=print, check=None):
         for line in a.notes:
             log(f"  {name}: {line}")
         aortas.append(a)
-    if check is not None:
-        check(aortas)
-    results = run_study(cfg, aortas, t_aorta=time.perf_counter() - t0)
+    results = run_study(cfg, aortas, t_aorta=time.perf_counter() - t0, log=log)
     for r in results:  # each run folder's config.toml reruns that patient alone
         r.cfg = dataclasses.replace(cfg, aorta=dataclasses.replace(cfg.aorta, mesh=r.aorta.source))
         if r.n_problems == 0:

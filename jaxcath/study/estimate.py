@@ -15,14 +15,15 @@ configurations, 56,161 problems) at 3.4 GiB and peaked at 3.07 GiB.
 
 from __future__ import annotations
 
-import math
 import os
 import re
 from typing import NamedTuple
 
 import numpy as np
 
+from ..catheter.design import enumerate_configurations, grid_steps
 from ..errors import JaxcathError
+from ..fit.initial import positions
 
 __all__ = ["StudySize", "count_configurations", "estimate_study", "check_budget", "machine_memory_gib"]
 
@@ -64,11 +65,6 @@ def _duration(s: float) -> str:
     return f"{s / 3600:.0f} h"
 
 
-def _grid(design) -> tuple[int, float, float]:
-    n_steps = int(math.floor((design.length_max_mm - design.length_min_mm) / design.length_step_mm + 1e-9))
-    return n_steps + 1, design.length_min_mm, design.length_step_mm
-
-
 def _length_histogram(comps, design) -> tuple[np.ndarray, np.ndarray]:
     """Catheter lengths (mm) of the design space and how many configurations have each, as
     :func:`~jaxcath.catheter.design.enumerate_configurations` would enumerate them (without ``only``).
@@ -76,7 +72,7 @@ def _length_histogram(comps, design) -> tuple[np.ndarray, np.ndarray]:
     Counts come from polynomial powers: the number of n-tuples of grid indices with index sum k
     is the k-th coefficient of ``(1 + x + ... + x^(n_L - 1))^n``.
     """
-    n_l, lmin, step = _grid(design)
+    n_l, lmin, step = grid_steps(design) + 1, design.length_min_mm, design.length_step_mm
     one = np.ones(n_l)
     sp, tip = comps.spacer.length_mm, comps.ivus.length_mm + comps.force.length_mm
     rigid = comps.valve.length_mm + tip
@@ -117,27 +113,16 @@ def count_configurations(comps, design) -> int:
     return int(round(float(counts.sum())))
 
 
-def _n_positions(centerline: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-    """Positions per catheter length, as :func:`~jaxcath.fit.initial.positions` counts them."""
-    from ..polyline import arc_length
-
-    s = arc_length(np.asarray(centerline, float))
-    h = np.median(np.diff(s)) if len(s) > 1 else 0.0
-    return np.searchsorted(s, s[-1] + 0.5 * h - np.asarray(lengths, float), side="right")
-
-
 def estimate_study(cfg, centerlines) -> StudySize:
     """Estimate the size of ``cfg``'s study on anatomies with these centre lines ((M, 3) mm each)."""
     if cfg.design.only.strip():
-        from ..catheter.design import enumerate_configurations
-
         lengths = np.array([c.length_mm for c in enumerate_configurations(cfg.components, cfg.design)])
         counts = np.ones(len(lengths))
     else:
         lengths, counts = _length_histogram(cfg.components, cfg.design)
     C = float(counts.sum())
-    N = float(sum(np.sum(counts * _n_positions(cl, lengths)) for cl in centerlines))
-    S = len([k for k in cfg.fit.starts.split(",") if k.strip()])
+    N = float(sum(np.sum(counts * np.array([len(p) for p in positions(cl, lengths)])) for cl in centerlines))
+    S = len(cfg.fit.start_kinds)
     lanes = N * (S + 2 * cfg.fit.neighbour_passes)
     cores = max(1, min(os.cpu_count() or 1, 8))
     mem = MEM_FIXED_GIB + MEM_PER_CONFIG_GIB * C + MEM_PER_PROBLEM_GIB * N

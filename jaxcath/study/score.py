@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..fit.solution import INFEASIBLE, NON_FINITE
+from ..fit.solution import usable
 
 __all__ = ["Scores", "score_configurations", "failed_problems"]
 
@@ -45,10 +45,9 @@ class Scores:
 
 
 def failed_problems(status: np.ndarray, objective: np.ndarray, penetration: np.ndarray) -> np.ndarray:
-    """(N,) bool: problems whose fit cannot be trusted (non-finite or infeasible)."""
-    status = np.asarray(status)
-    return ((status == NON_FINITE) | (status == INFEASIBLE) | ~np.isfinite(objective)
-            | ~np.isfinite(penetration))
+    """(N,) bool: problems whose fit cannot be trusted (non-finite or infeasible), or whose
+    penetration could not be measured."""
+    return ~usable(objective, np.asarray(status)) | ~np.isfinite(penetration)
 
 
 def score_configurations(batch, c: np.ndarray, penetration: np.ndarray, w: np.ndarray,

@@ -31,7 +31,7 @@ from ..errors import JaxcathError
 from ..fit.initial import START_KINDS, geometric_starts, neighbour_starts, positions
 from ..fit.problem import SweepData, centerline_offsets, make_sweep_data, window_size
 from ..fit.runner import LaneSolver
-from ..fit.solution import INFEASIBLE, NON_FINITE, FitOptions, LaneResult
+from ..fit.solution import FitOptions, LaneResult, usable
 from ..meshes.scene import AortaScene, check_watertight
 from ..polyline import arc_length
 from .penetration import penetrate
@@ -39,7 +39,7 @@ from .score import Scores, failed_problems, score_configurations
 
 __all__ = ["Problems", "Fits", "build_problems", "make_solver", "geometric_guesses", "solve_starts",
            "neighbour_guesses", "neighbour_pass", "pose_centerlines", "penetrate_patient", "score_patient",
-           "select_best", "take", "merge", "usable", "fit_dtype"]
+           "select_best", "take", "merge", "fit_dtype"]
 
 
 class Problems(NamedTuple):
@@ -129,11 +129,6 @@ def make_solver(cfg: SweepConfig, problems: Problems) -> LaneSolver:
     """Stage 2: the chunk solver for these problems (compile it with ``.compile()``)."""
     return LaneSolver(problems.data, FitOptions.from_config(cfg.fit), problems.window, cfg.fit.chunk_size,
                       cfg.design.max_actuators, workers=cfg.fit.workers or None)
-
-
-def usable(objective: np.ndarray, status: np.ndarray) -> np.ndarray:
-    """Lanes whose result may be kept: finite and feasible."""
-    return (status != NON_FINITE) & (status != INFEASIBLE) & np.isfinite(objective)
 
 
 def select_best(result: LaneResult, n_start: int) -> np.ndarray:

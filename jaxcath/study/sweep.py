@@ -84,7 +84,7 @@ def _progress(total: int, desc: str, enabled: bool):
     return tqdm(total=total, desc=desc, unit="lane", leave=False, mininterval=0.5)
 
 
-def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None) -> SweepResult:
+def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None, log=None) -> SweepResult:
     """Run the whole design study of ``cfg`` on one anatomy.
 
     Parameters
@@ -92,17 +92,21 @@ def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None) -> SweepResult:
     cfg : SweepConfig
     aorta : Aorta, optional
         Anatomy to use instead of the one ``cfg.aorta`` names.
+    log : callable, optional
+        Gets the study's estimated size as one line (the CLI passes ``print``).
     """
     t0 = time.perf_counter()
     aorta = aorta if aorta is not None else load_aorta(cfg)
-    return run_study(cfg, [aorta], t_aorta=time.perf_counter() - t0)[0]
+    return run_study(cfg, [aorta], t_aorta=time.perf_counter() - t0, log=log)[0]
 
 
-def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0) -> list[SweepResult]:
+def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0, log=None) -> list[SweepResult]:
     """Run the design study of ``cfg`` on several anatomies in one batched solve (a cohort).
 
     Every (patient, configuration, position) problem goes into the same lanes of one compiled
     program; the centre lines are stacked, each padded so no window crosses into the next.
+    Before anything is enumerated or compiled, the study's size is estimated, passed to
+    ``log`` as one line, and a study past ``limits.memory_gib`` is refused.
 
     Returns
     -------
@@ -111,7 +115,10 @@ def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0) -> li
     """
     t_start = time.perf_counter()
     timings: dict[str, float] = {"aorta": t_aorta}
-    check_budget(cfg, estimate_study(cfg, [a.centerline for a in aortas]))  # before enumerating anything
+    size = estimate_study(cfg, [a.centerline for a in aortas])  # before enumerating anything
+    if log is not None:
+        log(f"size: {size.describe()}")
+    check_budget(cfg, size)
     problems = build_problems(cfg, aortas)
     solver = make_solver(cfg, problems)
     timings["compile"] = solver.compile()
