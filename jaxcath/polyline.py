@@ -1,4 +1,5 @@
-"""Polylines (host-side numpy): cumulative arc length and resampling at equal arc length.
+"""Polylines (host-side numpy): cumulative arc length, resampling at equal arc length, and the
+two measures a centre line is judged by (its turns, its distance to a reference line).
 
 Used wherever a centre line is handled: the built-in aorta, mesh readers, centre-line
 extraction, SynthAorta skeletons, the sweep's positions and the run folder.
@@ -8,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["arc_length", "interp_polyline", "resample_polyline"]
+__all__ = ["arc_length", "interp_polyline", "resample_polyline", "turn_angles", "distance_to_polyline"]
 
 
 def arc_length(points: np.ndarray) -> np.ndarray:
@@ -53,4 +54,41 @@ def resample_polyline(points, spacing_mm) -> np.ndarray:
     n_int = max(1, int(round(s[-1] / float(spacing_mm))))
     out = interp_polyline(p, s, np.linspace(0.0, s[-1], n_int + 1))
     out[0], out[-1] = p[0], p[-1]
+    return out
+
+
+def turn_angles(points, segment_mm: float = 4.0) -> np.ndarray:
+    """Angles (k,) in degrees between consecutive segments of a polyline resampled at
+    ``segment_mm``: how sharply a centre line turns at that scale (a 4 mm segment of an arch of
+    radius 30 mm turns 7.6 degrees; a hook at a vessel end, 35-80).
+
+    Parameters
+    ----------
+    points : (n, 3) array_like, mm
+    segment_mm : float, mm
+
+    Returns
+    -------
+    (M - 2,) float64, degrees (empty for a line of fewer than 3 resampled points).
+    """
+    q = resample_polyline(points, segment_mm)
+    d = np.diff(q, axis=0)
+    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+    return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", d[:-1], d[1:]), -1.0, 1.0)))
+
+
+def distance_to_polyline(points, line, chunk: int = 4096) -> np.ndarray:
+    """Distance (n,) mm from each point (n, 3) mm to the nearest point of a polyline (m, 3) mm
+    (its segments, not only its vertices)."""
+    a = np.asarray(points, np.float64)
+    b = np.asarray(line, np.float64)
+    if len(b) == 1:
+        return np.linalg.norm(a - b[0], axis=1)
+    p0, d = b[:-1], np.diff(b, axis=0)
+    dd = np.maximum(np.einsum("mk,mk->m", d, d), 1e-300)
+    out = np.empty(len(a))
+    for s in range(0, len(a), chunk):  # (chunk, m) at a time: bounded memory for long lines
+        x = a[s:s + chunk, None] - p0[None]
+        t = np.clip(np.einsum("nmk,mk->nm", x, d) / dd, 0.0, 1.0)
+        out[s:s + chunk] = np.linalg.norm(x - t[..., None] * d[None], axis=2).min(axis=1)
     return out

@@ -1,24 +1,37 @@
 """Centre line of a vessel lumen surface, from the access end to the aortic valve.
 
-VMTK (the field's reference, ``vmtkcenterlines``) is not installable in this environment, so
-this is an equivalent built on Open3D ray casting and SciPy:
+An equivalent of VMTK's ``vmtkcenterlines`` (the field's reference; compared side by side in
+``benchmarks/centerline_vs_vmtk.py``) built on Open3D ray casting and SciPy, without VTK:
 
-1. **Vessel ends.** Flat end faces are found as planar, disc-shaped, sharp-rimmed patches of
-   coplanar triangles (:func:`~jaxcath.anatomy.vessel_ends.find_vessel_ends`), or taken from
-   the ``caps`` the repair step added. Their faces are left out of the *wall* when distances
-   are measured, so the radius is the lumen radius right up to the ends.
+1. **Vessel ends.** Every flat end of the closed surface is a candidate
+   (:func:`~jaxcath.anatomy.vessel_ends.candidate_ends`): the caps the repair step put on open
+   ends, and the planar, disc-shaped, sharp-rimmed cut faces of any tessellation
+   (:func:`~jaxcath.anatomy.vessel_ends.find_vessel_ends`), so a surface that arrives closed
+   works as one that arrives open. Their faces are left out of the *wall* when distances are
+   measured, so the radius is the lumen radius right up to the ends.
 2. **Voxel lumen.** A regular grid (about 1 mm, coarser if it would exceed ~4 M voxels) is
    classified inside/outside by ray casting (3-ray majority vote,
-   :meth:`jaxcath.study.penetration.AortaScene.outside`); each interior voxel gets its exact distance
+   :meth:`jaxcath.meshes.scene.AortaScene.outside`); each interior voxel gets its exact distance
    to the wall (the inscribed-sphere radius) (:class:`~jaxcath.anatomy.lumen_grid.LumenGrid`).
 3. **Minimal path.** Dijkstra on the 26-connected interior-voxel graph with edge cost
    ``length / (r^2 + eps)`` between the two chosen end points: the cost keeps the path on the
    ridge of the distance field (the medial axis) and out of narrow side branches.
-4. **Smoothing and re-centring.** The voxel path is resampled, Gaussian-smoothed along its arc
+4. **Centred ends.** Each end point moves to the centre of the lumen's cross-section through it
+   (:func:`_centre_ends`), so a seed clicked beside the axis, or an oblique cut whose centroid is
+   off the axis, leaves no sideways hook.
+5. **Smoothing and re-centring.** The path is resampled, Gaussian-smoothed along its arc
    length (ends fixed), then re-centred a few times, coarse to fine: each point moves to the
    maximum of the exact wall distance over a disc in its normal plane (the centre of the
-   maximal inscribed sphere in that cross-section), followed by a light smoothing.
-5. **Resampling** at ``spacing_mm`` by arc length; radius = wall distance at each point.
+   maximal inscribed sphere in that cross-section), followed by a light smoothing; a last
+   smoothing at 2 mm takes out the voxel-scale zigzag.
+6. **Resampling** at ``spacing_mm`` by arc length; radius = wall distance at each point.
+
+**Where the line ends.** At a flat vessel end (a cut face or a cap), half a voxel inside the end
+face, at the centre of the lumen's cross-section there: the line runs the vessel's whole length,
+cap to cap. With seeds, in the cross-section through each seed (normal to the vessel), at its
+centre: a seed says *where along* the vessel the line ends, not where in the cross-section.
+VMTK's lines instead end where the largest inscribed sphere first touches the end face, about
+one lumen radius short of each cap; the benchmark reports that overhang separately.
 
 Without seed points, the main path joins the two widest ends (the descending/abdominal end
 and the aortic root; side branches are narrower), "wide" meaning the lumen radius just inside
@@ -45,12 +58,12 @@ import numpy as np
 from ..errors import JaxcathError
 from ..polyline import arc_length, resample_polyline
 from .lumen_grid import LumenGrid, voxel_size
-from .vessel_ends import VesselEnd, ends_from_caps, find_vessel_ends
+from .valve_end import arch_apex, valve_votes
+from .valve_end import choose_valve as _choose_valve
+from .vessel_ends import VesselEnd, candidate_ends, find_vessel_ends
 
 __all__ = ["VesselEnd", "CenterlineResult", "find_vessel_ends", "extract_centerline", "arch_apex", "valve_votes",
            "width_near_start"]
-
-_RATIO_CLEAR = 1.5  # branch-distance ratio above which the branch rule decides the valve end
 
 
 @dataclass(frozen=True)
@@ -162,15 +175,60 @@ def _recentre(lumen: LumenGrid, p: np.ndarray, rho: np.ndarray, m: int = 7) -> n
     return q
 
 
+def _centre_ends(lumen: LumenGrid, p: np.ndarray, m: int = 15) -> np.ndarray:
+    """Move both end points of a path (n, 3) mm to the centre of the lumen's cross-section
+    through them: the point of the plane normal to the vessel's direction there (the path's
+    direction one to 2.5 lumen radii in, beyond any hook) that lies farthest from the wall,
+    searched on an m x m grid over a disc as wide as the lumen near the end, then on a disc a
+    fifth as wide around the best point.
+
+    A seed clicked off the axis, or an end face whose centroid is not its inscribed-sphere
+    centre (an oblique cut), would otherwise pin the line to a point beside the axis and leave
+    a sideways hook in its last centimetre.
+    """
+    q = p.copy()
+    s = arc_length(p)
+    g = np.linspace(-1.0, 1.0, m)
+    a, b = (x.ravel() for x in np.meshgrid(g, g, indexing="ij"))
+    disc = a * a + b * b <= 1.0 + 1e-9
+    a, b = a[disc], b[disc]
+    at = lambda sk, x: p[int(np.argmin(np.abs(sk - x)))]
+    for k, sk in ((0, s), (-1, s[-1] - s)):
+        near = sk <= min(20.0, 0.25 * s[-1])
+        rho = max(float(lumen.wall_distance(p[near]).max()), lumen.h)
+        # the vessel's direction, read beyond the part that may hook (about one radius long)
+        a1, a2 = min(rho, 0.2 * s[-1]), min(2.5 * rho, 0.4 * s[-1])
+        t = at(sk, a2) - at(sk, a1)
+        if np.linalg.norm(t) < 1e-9:
+            continue
+        u, w = _normal_frames(np.vstack([p[k] - t, p[k], p[k] + t]))
+        u, w = u[1], w[1]
+        best = p[k]
+        for scale in (rho, 0.2 * rho):
+            cand = best + scale * (a[:, None] * u + b[:, None] * w)
+            d = lumen.wall_distance(cand)
+            d[lumen.scene.outside(cand)] = -1.0
+            best = cand[int(np.argmax(d))]
+        q[k] = best
+    return q
+
+
 def _refine(lumen: LumenGrid, raw: np.ndarray) -> np.ndarray:
-    """Smooth and re-centre a voxel path (n, 3) mm; returns a polyline with points ~h apart."""
+    """Smooth and re-centre a voxel path (n, 3) mm, ends included; returns a polyline with
+    points ~h apart."""
     h = lumen.h
     p = _smooth(resample_polyline(raw, h), 2.0)  # sigma 2 voxels: removes the staircase
+    p = _centre_ends(lumen, p)
+    p = _smooth(p, 2.0)
     for frac in (0.3, 0.12, 0.05):  # coarse-to-fine search radius, fraction of the radius
         r = np.maximum(lumen.wall_distance(p), h)
         p = _recentre(lumen, p, np.maximum(frac * r, 0.25 * h))
         p = resample_polyline(_smooth(p, 1.0), h)
-    return p
+    # A last smoothing at 2 mm (a quarter of the lumen radius in small vessels) takes out the
+    # voxel-scale zigzag the disc search leaves: on SynthAorta and the CathSim phantom it cut the
+    # largest 4 mm turn from 14-21 to 12-16 degrees and moved the line 0.03 mm (toward VMTK's).
+    sigma_mm = min(2.0, 0.25 * float(np.median(lumen.wall_distance(p))))
+    return resample_polyline(_smooth(p, sigma_mm / h), h)
 
 
 # --------------------------------------------------------------------------- main
@@ -185,15 +243,17 @@ def extract_centerline(vertices, faces, *, start=None, end=None, spacing_mm: flo
     faces : (F, 3) int
         Watertight, outward-oriented lumen surface with flat ends (cut faces or planar caps).
     start, end : (3,) float, mm, optional
-        Seed points (both or neither): the centre line runs from the lumen point nearest
-        ``start`` (access side) to the one nearest ``end`` (valve side).
+        Seed points (both or neither): the centre line runs from the cross-section through
+        ``start`` (access side) to the one through ``end`` (valve side), ending at the centre of
+        each (a seed outside the lumen is first moved to the nearest lumen point).
     spacing_mm : float, mm
         Arc-length spacing of the output points.
     name : str
         Mesh name for messages.
     caps : sequence of objects with ``.centre`` (3,) mm and ``.radius`` mm, optional
-        Planar caps added by mesh repair (``.normal`` used when present); they replace the
-        automatic flat-end detection as end candidates.
+        Planar caps added by mesh repair (``.normal`` used when present); end candidates
+        together with the flat cut faces of the rest of the surface
+        (:func:`~jaxcath.anatomy.vessel_ends.candidate_ends`).
     voxel_mm : float, optional
         Voxel size for the minimal path (default: about 1 mm, adapted to the mesh).
 
@@ -219,11 +279,12 @@ def extract_centerline(vertices, faces, *, start=None, end=None, spacing_mm: flo
         raise JaxcathError(f"{name}: give both --start and --end seed points, or neither")
     if not spacing_mm > 0:
         raise JaxcathError(f"{name}: centre-line spacing must be > 0 mm, got {spacing_mm}")
-    ends = ends_from_caps(v, f, caps) if caps is not None else find_vessel_ends(v, f)
+    ends = candidate_ends(v, f, caps)
     seeded = start is not None
     if not seeded and len(ends) < 2:
-        raise JaxcathError(f"{name}: found {len(ends)} flat vessel end(s), need 2 to choose the "
-                           "main path; pass --start and --end seed points (mm)")
+        hint = _suggest(v, f, name)
+        raise JaxcathError(f"{name}: found {len(ends)} flat vessel end(s) (a planar cut face or an open end), "
+                           f"need 2 to choose the main path; pass --start and --end seed points (mm){hint}")
     cap_faces = np.concatenate([e.face_ids for e in ends] + [np.zeros(0, np.int64)])
     r_ref = None if seeded else min(ends[0].radius, ends[1].radius)
     h = float(voxel_mm) if voxel_mm else voxel_size(v, r_ref)
@@ -265,8 +326,30 @@ def extract_centerline(vertices, faces, *, start=None, end=None, spacing_mm: flo
                             access_end=i_acc, valve_end=i_valve, voxel_mm=h)
 
 
-def _fmt(p) -> str:
-    return ", ".join(f"{x:.1f}" for x in p)
+def _suggest(v: np.ndarray, f: np.ndarray, name: str) -> str:
+    """Seed points to suggest when the vessel ends cannot be found: the two lumen points
+    farthest apart through the lumen (a double sweep of Dijkstra on the voxel lumen), which
+    on a tube are its two ends; empty if the lumen is empty."""
+    from scipy.sparse.csgraph import dijkstra
+
+    try:
+        lumen = LumenGrid(v, f, np.zeros(0, np.int64), voxel_size(v, None))
+    except Exception:  # the suggestion is a courtesy: never let it hide the real message
+        return ""
+    if len(lumen.index) < 2:
+        return ""
+    graph = lumen.graph(power=0.0)  # plain lengths: the geodesic extremes
+    a = int(np.argmax(lumen.r))
+    for _ in range(2):
+        d = dijkstra(graph, directed=False, indices=a)
+        d[~np.isfinite(d)] = -1.0
+        a, b = int(np.argmax(d)), a
+    return (f", e.g. the two lumen points farthest apart: --start {_fmt(lumen.centres[b], ' ')} "
+            f"--end {_fmt(lumen.centres[a], ' ')} (either way round; check which is the valve)")
+
+
+def _fmt(p, sep: str = ", ") -> str:
+    return sep.join(f"{x:.1f}" for x in p)
 
 
 def _seed_point(lumen: LumenGrid, seed: np.ndarray, name: str, label: str) -> np.ndarray:
@@ -348,108 +431,3 @@ def _main_path(lumen: LumenGrid, graph, ends: list[VesselEnd], name: str):
            f"end at ({_fmt(ends[acc].centre)}) r={width[acc]:.1f} mm (lumen radius near each "
            f"end; the two widest of {len(ends)} ends): {why}")
     return raw, acc, valve, msg, width
-
-
-def arch_apex(path: np.ndarray, half_window_mm: float = 40.0) -> tuple[float, float]:
-    """Where a centre line turns most: the aortic arch.
-
-    Parameters
-    ----------
-    path : (n, 3) float, mm
-        Smoothed main path.
-    half_window_mm : float, mm
-        The turn at s is the angle between the tangents at ``s -/+ half_window_mm``.
-
-    Returns
-    -------
-    s_apex : float, mm
-        Arc length of the sharpest turn (NaN if the path is shorter than a window).
-    angle : float, rad
-        That turn.
-    """
-    s = arc_length(path)
-    if s[-1] < 2 * half_window_mm + 1e-9:
-        return float("nan"), 0.0
-    t = np.gradient(path, s, axis=0)
-    t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
-    si = s[(s >= half_window_mm) & (s <= s[-1] - half_window_mm)]
-    at = lambda q: np.stack([np.interp(q, s, t[:, k]) for k in range(3)], axis=-1)
-    a, b = at(si - half_window_mm), at(si + half_window_mm)
-    cos = np.sum(a * b, axis=1) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-12)
-    ang = np.arccos(np.clip(cos, -1.0, 1.0))
-    i = int(np.argmax(ang))
-    return float(si[i]), float(ang[i])
-
-
-def valve_votes(r0: float, r1: float, s_open: np.ndarray, length: float, n_other: int = 0,
-                path: np.ndarray | None = None) -> tuple[dict, list]:
-    """The three cues of :func:`_choose_valve`: ``{"branches"|"arch"|"width": 0, 1 or None}``
-    (which end each takes as the valve; None = cannot tell) and one phrase per cue."""
-    votes: dict[str, int | None] = {}
-    words = []
-    if len(s_open):
-        d0, d1 = float(s_open.min()), float(length - s_open.max())
-        clear = max(d0, d1) / max(min(d0, d1), 1e-9) >= _RATIO_CLEAR
-        votes["branches"] = (0 if d0 < d1 else 1) if clear else None
-        words.append(f"branches: first side branch {min(d0, d1):.0f} vs {max(d0, d1):.0f} mm from the two ends "
-                     f"({len(s_open)} on the {length:.0f} mm path{'' if clear else '; too close to tell'})")
-    else:
-        votes["branches"] = None
-        words.append(f"branches: none on the main path ({n_other} other end(s))")
-    if path is not None:
-        s_apex, angle = arch_apex(path)
-        if np.isfinite(s_apex) and angle > np.pi / 2:
-            d0, d1 = s_apex, length - s_apex
-            clear = max(d0, d1) / max(min(d0, d1), 1e-9) >= 1.3
-            votes["arch"] = (0 if d0 < d1 else 1) if clear else None
-            words.append(f"arch: a {np.degrees(angle):.0f} deg turn {min(d0, d1):.0f} vs {max(d0, d1):.0f} mm "
-                         f"from the two ends{'' if clear else ', too central to tell'}")
-        else:
-            votes["arch"] = None
-            words.append("arch: no turn over 90 deg")
-    clear_w = abs(r0 - r1) > 0.05 * max(r0, r1)
-    votes["width"] = (0 if r0 > r1 else 1) if clear_w else None
-    words.append(f"width: {max(r0, r1):.1f} vs {min(r0, r1):.1f} mm{'' if clear_w else ', too close to tell'}")
-    return votes, words
-
-
-def _choose_valve(r0: float, r1: float, s_open: np.ndarray, length: float,
-                  n_other: int, path: np.ndarray | None = None) -> tuple[int, str]:
-    """Which of the two main ends (0 or 1) is the valve, and the reason in words.
-
-    Three cues vote; each may abstain when it cannot tell:
-    - *branches*: the ascending aorta is short and branch-free, so the valve end is the one
-      nearer a side-branch opening (clear when the distances differ by ``_RATIO_CLEAR``);
-    - *arch*: the sharpest turn of the path (the arch, > 90 deg over 80 mm) is nearer the
-      valve end (clear at a ratio of 1.3);
-    - *width*: the aortic root is wider than the descending or abdominal aorta (> 5%).
-    The majority wins; a tie goes to the arch, then the branches. A single cue can be fooled
-    (a wall hole capped as a "branch", abdominal branches near the access end), three rarely.
-
-    Parameters
-    ----------
-    r0, r1 : float, mm
-        Lumen radius near end 0 and end 1.
-    s_open : (k,) float, mm
-        Arc lengths (from end 0) of the side-branch openings along the main path.
-    length : float, mm
-        Main path length.
-    n_other : int
-        Number of other vessel ends (for the message).
-    path : (n, 3) float, mm, optional
-        The smoothed main path from end 0, for the arch cue (abstains without it).
-    """
-    votes, words = valve_votes(r0, r1, s_open, length, n_other, path)
-    cast = {k: v for k, v in votes.items() if v is not None}
-    if not cast:
-        near = 0 if not len(s_open) or s_open.min() < length - s_open.max() else 1
-        return near, ("ambiguous: no cue decides (" + "; ".join(words) + "); the end nearer a branch is taken; "
-                      "pass --start and --end seed points to be sure")
-    n1 = sum(cast.values())
-    n0 = len(cast) - n1
-    if n0 != n1:
-        choice = 0 if n0 > n1 else 1
-    else:
-        choice = cast.get("arch", cast.get("branches"))
-    agree = [k for k, v in cast.items() if v == choice]
-    return choice, f"valve by {' + '.join(agree)} ({len(agree)} of {len(votes)} cues): " + "; ".join(words)

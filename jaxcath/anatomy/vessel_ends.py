@@ -16,7 +16,7 @@ import numpy as np
 from ..meshes.geometry import face_geometry
 from ..meshes.topology import edge_table
 
-__all__ = ["VesselEnd", "find_vessel_ends", "ends_from_caps"]
+__all__ = ["VesselEnd", "find_vessel_ends", "ends_from_caps", "candidate_ends"]
 
 
 @dataclass(frozen=True)
@@ -48,12 +48,14 @@ class VesselEnd:
     lumen_radius: float = float("nan")
 
 
-def find_vessel_ends(vertices, faces, *, angle_deg: float = 2.0, min_disc: float = 0.4,
+def find_vessel_ends(vertices, faces, *, angle_deg: float = 12.0, min_disc: float = 0.4,
                      min_radius_mm: float = 0.5) -> list[VesselEnd]:
     """Flat vessel ends of a closed lumen surface: planar disc-shaped patches with a sharp rim.
 
-    Triangles sharing an edge are grouped when their normals agree within ``angle_deg``. A
-    group is a vessel end when it is planar (every vertex within 2% of its equivalent radius of
+    Triangles sharing an edge are grouped when their normals agree within ``angle_deg`` (12 deg:
+    a cap meshed in any pattern, a fan over a slightly uneven rim included, stays one group,
+    while the rim between cap and wall is a crease of 45 deg or more). A group is a vessel end
+    when it is planar (every vertex within 2% of its equivalent radius of
     the fitted plane), disc-like (area >= ``min_disc`` * pi * R_max^2, R_max the farthest rim
     vertex from the centroid: a circle gives 1, wall strips of a coarse tube give ~0), has at
     least 6 rim vertices, and meets the wall at a sharp rim all round (90% of the neighbouring
@@ -181,6 +183,38 @@ def ends_from_caps(v, f, caps) -> list[VesselEnd]:
         out.append(VesselEnd(centre=c, normal=nrm, radius=r, area=float(area[ids].sum()),
                              face_ids=ids))
     return sorted(out, key=lambda e: -e.radius)
+
+
+def candidate_ends(v, f, caps=None) -> list[VesselEnd]:
+    """Every vessel end of a closed lumen surface: the caps a repair added, and the flat cut
+    faces of the rest of the surface.
+
+    A surface that arrives closed (a segmentation tool's watertight lumen, a run folder's own
+    ``aorta.ply``) gets no caps from repair: its vessel ends are its planar cut faces, of any
+    tessellation, found by :func:`find_vessel_ends`. A surface that arrived open at some ends
+    and cut flat at others has both kinds, so both are always looked for; a flat face that is
+    (or overlaps) a cap is counted once, as the cap.
+
+    Parameters
+    ----------
+    v : (V, 3) float64, mm
+    f : (F, 3) int64
+        Closed, outward surface.
+    caps : sequence of objects with ``.centre`` and ``.radius``, optional
+        The repair's caps (:func:`ends_from_caps`).
+
+    Returns
+    -------
+    list of VesselEnd, widest first.
+    """
+    capped = ends_from_caps(v, f, caps) if caps else []
+    taken = np.zeros(len(f), bool)
+    for e in capped:
+        taken[e.face_ids] = True
+    flat = [e for e in find_vessel_ends(v, f)
+            if not taken[e.face_ids].any()
+            and all(np.linalg.norm(e.centre - c.centre) > 0.5 * max(e.radius, c.radius) for c in capped)]
+    return sorted(capped + flat, key=lambda e: -e.radius)
 
 
 def _unit(x) -> np.ndarray:

@@ -9,8 +9,11 @@ these steps:
 1. merge duplicate vertices (tolerance 1e-6 x the bounding-box diagonal);
 2. drop degenerate faces (a repeated corner, or zero area) and duplicate faces (same corners);
 3. drop unreferenced vertices;
-4. resolve non-manifold edges (three or more faces on one edge): the surface is split into
-   manifold sheets and the sheets are kept largest first while no edge gets a third face;
+4. resolve non-manifold edges (three or more faces on one edge): where the faces around an
+   edge alternate in orientation (a wall welded to another, a stub or fin on a consistently
+   wound model) each face is paired with the one across the solid behind it and every pair gets
+   its own copy of the edge (:func:`jaxcath.meshes.nonmanifold.split_nonmanifold`); what is left
+   is split into manifold sheets, kept largest first while no edge gets a third face;
 5. keep the largest connected piece;
 6. make the winding consistent (a breadth-first walk over the faces, flipping neighbours whose
    shared edge runs the same way);
@@ -41,6 +44,7 @@ from ..errors import JaxcathError
 from .caps import Cap, cap_records, close_surface
 from .geometry import bbox_diagonal
 from .io import detect_units, read_mesh
+from .nonmanifold import split_nonmanifold
 from .thick_wall import lumen_of_wall
 from .topology import (
     check_closed,
@@ -90,6 +94,8 @@ class RepairReport:
         One per capped boundary loop.
     nonmanifold_faces_removed : int
         Faces dropped to leave at most two faces on every edge.
+    nonmanifold_edges_split : int
+        Non-manifold edges split into manifold ones (their faces paired across the solid).
     wall_faces_removed : int
         Outer-wall and rim faces dropped when a thick-walled vessel model was reduced to its
         lumen (0 if the input was already a lumen surface).
@@ -105,6 +111,7 @@ class RepairReport:
     caps: tuple = field(default_factory=tuple)
     nonmanifold_faces_removed: int = 0
     wall_faces_removed: int = 0
+    nonmanifold_edges_split: int = 0
 
     def summary(self) -> str:
         """One line, e.g. ``"merged 12 duplicate vertices, dropped 3 degenerate faces, capped 5
@@ -117,6 +124,8 @@ class RepairReport:
             parts.append(f"dropped {self.degenerate_faces} degenerate faces")
         if self.duplicate_faces:
             parts.append(f"dropped {self.duplicate_faces} duplicate faces")
+        if self.nonmanifold_edges_split:
+            parts.append(f"split {self.nonmanifold_edges_split} non-manifold edges")
         if self.nonmanifold_faces_removed:
             parts.append(f"dropped {self.nonmanifold_faces_removed} faces at non-manifold edges")
         if self.small_components_removed:
@@ -225,6 +234,7 @@ def repair_mesh(vertices, faces, name: str = "mesh"):
     if len(f) == 0:
         raise JaxcathError(f"{name}: no faces are left after dropping degenerate ones; export "
                            "the mesh again")
+    v, f, n_split = split_nonmanifold(v, f)
     f, n_nm = resolve_nonmanifold(f, len(v))
     f, n_small = keep_largest(f, len(v))
     v, f, _ = drop_unreferenced(v, f)
@@ -252,7 +262,7 @@ def repair_mesh(vertices, faces, name: str = "mesh"):
         flipped_faces=n_in - n_flip if whole else n_flip, inverted=bool(whole),
         unreferenced_vertices=n_unref, small_components_removed=n_small,
         caps=cap_records(v_c, f_c, caps), nonmanifold_faces_removed=n_nm,
-        wall_faces_removed=n_wall)
+        wall_faces_removed=n_wall, nonmanifold_edges_split=n_split)
     return v_c, f_c, report
 
 
