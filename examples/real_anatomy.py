@@ -4,8 +4,10 @@ CathSim phantom.
     .venv/bin/python examples/real_anatomy.py [--data ../shared/data] [--figures docs/figures]
                                               [--no-study] [key=value ...]
 
-1. Extracts each case's centre line from its mesh alone (no seeds) and compares it with the
-   SynthAorta skeleton's main path: mean and max distance both ways, the end points.
+1. Writes each SynthAorta case as one closed STL (flat cut ends, as segmentation tools deliver a
+   lumen), reads it back as any mesh file is read (``load_mesh``: units, repair), extracts its
+   centre line from the surface alone (no seeds) and compares it with the skeleton's main path:
+   mean and max distance both ways, the end points, the largest turn between 4 mm segments.
 2. Loads the CathSim phantom (STL in metres, open ends, branches, a thick wall), repairs it
    and extracts its centre line.
 3. Draws each mesh with its centre line(s) in three orthographic projections
@@ -98,12 +100,22 @@ def main(argv=None) -> int:
 
     print("## Centre lines extracted from the mesh alone vs the SynthAorta skeleton\n")
     print("| case | length | extracted -> skeleton mean / max | skeleton -> extracted mean / max | "
-          "end points off | valve rule | time |")
-    print("|---|---|---|---|---|---|---|")
+          "end points off | largest turn | valve rule | time |")
+    print("|---|---|---|---|---|---|---|---|")
+    import tempfile
+
+    import trimesh
+
+    from jaxcath.polyline import turn_angles
+
+    tmp = Path(tempfile.mkdtemp())
     for case in available_cases(synth):
         sa = read_synthaorta(synth, case)
+        stl = tmp / f"{sa.name}.stl"
+        trimesh.Trimesh(sa.vertices, sa.faces, process=False).export(stl)  # closed, flat-capped
         t0 = time.perf_counter()
-        res = extract_centerline(sa.vertices, sa.faces, name=sa.name)
+        sv, sf, rep, _ = load_mesh(stl)
+        res = extract_centerline(sv, sf, caps=rep.caps, name=sa.name)
         dt = time.perf_counter() - t0
         skel = spline_through(sa.main_path)
         d1, d2 = polyline_distance(res.points, skel), polyline_distance(skel, res.points)
@@ -111,7 +123,7 @@ def main(argv=None) -> int:
         rule = res.message.split(": ", 2)[-1].split(" (")[0] if "side branch" in res.message else res.message
         length = np.linalg.norm(np.diff(res.points, axis=0), axis=1).sum()
         print(f"| {sa.name} | {length:.0f} mm | {d1.mean():.2f} / {d1.max():.2f} mm | {d2.mean():.2f} / "
-              f"{d2.max():.2f} mm | {ends:.1f} mm | {rule} | {dt:.1f} s |")
+              f"{d2.max():.2f} mm | {ends:.1f} mm | {turn_angles(res.points).max():.0f} deg | {rule} | {dt:.1f} s |")
         plot_centerlines(sa.vertices, sa.faces, {"extracted centre line": (res.points, "r-"),
                                                  "SynthAorta skeleton (main path)": (sa.main_path, "bo--")},
                          figs / f"real_{sa.name}.png",
@@ -122,7 +134,9 @@ def main(argv=None) -> int:
     res = extract_centerline(v, f, caps=report.caps, name="low_tort")
     dt = time.perf_counter() - t0
     print(f"\n## CathSim phantom ({dt:.1f} s load + repair + extraction)\n")
-    print(f"- {units}\n- {report.summary()}\n- {res.message}")
+    print(f"- {units}\n- {report.summary()}\n- {res.message}\n- largest turn between 4 mm segments: "
+          f"{turn_angles(res.points).max():.0f} deg")
+    shutil.rmtree(tmp, ignore_errors=True)
     plot_centerlines(v, f, {"extracted centre line": (res.points, "r-")}, figs / "real_low_tort.png",
                      "CathSim low_tort phantom (repaired lumen, caps added): extracted centre line")
 
