@@ -136,7 +136,8 @@ def test_an_active_bound_follows_kappa_max(setup):
     rb = solve(pb_b, r.q, r.w, 200, 10)
     assert float(jnp.linalg.norm(rb.w[0])) == pytest.approx(0.5 * kap, rel=1e-9)
     t, _ = _length_tangent(batch, ci, pb_b)
-    (_, w), (_, w_dot) = jax.jvp(lambda p: implicit_solution(p, rb.q, rb.w, OPTS.rho, True), (pb_b,), (t,))
+    (_, w), (_, w_dot) = jax.jit(lambda pp, tt: jax.jvp(lambda p: implicit_solution(p, rb.q, rb.w, OPTS.rho, True),
+                                                         (pp,), (tt,)))(pb_b, t)
     radial = float(w[0] @ w_dot[0] / jnp.linalg.norm(w[0]))
     assert radial == pytest.approx(float(t.kappa_max[0]), rel=1e-9)
 
@@ -145,9 +146,11 @@ def test_jit_equals_eager_and_vmap_equals_loop(setup):
     batch, fits, _ = setup
     items = [(fits[n][1], fits[n][2], _length_tangent(batch, fits[n][0], fits[n][1])[0]) for n in NAMES]
     ci, pb, r = fits["vmif-20"]
-    with jax.disable_jit(False):
-        eager = np.asarray(_points_tangent_eager(pb, items[1][2], r.q, r.w))
-    np.testing.assert_allclose(np.asarray(_points_tangent(pb, items[1][2], r.q, r.w)), eager, rtol=1e-10, atol=1e-12)
+    # eager against jit on the tangent rule's kernel (the whole rule run op by op takes a minute)
+    corr = correspondences(problem_points(pb, r.q, r.w), pb.pmask, pb.window, pb.qmask, True)
+    g = lambda z: jax.grad(reduced_objective, argnums=4)(pb, r.q, r.w, corr, z, OPTS.rho, True)  # noqa: E731
+    z = jnp.full(7, 1e-3)
+    np.testing.assert_allclose(np.asarray(jax.jit(g)(z)), np.asarray(g(z)), rtol=1e-10, atol=1e-13)
     loop = [np.asarray(_points_tangent(pb, t, r.q, r.w)) for pb, r, t in items]
     stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
     pbs = stack([i[0] for i in items])
