@@ -14,6 +14,8 @@ import itertools
 
 import numpy as np
 
+from jaxcath.meshes.geometry import signed_volume
+
 
 def marching_tets(phi: np.ndarray, origin, h: float):
     """Surface ``phi = 0`` of a grid function (nx, ny, nz), outward (toward ``phi > 0``).
@@ -114,8 +116,7 @@ def branched_wall(r=10.0, rb=4.0, wall=2.0, length=160.0, z_branch=100.0, branch
     wall_mesh = marching_tets(solid.reshape(n), lo, h)
     lumen = np.maximum(outer, lumen_open)  # the lumen, cut flat where the model ends
     lv, lf = marching_tets(lumen.reshape(n), lo, h)
-    p = lv[lf]
-    vol = float(np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])).sum() / 6.0)
+    vol = signed_volume(lv, lf)
     return wall_mesh, vol, tip
 
 
@@ -157,8 +158,7 @@ def _ring_strip(n: int, sections: int) -> np.ndarray:
 
 
 def _outward(v, f):
-    p = v[f]
-    return f[:, ::-1].copy() if np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])).sum() < 0 else f
+    return f[:, ::-1].copy() if signed_volume(v, f) < 0 else f
 
 
 def u_tube(radius=10.0, wall=None, leg=80.0, sections=48, step=2.0):

@@ -155,14 +155,20 @@ def _normal_frames(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return u, np.cross(t, u)
 
 
+def _unit_disc(m: int) -> tuple[np.ndarray, np.ndarray]:
+    """Coordinates (k,), (k,) of the points of an m x m grid over [-1, 1]^2 that lie in the
+    unit disc: the candidate offsets of a cross-section search."""
+    g = np.linspace(-1.0, 1.0, m)
+    a, b = (x.ravel() for x in np.meshgrid(g, g, indexing="ij"))
+    disc = a * a + b * b <= 1.0 + 1e-9
+    return a[disc], b[disc]
+
+
 def _recentre(lumen: LumenGrid, p: np.ndarray, rho: np.ndarray, m: int = 7) -> np.ndarray:
     """Move each interior point of p (n, 3) to the wall-distance maximum over an m x m grid on
     the disc of radius rho (n,) in its normal plane (end points stay)."""
     u, w = _normal_frames(p)
-    g = np.linspace(-1.0, 1.0, m)
-    a, b = (x.ravel() for x in np.meshgrid(g, g, indexing="ij"))
-    disc = a * a + b * b <= 1.0 + 1e-9
-    a, b = a[disc], b[disc]
+    a, b = _unit_disc(m)
     off = (rho[:, None, None] * (a[None, :, None] * u[:, None, :] + b[None, :, None] * w[:, None, :]))
     cand = p[:, None, :] + off  # (n, k, 3)
     d = lumen.wall_distance(cand.reshape(-1, 3)).reshape(len(p), -1)
@@ -188,10 +194,7 @@ def _centre_ends(lumen: LumenGrid, p: np.ndarray, m: int = 15) -> np.ndarray:
     """
     q = p.copy()
     s = arc_length(p)
-    g = np.linspace(-1.0, 1.0, m)
-    a, b = (x.ravel() for x in np.meshgrid(g, g, indexing="ij"))
-    disc = a * a + b * b <= 1.0 + 1e-9
-    a, b = a[disc], b[disc]
+    a, b = _unit_disc(m)
     at = lambda sk, x: p[int(np.argmin(np.abs(sk - x)))]
     for k, sk in ((0, s), (-1, s[-1] - s)):
         near = sk <= min(20.0, 0.25 * s[-1])
