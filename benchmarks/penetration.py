@@ -6,9 +6,10 @@ default study's fit at every position), measures:
 1. exact: every catheter-mesh vertex ray-cast (Open3D occupancy), the outside ones matched to
    their nearest aorta vertex (SciPy k-d tree);
 2. exact + screen (the sweep's path): rings provably inside skip the ray casting;
-3. SDF grid: a signed-distance grid (built once per aorta) sampled trilinearly in JAX, with
-   ``sum max(sdf, 0)^2`` as the hard surrogate and the softplus one of
-   :func:`jaxcath.study.penetration.smooth_penetration`.
+3. SDF grid: the narrow-band signed distance field of :func:`jaxcath.study.sdf.build_sdf`
+   (built once per aorta) sampled trilinearly in JAX (:func:`jaxcath.study.sdf.sample_sdf`),
+   with ``sum max(sdf, 0)^2`` as the hard surrogate (:func:`jaxcath.study.sdf.sdf_penetration`).
+   The field measures to the wall's triangles, eq. (10) to its vertices.
 
 Prints the time of each and their agreement with the exact path.
 
@@ -39,7 +40,8 @@ def main(argv):
     from jaxcath import load_config, run_sweep
     from jaxcath.catheter.design import enumerate_configurations
     from jaxcath.meshes.scene import AortaScene
-    from jaxcath.study.penetration import pose_and_screen, sample_grid, sdf_grid
+    from jaxcath.study.penetration import pose_and_screen
+    from jaxcath.study.sdf import build_sdf, sample_sdf
 
     cfg0 = load_config(None)
     names = [c.name for c in enumerate_configurations(cfg0.components, cfg0.design)][:: args.every]
@@ -85,11 +87,11 @@ def main(argv):
     screen_s = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    origin, spacing, values = sdf_grid(scene, args.grid_mm)
+    grid = build_sdf(r.aorta.vertices, r.aorta.faces, args.grid_mm)
     grid_s = time.perf_counter() - t0
-    vals = jnp.asarray(values, jnp.float32)
+    vals = jnp.asarray(grid.values, jnp.float32)
 
-    sample = jax.jit(lambda pts: sample_grid(pts, origin, spacing, vals))
+    sample = jax.jit(lambda pts: sample_sdf(vals, grid.origin, grid.spacing, pts))
 
     sdf = np.asarray(sample(jnp.asarray(verts[:1], jnp.float32)))  # compile
     t0 = time.perf_counter()

@@ -1,4 +1,5 @@
-"""Command line: ``jaxcath sweep``, ``cohort``, ``centerline`` and ``export``.
+"""Command line: ``jaxcath sweep``, ``cohort``, ``sensitivity``, ``optimize``, ``centerline`` and
+``export``.
 
 Exit status:
 
@@ -131,6 +132,57 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return _trust([result])
 
 
+def _gradient_config(cfg, notes: list[str]):
+    """The config a gradient command fits with: the point-to-segment fit without the point-to-point
+    polish (nearest-vertex correspondences make the solution a staircase in the design, whose
+    derivative is zero almost everywhere), and JAX's float64 for the implicit solves."""
+    import dataclasses
+
+    import jax
+
+    if cfg.fit.distance != "segment" or cfg.fit.polish_iterations:
+        notes.append("fit.distance=segment fit.polish_iterations=0: gradients are of the point-to-segment fit "
+                     "(the point-to-point polish is piecewise constant in the design)")
+        cfg = dataclasses.replace(cfg, fit=dataclasses.replace(cfg.fit, distance="segment", polish_iterations=0))
+    jax.config.update("jax_enable_x64", True)
+    return cfg
+
+
+def _cmd_sensitivity(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from . import runtime
+    from .output.sensitivity import write_sensitivity
+    from .output.staging import claim_run_folder
+    from .study.sensitivity import sensitivities
+    from .study.sweep import load_aorta, run_sweep
+
+    notes: list[str] = []
+    cfg = _gradient_config(_load(args), notes)
+    for line in notes:
+        print(f"sensitivity: {line}")
+    runtime.enable_cache()
+    with claim_run_folder(cfg.output.root, cfg.output.run_id, prefix="sensitivity-") as folder:
+        aorta = load_aorta(cfg)
+        for line in aorta.notes:
+            print(f"aorta: {line}")
+        result = run_sweep(cfg, aorta, log=print)
+        sens = sensitivities(result)
+        path = write_sensitivity(result, sens, folder, ["jaxcath"] + list(sys.argv[1:]), notes)
+    print(f"run folder: {path}")
+    print(f"gradients of {len(sens.names)} configurations x {len(sens.parameters)} parameters in "
+          f"{sens.seconds:.1f} s (fit {result.timings_s['fit']:.1f} s); d_ref {sens.d_ref:.3f} mm, "
+          f"theta_ref {sens.theta_ref:.3f} rad")
+    order = np.argsort(np.where(np.isfinite(sens.score), sens.score, np.inf), kind="stable")
+    print(f"{'name':<16} {'score':>7}  largest elasticities of the score")
+    for c in order[:10]:
+        e = np.where(sens.present[c], np.nan_to_num(sens.elasticity_score[c]), 0.0)
+        top = np.argsort(-np.abs(e))[:3]
+        print(f"{sens.names[c]:<16} {sens.score[c]:7.4f}  "
+              + ", ".join(f"{sens.parameters[k].replace('components.', '')} {e[k]:+.2f}" for k in top))
+    return _trust([result])
+
+
 def _cmd_cohort(args: argparse.Namespace) -> int:
     from .output.cohort import write_cohort
     from .study.cohort import cohort_table, expand_patients, run_cohort
@@ -234,6 +286,11 @@ def build_parser() -> argparse.ArgumentParser:
     co.add_argument("--patients", nargs="+", required=True, metavar="SPEC",
                     help="mesh files, folders of meshes, synthaorta:PATH#N, or synthaorta:PATH (every case)")
     co.set_defaults(func=_cmd_cohort)
+    se = sub.add_parser("sensitivity", help="gradients of d_p, theta and the score with respect to the design "
+                        "and the anatomy, by implicit differentiation through the fit")
+    se.add_argument("config", nargs="?", default=None, help="TOML config file (default: built-in defaults)")
+    se.add_argument("overrides", nargs="*", help="dotted key=value overrides, e.g. design.only=mvmif-20-10")
+    se.set_defaults(func=_cmd_sensitivity)
     cl = sub.add_parser("centerline", help="extract a mesh's main-lumen centre line (access side -> valve)")
     cl.add_argument("mesh", help="mesh file (STL, OBJ, PLY, OFF, GLB, VTP, VTK) or synthaorta:PATH#N")
     cl.add_argument("--start", nargs=3, metavar=("X", "Y", "Z"), help="seed near the access end (mm)")
@@ -255,7 +312,8 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.command in ("sweep", "cohort") and args.config is not None and "=" in args.config:
+    if args.command in ("sweep", "cohort", "sensitivity", "optimize") and args.config is not None \
+            and "=" in args.config:
         args.overrides = [args.config] + list(args.overrides)
         args.config = None
     from . import runtime

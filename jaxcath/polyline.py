@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["arc_length", "interp_polyline", "resample_polyline", "turn_angles", "distance_to_polyline"]
+__all__ = ["arc_length", "interp_polyline", "resample_polyline", "turn_angles", "closest_on_polyline",
+           "distance_to_polyline"]
 
 
 def arc_length(points: np.ndarray) -> np.ndarray:
@@ -77,18 +78,26 @@ def turn_angles(points, segment_mm: float = 4.0) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", d[:-1], d[1:]), -1.0, 1.0)))
 
 
+def closest_on_polyline(points, line, chunk: int = 4096) -> np.ndarray:
+    """The nearest point (n, 3) mm of a polyline (m, 3) mm (its segments, not only its
+    vertices) to each point (n, 3) mm."""
+    a = np.asarray(points, np.float64)
+    b = np.asarray(line, np.float64)
+    if len(b) == 1:
+        return np.repeat(b, len(a), axis=0)
+    p0, d = b[:-1], np.diff(b, axis=0)
+    dd = np.maximum(np.einsum("mk,mk->m", d, d), 1e-300)
+    out = np.empty((len(a), 3))
+    for s in range(0, len(a), chunk):  # (chunk, m) at a time: bounded memory for long lines
+        x = a[s:s + chunk, None] - p0[None]
+        t = np.clip(np.einsum("nmk,mk->nm", x, d) / dd, 0.0, 1.0)
+        k = np.argmin(np.linalg.norm(x - t[..., None] * d[None], axis=2), axis=1)
+        out[s:s + chunk] = p0[k] + t[np.arange(len(k)), k, None] * d[k]
+    return out
+
+
 def distance_to_polyline(points, line, chunk: int = 4096) -> np.ndarray:
     """Distance (n,) mm from each point (n, 3) mm to the nearest point of a polyline (m, 3) mm
     (its segments, not only its vertices)."""
     a = np.asarray(points, np.float64)
-    b = np.asarray(line, np.float64)
-    if len(b) == 1:
-        return np.linalg.norm(a - b[0], axis=1)
-    p0, d = b[:-1], np.diff(b, axis=0)
-    dd = np.maximum(np.einsum("mk,mk->m", d, d), 1e-300)
-    out = np.empty(len(a))
-    for s in range(0, len(a), chunk):  # (chunk, m) at a time: bounded memory for long lines
-        x = a[s:s + chunk, None] - p0[None]
-        t = np.clip(np.einsum("nmk,mk->nm", x, d) / dd, 0.0, 1.0)
-        out[s:s + chunk] = np.linalg.norm(x - t[..., None] * d[None], axis=2).min(axis=1)
-    return out
+    return np.linalg.norm(a - closest_on_polyline(a, line, chunk), axis=1)

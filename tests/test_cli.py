@@ -47,7 +47,7 @@ BAD_OVERRIDES = [
     ("output.figures=maybe", ["output.figures"]),
     ("fit=3", ["fit"]),
     ("design.only=nosuch-10", ["design.only", "nosuch-10"]),
-    ("design.only=mvif-20,mvif-25", ["design.only", "mvif-25"]),
+    ("design.only=mvif-20,mvif-95", ["design.only", "mvif-95"]),
 ]
 
 

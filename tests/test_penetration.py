@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -20,7 +19,7 @@ from jaxcath.catheter.design import make_configuration, pack_designs
 from jaxcath.catheter.mesh import mesh_template, pose_vertices
 from jaxcath.config import ComponentsConfig, DesignConfig
 from jaxcath.meshes.scene import AortaScene, check_watertight
-from jaxcath.study.penetration import sdf_grid, smooth_penetration
+from jaxcath.study.sdf import build_sdf, sdf_penetration
 
 R = 10.0
 
@@ -207,75 +206,29 @@ def test_check_watertight_rejects_open_tube():
         check_watertight(m.vertices, m.faces[keep], "open-tube")
 
 
-# ----------------------------------------------------------------------------- (d) smooth surrogate
+# ----------------------------------------------------------------------------- (d) SDF surrogate
 
 
-@pytest.fixture(scope="module")
-def sdf():
+def test_sdf_surrogate_approaches_eq10():
+    """The signed-distance surrogate (jaxcath.study.sdf, tested on its own in test_sdf.py)
+    against eq. (10) on a fine tube, whose vertices are dense enough that the nearest vertex
+    and the nearest surface point are nearly the same distance away."""
     m = fine_tube(height=60.0)
     scene = AortaScene(m.vertices, m.faces)
-    origin, spacing, values = sdf_grid(scene, spacing_mm=0.5, margin_mm=8.0)
-    return m, scene, origin, spacing, jnp.asarray(values), values
-
-
-def test_sdf_grid_sign_and_magnitude(sdf):
-    m, scene, origin, spacing, _, values = sdf
-    axes = [origin[k] + spacing * np.arange(values.shape[k]) for k in range(3)]
-    X, Y, Z = np.meshgrid(*axes, indexing="ij")
-    r = np.hypot(X, Y)
-    deep = (r < R - 1) & (np.abs(Z) < 29)
-    out = (r > R + 1) | (np.abs(Z) > 31)
-    assert deep.any() and out.any()
-    assert np.all(values[deep] < 0) and np.all(values[out] > 0)
-    side_out = (r > R + 1) & (np.abs(Z) < 25)
-    # nearest-vertex distance: at least the distance to the surface, at most a half cell more
-    assert np.all(values[side_out] >= r[side_out] - R - 1e-6)
-    assert np.all(values[side_out] <= r[side_out] - R + 0.5)
-
-
-def test_smooth_zero_inside(sdf):
-    _, _, origin, spacing, vals, _ = sdf
-    rng = np.random.default_rng(2)
-    n = 500
-    rr = 6.0 * np.sqrt(rng.uniform(size=n))
-    ph = rng.uniform(0, 2 * np.pi, n)
-    pts = jnp.asarray(np.column_stack([rr * np.cos(ph), rr * np.sin(ph), rng.uniform(-20, 20, n)]), jnp.float32)
-    val = float(smooth_penetration(pts, origin, spacing, vals, sharpness=4.0))
-    assert 0.0 <= val < 1e-6
-
-
-def test_smooth_approaches_hard_penetration(sdf):
-    _, scene, origin, spacing, vals, _ = sdf
+    grid = build_sdf(m.vertices, m.faces, spacing_mm=0.5)
+    vals = jnp.asarray(grid.values)
     pts = _crossing_catheter(3.0, n=60) * np.array([1.0, 1.0, 0.6])  # z in [-18, 18]
     assert_clear_of_wall(pts, height=60.0)
     hard, n_out = scene.penetration(pts[None], np.ones((1, len(pts)), bool))
     assert n_out[0] > 0 and hard[0] > 1.0
     jp = jnp.asarray(pts, jnp.float32)
-    soft = [float(smooth_penetration(jp, origin, spacing, vals, sharpness=k)) for k in (2.0, 8.0, 50.0, 200.0)]
-    assert soft[0] > soft[1] > soft[2] >= soft[3] > 0  # softplus(kx)/k decreases towards max(x, 0)
-    # sharp surrogate ~ sum max(sdf, 0)^2 ~ eq. (10): trilinear interpolation on a 0.5 mm grid
-    assert soft[3] == pytest.approx(hard[0], rel=0.03)
-    # and exactly sum max(sdf_interp, 0)^2 up to the softplus tail, with the sdf interpolated
-    # independently (scipy) from the same grid
-    from scipy.interpolate import RegularGridInterpolator
-
-    _, _, _, _, _, values = sdf
-    axes = [origin[k] + spacing * np.arange(values.shape[k]) for k in range(3)]
-    s = RegularGridInterpolator(axes, values)(pts)
-    assert soft[3] == pytest.approx(np.sum(np.maximum(s, 0.0) ** 2), rel=1e-4)
-
-
-def test_smooth_gradient(sdf):
-    _, _, origin, spacing, vals, _ = sdf
-    pts = jnp.asarray([[0.0, 0.0, 0.0], [3.0, 2.0, 5.0],      # inside
-                       [R + 2.0, 0.0, 0.0], [0.0, -(R + 3.0), 4.0],  # outside the side
-                       [100.0, 0.0, 0.0]], jnp.float32)          # outside the grid (clipped)
-    g = np.asarray(jax.grad(lambda p: smooth_penetration(p, origin, spacing, vals, sharpness=8.0))(pts))
-    assert np.all(np.isfinite(g))
-    assert np.abs(g[:2]).max() < 1e-6
-    # pushes outward: d/dr of sdf^2 = 2 sdf (sdf = 2 and 3 mm here)
-    assert g[2, 0] == pytest.approx(4.0, rel=0.1) and abs(g[2, 1]) < 0.2 * g[2, 0]
-    assert g[3, 1] == pytest.approx(-6.0, rel=0.1) and abs(g[3, 0]) < 0.2 * abs(g[3, 1])
+    mask = jnp.ones(len(pts), bool)
+    sharp = float(sdf_penetration(vals, grid.origin, grid.spacing, jp, mask))  # sum max(sdf, 0)^2
+    soft = [float(sdf_penetration(vals, grid.origin, grid.spacing, jp, mask, sharpness=k))
+            for k in (2.0, 8.0, 50.0, 200.0)]
+    assert soft[0] > soft[1] > soft[2] >= soft[3] > 0  # softplus(kx)/k decreases to max(x, 0)
+    assert soft[3] == pytest.approx(sharp, rel=1e-3)
+    assert sharp == pytest.approx(hard[0], rel=0.03)
 
 
 # ----------------------------------------------------------------------------- (e) catheter mesh

@@ -21,6 +21,7 @@ from ..errors import JaxcathError
 from ..polyline import arc_length, resample_polyline
 from .aorta import Aorta
 from .builtin import builtin_aorta
+from .transform import transform_anatomy
 
 __all__ = ["Surface", "load_surface", "load_anatomy", "orient_centerline", "anatomy_name",
            "check_centerline_inside", "spline_through"]
@@ -89,7 +90,8 @@ def check_spacing(centerline: np.ndarray, spacing_mm: float, name: str) -> None:
 
 
 def load_anatomy(acfg: AortaConfig, mesh: str | None = None) -> Aorta:
-    """The anatomy named by ``acfg`` (or by ``mesh``, which replaces ``acfg.mesh``).
+    """The anatomy named by ``acfg`` (or by ``mesh``, which replaces ``acfg.mesh``), with
+    ``acfg.scale`` and ``acfg.radius_scale`` applied (:func:`~jaxcath.anatomy.transform.transform_anatomy`).
 
     Parameters
     ----------
@@ -103,6 +105,10 @@ def load_anatomy(acfg: AortaConfig, mesh: str | None = None) -> Aorta:
         Vertices in mm, watertight and outward; centre line (M, 3) mm from the access side to
         the valve at ``acfg.spacing_mm``; ``notes`` says what was done.
     """
+    return transform_anatomy(_load(acfg, mesh), acfg.scale, acfg.radius_scale)
+
+
+def _load(acfg: AortaConfig, mesh: str | None) -> Aorta:
     spec = acfg.mesh if mesh is None else mesh
     if spec == "builtin" or spec.startswith("builtin:"):
         seed = acfg.seed

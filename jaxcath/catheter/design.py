@@ -159,8 +159,9 @@ _NAME_RE = re.compile(r"(m*)v(m*)if-([0-9.]+(?:-[0-9.]+)*)\Z")
 
 
 def configuration_from_name(name: str, comps: ComponentsConfig, design: DesignConfig) -> Configuration:
-    """The configuration called ``name`` (``mvmif-20-10``), checked against the design space
-    of ``design`` (actuator count, length grid, intrusion rule); a one-line
+    """The configuration called ``name`` (``mvmif-20-10``, or off the grid ``mvmif-23.4-11.2``),
+    checked against the design space of ``design`` (actuator count, length range, intrusion
+    rule); a one-line
     :class:`JaxcathError` naming ``design.only`` otherwise."""
     m = _NAME_RE.match(name)
     lengths: list[float] = []
@@ -195,11 +196,14 @@ def configuration_from_name(name: str, comps: ComponentsConfig, design: DesignCo
         return f" (did you mean '{match[0]}'?)" if match else ""
 
     for L in lengths:
-        k = (L - lo) / step
-        if not (lo - 1e-9 <= L <= hi + 1e-9 and abs(k - round(k)) < 1e-6):
-            raise JaxcathError(f"design.only: no configuration named '{name}': {_fmt_mm(L)} mm is not on the length "
-                               f"grid {_fmt_mm(lo)}..{_fmt_mm(hi)} mm in steps of {_fmt_mm(step)}{hint()}")
-    grid = [lo + round((L - lo) / step) * step for L in lengths]
+        # off-grid lengths are allowed (a continuous design, ``jaxcath optimize``'s
+        # mvmif-23.4-11.2); the grid only says what a whole sweep enumerates
+        if not lo - 1e-9 <= L <= hi + 1e-9:
+            raise JaxcathError(f"design.only: no configuration named '{name}': {_fmt_mm(L)} mm is outside the "
+                               f"actuator lengths {_fmt_mm(lo)}..{_fmt_mm(hi)} mm (design.length_min_mm/"
+                               f"length_max_mm){hint()}")
+    grid = [lo + round((L - lo) / step) * step if abs((L - lo) / step - round((L - lo) / step)) < 1e-6 else L
+            for L in lengths]
     cfg = make_configuration(2 if d else 1, tuple(grid[:p]), tuple(grid[p:]), comps)
     if cfg.distal_length_mm >= limit:
         raise JaxcathError(f"design.only: no configuration named '{name}': it reaches {cfg.distal_length_mm:g} mm "

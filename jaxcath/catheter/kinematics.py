@@ -95,6 +95,40 @@ def quat_retract(q: jax.Array, omega: jax.Array) -> jax.Array:
     return jnp.where(out[0] < 0, -out, out)
 
 
+def canonical_roll(q: jax.Array, w: jax.Array, actuator_length: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The same catheter shape with its roll gauge fixed: (q (4,), w (K, 2)).
+
+    A roll of the proximal frame by alpha about its own tangent u, with every bending vector
+    turned by -alpha in its (v, n) plane, leaves the centre line unchanged (each arc bends the
+    same way in the world): eq. (4) is flat along this direction, so the solver ends anywhere
+    on it. The mesh's vertices, though, sit at fixed angles around each cross-section, so
+    eq. (10) would depend on where it drifted. This picks the representative where the sum of
+    the actuators' bending angles ``sum_k L_k w_k`` points along v (smooth wherever that sum is
+    not zero; a straight catheter is left as it is).
+
+    Parameters
+    ----------
+    q : (4,) float
+    w : (K, 2) float, 1/mm
+    actuator_length : (K,) float, mm (0 for padding slots)
+    """
+    total = jnp.sum(actuator_length[:, None] * w, axis=0)
+    norm = safe_norm(total)
+    ok = norm > 1e-9
+    c = jnp.where(ok, total[0] / jnp.where(ok, norm, 1.0), 1.0)
+    s = jnp.where(ok, total[1] / jnp.where(ok, norm, 1.0), 0.0)
+    # the half-angle rotation about u by alpha = atan2(s, c): q_roll = normalise(1 + c, s, 0, 0)
+    # (smooth, no atan2), with alpha = pi (c = -1) handled by the second branch
+    h = jnp.where(c > -0.999, jnp.stack([1 + c, s]), jnp.stack([jnp.abs(s), jnp.where(s >= 0, 1.0, -1.0) * (1 - c)]))
+    h = h / safe_norm(h)
+    q_roll = jnp.stack([h[0], h[1], jnp.zeros_like(c), jnp.zeros_like(c)])
+    q_new = quat_mul(q, q_roll)
+    q_new = q_new / safe_norm(q_new)
+    q_new = jnp.where(q_new[0] < 0, -q_new, q_new)
+    w_new = jnp.stack([c * w[:, 0] + s * w[:, 1], -s * w[:, 0] + c * w[:, 1]], axis=-1)
+    return q_new, w_new
+
+
 def project_bending(w: jax.Array, kappa_max: jax.Array, amask: jax.Array) -> jax.Array:
     """Project bending vectors (K, 2) 1/mm onto ``|w| <= kappa_max`` (K,) (eq. 8); padding
     slots (``amask`` false) to 0. A trailing lane axis (K, 2, B), (K, B) rides along."""

@@ -16,14 +16,16 @@ from .schema import (
                      DesignConfig,
                      FitConfig,
                      LimitsConfig,
+                     OptimizeConfig,
                      OutputConfig,
                      PenetrationConfig,
                      ScoreConfig,
+                     SensitivityConfig,
                      SweepConfig,
                      check_run_id,
                      seed_point,
 )
 
 __all__ = ["load_config", "parse_overrides", "to_toml", "RUN_ID_MAX", "AortaConfig", "ComponentConfig",
-           "ComponentsConfig", "DesignConfig", "FitConfig", "LimitsConfig", "OutputConfig", "PenetrationConfig",
-           "ScoreConfig", "SweepConfig", "check_run_id", "seed_point"]
+           "ComponentsConfig", "DesignConfig", "FitConfig", "LimitsConfig", "OptimizeConfig", "OutputConfig",
+           "PenetrationConfig", "ScoreConfig", "SensitivityConfig", "SweepConfig", "check_run_id", "seed_point"]

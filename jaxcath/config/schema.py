@@ -104,6 +104,13 @@ class AortaConfig:
 
     ``spacing_mm`` is the aorta centre-line resampling (Table II: 3.97 mm); ``mesh_spacing_mm``
     the built-in surface mesh's ring spacing.
+
+    ``scale`` and ``radius_scale`` transform the anatomy after its centre line is found (for
+    "what if this patient were larger" and for sensitivities): ``radius_scale`` moves every wall
+    vertex away from (> 1) or towards (< 1) its nearest point of the centre line, so the lumen
+    radius scales and the centre line stays; ``scale`` then scales the surface and the centre
+    line uniformly about the centre of the centre line's bounding box. The centre line is not
+    resampled, so the positions stay the same points of the vessel.
     """
 
     mesh: str = "builtin"
@@ -114,6 +121,8 @@ class AortaConfig:
     seed: int = 0
     spacing_mm: float = 3.97
     mesh_spacing_mm: float = 0.6
+    scale: float = 1.0
+    radius_scale: float = 1.0
 
     def _check(self, key: str) -> None:
         if not self.mesh.strip():
@@ -133,6 +142,8 @@ class AortaConfig:
         # least 5 points); this range only keeps the numbers physical
         _in_range(f"{key}.spacing_mm", self.spacing_mm, 0.5, 100.0)
         _in_range(f"{key}.mesh_spacing_mm", self.mesh_spacing_mm, 0.1, 5.0)
+        _in_range(f"{key}.scale", self.scale, 0.25, 4.0)
+        _in_range(f"{key}.radius_scale", self.radius_scale, 0.25, 4.0)
 
 
 #: Longest run id: a staging folder adds 5 characters, and names are at most 255 bytes.
@@ -225,9 +236,16 @@ class FitConfig:
 
 @dataclass(frozen=True)
 class PenetrationConfig:
-    """Eq. (10): ``chunk_vertices`` catheter-mesh vertices are tested per host call."""
+    """Eq. (10): ``chunk_vertices`` catheter-mesh vertices are tested per host call.
+
+    ``distance`` is what an outside vertex's distance is measured to: ``vertex``, the nearest
+    aorta-mesh vertex (eq. 10 as written, the default), or ``surface``, the nearest point of the
+    wall's triangles (the more precise collision measure the paper leaves to future work; it is
+    continuous as a vertex crosses the wall, where ``vertex`` jumps by about half an edge).
+    """
 
     chunk_vertices: int = 2_000_000
+    distance: Literal["vertex", "surface"] = "vertex"
 
     def _check(self, key: str) -> None:
         _int_range(f"{key}.chunk_vertices", self.chunk_vertices, 1000, 100_000_000)
@@ -279,6 +297,48 @@ class LimitsConfig:
 
 
 @dataclass(frozen=True)
+class SensitivityConfig:
+    """``jaxcath sensitivity``: gradients of d_p, theta and eq. (11)'s score with respect to
+    the design and anatomy parameters, by implicit differentiation through the fit.
+
+    ``top`` configurations (by score) are drawn in the tornado chart.
+    """
+
+    top: int = 8
+
+    def _check(self, key: str) -> None:
+        _int_range(f"{key}.top", self.top, 1, 100)
+
+
+@dataclass(frozen=True)
+class OptimizeConfig:
+    """``jaxcath optimize``: actuator lengths optimised continuously per topology.
+
+    ``steps`` projected Adam steps (optax) of ``learning_rate`` mm scale from ``starts`` starts
+    per topology; the fit is re-solved (warm-started) every ``refit_every`` steps and followed
+    by implicit differentiation in between. While optimising, the penetration is the smooth
+    surrogate ``softplus(sharpness * sdf)^2 / sharpness^2`` and theta a smooth maximum
+    (``smooth_max_mm``, the LogSumExp temperature in units of theta). With several patients,
+    ``aggregate`` is ``worst`` (a smooth maximum over patients) or ``mean``.
+    """
+
+    steps: int = 40
+    learning_rate: float = 2.0
+    starts: int = 3
+    refit_every: int = 5
+    sharpness: float = 4.0
+    smooth_max: float = 0.02
+    aggregate: Literal["worst", "mean"] = "worst"
+
+    def _check(self, key: str) -> None:
+        _int_range(f"{key}.steps", self.steps, 1, 10_000)
+        _int_range(f"{key}.starts", self.starts, 1, 64)
+        _int_range(f"{key}.refit_every", self.refit_every, 1, 10_000)
+        for name in ("learning_rate", "sharpness", "smooth_max"):
+            _positive(f"{key}.{name}", getattr(self, name))
+
+
+@dataclass(frozen=True)
 class SweepConfig:
     """Everything a sweep needs; mirrors the tables of ``configs/default.toml``."""
 
@@ -290,6 +350,8 @@ class SweepConfig:
     score: ScoreConfig = field(default_factory=ScoreConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
+    sensitivity: SensitivityConfig = field(default_factory=SensitivityConfig)
+    optimize: OptimizeConfig = field(default_factory=OptimizeConfig)
 
     def _check(self, key: str = "") -> None:
         for f in dataclasses.fields(self):

@@ -62,9 +62,21 @@ class AortaScene:
         d = self.scene.compute_distance(pts).numpy().astype(np.float64)
         return np.where(self.outside(points), 0.0, d)
 
-    def penetration(self, vertices: np.ndarray, mask: np.ndarray,
-                    inside: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Eq. (10) for a batch of posed meshes.
+    def nearest_wall_point(self, points: np.ndarray, distance: str = "vertex") -> np.ndarray:
+        """(n, 3) mm: each point's nearest aorta-mesh vertex (``distance="vertex"``, eq. 10 as
+        written) or nearest point of the triangles (``"surface"``)."""
+        if len(points) == 0:
+            return np.zeros((0, 3))
+        if distance == "surface":
+            pts = self._o3d.core.Tensor(np.ascontiguousarray(points, np.float32))
+            return self.scene.compute_closest_points(pts)["points"].numpy().astype(np.float64)
+        _, i = self.tree.query(points, workers=-1)
+        return self.vertices[i]
+
+    def contacts(self, vertices: np.ndarray, mask: np.ndarray, inside: np.ndarray | None = None,
+                 distance: str = "vertex") -> tuple[np.ndarray, np.ndarray]:
+        """Which vertices of a batch of posed meshes are outside, and the wall point each is
+        measured to.
 
         Parameters
         ----------
@@ -73,28 +85,43 @@ class AortaScene:
             Real (unpadded) vertices.
         inside : (B, V) bool, optional
             Vertices already known to be inside (a conservative screen); not ray-cast.
+        distance : {"vertex", "surface"}
+            See :meth:`nearest_wall_point`.
+
+        Returns
+        -------
+        out : (B, V) bool
+        wall : (B, V, 3) float, mm
+            The nearest wall point of each outside vertex (the vertex itself elsewhere).
+        """
+        B, V, _ = vertices.shape
+        flat = vertices.reshape(-1, 3)
+        finite = np.all(np.isfinite(flat), axis=1)
+        sel = mask.reshape(-1) & finite
+        if inside is not None:
+            sel &= ~inside.reshape(-1)
+        out = np.zeros(len(flat), bool)
+        out[sel] = self.outside(flat[sel])
+        wall = np.where(finite[:, None], flat, 0.0)
+        wall[out] = self.nearest_wall_point(flat[out], distance)
+        return out.reshape(B, V), wall.reshape(B, V, 3)
+
+    def penetration(self, vertices: np.ndarray, mask: np.ndarray,
+                    inside: np.ndarray | None = None, distance: str = "vertex") -> tuple[np.ndarray, np.ndarray]:
+        """Eq. (10) for a batch of posed meshes (arguments as :meth:`contacts`).
 
         Returns
         -------
         d_p : (B,) float, mm^2
+            NaN for a mesh with a non-finite vertex.
         n_out : (B,) int
             Number of vertices outside.
         """
-        B, V, _ = vertices.shape
-        flat = vertices.reshape(-1, 3)
-        m = mask.reshape(-1)
-        finite = np.all(np.isfinite(flat), axis=1)
-        out = np.zeros(len(flat), bool)
-        sel = m & finite
-        if inside is not None:
-            sel &= ~inside.reshape(-1)
-        out[sel] = self.outside(flat[sel])
-        d2 = np.zeros(len(flat))
-        d2[out] = self.nearest_sq(flat[out])
-        d2 = d2.reshape(B, V)
-        d_p = d2.sum(axis=1)
-        d_p[~np.all(finite.reshape(B, V) | ~mask, axis=1)] = np.nan
-        return d_p, out.reshape(B, V).sum(axis=1)
+        out, wall = self.contacts(vertices, mask, inside, distance)
+        diff = np.where(out[..., None], np.nan_to_num(vertices) - wall, 0.0)
+        d_p = np.einsum("bvk,bvk->b", diff, diff)
+        d_p[~np.all(np.isfinite(vertices).all(axis=2) | ~mask, axis=1)] = np.nan
+        return d_p, out.sum(axis=1)
 
 
 def check_watertight(vertices: np.ndarray, faces: np.ndarray, name: str) -> None:

@@ -32,7 +32,7 @@ SCORE_COLUMNS = ["rank", "name", "family", "lengths_mm", "catheter_length_mm", "
                  "theta_rad", "score", "problems_failed", "note"]
 
 
-def _versions() -> dict[str, str]:
+def versions() -> dict[str, str]:
     out = {"python": platform.python_version()}
     for pkg in ("jaxcath", "jax", "jaxlib", "numpy", "scipy", "trimesh", "open3d", "matplotlib", "optax"):
         try:
@@ -82,7 +82,7 @@ def trajectory_arrays(result) -> dict[str, np.ndarray]:
     }
 
 
-def _score_rows(result) -> list[dict]:
+def score_rows(result) -> list[dict]:
     b, s = result.batch, result.scores
     rows = []
     for i in s.order:
@@ -127,7 +127,7 @@ def _write_contents(result, tmp: Path, run_id: str, figures: bool) -> None:
     import trimesh
 
     t0 = time.perf_counter()
-    rows = _score_rows(result)
+    rows = score_rows(result)
     with open(tmp / "scores.csv", "w", newline="") as fh:
         wr = csv.DictWriter(fh, SCORE_COLUMNS)
         wr.writeheader()
@@ -164,11 +164,8 @@ def _write_contents(result, tmp: Path, run_id: str, figures: bool) -> None:
         "configurations_unranked": int(np.sum(s.problems_failed > 0)),
         "trust": trust_note(result),
         "timings_s": {k: round(float(v), 4) for k, v in timings.items()},
-        "versions": _versions(),
-        "platform": {"machine": platform.machine(), "system": platform.system(),
-                     "jax_backend": _backend(), "devices": _device_count(),
-                     "solver_workers": int(result.cfg.fit.workers or default_workers()),
-                     "xla_flags": os.environ.get("XLA_FLAGS", "")},
+        "versions": versions(),
+        "platform": platform_info(result.cfg),
         "files": {f.name: sha256_file(f) for f in sorted(tmp.iterdir()) if f.is_file() and not f.name.startswith(".")},
     }
     (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
@@ -197,6 +194,13 @@ def sha256_file(path: Path) -> str:
         for block in iter(lambda: fh.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+def platform_info(cfg) -> dict:
+    """The machine, the JAX backend and devices, the solver threads and the XLA flags."""
+    return {"machine": platform.machine(), "system": platform.system(), "jax_backend": _backend(),
+            "devices": _device_count(), "solver_workers": int(cfg.fit.workers or default_workers()),
+            "xla_flags": os.environ.get("XLA_FLAGS", "")}
 
 
 def _device_count() -> int:

@@ -6,8 +6,8 @@ watertight aorta surface (Open3D ``RaycastingScene.compute_occupancy``); the nea
 by a k-d tree (SciPy ``cKDTree``). Vertices are posed in JAX and handed over in chunks, so
 memory stays bounded.
 
-:func:`smooth_penetration` is a differentiable surrogate for sensitivity studies: a signed-
-distance grid sampled trilinearly in JAX, with a softplus instead of the hard outside test.
+A differentiable surrogate (a signed distance field of the wall, sampled in JAX) is in
+:mod:`jaxcath.study.sdf`.
 """
 
 from __future__ import annotations
@@ -21,65 +21,7 @@ from ..catheter.mesh import MeshBatch, pose_mesh
 from ..fit.objective import pairwise_sq
 from ..meshes.scene import AortaScene
 
-__all__ = ["pose_and_screen", "penetrate", "sdf_grid", "sample_grid", "smooth_penetration"]
-
-
-def sdf_grid(scene: AortaScene, spacing_mm: float = 1.0, margin_mm: float = 5.0):
-    """Signed distance to the aorta's vertices on a regular grid (negative inside).
-
-    Returns
-    -------
-    origin : (3,) float, mm
-    spacing : float, mm
-    values : (nx, ny, nz) float, mm
-    """
-    lo = scene.vertices.min(axis=0) - margin_mm
-    hi = scene.vertices.max(axis=0) + margin_mm
-    axes = [np.arange(lo[k], hi[k] + spacing_mm, spacing_mm) for k in range(3)]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    dist = np.sqrt(scene.nearest_sq(grid))
-    sign = np.where(scene.outside(grid), 1.0, -1.0)
-    return lo, spacing_mm, (sign * dist).reshape(tuple(len(a) for a in axes))
-
-
-def sample_grid(points, origin, spacing, values):
-    """Trilinear interpolation (JAX) of a grid from :func:`sdf_grid` at points (..., 3) mm.
-
-    Points outside the grid are clamped to its edge.
-    """
-    import jax.numpy as jnp
-
-    values = jnp.asarray(values, points.dtype)
-    g = (points - jnp.asarray(origin, points.dtype)) / spacing
-    g = jnp.clip(g, 0.0, jnp.array(values.shape, points.dtype) - 1 - 1e-4)
-    i0 = jnp.floor(g).astype(jnp.int32)
-    f = g - i0.astype(g.dtype)
-    acc = 0.0
-    for dx in (0, 1):
-        for dy in (0, 1):
-            for dz in (0, 1):
-                wgt = ((f[..., 0] if dx else 1 - f[..., 0]) * (f[..., 1] if dy else 1 - f[..., 1])
-                       * (f[..., 2] if dz else 1 - f[..., 2]))
-                acc = acc + wgt * values[i0[..., 0] + dx, i0[..., 1] + dy, i0[..., 2] + dz]
-    return acc
-
-
-def smooth_penetration(points, origin, spacing, values, sharpness: float = 4.0):
-    """Differentiable eq. (10) surrogate: ``sum softplus(k * sdf)^2 / k^2`` over points.
-
-    Parameters
-    ----------
-    points : (n, 3) jax array, mm
-    origin, spacing, values : from :func:`sdf_grid` (values as a jax array)
-    sharpness : float, 1/mm
-        Large values approach ``sum max(sdf, 0)^2``. Points outside the grid are clamped to
-        its edge (no outward gradient there).
-    """
-    import jax
-    import jax.numpy as jnp
-
-    sdf = sample_grid(points, origin, spacing, values)
-    return jnp.sum(jax.nn.softplus(sharpness * sdf) ** 2) / sharpness**2
+__all__ = ["pose_and_screen", "penetrate"]
 
 
 @jax.jit
@@ -125,6 +67,7 @@ def penetrate(cfg, scene: AortaScene, meshes: MeshBatch, batch: DesignBatch, c, 
             arr(meshes.ring_part[cc], jnp.int32), arr(meshes.ring_s[cc]), arr(meshes.ring[cc], jnp.int32),
             arr(meshes.radial[cc]), arr(meshes.ring_radius[cc]), cl, r_in)
         n = len(idx)
-        p, k = scene.penetration(np.asarray(verts)[:n], meshes.mask[c[idx]], np.asarray(sure)[:n])
+        p, k = scene.penetration(np.asarray(verts)[:n], meshes.mask[c[idx]], np.asarray(sure)[:n],
+                                 cfg.penetration.distance)
         pen[idx], n_out[idx] = p, k
     return pen, n_out

@@ -5,6 +5,7 @@ chains its stages):
 2. :func:`make_solver` - the compiled chunk program (:class:`~jaxcath.fit.runner.LaneSolver`);
 3. :func:`solve_starts` - every problem from each geometric start, the best one kept;
 4. :func:`neighbour_pass` - every problem again from its neighbours' solutions, the better kept;
+   then :func:`fix_roll` - each solution's roll gauge fixed (the same shape);
 5. :func:`pose_centerlines` - the catheters' centre-line points at the kept solutions;
 6. :func:`penetrate_patient` - eq. (10) on one patient's surface;
 7. :func:`score_patient` - eq. (11) for that patient.
@@ -24,7 +25,7 @@ import numpy as np
 
 from ..anatomy.aorta import Aorta
 from ..catheter.design import Configuration, DesignBatch, enumerate_configurations, pack_designs
-from ..catheter.kinematics import chain_points
+from ..catheter.kinematics import canonical_roll, chain_points
 from ..catheter.mesh import MeshBatch
 from ..config import SweepConfig
 from ..errors import JaxcathError
@@ -38,7 +39,7 @@ from .penetration import penetrate
 from .score import Scores, failed_problems, score_configurations
 
 __all__ = ["Problems", "Fits", "build_problems", "make_solver", "geometric_guesses", "solve_starts",
-           "neighbour_guesses", "neighbour_pass", "pose_centerlines", "penetrate_patient", "score_patient",
+           "neighbour_guesses", "neighbour_pass", "fix_roll", "pose_centerlines", "penetrate_patient", "score_patient",
            "select_best", "take", "merge", "fit_dtype"]
 
 
@@ -203,6 +204,22 @@ def neighbour_pass(cfg: SweepConfig, problems: Problems, solver: LaneSolver, fit
 
 
 @jax.jit
+def _canonical(q, w, actuator_length):
+    return jax.vmap(canonical_roll)(q, w, actuator_length)
+
+
+def fix_roll(problems: Problems, best: LaneResult) -> LaneResult:
+    """Stage 4b: every kept solution moved to its canonical roll
+    (:func:`~jaxcath.catheter.kinematics.canonical_roll`): the same centre line and objective,
+    but the mesh of eq. (10) no longer depends on where the solver drifted along eq. (4)'s flat
+    direction, so results (and their derivatives) are functions of the design alone."""
+    dt = problems.dtype
+    length = jnp.asarray(problems.batch.actuator_length[problems.c], dt)
+    q, w = _canonical(jnp.asarray(best.q, dt), jnp.asarray(best.w, dt), length)
+    return best._replace(q=np.array(q, np.asarray(best.q).dtype), w=np.array(w, np.asarray(best.w).dtype))
+
+
+@jax.jit
 def _centerlines(q, origin, w, part_length, part_actuator, sample_part, sample_s):
     return jax.vmap(chain_points)(q, origin, w, part_length, part_actuator, sample_part, sample_s)
 
@@ -211,8 +228,9 @@ def pose_centerlines(problems: Problems, best: LaneResult) -> np.ndarray:
     """Stage 5: (N, P, 3) float64 mm, every kept solution's catheter centre line (NaN padding)."""
     d, c, dt = problems.data, problems.c, problems.dtype
     origin = np.asarray(d.aorta, np.float64)[problems.jg]
-    points = np.asarray(_centerlines(jnp.asarray(best.q, dt), jnp.asarray(origin, dt), jnp.asarray(best.w, dt),
-                                     d.part_length[c], d.part_actuator[c], d.sample_part[c], d.sample_s[c]), np.float64)
+    # a copy: with a float64 fit, asarray would be a read-only view of the device buffer
+    points = np.array(_centerlines(jnp.asarray(best.q, dt), jnp.asarray(origin, dt), jnp.asarray(best.w, dt),
+                                   d.part_length[c], d.part_actuator[c], d.sample_part[c], d.sample_s[c]), np.float64)
     points[~problems.batch.sample_mask[c]] = np.nan
     return points
 

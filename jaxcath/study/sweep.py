@@ -22,6 +22,7 @@ from .estimate import check_budget, estimate_study
 from .score import Scores
 from .stages import (
     build_problems,
+    fix_roll,
     make_solver,
     neighbour_pass,
     penetrate_patient,
@@ -133,6 +134,7 @@ def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0, log=N
     finally:
         if bar is not None:
             bar.close()
+    fits = fits._replace(best=fix_roll(problems, fits.best))
     timings["fit"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
