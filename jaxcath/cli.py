@@ -183,6 +183,51 @@ def _cmd_sensitivity(args: argparse.Namespace) -> int:
     return _trust([result])
 
 
+def _cmd_optimize(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from . import runtime
+    from .anatomy.load import load_anatomy
+    from .output.optimized import write_optimized
+    from .output.staging import claim_run_folder
+    from .study.cohort import expand_patients, patient_names
+    from .study.optimize import run_optimize
+
+    notes: list[str] = []
+    cfg = _gradient_config(_load(args), notes)
+    for line in notes:
+        print(f"optimize: {line}")
+    runtime.enable_cache()
+    with claim_run_folder(cfg.output.root, cfg.output.run_id, prefix="optimize-") as folder:
+        if args.patients:
+            specs = expand_patients(args.patients)
+            aortas = [dataclasses.replace(load_anatomy(cfg.aorta, mesh=s), name=n)
+                      for s, n in zip(specs, patient_names(specs))]
+        else:
+            aortas = [load_anatomy(cfg.aorta)]
+        for a in aortas:
+            for line in a.notes:
+                print(f"aorta {a.name}: {line}")
+        run = run_optimize(cfg, aortas, log=print)
+        o = cfg.optimize
+        extra = {"command": ["jaxcath"] + list(sys.argv[1:]), "patients": [a.name for a in aortas],
+                 "d_ref_mm": [r[0] for r in run.refs], "theta_ref_rad": [r[1] for r in run.refs],
+                 "alpha": cfg.score.alpha, "beta": cfg.score.beta, "aggregate": o.aggregate, "steps": o.steps,
+                 "learning_rate_mm": o.learning_rate, "starts": o.starts, "sharpness_per_mm": o.sharpness,
+                 "smooth_max_rad": o.smooth_max, "penetration_distance": cfg.penetration.distance, "notes": notes,
+                 "timings_s": {k: round(float(v), 3) for k, v in run.timings_s.items()}}
+        path = write_optimized(run.rows, run.grid[0], run.trace, run.grid_objective, run.final_objective, folder,
+                               extra)
+    print(f"run folder: {path}")
+    print(f"{'topology':<8} {'optimised':<18} {'objective':>9}   {'grid':<14} {'objective':>9}")
+    for r in run.rows:
+        print(f"{r['topology']:<8} {r['name']:<18} {r['objective']:9.4f}   {r['grid_name']:<14} "
+              f"{r['grid_objective']:9.4f}  {r['note']}")
+    print(f"total {run.timings_s['total']:.1f} s (grid sweep {run.timings_s['grid_sweep']:.1f} s, optimisation "
+          f"{run.timings_s['optimize']:.1f} s, re-evaluation {run.timings_s['re_evaluate']:.1f} s)")
+    return 0
+
+
 def _cmd_cohort(args: argparse.Namespace) -> int:
     from .output.cohort import write_cohort
     from .study.cohort import cohort_table, expand_patients, run_cohort
@@ -291,6 +336,13 @@ def build_parser() -> argparse.ArgumentParser:
     se.add_argument("config", nargs="?", default=None, help="TOML config file (default: built-in defaults)")
     se.add_argument("overrides", nargs="*", help="dotted key=value overrides, e.g. design.only=mvmif-20-10")
     se.set_defaults(func=_cmd_sensitivity)
+    op = sub.add_parser("optimize", help="optimise actuator lengths continuously per topology (optax), "
+                        "re-evaluated exactly beside the best grid designs")
+    op.add_argument("config", nargs="?", default=None, help="TOML config file (default: built-in defaults)")
+    op.add_argument("overrides", nargs="*", help="dotted key=value overrides, e.g. optimize.steps=20")
+    op.add_argument("--patients", nargs="+", metavar="SPEC", help="optimise over these patients (as cohort's), "
+                    "their worst case or mean (optimize.aggregate)")
+    op.set_defaults(func=_cmd_optimize)
     cl = sub.add_parser("centerline", help="extract a mesh's main-lumen centre line (access side -> valve)")
     cl.add_argument("mesh", help="mesh file (STL, OBJ, PLY, OFF, GLB, VTP, VTK) or synthaorta:PATH#N")
     cl.add_argument("--start", nargs=3, metavar=("X", "Y", "Z"), help="seed near the access end (mm)")

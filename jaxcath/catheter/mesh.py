@@ -130,16 +130,18 @@ class MeshBatch:
         return self.mask.sum(axis=1)
 
 
-def pack_meshes(configs: list[Configuration], resolution_mm: float) -> MeshBatch:
-    """Templates of every configuration, padded to the largest vertex count."""
+def pack_meshes(configs: list[Configuration], resolution_mm: float, n_vertices: int | None = None,
+                n_rings: int | None = None) -> MeshBatch:
+    """Templates of every configuration, padded to the largest vertex and ring counts (or to
+    ``n_vertices`` and ``n_rings`` where they are larger: fixed shapes for changing designs)."""
     temps = [mesh_template(c, resolution_mm) for c in configs]
-    V = max(len(t.s) for t in temps)
+    V = max(max(len(t.s) for t in temps), n_vertices or 0)
     C = len(temps)
     part = np.zeros((C, V), np.int32)
     s = np.zeros((C, V))
     radial = np.zeros((C, V, 2))
     mask = np.zeros((C, V), bool)
-    R = max(len(t.ring_s) for t in temps)
+    R = max(max(len(t.ring_s) for t in temps), n_rings or 0)
     ring = np.zeros((C, V), np.int32)
     ring_part = np.zeros((C, R), np.int32)
     ring_s = np.zeros((C, R))

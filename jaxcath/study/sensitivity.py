@@ -46,8 +46,8 @@ from ..fit.problem import Problem, gather_problem, make_sweep_data, window_size
 from ..meshes.scene import AortaScene
 from .sweep import SweepResult
 
-__all__ = ["ANATOMY_PARAMETERS", "Sensitivity", "problem_outputs", "sensitivities", "segment_distance",
-           "parameter_unit"]
+__all__ = ["ANATOMY_PARAMETERS", "Sensitivity", "pose_through_fit", "problem_outputs", "problem_jacobians",
+           "config_rows", "sensitivities", "segment_distance", "parameter_unit"]
 
 #: The anatomy's parameters, after the design's in the parameter vector.
 ANATOMY_PARAMETERS = ("aorta.scale", "aorta.radius_scale")
@@ -91,17 +91,20 @@ class Sensitivity(NamedTuple):
     seconds: float
 
 
-def problem_outputs(p, pb: Problem, rows: dict, q_star, w_star, out, wall, feet, centre, anatomy0, rho: float,
-                    segment: bool):
-    """One problem's penetration d_pj (mm^2) and bending terms ``L_k |w_k|`` (K,) at
-    parameters ``p`` (NPAR,): the design's, then ``aorta.scale``, ``aorta.radius_scale``.
+def pose_through_fit(p, pb: Problem, rows: dict, q_star, w_star, centre, anatomy0, rho: float, segment: bool):
+    """The posed mesh of one problem at parameters ``p`` (NPAR,) (the design's, then
+    ``aorta.scale``, ``aorta.radius_scale``), through the fit's implicit derivative.
 
     ``pb`` is the problem as the sweep solved it (its window in the current anatomy's frame);
     ``rows`` its configuration's static rows (:func:`~jaxcath.catheter.params.design_rows`'
-    arguments and the mesh's ``ring``); ``out`` (V,) bool the vertices outside at the
-    solution, ``wall`` (V, 3) mm their nearest wall points and ``feet`` (V, 3) mm those
-    points' feet on the centre line; ``centre`` (3,) the scale's fixed point; ``anatomy0``
+    arguments and the mesh's ``ring``); ``centre`` (3,) the scale's fixed point; ``anatomy0``
     (2,) the current anatomy's scale and radius scale.
+
+    Returns
+    -------
+    verts : (V, 3) mm
+    bend : (K,) rad, ``L_k |w_k|`` (0 for padding slots)
+    s, r : () the scale and radius-scale ratios to the current anatomy
     """
     nd = p.shape[0] - 2
     s = p[nd] / anatomy0[0]
@@ -120,9 +123,21 @@ def problem_outputs(p, pb: Problem, rows: dict, q_star, w_star, out, wall, feet,
     q, w = canonical_roll(q, w, jnp.where(pb.amask, p[:K], 0.0))
     verts, _ = pose_mesh(q, window[0], w, part_length, pb.part_actuator, rows["ring_part"], ring_s, rows["ring"],
                          radial)
+    bend = jnp.where(pb.amask, p[:K] * safe_norm(w, axis=-1), 0.0)
+    return verts, bend, s, r
+
+
+def problem_outputs(p, pb: Problem, rows: dict, q_star, w_star, out, wall, feet, centre, anatomy0, rho: float,
+                    segment: bool):
+    """One problem's penetration d_pj (mm^2, eq. 10 as configured) and bending terms
+    ``L_k |w_k|`` (K,) at parameters ``p`` (:func:`pose_through_fit`'s arguments).
+
+    ``out`` (V,) bool are the vertices outside at the solution, ``wall`` (V, 3) mm their
+    nearest wall points and ``feet`` (V, 3) mm those points' feet on the centre line.
+    """
+    verts, bend, s, r = pose_through_fit(p, pb, rows, q_star, w_star, centre, anatomy0, rho, segment)
     target = centre + s * (feet - centre) + s * r * (wall - feet)
     diff = jnp.where(out[:, None], verts - target, 0.0)
-    bend = jnp.where(pb.amask, p[:K] * safe_norm(w, axis=-1), 0.0)
     return jnp.sum(diff * diff), bend
 
 
@@ -135,14 +150,16 @@ def _jacobians(p, pb, rows, q, w, out, wall, feet, centre, anatomy0, rho, segmen
     return jax.vmap(one)(p, pb, rows, q, w, out, wall, feet)
 
 
-def _config_rows(dp: DesignParams, meshes, c: np.ndarray) -> dict:
+def config_rows(dp: DesignParams, meshes, c: np.ndarray) -> dict:
+    """The static rows of configurations ``c`` (N,) that :func:`problem_outputs` takes (numpy)."""
     return {"length_of": dp.length_of[c], "diameter_of": dp.diameter_of[c], "sample_frac": dp.sample_frac[c],
             "ring_part": meshes.ring_part[c], "ring_frac": dp.ring_frac[c], "vertex_part": dp.vertex_part[c],
             "radial_unit": dp.radial_unit[c], "ring": meshes.ring[c]}
 
 
-def _problem_jacobians(result: SweepResult, dp: DesignParams, chunk: int):
-    """Per problem: d_pj (N,), bending terms (N, K), and their Jacobians (N, NPAR), (N, K, NPAR)."""
+def problem_jacobians(result: SweepResult, dp: DesignParams, chunk: int):
+    """Per problem of ``result``: parameters (C, NPAR), d_pj (N,), bending terms (N, K), and their
+    Jacobians (N, NPAR), (N, K, NPAR), in chunks of ``chunk`` problems."""
     cfg = result.cfg
     cl = result.aorta.centerline
     dt = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
@@ -162,7 +179,7 @@ def _problem_jacobians(result: SweepResult, dp: DesignParams, chunk: int):
         padded = np.concatenate([idx, np.full(chunk - len(idx), idx[0])])  # one compiled shape
         c, j = result.c[padded], result.j[padded]
         pb = gather(jnp.asarray(c, jnp.int32), jnp.asarray(j, jnp.int32))
-        rows = _config_rows(dp, result.meshes, c)
+        rows = config_rows(dp, result.meshes, c)
         q, w = jnp.asarray(result.q[padded], dt), jnp.asarray(result.w[padded], dt)
         m = result.meshes
         verts, _ = pose(q, pb.origin, w, pb.part_length, pb.part_actuator, rows["ring_part"],
@@ -190,7 +207,7 @@ def sensitivities(result: SweepResult, chunk: int = 64) -> Sensitivity:
     t0 = time.perf_counter()
     cfg = result.cfg
     dp = design_parameters(result.batch, result.meshes, cfg.components, cfg.design)
-    p_all, pen, bend, jpen, jbend = _problem_jacobians(result, dp, chunk)
+    p_all, pen, bend, jpen, jbend = problem_jacobians(result, dp, chunk)
     C, NPAR = p_all.shape
     c = result.c
     sc = result.scores

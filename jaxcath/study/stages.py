@@ -97,13 +97,18 @@ def fit_dtype(cfg: SweepConfig):
     return jnp.float64
 
 
-def build_problems(cfg: SweepConfig, aortas: list[Aorta]) -> Problems:
+def build_problems(cfg: SweepConfig, aortas: list[Aorta], configs: list[Configuration] | None = None,
+                   n_points: int | None = None, window: int | None = None) -> Problems:
     """Stage 1: enumerate the configurations, find every position on every patient, and stack
     the padded data. A patient shorter than every catheter gets no problems and a line in
-    ``short`` (a cohort goes on without it); if no patient has a problem, one line refuses it."""
+    ``short`` (a cohort goes on without it); if no patient has a problem, one line refuses it.
+
+    ``configs`` replaces the enumeration; ``n_points`` and ``window`` pad the catheter samples
+    and the aorta window to fixed sizes, so that batches of changing designs (``jaxcath
+    optimize``'s iterations) share one compiled program."""
     K = cfg.design.max_actuators
-    configs = enumerate_configurations(cfg.components, cfg.design)
-    batch = pack_designs(configs, cfg.design, n_parts=3 * K + 3, n_actuators=K)
+    configs = enumerate_configurations(cfg.components, cfg.design) if configs is None else configs
+    batch = pack_designs(configs, cfg.design, n_parts=3 * K + 3, n_actuators=K, n_points=n_points)
     cls = [a.centerline for a in aortas]
     p_of, c, j, short = [], [], [], []
     for p, (a, cl) in enumerate(zip(aortas, cls)):
@@ -120,7 +125,7 @@ def build_problems(cfg: SweepConfig, aortas: list[Aorta]) -> Problems:
                            + (" (and so is every other patient's)" if len(aortas) > 1 else ""))
     p_of, c, j = np.concatenate(p_of), np.concatenate(c), np.concatenate(j)
     dtype = fit_dtype(cfg)
-    T = window_size(batch.length.max(), cls)
+    T = max(window_size(batch.length.max(), cls), window or 0)
     data = make_sweep_data(batch, cls, T, dtype)
     jg = (centerline_offsets(cls, T)[p_of] + j).astype(np.int32)
     return Problems(configs, batch, cls, p_of, c, j, jg, data, T, dtype, tuple(short))

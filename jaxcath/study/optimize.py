@@ -1,0 +1,390 @@
+"""Continuous design: actuator lengths optimised per topology, beyond the 10 mm grid.
+
+For each topology (the letters of a name: ``mvif``, ``mmvif``, ``vmif``, ``mvmif``, ...) the
+actuator lengths are optimised from ``optimize.starts`` starts (its best grid designs, then
+spread-out lengths), all topologies and starts in one batch:
+
+    J(L) = alpha d_p(L) / d_ref + beta theta(L) / theta_ref           (eq. 11, fixed normalisers)
+
+with d_ref and theta_ref the grid sweep's maxima (eq. 11 normalises over the set being ranked,
+which is not a fixed objective while the set moves). While optimising, d_p is the smooth
+surrogate ``sqrt(sum_j sum_v softplus(k sdf)^2 / k^2)`` on the narrow-band signed distance
+(:mod:`jaxcath.study.sdf`) and theta a LogSumExp maximum over positions and actuators. Each
+step re-solves every problem (the batched fit, from its geometric and neighbour starts) and
+differentiates through the solution by implicit differentiation
+(:func:`~jaxcath.study.sensitivity.pose_through_fit`); the lengths then take a projected Adam
+step (optax): clipped to the design's length range and moved back inside the intrusion rule.
+
+Why Adam and not L-BFGS: every step's objective comes from a fresh batched fit whose start
+selection and correspondences change discretely, so the objective is only piecewise smooth
+and slightly noisy; L-BFGS's curvature pairs and line search assume a smooth deterministic
+function and stall on such steps, whereas Adam's per-coordinate step size (in mm, through
+``learning_rate``) is robust to both and projection after each step is exact for a box.
+
+The best iterate of each start (by the surrogate) is rounded to 0.1 mm and re-evaluated by the
+exact pipeline (eq. 10 as configured) beside its topology's best grid design; a design that
+comes out worse than the grid's is reported as such and the grid design stays the answer.
+"""
+
+from __future__ import annotations
+
+import time
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..anatomy.aorta import Aorta
+from ..anatomy.transform import scale_centre
+from ..catheter.design import Configuration, make_configuration
+from ..catheter.mesh import pack_meshes
+from ..catheter.params import design_parameters
+from ..config import SweepConfig
+from ..fit.problem import gather_problem
+from .sdf import build_sdf, sdf_penetration
+from .sensitivity import config_rows, pose_through_fit, segment_distance
+from .stages import build_problems, fix_roll, make_solver, neighbour_pass, solve_starts
+
+__all__ = ["topology", "design_named", "project_lengths", "Trace", "optimize_lengths", "exact_objective",
+           "OptimizeRun", "starting_lengths", "run_optimize"]
+
+
+def topology(name: str) -> str:
+    """The letters of a configuration name (``mvmif-20-10`` -> ``mvmif``)."""
+    return name.split("-", 1)[0]
+
+
+def _split(top: str) -> tuple[int, int]:
+    """Actuators proximal and distal to the valve."""
+    head, tail = top.split("v", 1)
+    return len(head), tail.count("m")
+
+
+def design_named(top: str, lengths, cfg: SweepConfig) -> Configuration:
+    """The configuration of topology ``top`` with actuator lengths (mm, rounded to 0.1 mm)."""
+    n_p, n_d = _split(top)
+    lengths = [round(float(x), 1) for x in lengths]
+    return make_configuration(2 if n_d else 1, tuple(lengths[:n_p]), tuple(lengths[n_p:]), cfg.components)
+
+
+def project_lengths(top: str, lengths: np.ndarray, cfg: SweepConfig, margin_mm: float = 0.2) -> np.ndarray:
+    """Lengths (n,) mm moved into the design: each within the length range, and the part
+    distal to the valve shorter than ``design.intrusion_limit_mm`` by ``margin_mm`` (the
+    distal actuators shortened equally, then clipped)."""
+    d = cfg.design
+    x = np.clip(np.asarray(lengths, float), d.length_min_mm, d.length_max_mm)
+    n_p, n_d = _split(top)
+    if n_d:
+        fixed = design_named(top, np.concatenate([x[:n_p], np.full(n_d, d.length_min_mm)]), cfg).distal_length_mm
+        room = d.intrusion_limit_mm - margin_mm - (fixed - n_d * d.length_min_mm)
+        for _ in range(n_d + 1):  # equal shortening, re-spread where one hits the minimum
+            excess = x[n_p:].sum() - room
+            if excess <= 0:
+                break
+            free = x[n_p:] > d.length_min_mm + 1e-9
+            x[n_p:] = np.where(free, x[n_p:] - excess / max(int(free.sum()), 1), x[n_p:])
+            x[n_p:] = np.clip(x[n_p:], d.length_min_mm, d.length_max_mm)
+    return x
+
+
+class Trace(NamedTuple):
+    """One optimisation run per (topology, start): ``topology`` (S,) str, ``start_name`` (S,) the
+    start's name, ``lengths`` (steps + 1, S, K) mm (NaN beyond a topology's actuators),
+    ``objective`` (steps + 1, S) the surrogate J (aggregated over patients) at each iterate,
+    ``best`` (S, K) mm the best iterate of each, ``seconds``."""
+
+    topology: np.ndarray
+    start_name: np.ndarray
+    lengths: np.ndarray
+    objective: np.ndarray
+    best: np.ndarray
+    seconds: float
+
+
+@partial(jax.jit, static_argnames=("rho", "segment", "K", "sharpness"))
+def _pen_bend_jac(p, pb, rows, q, w, mask, sdf_values, sdf_origin, sdf_spacing, centre, anatomy0, rho, segment, K,
+                  sharpness):
+    """Per problem: the smooth penetration and the bending terms, and their Jacobians with
+    respect to the actuator lengths p[:K]."""
+    def one(p, pb, rows, q, w, mask):
+        def f(x):
+            verts, bend, _, _ = pose_through_fit(p.at[:K].set(x), pb, rows, q, w, centre, anatomy0, rho, segment)
+            return sdf_penetration(sdf_values, sdf_origin, sdf_spacing, verts, mask, sharpness), bend
+        return f(p[:K]), jax.jacfwd(f)(p[:K])
+
+    return jax.vmap(one)(p, pb, rows, q, w, mask)
+
+
+def _lse(x: np.ndarray, t: float) -> tuple[float, np.ndarray]:
+    """Smooth maximum ``t log sum exp(x / t)`` and its weights (softmax)."""
+    m = np.max(x)
+    e = np.exp((x - m) / t)
+    return float(m + t * np.log(e.sum())), e / e.sum()
+
+
+def _surrogate(cfg: SweepConfig, aortas: list[Aorta], sdfs, refs, configs, pads, chunk: int = 64):
+    """J per configuration and patient (C, P) and dJ/dL (C, P, K) at ``configs``."""
+    K = cfg.design.max_actuators
+    problems = build_problems(cfg, aortas, configs, n_points=pads["P"], window=pads["T"])
+    solver = make_solver(cfg, problems)
+    fits = solve_starts(cfg, problems, solver)
+    for _ in range(cfg.fit.neighbour_passes):
+        fits = neighbour_pass(cfg, problems, solver, fits)
+    best = fix_roll(problems, fits.best)
+    meshes = pack_meshes(configs, cfg.design.mesh_resolution_mm, n_vertices=pads["V"], n_rings=pads["R"])
+    dp = design_parameters(problems.batch, meshes, cfg.components, cfg.design)
+    dt = problems.dtype
+    C, Pn = len(configs), len(aortas)
+    J = np.full((C, Pn), np.nan)
+    G = np.zeros((C, Pn, K))
+    gather = jax.jit(jax.vmap(lambda c, j: gather_problem(problems.data, c, j, problems.window)))
+    for pi, (a, sdf) in enumerate(zip(aortas, sdfs)):
+        idx_p = np.nonzero(problems.patient == pi)[0]
+        N = len(idx_p)
+        pen, bend = np.zeros(N), np.zeros((N, K))
+        jp, jb = np.zeros((N, K)), np.zeros((N, K, K))
+        centre = jnp.asarray(scale_centre(a.centerline), dt)
+        anatomy0 = jnp.ones(2, dt)
+        for s0 in range(0, N, chunk):
+            sel = idx_p[s0:s0 + chunk]
+            padded = np.concatenate([sel, np.full(chunk - len(sel), sel[0])])
+            c = problems.c[padded]
+            pb = gather(jnp.asarray(c, jnp.int32), jnp.asarray(problems.jg[padded], jnp.int32))
+            rows = jax.tree.map(jnp.asarray, config_rows(dp, meshes, c))
+            p_all = np.concatenate([dp.value[c], np.ones((chunk, 2))], axis=1)
+            (pv, bv), (jpv, jbv) = _pen_bend_jac(
+                jnp.asarray(p_all, dt), pb, rows, jnp.asarray(best.q[padded], dt), jnp.asarray(best.w[padded], dt),
+                jnp.asarray(meshes.mask[c]), jnp.asarray(sdf.values), jnp.asarray(sdf.origin, dt), float(sdf.spacing),
+                centre, anatomy0, rho=float(cfg.fit.rho), segment=segment_distance(cfg.fit), K=K,
+                sharpness=float(cfg.optimize.sharpness))
+            n = len(sel)
+            r = slice(s0, s0 + n)
+            pen[r], bend[r], jp[r], jb[r] = (np.asarray(x)[:n] for x in (pv, bv, jpv, jbv))
+        cp = problems.c[idx_p]
+        d_ref, t_ref = refs[pi]
+        for ci in range(C):
+            m = cp == ci
+            if not m.any():
+                continue
+            # a tiny floor keeps sqrt differentiable where nothing touches
+            d = np.sqrt(pen[m].sum() + 1e-6)
+            g_d = jp[m].sum(axis=0) / (2 * d)
+            amask = problems.batch.actuator_mask[ci]
+            b = bend[m][:, amask].ravel()
+            t, wts = _lse(b, cfg.optimize.smooth_max)
+            g_t = np.einsum("n,nk->k", wts, jb[m][:, amask].reshape(-1, K))
+            J[ci, pi] = cfg.score.alpha * d / d_ref + cfg.score.beta * t / t_ref
+            G[ci, pi] = cfg.score.alpha * g_d / d_ref + cfg.score.beta * g_t / t_ref
+    return J, G
+
+
+def _aggregate(J: np.ndarray, G: np.ndarray, how: str, t: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
+    """Over patients (axis 1): the mean, or the smooth worst case (LogSumExp, temperature t)."""
+    if J.shape[1] == 1:
+        return J[:, 0], G[:, 0]
+    if how == "mean":
+        return J.mean(axis=1), G.mean(axis=1)
+    vals, grads = [], []
+    for j, g in zip(J, G):
+        v, w = _lse(j, t)
+        vals.append(v)
+        grads.append(w @ g)
+    return np.array(vals), np.array(grads)
+
+
+def _pads(cfg: SweepConfig, tops: list[str], aortas: list[Aorta]) -> dict:
+    """Sample, vertex, ring and window sizes that hold every design of these topologies."""
+    from ..catheter.design import pack_designs
+    from ..fit.problem import window_size
+
+    d = cfg.design
+    longest = []
+    for top in tops:
+        n_p, n_d = _split(top)
+        longest.append(design_named(top, [d.length_max_mm] * (n_p + n_d), cfg))
+    batch = pack_designs(longest, d, n_parts=3 * d.max_actuators + 3, n_actuators=d.max_actuators)
+    m = pack_meshes(longest, d.mesh_resolution_mm)
+    T = window_size(batch.length.max(), [a.centerline for a in aortas])
+    return {"P": batch.sample_part.shape[1], "V": m.part.shape[1], "R": m.ring_part.shape[1], "T": T}
+
+
+def optimize_lengths(cfg: SweepConfig, aortas: list[Aorta], starts: dict[str, list[np.ndarray]], refs,
+                     log=None) -> Trace:
+    """Optimise the actuator lengths of every (topology, start) at once.
+
+    Parameters
+    ----------
+    cfg : SweepConfig
+    aortas : list of Aorta
+        The patients (one for a single anatomy).
+    starts : dict
+        Per topology, its starting lengths (each (n,) mm).
+    refs : list of (float, float)
+        Per patient, eq. (11)'s d_ref (mm) and theta_ref (rad) from the grid sweep.
+    log : callable, optional
+        Gets one line per step.
+    """
+    import optax
+
+    t0 = time.perf_counter()
+    K = cfg.design.max_actuators
+    tops = [t for t, xs in starts.items() for _ in xs]
+    n_act = np.array([sum(_split(t)) for t in tops])
+    x = np.full((len(tops), K), np.nan)
+    for i, xs in enumerate(v for vs in starts.values() for v in vs):
+        x[i, :n_act[i]] = project_lengths(tops[i], xs, cfg)
+    start_names = np.array([design_named(t, x[i, :n_act[i]], cfg).name for i, t in enumerate(tops)])
+    sdfs = [build_sdf(a.vertices, a.faces) for a in aortas]
+    pads = _pads(cfg, sorted(set(tops)), aortas)
+    steps = cfg.optimize.steps
+    sched = optax.cosine_decay_schedule(cfg.optimize.learning_rate, steps, alpha=0.1)
+    opt = optax.adam(sched)
+    live = ~np.isnan(x)
+    state = opt.init(jnp.asarray(np.nan_to_num(x)))
+    hist_x, hist_j = [], []
+    for step in range(steps + 1):
+        configs = [design_named(t, x[i, :n_act[i]], cfg) for i, t in enumerate(tops)]
+        J, G = _surrogate(cfg, aortas, sdfs, refs, configs, pads)
+        j, g = _aggregate(J, G, cfg.optimize.aggregate)
+        hist_x.append(x.copy())
+        hist_j.append(j)
+        if log is not None:
+            log(f"step {step}/{steps}: objective " + ", ".join(f"{v:.4f}" for v in j))
+        if step == steps:
+            break
+        g = np.where(live, np.nan_to_num(g), 0.0)
+        upd, state = opt.update(jnp.asarray(g), state)
+        x_new = np.nan_to_num(x) + np.asarray(upd)
+        for i, t in enumerate(tops):
+            x_new[i, :n_act[i]] = project_lengths(t, x_new[i, :n_act[i]], cfg)
+        x = np.where(live, x_new, np.nan)
+    hx, hj = np.stack(hist_x), np.stack(hist_j)
+    pick = np.argmin(np.where(np.isfinite(hj), hj, np.inf), axis=0)
+    best = hx[pick, np.arange(len(tops))]
+    return Trace(np.array(tops), start_names, hx, hj, best, time.perf_counter() - t0)
+
+
+def exact_objective(results, refs, alpha: float, beta: float, how: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Eq. (11) with fixed normalisers from exact-pipeline results (one SweepResult per
+    patient, the same configurations): objective (C,), d_p (C, P), theta (C, P) (the
+    objective aggregated over patients by ``how``; NaN where a fit failed)."""
+    d = np.stack([np.where(r.scores.ranked, r.scores.d_p, np.nan) for r in results], axis=1)
+    t = np.stack([np.where(r.scores.ranked, r.scores.theta, np.nan) for r in results], axis=1)
+    dr = np.array([x[0] for x in refs])
+    tr = np.array([x[1] for x in refs])
+    obj = alpha * d / dr + beta * t / tr
+    agg = obj.mean(axis=1) if how == "mean" else obj.max(axis=1)
+    return agg, d, t
+
+
+class OptimizeRun(NamedTuple):
+    """What ``jaxcath optimize`` found: ``grid`` (the grid sweep's results, one per patient),
+    ``refs`` per patient (d_ref mm, theta_ref rad), ``trace`` (:class:`Trace`), ``rows`` (one
+    dict per topology, :data:`~jaxcath.output.optimized.OPTIMIZED_COLUMNS`), ``grid_objective``
+    and ``final_objective`` per topology (exact), ``timings_s``."""
+
+    grid: list
+    refs: list
+    trace: Trace
+    rows: list
+    grid_objective: dict
+    final_objective: dict
+    timings_s: dict
+
+
+def starting_lengths(names: np.ndarray, objective: np.ndarray, cfg: SweepConfig) -> dict[str, list[np.ndarray]]:
+    """Per topology: its best grid designs, then spread-out lengths (the middle of the range
+    and, with more starts, evenly spread quantiles), ``optimize.starts`` in all."""
+    d = cfg.design
+    out: dict[str, list[np.ndarray]] = {}
+    order = np.argsort(np.where(np.isfinite(objective), objective, np.inf), kind="stable")
+    for i in order:
+        top = topology(str(names[i]))
+        lengths = np.array([float(x) for x in str(names[i]).split("-")[1:]])
+        xs = out.setdefault(top, [])
+        n_grid = max(1, cfg.optimize.starts - 1)
+        if len(xs) < n_grid and np.isfinite(objective[i]):
+            xs.append(lengths)
+    for top, xs in out.items():
+        n = sum(_split(top))
+        k = 0
+        while len(xs) < cfg.optimize.starts:
+            f = (0.5 + 0.37 * k) % 1.0  # 0.5, 0.87, 0.24, ...: spread, never the same twice
+            xs.append(np.full(n, d.length_min_mm + f * (d.length_max_mm - d.length_min_mm)))
+            k += 1
+    return out
+
+
+def run_optimize(cfg: SweepConfig, aortas: list[Aorta], log=print) -> OptimizeRun:
+    """The grid sweep, the continuous optimisation of every topology, and the exact
+    re-evaluation of the optimised designs beside each topology's best grid design."""
+    import dataclasses
+
+    from .sweep import run_study
+
+    t0 = time.perf_counter()
+    timings = {}
+    grid = run_study(cfg, aortas, log=log)
+    timings["grid_sweep"] = time.perf_counter() - t0
+    refs = []
+    for r in grid:
+        s = r.scores
+        refs.append((float(np.max(s.d_p[s.ranked])), float(np.max(s.theta[s.ranked]))))
+    a, b, how = cfg.score.alpha, cfg.score.beta, cfg.optimize.aggregate
+    g_obj, g_d, g_t = exact_objective(grid, refs, a, b, how)
+    names = np.asarray(grid[0].batch.names).astype(str)
+    starts = starting_lengths(names, g_obj, cfg)
+    t1 = time.perf_counter()
+    trace = optimize_lengths(cfg, aortas, starts, refs, log=log)
+    timings["optimize"] = time.perf_counter() - t1
+    # the exact pipeline on every start's best iterate (rounded to 0.1 mm, as named)
+    t2 = time.perf_counter()
+    cand = [design_named(t, x[~np.isnan(x)], cfg) for t, x in zip(trace.topology, trace.best)]
+    only = ",".join(dict.fromkeys(c.name for c in cand))
+    ecfg = dataclasses.replace(cfg, design=dataclasses.replace(cfg.design, only=only))
+    exact = run_study(ecfg, aortas, log=None)
+    timings["re_evaluate"] = time.perf_counter() - t2
+    e_obj, e_d, e_t = exact_objective(exact, refs, a, b, how)
+    e_names = np.asarray(exact[0].batch.names).astype(str)
+
+    def at(obj, d, t, i):  # the patient that sets the objective (worst) or the mean
+        if how == "mean":
+            return float(np.mean(d[i])), float(np.mean(t[i]))
+        per = a * d[i] / np.array([x[0] for x in refs]) + b * t[i] / np.array([x[1] for x in refs])
+        k = int(np.nanargmax(per)) if np.isfinite(per).any() else 0
+        return float(d[i, k]), float(t[i, k])
+
+    rows, grid_objective, final_objective = [], {}, {}
+    for top in dict.fromkeys(trace.topology.tolist()):
+        gi = [i for i, n in enumerate(names) if topology(n) == top and np.isfinite(g_obj[i])]
+        gbest = min(gi, key=lambda i: g_obj[i]) if gi else None
+        ei = [i for i, n in enumerate(e_names) if topology(n) == top and np.isfinite(e_obj[i])]
+        ebest = min(ei, key=lambda i: e_obj[i]) if ei else None
+        grid_objective[top] = g_obj[gbest] if gbest is not None else np.nan
+        final_objective[top] = e_obj[ebest] if ebest is not None else np.nan
+        gd, gt = at(g_obj, g_d, g_t, gbest) if gbest is not None else (np.nan, np.nan)
+        if ebest is None:
+            ed = et = eo = np.nan
+            name, lengths, note = "", "", "no optimised design could be evaluated; the grid design stays the answer"
+        else:
+            ed, et = at(e_obj, e_d, e_t, ebest)
+            eo = e_obj[ebest]
+            name = e_names[ebest]
+            lengths = "-".join(name.split("-")[1:])
+            # a re-fit in another batch differs in the last float32 digits (other padding)
+            tol = 1e-4 * abs(g_obj[gbest]) if gbest is not None else 0.0
+            if gbest is not None and name == names[gbest]:
+                note = "the optimisation came back to the best grid design"
+            elif gbest is None or eo < g_obj[gbest] - tol:
+                note = "better than the grid"
+            elif eo <= g_obj[gbest] + tol:
+                note = "no better than the grid: the same objective"
+            else:
+                note = "worse than the grid design after exact re-evaluation; the grid design stays the answer"
+        rows.append({"topology": top, "name": name, "lengths_mm": lengths, "d_p": ed, "theta_rad": et,
+                     "objective": eo, "grid_name": names[gbest] if gbest is not None else "", "grid_d_p": gd,
+                     "grid_theta_rad": gt, "grid_objective": grid_objective[top], "note": note})
+    timings["total"] = time.perf_counter() - t0
+    return OptimizeRun(grid, refs, trace, rows, grid_objective, final_objective, timings)

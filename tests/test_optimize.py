@@ -1,0 +1,91 @@
+"""``jaxcath optimize``: the projection onto the design, the starts, and one small run whose
+files are checked against each other (every reported value is exactly the named design's)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from jaxcath.config import load_config
+from jaxcath.study.optimize import design_named, project_lengths, starting_lengths, topology
+
+JAXCATH = Path(sys.executable).parent / "jaxcath"
+
+
+def test_project_lengths_box_and_intrusion():
+    cfg = load_config(None, [])
+    d = cfg.design
+    rng = np.random.default_rng(0)
+    for top in ("mvif", "mmvif", "vmif", "mvmif"):
+        n = top.count("m")
+        for _ in range(50):
+            x = project_lengths(top, rng.uniform(-20, 140, n), cfg)
+            assert np.all(x >= d.length_min_mm - 1e-9) and np.all(x <= d.length_max_mm + 1e-9)
+            c = design_named(top, x, cfg)
+            assert c.distal_length_mm < d.intrusion_limit_mm, (top, x)
+    # inside the design already: unchanged
+    assert np.allclose(project_lengths("mvmif", np.array([33.3, 12.0]), cfg), [33.3, 12.0])
+    # vmif: the distal actuator alone is limited to 75 - 0.2 - (2 spacers + ivus + force) = 29.8 mm
+    assert project_lengths("vmif", np.array([60.0]), cfg)[0] == pytest.approx(29.8)
+
+
+def test_names_and_starts():
+    cfg = load_config(None, ["optimize.starts=3"])
+    assert design_named("mvmif", [23.44, 11.16], cfg).name == "mvmif-23.4-11.2"
+    assert topology("mvmif-23.4-11.2") == "mvmif"
+    names = np.array(["mvif-10", "mvif-20", "mvif-30", "vmif-10", "mmvif-10-20"])
+    obj = np.array([0.3, 0.1, np.nan, 0.2, 0.5])
+    st = starting_lengths(names, obj, cfg)
+    assert set(st) == {"mvif", "vmif", "mmvif"} and all(len(v) == 3 for v in st.values())
+    assert [list(x) for x in st["mvif"][:2]] == [[20.0], [10.0]]  # best grid designs first
+    assert len({tuple(x) for x in st["vmif"]}) == 3  # spread starts never repeat
+
+
+@pytest.fixture(scope="module")
+def optimize_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("opt")
+    argv = ["optimize", "design.max_actuators=1", "design.length_step_mm=40", "optimize.steps=2",
+            "optimize.starts=2", "output.progress=false", f"output.root={root}", "output.run_id=opt"]
+    # a subprocess: the command turns on JAX's float64 mode, global state this test process keeps
+    proc = subprocess.run([str(JAXCATH)] + argv, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return proc.returncode, root / "opt"
+
+
+def test_optimize_folder(optimize_run):
+    rc, run = optimize_run
+    assert rc == 0
+    assert {p.name for p in run.iterdir()} == {"optimized.csv", "optimized.png", "trace.npz", "scores.csv",
+                                               "config.toml", "manifest.json"}
+    with open(run / "optimized.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert list(rows[0]) == ["topology", "name", "lengths_mm", "d_p", "theta_rad", "objective", "grid_name",
+                             "grid_d_p", "grid_theta_rad", "grid_objective", "note"]
+    assert {r["topology"] for r in rows} == {"mvif", "vmif"}
+    man = json.loads((run / "manifest.json").read_text())
+    d_ref, t_ref = man["d_ref_mm"][0], man["theta_ref_rad"][0]
+    a, b = man["alpha"], man["beta"]
+    with open(run / "scores.csv") as fh:
+        grid = {r["name"]: r for r in csv.DictReader(fh)}
+    assert d_ref == pytest.approx(max(float(r["d_p"]) for r in grid.values() if r["rank"]))
+    for r in rows:
+        # the grid columns are exactly that grid design's, and its objective has fixed normalisers
+        g = grid[r["grid_name"]]
+        assert float(r["grid_d_p"]) == pytest.approx(float(g["d_p"]), rel=1e-5, abs=1e-9)
+        assert float(r["grid_objective"]) == pytest.approx(
+            a * float(g["d_p"]) / d_ref + b * float(g["theta_rad"]) / t_ref, rel=1e-5)
+        assert float(r["objective"]) == pytest.approx(
+            a * float(r["d_p"]) / d_ref + b * float(r["theta_rad"]) / t_ref, rel=1e-5)
+        assert r["name"].startswith(r["topology"] + "-") and r["name"].split("-", 1)[1] == r["lengths_mm"]
+        if float(r["objective"]) > float(r["grid_objective"]) * (1 + 1e-4):
+            assert "worse" in r["note"] and "grid design stays" in r["note"]
+    tr = np.load(run / "trace.npz")
+    assert tr["objective"].shape == (3, 4) and np.all(np.isfinite(tr["objective"]))
+    lengths = tr["lengths_mm"][..., 0]
+    assert np.all((lengths >= 10 - 1e-9) & (lengths <= 90 + 1e-9))
