@@ -214,7 +214,8 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
                  "d_ref_mm": [r[0] for r in run.refs], "theta_ref_rad": [r[1] for r in run.refs],
                  "alpha": cfg.score.alpha, "beta": cfg.score.beta, "aggregate": o.aggregate, "steps": o.steps,
                  "learning_rate_mm": o.learning_rate, "starts": o.starts, "sharpness_per_mm": o.sharpness,
-                 "smooth_max_rad": o.smooth_max, "penetration_distance": cfg.penetration.distance, "notes": notes,
+                 "smooth_max_rad": o.smooth_max, "surrogate_mesh_resolution_mm": o.mesh_resolution_mm,
+                 "penetration_distance": cfg.penetration.distance, "notes": notes,
                  "timings_s": {k: round(float(v), 3) for k, v in run.timings_s.items()}}
         path = write_optimized(run.rows, run.grid[0], run.trace, run.grid_objective, run.final_objective, folder,
                                extra)

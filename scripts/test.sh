@@ -4,4 +4,23 @@ set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/setup.sh"
 # the linter first (pyproject.toml's [tool.ruff]): CI enforces it as it enforces the tests
 .venv/bin/ruff check --quiet jaxcath benchmarks tests examples
-exec .venv/bin/python -m pytest "$@"
+if [ "$#" -gt 0 ]; then
+    exec .venv/bin/python -m pytest "$@"
+fi
+# Two pytest processes side by side. Why: the gradient tests compile many large programs, and
+# one process holding every program of the suite ran out of memory mappings (LLVM "Unable to
+# allocate section memory", vm.max_map_count); and most of their time is single-threaded
+# compilation, so on 2 cores the two groups overlap well.
+GRADIENT_TESTS=(tests/test_implicit.py tests/test_sensitivity.py tests/test_optimize.py)
+log="$(mktemp -t jaxcath-gradient-tests.XXXXXX)"
+trap 'rm -f "$log"' EXIT
+.venv/bin/python -m pytest -p no:cacheprovider "${GRADIENT_TESTS[@]}" >"$log" 2>&1 &
+grad_pid=$!
+rc=0
+.venv/bin/python -m pytest "${GRADIENT_TESTS[@]/#/--ignore=}" tests || rc=$?
+grad_rc=0
+wait "$grad_pid" || grad_rc=$?
+echo "---- gradient tests (${GRADIENT_TESTS[*]}) ----"
+cat "$log"
+[ "$rc" -ne 0 ] && exit "$rc"
+exit "$grad_rc"

@@ -42,9 +42,8 @@ from ..catheter.design import Configuration, make_configuration
 from ..catheter.mesh import pack_meshes
 from ..catheter.params import design_parameters
 from ..config import SweepConfig
-from ..fit.problem import gather_problem
 from .sdf import build_sdf, sdf_penetration
-from .sensitivity import config_rows, pose_through_fit, segment_distance
+from .sensitivity import config_rows, gather_problems, pose_through_fit, segment_distance
 from .stages import build_problems, fix_roll, make_solver, neighbour_pass, solve_starts
 
 __all__ = ["topology", "design_named", "project_lengths", "Trace", "optimize_lengths", "exact_objective",
@@ -124,7 +123,7 @@ def _lse(x: np.ndarray, t: float) -> tuple[float, np.ndarray]:
     return float(m + t * np.log(e.sum())), e / e.sum()
 
 
-def _surrogate(cfg: SweepConfig, aortas: list[Aorta], sdfs, refs, configs, pads, chunk: int = 64):
+def _surrogate(cfg: SweepConfig, aortas: list[Aorta], sdfs, refs, configs, pads, chunk: int = 128):
     """J per configuration and patient (C, P) and dJ/dL (C, P, K) at ``configs``."""
     K = cfg.design.max_actuators
     problems = build_problems(cfg, aortas, configs, n_points=pads["P"], window=pads["T"])
@@ -133,13 +132,12 @@ def _surrogate(cfg: SweepConfig, aortas: list[Aorta], sdfs, refs, configs, pads,
     for _ in range(cfg.fit.neighbour_passes):
         fits = neighbour_pass(cfg, problems, solver, fits)
     best = fix_roll(problems, fits.best)
-    meshes = pack_meshes(configs, cfg.design.mesh_resolution_mm, n_vertices=pads["V"], n_rings=pads["R"])
+    meshes = pack_meshes(configs, cfg.optimize.mesh_resolution_mm, n_vertices=pads["V"], n_rings=pads["R"])
     dp = design_parameters(problems.batch, meshes, cfg.components, cfg.design)
     dt = problems.dtype
     C, Pn = len(configs), len(aortas)
     J = np.full((C, Pn), np.nan)
     G = np.zeros((C, Pn, K))
-    gather = jax.jit(jax.vmap(lambda c, j: gather_problem(problems.data, c, j, problems.window)))
     for pi, (a, sdf) in enumerate(zip(aortas, sdfs)):
         idx_p = np.nonzero(problems.patient == pi)[0]
         N = len(idx_p)
@@ -151,7 +149,8 @@ def _surrogate(cfg: SweepConfig, aortas: list[Aorta], sdfs, refs, configs, pads,
             sel = idx_p[s0:s0 + chunk]
             padded = np.concatenate([sel, np.full(chunk - len(sel), sel[0])])
             c = problems.c[padded]
-            pb = gather(jnp.asarray(c, jnp.int32), jnp.asarray(problems.jg[padded], jnp.int32))
+            pb = gather_problems(problems.data, jnp.asarray(c, jnp.int32), jnp.asarray(problems.jg[padded], jnp.int32),
+                                 problems.window)
             rows = jax.tree.map(jnp.asarray, config_rows(dp, meshes, c))
             p_all = np.concatenate([dp.value[c], np.ones((chunk, 2))], axis=1)
             (pv, bv), (jpv, jbv) = _pen_bend_jac(
@@ -205,7 +204,7 @@ def _pads(cfg: SweepConfig, tops: list[str], aortas: list[Aorta]) -> dict:
         n_p, n_d = _split(top)
         longest.append(design_named(top, [d.length_max_mm] * (n_p + n_d), cfg))
     batch = pack_designs(longest, d, n_parts=3 * d.max_actuators + 3, n_actuators=d.max_actuators)
-    m = pack_meshes(longest, d.mesh_resolution_mm)
+    m = pack_meshes(longest, cfg.optimize.mesh_resolution_mm)
     T = window_size(batch.length.max(), [a.centerline for a in aortas])
     return {"P": batch.sample_part.shape[1], "V": m.part.shape[1], "R": m.ring_part.shape[1], "T": T}
 

@@ -47,7 +47,7 @@ from ..meshes.scene import AortaScene
 from .sweep import SweepResult
 
 __all__ = ["ANATOMY_PARAMETERS", "Sensitivity", "pose_through_fit", "problem_outputs", "problem_jacobians",
-           "config_rows", "sensitivities", "segment_distance", "parameter_unit"]
+           "gather_problems", "config_rows", "sensitivities", "segment_distance", "parameter_unit"]
 
 #: The anatomy's parameters, after the design's in the parameter vector.
 ANATOMY_PARAMETERS = ("aorta.scale", "aorta.radius_scale")
@@ -150,6 +150,16 @@ def _jacobians(p, pb, rows, q, w, out, wall, feet, centre, anatomy0, rho, segmen
     return jax.vmap(one)(p, pb, rows, q, w, out, wall, feet)
 
 
+@partial(jax.jit, static_argnums=3)
+def gather_problems(data, c, j, T: int) -> Problem:
+    """:func:`~jaxcath.fit.problem.gather_problem` for problems (c (B,), j (B,)), one compiled
+    program per shape (module level, so a second call does not recompile)."""
+    return jax.vmap(gather_problem, in_axes=(None, 0, 0, None))(data, c, j, T)
+
+
+_pose = jax.jit(jax.vmap(pose_mesh))
+
+
 def config_rows(dp: DesignParams, meshes, c: np.ndarray) -> dict:
     """The static rows of configurations ``c`` (N,) that :func:`problem_outputs` takes (numpy)."""
     return {"length_of": dp.length_of[c], "diameter_of": dp.diameter_of[c], "sample_frac": dp.sample_frac[c],
@@ -169,8 +179,6 @@ def problem_jacobians(result: SweepResult, dp: DesignParams, chunk: int):
     centre = jnp.asarray(scale_centre(cl), dt)
     anatomy0 = jnp.asarray([cfg.aorta.scale, cfg.aorta.radius_scale], dt)
     p_all = np.concatenate([dp.value, np.tile([cfg.aorta.scale, cfg.aorta.radius_scale], (len(dp.value), 1))], 1)
-    gather = jax.jit(jax.vmap(lambda c, j: gather_problem(data, c, j, T)))
-    pose = jax.jit(jax.vmap(pose_mesh))
     N, K = len(result.c), result.batch.n_actuators
     pen, bend = np.zeros(N), np.zeros((N, K))
     jpen, jbend = np.zeros((N, p_all.shape[1])), np.zeros((N, K, p_all.shape[1]))
@@ -178,11 +186,11 @@ def problem_jacobians(result: SweepResult, dp: DesignParams, chunk: int):
         idx = np.arange(start, min(start + chunk, N))
         padded = np.concatenate([idx, np.full(chunk - len(idx), idx[0])])  # one compiled shape
         c, j = result.c[padded], result.j[padded]
-        pb = gather(jnp.asarray(c, jnp.int32), jnp.asarray(j, jnp.int32))
+        pb = gather_problems(data, jnp.asarray(c, jnp.int32), jnp.asarray(j, jnp.int32), T)
         rows = config_rows(dp, result.meshes, c)
         q, w = jnp.asarray(result.q[padded], dt), jnp.asarray(result.w[padded], dt)
         m = result.meshes
-        verts, _ = pose(q, pb.origin, w, pb.part_length, pb.part_actuator, rows["ring_part"],
+        verts, _ = _pose(q, pb.origin, w, pb.part_length, pb.part_actuator, rows["ring_part"],
                         jnp.asarray(m.ring_s[c], dt), rows["ring"], jnp.asarray(m.radial[c], dt))
         verts = np.asarray(verts, np.float64)
         out, wall = scene.contacts(verts, result.meshes.mask[c], None, cfg.penetration.distance)
