@@ -132,20 +132,30 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return _trust([result])
 
 
-def _gradient_config(cfg, notes: list[str]):
+def _gradient_config(cfg, notes: list[str], converge: bool = True):
     """The config a gradient command fits with: the point-to-segment fit without the point-to-point
     polish (nearest-vertex correspondences make the solution a staircase in the design, whose
-    derivative is zero almost everywhere), and JAX's float64 for the implicit solves."""
+    derivative is zero almost everywhere), enough iterations that the fits are stationary points
+    (the implicit derivative's assumption: with the default 2 x 2 steps, 2,890 of the default
+    sweep's 7,793 problems stop at the iteration limit; with 6 x 3, 14; ``converge=False`` keeps
+    the configured counts: ``optimize`` re-fits at every step and checks its answer exactly),
+    and JAX's float64."""
     import dataclasses
 
     import jax
 
-    if cfg.fit.distance != "segment" or cfg.fit.polish_iterations:
+    f = cfg.fit
+    if f.distance != "segment" or f.polish_iterations:
         notes.append("fit.distance=segment fit.polish_iterations=0: gradients are of the point-to-segment fit "
                      "(the point-to-point polish is piecewise constant in the design)")
-        cfg = dataclasses.replace(cfg, fit=dataclasses.replace(cfg.fit, distance="segment", polish_iterations=0))
+        f = dataclasses.replace(f, distance="segment", polish_iterations=0)
+    it, outer, nb = max(f.iterations, 6), max(f.outer_iterations, 3), max(f.neighbour_iterations, 3)
+    if converge and (it, outer, nb) != (f.iterations, f.outer_iterations, f.neighbour_iterations):
+        notes.append(f"fit.iterations={it} fit.outer_iterations={outer} fit.neighbour_iterations={nb}: the implicit "
+                     "derivative needs converged fits")
+        f = dataclasses.replace(f, iterations=it, outer_iterations=outer, neighbour_iterations=nb)
     jax.config.update("jax_enable_x64", True)
-    return cfg
+    return dataclasses.replace(cfg, fit=f)
 
 
 def _cmd_sensitivity(args: argparse.Namespace) -> int:
@@ -194,7 +204,7 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
     from .study.optimize import run_optimize
 
     notes: list[str] = []
-    cfg = _gradient_config(_load(args), notes)
+    cfg = _gradient_config(_load(args), notes, converge=False)
     for line in notes:
         print(f"optimize: {line}")
     runtime.enable_cache()

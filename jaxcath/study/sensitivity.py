@@ -167,9 +167,10 @@ def config_rows(dp: DesignParams, meshes, c: np.ndarray) -> dict:
             "radial_unit": dp.radial_unit[c], "ring": meshes.ring[c]}
 
 
-def problem_jacobians(result: SweepResult, dp: DesignParams, chunk: int):
-    """Per problem of ``result``: parameters (C, NPAR), d_pj (N,), bending terms (N, K), and their
-    Jacobians (N, NPAR), (N, K, NPAR), in chunks of ``chunk`` problems."""
+def problem_jacobians(result: SweepResult, dp: DesignParams, chunk: int, idx: np.ndarray | None = None):
+    """Per problem of ``result`` (or of its problems ``idx`` (n,), in that order): parameters
+    (C, NPAR), d_pj (n,), bending terms (n, K), and their Jacobians (n, NPAR), (n, K, NPAR), in
+    chunks of ``chunk`` problems."""
     cfg = result.cfg
     cl = result.aorta.centerline
     dt = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
@@ -179,12 +180,13 @@ def problem_jacobians(result: SweepResult, dp: DesignParams, chunk: int):
     centre = jnp.asarray(scale_centre(cl), dt)
     anatomy0 = jnp.asarray([cfg.aorta.scale, cfg.aorta.radius_scale], dt)
     p_all = np.concatenate([dp.value, np.tile([cfg.aorta.scale, cfg.aorta.radius_scale], (len(dp.value), 1))], 1)
-    N, K = len(result.c), result.batch.n_actuators
+    sel = np.arange(len(result.c)) if idx is None else np.asarray(idx, np.int64)
+    N, K = len(sel), result.batch.n_actuators
     pen, bend = np.zeros(N), np.zeros((N, K))
     jpen, jbend = np.zeros((N, p_all.shape[1])), np.zeros((N, K, p_all.shape[1]))
     for start in range(0, N, chunk):
         idx = np.arange(start, min(start + chunk, N))
-        padded = np.concatenate([idx, np.full(chunk - len(idx), idx[0])])  # one compiled shape
+        padded = sel[np.concatenate([idx, np.full(chunk - len(idx), idx[0])])]  # one compiled shape
         c, j = result.c[padded], result.j[padded]
         pb = gather_problems(data, jnp.asarray(c, jnp.int32), jnp.asarray(j, jnp.int32), T)
         rows = config_rows(dp, result.meshes, c)
@@ -215,10 +217,30 @@ def sensitivities(result: SweepResult, chunk: int = 64) -> Sensitivity:
     t0 = time.perf_counter()
     cfg = result.cfg
     dp = design_parameters(result.batch, result.meshes, cfg.components, cfg.design)
-    p_all, pen, bend, jpen, jbend = problem_jacobians(result, dp, chunk)
-    C, NPAR = p_all.shape
     c = result.c
     sc = result.scores
+    batch = result.batch
+    # only problems with a non-zero derivative are differentiated: those in contact (the others
+    # add 0 to d_p, and hold no outside vertex to move) and those at or near their
+    # configuration's theta (the bending terms themselves are L_k |w_k|, known on the host)
+    bend = np.where(batch.actuator_mask[c], batch.actuator_length[c] * np.hypot(result.w[..., 0], result.w[..., 1]),
+                    0.0)
+    flat = bend.reshape(len(c), -1)
+    need = np.asarray(result.n_outside) > 0
+    order = np.argsort(c, kind="stable")
+    bounds = np.searchsorted(c[order], np.arange(batch.n_configs + 1))
+    for ci in range(batch.n_configs):
+        rows = order[bounds[ci]:bounds[ci + 1]]
+        if len(rows):
+            vals = flat[rows].max(axis=1)
+            need[rows[vals >= vals.max() * (1 - 1e-6)]] = True
+    sub = np.nonzero(need)[0]
+    p_all, pen_s, _, jpen_s, jbend_s = problem_jacobians(result, dp, chunk, sub)
+    C, NPAR = p_all.shape
+    pen = np.zeros(len(c))
+    jpen = np.zeros((len(c), NPAR))
+    jbend = np.zeros((len(c),) + bend.shape[1:] + (NPAR,))
+    pen[sub], jpen[sub], jbend[sub] = pen_s, jpen_s, jbend_s
     # d_p = sqrt(sum_j d_pj): its derivative sum_j d d_pj / (2 d_p); at d_p = 0 (no contact) 0,
     # the one-sided derivative of a minimum
     sum_pen = np.bincount(c, weights=pen, minlength=C)
@@ -227,12 +249,9 @@ def sensitivities(result: SweepResult, chunk: int = 64) -> Sensitivity:
     np.add.at(g_sum, c, jpen)
     grad_d_p = np.where(d_p[:, None] > 0, g_sum / (2 * np.maximum(d_p, 1e-300))[:, None], 0.0)
     # theta: the maximiser of L_k |w_kj| over positions and actuators of each configuration
-    flat = bend.reshape(len(c), -1)
     theta = np.zeros(C)
     grad_theta = np.zeros((C, NPAR))
     ties = 0
-    order = np.argsort(c, kind="stable")
-    bounds = np.searchsorted(c[order], np.arange(C + 1))
     for ci in range(C):
         rows = order[bounds[ci]:bounds[ci + 1]]
         if len(rows) == 0:
