@@ -17,12 +17,16 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import re
 import signal
 import sys
 import threading
 from pathlib import Path
 
 from .errors import JaxcathError
+
+#: A dotted ``key=value`` override (``optimize.aggregate=mean``), told apart from a patient spec.
+_OVERRIDE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)+=")
 
 #: Exit status of a complete run whose ranking leaves out configurations with failed fits.
 EXIT_UNTRUSTED = 3
@@ -379,6 +383,11 @@ def main(argv: list[str] | None = None) -> int:
             and "=" in args.config:
         args.overrides = [args.config] + list(args.overrides)
         args.config = None
+    if getattr(args, "patients", None):
+        # overrides written after --patients (which takes every word after it) are overrides
+        keys = [p for p in args.patients if _OVERRIDE.match(p)]
+        args.patients = [p for p in args.patients if not _OVERRIDE.match(p)]
+        args.overrides = list(args.overrides) + keys
     from . import runtime
 
     runtime.setup(cache=False)  # XLA flags before JAX starts; sweep and cohort turn the cache on
