@@ -17,16 +17,12 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import re
 import signal
 import sys
 import threading
 from pathlib import Path
 
 from .errors import JaxcathError
-
-#: A dotted ``key=value`` override (``optimize.aggregate=mean``), told apart from a patient spec.
-_OVERRIDE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)+=")
 
 #: Exit status of a complete run whose ranking leaves out configurations with failed fits.
 EXIT_UNTRUSTED = 3
@@ -136,6 +132,14 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return _trust([result])
 
 
+def _check_patients(patients: list[str]) -> None:
+    """``--patients`` takes every word after it: a ``key=value`` there was meant as an override."""
+    bad = [p for p in patients if "=" in p and not Path(p).exists()]
+    if bad:
+        raise JaxcathError(f"'{bad[0]}' after --patients looks like a key=value override; put overrides before "
+                           "--patients")
+
+
 def _gradient_config(cfg, notes: list[str], converge: bool = True):
     """The config a gradient command fits with: the point-to-segment fit without the point-to-point
     polish (nearest-vertex correspondences make the solution a staircase in the design, whose
@@ -209,6 +213,7 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
 
     notes: list[str] = []
     cfg = _gradient_config(_load(args), notes, converge=False)
+    _check_patients(args.patients or [])
     for line in notes:
         print(f"optimize: {line}")
     runtime.enable_cache()
@@ -248,10 +253,7 @@ def _cmd_cohort(args: argparse.Namespace) -> int:
     from .study.cohort import cohort_table, expand_patients, run_cohort
 
     cfg = _load(args)
-    bad = [p for p in args.patients if "=" in p and not Path(p).exists()]
-    if bad:
-        raise JaxcathError(f"'{bad[0]}' after --patients looks like a key=value override; put overrides before "
-                           "--patients")
+    _check_patients(args.patients)
     specs = expand_patients(args.patients)
     from . import runtime
     from .output.staging import claim_run_folder
@@ -383,11 +385,6 @@ def main(argv: list[str] | None = None) -> int:
             and "=" in args.config:
         args.overrides = [args.config] + list(args.overrides)
         args.config = None
-    if getattr(args, "patients", None):
-        # overrides written after --patients (which takes every word after it) are overrides
-        keys = [p for p in args.patients if _OVERRIDE.match(p)]
-        args.patients = [p for p in args.patients if not _OVERRIDE.match(p)]
-        args.overrides = list(args.overrides) + keys
     from . import runtime
 
     runtime.setup(cache=False)  # XLA flags before JAX starts; sweep and cohort turn the cache on

@@ -214,3 +214,25 @@ def test_all_three_fast(tmp_path):
                           tmp_path / "a.png")
     figures.plot_profiles(pos, [np.zeros(113)] * 5, [np.ones(113)] * 5,
                           list("abcde"), tmp_path / "p.png")
+
+
+def test_plot_scores_large_sweep_labels_the_best(tmp_path, monkeypatch):
+    """1,001 configurations: the best 40 get labelled bars (in score order), the rest a
+    distribution per family; NaN scores are counted, not drawn."""
+    c = 1001
+    names, fams = _names_families(c)
+    names = [f"{n}-{k}" for k, n in enumerate(names)]
+    scores = np.random.default_rng(1).uniform(0.1, 1.0, c)
+    scores[[5, 700]] = np.nan
+    captured = {}
+    real_bar = matplotlib.axes.Axes.bar
+
+    def spy_bar(self, x, height, *args, **kwargs):
+        captured["height"] = np.asarray(height, float)
+        return real_bar(self, x, height, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.axes.Axes, "bar", spy_bar)
+    figures.plot_scores(names, fams, scores, tmp_path / "big.png", title="big")
+    np.testing.assert_allclose(captured["height"], np.sort(scores[np.isfinite(scores)])[:40])
+    img = _read_png(tmp_path / "big.png")
+    assert img.shape[1] == pytest.approx(22 * 150, abs=5)

@@ -62,6 +62,12 @@ def _prepare_path(path: str | os.PathLike) -> Path:
     return p
 
 
+def _labelled_max() -> int:
+    from .score_chart import LABELLED_MAX
+
+    return LABELLED_MAX
+
+
 def score_order(scores: Sequence[float]) -> np.ndarray:
     """Order in which configurations are drawn: ascending score, NaN last.
 
@@ -110,7 +116,9 @@ def plot_scores(
     Notes
     -----
     The figure is 22 x 6 in at 150 dpi so that about 110 rotated tick labels
-    remain legible.
+    remain legible. Beyond 150 configurations the best 40 get labelled bars and
+    the rest are drawn as a distribution per family
+    (:func:`~jaxcath.output.score_chart.plot_scores_large`).
     """
     names = [str(n) for n in names]
     fam = np.asarray(families).reshape(-1)
@@ -121,6 +129,11 @@ def plot_scores(
             f"{len(names)}, {fam.size}, {s.size}"
         )
     out = _prepare_path(path)
+    if s.size > _labelled_max():
+        from .score_chart import plot_scores_large
+
+        plot_scores_large(names, fam, s, out, title)
+        return
     order = score_order(s)
     c = s.size
     x = np.arange(c)
