@@ -12,7 +12,8 @@ Kinematics: :func:`arc_transform`, :func:`chain_points`.
 Fit: :class:`FitOptions`, :class:`LaneSolver`, :func:`solve_problem` (one problem; ``vmap`` it),
 :func:`solve_lanes` (many, lane axis last; what the sweep runs) on :func:`gather_lanes`' problems.
 Study: :func:`run_sweep`, :func:`run_study`, :class:`SweepResult`, :func:`score_configurations`,
-:func:`run_cohort`, :func:`cohort_table`.
+:func:`run_cohort`, :func:`cohort_table`, :func:`sensitivities` (gradients through the fit),
+:func:`run_optimize` (continuous actuator lengths).
 Output: :func:`write_run`, :func:`write_cohort`.
 Errors: :class:`JaxcathError`.
 
@@ -27,7 +28,16 @@ from .fit import FitOptions, LaneSolver, gather_lanes, solve_lanes, solve_proble
 from .meshes import detect_units, load_mesh, read_centerline, read_mesh, repair_mesh
 from .output import write_cohort, write_run
 from .polyline import resample_polyline
-from .study import SweepResult, cohort_table, run_cohort, run_study, run_sweep, score_configurations
+from .study import (
+    SweepResult,
+    cohort_table,
+    run_cohort,
+    run_optimize,
+    run_study,
+    run_sweep,
+    score_configurations,
+    sensitivities,
+)
 
 __version__ = "0.1.0"
 
@@ -37,5 +47,5 @@ __all__ = [
     "solve_lanes", "gather_lanes", "arc_transform", "chain_points", "write_run", "score_configurations",
     "SweepResult", "run_sweep", "run_study", "load_anatomy", "read_mesh", "read_centerline", "detect_units",
     "load_mesh", "repair_mesh", "extract_centerline", "read_synthaorta", "run_cohort", "cohort_table",
-    "write_cohort",
+    "write_cohort", "sensitivities", "run_optimize",
 ]
