@@ -410,3 +410,18 @@ def test_export_configuration_without_positions(small_run, tmp_path, capsys):
     err = capsys.readouterr().err.rstrip("\n")
     assert rc == 2 and "\n" not in err and "--position" in err
     assert not (tmp_path / "c.ply").exists()
+
+
+def test_the_same_command_gives_the_same_bytes(small_run, tmp_path, capsys):
+    """Determinism: the same sweep again (another run id) writes a byte-identical scores.csv
+    and the same result arrays, bit for bit."""
+    root = tmp_path / "again"
+    overrides = [o for o in small_run.overrides if not o.startswith(("output.root=", "output.run_id="))]
+    assert cli.main(["sweep", *overrides, f"output.root={root}", "output.run_id=again"]) == 0
+    capsys.readouterr()
+    assert (root / "again" / "scores.csv").read_bytes() == (small_run.folder / "scores.csv").read_bytes()
+    a = np.load(small_run.folder / "trajectories.npz", allow_pickle=False)
+    b = np.load(root / "again" / "trajectories.npz", allow_pickle=False)
+    assert a.files == b.files
+    for k in a.files:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
