@@ -425,3 +425,18 @@ def test_the_same_command_gives_the_same_bytes(small_run, tmp_path, capsys):
     assert a.files == b.files
     for k in a.files:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def test_any_subset_has_the_design_spaces_shapes(no_compile):
+    """One compiled program for the whole design space: a one-configuration sweep's padded
+    device data has the full sweep's shapes (so it reuses the full sweep's program)."""
+    from jaxcath.study.stages import build_problems, design_space_pads
+
+    aorta = builtin_aorta()
+    full = build_problems(load_config(None, []), [aorta])
+    one = build_problems(load_config(None, ["design.only=vmif-10"]), [aorta])
+    assert [x.shape for x in one.data] == [x.shape for x in full.data]
+    assert one.window == full.window
+    pads = design_space_pads(load_config(None, []))
+    assert full.data.part_length.shape[0] == pads["C"] >= 110
+    assert one.batch.n_configs == 1 and one.batch.sample_part.shape[1] == full.batch.sample_part.shape[1]

@@ -51,12 +51,14 @@ _AORTA_QUANTUM = 256
 _WINDOW_QUANTUM = 4
 
 
-def make_sweep_data(batch, centerline, window: int, dtype=jnp.float32) -> SweepData:
+def make_sweep_data(batch, centerline, window: int, dtype=jnp.float32, n_configs: int | None = None) -> SweepData:
     """Device arrays for a sweep from a :class:`~jaxcath.catheter.design.DesignBatch` and a centre line.
 
     ``centerline`` is one (M, 3) array (mm) or a sequence of them (a cohort): each is padded
     with ``window`` copies of its last point (arc length +inf), so no window reaches into the
-    next patient; :func:`centerline_offsets` gives where each one starts.
+    next patient; :func:`centerline_offsets` gives where each one starts. ``n_configs`` pads
+    the configuration rows (repeating the first; no problem refers to them) so that sweeps of
+    any subset of a design space have the same shapes, and so one compiled program.
     """
     cls = [np.asarray(centerline, float)] if np.ndim(centerline[0]) == 1 else [np.asarray(c, float) for c in centerline]
     pad_pts = np.concatenate([np.concatenate([cl, np.repeat(cl[-1:], window, axis=0)]) for cl in cls])
@@ -66,11 +68,18 @@ def make_sweep_data(batch, centerline, window: int, dtype=jnp.float32) -> SweepD
     extra = -len(pad_pts) % _AORTA_QUANTUM
     pad_pts = np.concatenate([pad_pts, np.repeat(pad_pts[-1:], extra, axis=0)])
     pad_s = np.concatenate([pad_s, np.full(extra, np.inf)])
-    f = lambda a: jnp.asarray(a, dtype)
-    i = lambda a: jnp.asarray(a, jnp.int32)
+    extra_c = max(0, (n_configs or 0) - batch.n_configs)
+
+    def rows(a):
+        a = np.asarray(a)
+        return np.concatenate([a, np.repeat(a[:1], extra_c, axis=0)]) if extra_c else a
+
+    f = lambda a: jnp.asarray(rows(a), dtype)
+    i = lambda a: jnp.asarray(rows(a), jnp.int32)
+    b = lambda a: jnp.asarray(rows(a))
     return SweepData(f(batch.part_length), i(batch.part_actuator), i(batch.sample_part),
-                     f(batch.sample_s), jnp.asarray(batch.sample_mask), f(batch.kappa_max),
-                     jnp.asarray(batch.actuator_mask), f(batch.length), f(pad_pts), f(pad_s))
+                     f(batch.sample_s), b(batch.sample_mask), f(batch.kappa_max),
+                     b(batch.actuator_mask), f(batch.length), jnp.asarray(pad_pts, dtype), jnp.asarray(pad_s, dtype))
 
 
 def centerline_offsets(centerlines, window: int) -> np.ndarray:

@@ -51,7 +51,7 @@ def penetrate(cfg, scene: AortaScene, meshes: MeshBatch, batch: DesignBatch, c, 
     same as testing every vertex (checked in the tests)."""
     N = len(c)
     V = meshes.part.shape[1]
-    B = max(1, min(N, cfg.penetration.chunk_vertices // V))
+    B = max(1, cfg.penetration.chunk_vertices // V)  # not min(N, ...): one program for any sweep size
     pen = np.zeros(N)
     n_out = np.zeros(N, np.int64)
     arr = lambda a, t=dtype: jnp.asarray(a, t)

@@ -38,8 +38,9 @@ from ..polyline import arc_length
 from .penetration import penetrate
 from .score import Scores, failed_problems, score_configurations
 
-__all__ = ["Problems", "Fits", "build_problems", "make_solver", "geometric_guesses", "solve_starts",
-           "neighbour_guesses", "neighbour_pass", "fix_roll", "pose_centerlines", "penetrate_patient", "score_patient",
+__all__ = ["Problems", "Fits", "build_problems", "design_space_pads", "make_solver", "geometric_guesses",
+           "solve_starts", "neighbour_guesses", "neighbour_pass", "fix_roll", "pose_centerlines", "penetrate_patient",
+           "score_patient",
            "select_best", "take", "merge", "fit_dtype"]
 
 
@@ -107,7 +108,12 @@ def build_problems(cfg: SweepConfig, aortas: list[Aorta], configs: list[Configur
     and the aorta window to fixed sizes, so that batches of changing designs (``jaxcath
     optimize``'s iterations) share one compiled program."""
     K = cfg.design.max_actuators
-    configs = enumerate_configurations(cfg.components, cfg.design) if configs is None else configs
+    space = design_space_pads(cfg)
+    if configs is None:  # a sweep: shapes of the whole design space, whichever subset it holds
+        configs = enumerate_configurations(cfg.components, cfg.design)
+        n_points, n_configs, length = max(n_points or 0, space["P"]), space["C"], float(space["L"])
+    else:
+        n_configs, length = None, 0.0
     batch = pack_designs(configs, cfg.design, n_parts=3 * K + 3, n_actuators=K, n_points=n_points)
     cls = [a.centerline for a in aortas]
     p_of, c, j, short = [], [], [], []
@@ -125,10 +131,32 @@ def build_problems(cfg: SweepConfig, aortas: list[Aorta], configs: list[Configur
                            + (" (and so is every other patient's)" if len(aortas) > 1 else ""))
     p_of, c, j = np.concatenate(p_of), np.concatenate(c), np.concatenate(j)
     dtype = fit_dtype(cfg)
-    T = max(window_size(batch.length.max(), cls), window or 0)
-    data = make_sweep_data(batch, cls, T, dtype)
+    T = max(window_size(max(batch.length.max(), length), cls), window or 0)
+    data = make_sweep_data(batch, cls, T, dtype, n_configs=n_configs)
     jg = (centerline_offsets(cls, T)[p_of] + j).astype(np.int32)
     return Problems(configs, batch, cls, p_of, c, j, jg, data, T, dtype, tuple(short))
+
+
+def design_space_pads(cfg: SweepConfig) -> dict:
+    """Pad sizes that hold every configuration of ``cfg``'s design space (``design.only``
+    ignored): ``C`` configurations (rounded up to a multiple of 64), ``P`` catheter samples,
+    ``V`` mesh vertices and ``R`` mesh rings, and ``L`` the longest catheter (mm). Its longest
+    member, family 1 with every actuator at the longest length, has the most of each."""
+    import dataclasses
+    import math
+
+    from ..catheter.design import make_configuration
+    from ..catheter.mesh import mesh_template
+    from .estimate import count_configurations
+
+    d = cfg.design
+    space = dataclasses.replace(d, only="")
+    n = count_configurations(cfg.components, space)
+    longest = make_configuration(1, (d.length_max_mm,) * d.max_actuators, (), cfg.components)
+    pk = pack_designs([longest], d)
+    t = mesh_template(longest, d.mesh_resolution_mm)
+    return {"C": -(-n // 64) * 64 if n < 100_000 else n, "P": pk.sample_part.shape[1], "V": len(t.s),
+            "R": len(t.ring_s), "L": math.ceil(longest.length_mm)}
 
 
 def make_solver(cfg: SweepConfig, problems: Problems) -> LaneSolver:

@@ -22,6 +22,7 @@ from .estimate import check_budget, estimate_study
 from .score import Scores
 from .stages import (
     build_problems,
+    design_space_pads,
     fix_roll,
     make_solver,
     neighbour_pass,
@@ -141,7 +142,8 @@ def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0, log=N
     points = pose_centerlines(problems, fits.best)
     timings["centerlines"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    meshes = pack_meshes(problems.configs, cfg.design.mesh_resolution_mm)
+    pads = design_space_pads(cfg)  # the design space's mesh sizes: one posing program for any subset
+    meshes = pack_meshes(problems.configs, cfg.design.mesh_resolution_mm, n_vertices=pads["V"], n_rings=pads["R"])
     timings["meshes"] = time.perf_counter() - t0
     shared = time.perf_counter() - t_start
 
