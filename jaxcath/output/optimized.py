@@ -4,7 +4,6 @@
 
 from __future__ import annotations
 
-import csv
 import datetime as _dt
 import json
 from pathlib import Path
@@ -12,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import to_toml
-from .rundir import SCORE_COLUMNS, platform_info, score_rows, sha256_file, versions
+from .rundir import file_hashes, fmt_number, platform_info, versions, write_csv, write_scores
 from .staging import RunFolder
 
 __all__ = ["OPTIMIZED_COLUMNS", "write_optimized", "plot_optimized"]
@@ -20,9 +19,6 @@ __all__ = ["OPTIMIZED_COLUMNS", "write_optimized", "plot_optimized"]
 OPTIMIZED_COLUMNS = ["topology", "name", "lengths_mm", "d_p", "theta_rad", "objective", "grid_name", "grid_d_p",
                      "grid_theta_rad", "grid_objective", "note"]
 
-
-def _g(x) -> str:
-    return f"{float(x):.6g}" if np.isfinite(x) else "nan"
 
 
 def plot_optimized(trace, grid_objective: dict, final_objective: dict, path: Path) -> None:
@@ -58,15 +54,9 @@ def write_optimized(rows: list[dict], grid_result, trace, grid_objective: dict, 
     """Fill the claimed ``folder`` and commit it; ``rows`` are :data:`OPTIMIZED_COLUMNS` dicts."""
 
     def fill(tmp: Path, run_id: str) -> None:
-        with open(tmp / "optimized.csv", "w", newline="") as fh:
-            wr = csv.DictWriter(fh, OPTIMIZED_COLUMNS)
-            wr.writeheader()
-            wr.writerows([{k: (_g(v) if isinstance(v, (float, np.floating)) else v) for k, v in r.items()}
-                          for r in rows])
-        with open(tmp / "scores.csv", "w", newline="") as fh:
-            wr = csv.DictWriter(fh, SCORE_COLUMNS)
-            wr.writeheader()
-            wr.writerows(score_rows(grid_result))
+        cell = lambda v: fmt_number(v) if isinstance(v, (float, np.floating)) else v
+        write_csv(tmp / "optimized.csv", OPTIMIZED_COLUMNS, [{k: cell(v) for k, v in r.items()} for r in rows])
+        write_scores(grid_result, tmp / "scores.csv")
         (tmp / "config.toml").write_text(to_toml(grid_result.cfg))
         np.savez_compressed(tmp / "trace.npz", topology=trace.topology.astype(str), start_name=trace.start_name,
                             lengths_mm=trace.lengths, objective=trace.objective, best_lengths_mm=trace.best)
@@ -74,8 +64,7 @@ def write_optimized(rows: list[dict], grid_result, trace, grid_objective: dict, 
             plot_optimized(trace, grid_objective, final_objective, tmp / "optimized.png")
         manifest = {"run_id": run_id, "kind": "optimize", "created": _dt.datetime.now().isoformat(timespec="seconds"),
                     **manifest_extra, "versions": versions(), "platform": platform_info(grid_result.cfg),
-                    "files": {f.name: sha256_file(f) for f in sorted(tmp.iterdir()) if f.is_file()
-                              and not f.name.startswith(".")}}
+                    "files": file_hashes(tmp)}
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2, default=float) + "\n")
 
     return folder.fill(fill)

@@ -127,11 +127,7 @@ def _write_contents(result, tmp: Path, run_id: str, figures: bool) -> None:
     import trimesh
 
     t0 = time.perf_counter()
-    rows = score_rows(result)
-    with open(tmp / "scores.csv", "w", newline="") as fh:
-        wr = csv.DictWriter(fh, SCORE_COLUMNS)
-        wr.writeheader()
-        wr.writerows(rows)
+    write_scores(result, tmp / "scores.csv")
     arrays = trajectory_arrays(result)
     np.savez_compressed(tmp / "trajectories.npz", **arrays)
     np.savetxt(tmp / "aorta_centerline.csv", result.aorta.centerline, delimiter=",", header="x,y,z",
@@ -166,7 +162,7 @@ def _write_contents(result, tmp: Path, run_id: str, figures: bool) -> None:
         "timings_s": {k: round(float(v), 4) for k, v in timings.items()},
         "versions": versions(),
         "platform": platform_info(result.cfg),
-        "files": {f.name: sha256_file(f) for f in sorted(tmp.iterdir()) if f.is_file() and not f.name.startswith(".")},
+        "files": file_hashes(tmp),
     }
     (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
 
@@ -185,6 +181,30 @@ def trust_note(result) -> str:
     names = ", ".join(str(result.batch.names[i]) for i in bad[:3]) + (", ..." if len(bad) > 3 else "")
     return (f"{len(bad)} of {result.batch.n_configs} configurations ({names}) have non-finite or infeasible "
             f"fits ({int(s.problems_failed.sum())} problems) and are not ranked")
+
+
+def write_csv(path: Path, columns: list[str], rows: list[dict]) -> None:
+    """A CSV file with a header of ``columns`` and one line per row dict."""
+    with open(path, "w", newline="") as fh:
+        wr = csv.DictWriter(fh, columns)
+        wr.writeheader()
+        wr.writerows(rows)
+
+
+def write_scores(result, path: Path) -> None:
+    """``scores.csv`` of a :class:`~jaxcath.study.sweep.SweepResult` (:data:`SCORE_COLUMNS`)."""
+    write_csv(path, SCORE_COLUMNS, score_rows(result))
+
+
+def file_hashes(folder: Path) -> dict[str, str]:
+    """The SHA-256 of every file in ``folder`` (not the hidden ones: the staging lock and owner),
+    by name: a manifest's ``files``."""
+    return {f.name: sha256_file(f) for f in sorted(folder.iterdir()) if f.is_file() and not f.name.startswith(".")}
+
+
+def fmt_number(x) -> str:
+    """A float as a CSV cell: 6 significant digits, ``nan`` for a non-finite value."""
+    return f"{float(x):.6g}" if np.isfinite(x) else "nan"
 
 
 def sha256_file(path: Path) -> str:

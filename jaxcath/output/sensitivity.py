@@ -4,7 +4,6 @@ chart), the sweep's ``scores.csv``, ``config.toml`` and ``manifest.json`` (see
 
 from __future__ import annotations
 
-import csv
 import datetime as _dt
 import json
 import time
@@ -13,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import to_toml
-from .rundir import SCORE_COLUMNS, platform_info, score_rows, sha256_file, versions
+from .rundir import file_hashes, fmt_number, platform_info, versions, write_csv, write_scores
 from .staging import RunFolder
 
 __all__ = ["SENSITIVITY_COLUMNS", "sensitivity_rows", "write_sensitivity", "plot_tornado"]
@@ -21,9 +20,6 @@ __all__ = ["SENSITIVITY_COLUMNS", "sensitivity_rows", "write_sensitivity", "plot
 SENSITIVITY_COLUMNS = ["name", "parameter", "value", "unit", "d_p", "theta_rad", "grad_d_p", "grad_theta",
                        "grad_score", "elasticity_score"]
 
-
-def _g(x: float) -> str:
-    return f"{x:.6g}" if np.isfinite(x) else "nan"
 
 
 def sensitivity_rows(sens) -> list[dict]:
@@ -33,10 +29,11 @@ def sensitivity_rows(sens) -> list[dict]:
         for k, par in enumerate(sens.parameters):
             if not sens.present[c, k]:
                 continue
-            rows.append({"name": str(name), "parameter": par, "value": _g(sens.value[c, k]), "unit": sens.units[k],
-                         "d_p": _g(sens.d_p[c]), "theta_rad": _g(sens.theta[c]), "grad_d_p": _g(sens.grad_d_p[c, k]),
-                         "grad_theta": _g(sens.grad_theta[c, k]), "grad_score": _g(sens.grad_score[c, k]),
-                         "elasticity_score": _g(sens.elasticity_score[c, k])})
+            f = fmt_number
+            rows.append({"name": str(name), "parameter": par, "value": f(sens.value[c, k]), "unit": sens.units[k],
+                         "d_p": f(sens.d_p[c]), "theta_rad": f(sens.theta[c]), "grad_d_p": f(sens.grad_d_p[c, k]),
+                         "grad_theta": f(sens.grad_theta[c, k]), "grad_score": f(sens.grad_score[c, k]),
+                         "elasticity_score": f(sens.elasticity_score[c, k])})
     return rows
 
 
@@ -71,14 +68,8 @@ def write_sensitivity(result, sens, folder: RunFolder, argv: list[str], notes: l
 
     def fill(tmp: Path, run_id: str) -> None:
         t0 = time.perf_counter()
-        with open(tmp / "sensitivity.csv", "w", newline="") as fh:
-            wr = csv.DictWriter(fh, SENSITIVITY_COLUMNS)
-            wr.writeheader()
-            wr.writerows(sensitivity_rows(sens))
-        with open(tmp / "scores.csv", "w", newline="") as fh:
-            wr = csv.DictWriter(fh, SCORE_COLUMNS)
-            wr.writeheader()
-            wr.writerows(score_rows(result))
+        write_csv(tmp / "sensitivity.csv", SENSITIVITY_COLUMNS, sensitivity_rows(sens))
+        write_scores(result, tmp / "scores.csv")
         (tmp / "config.toml").write_text(to_toml(result.cfg))
         order = np.argsort(np.where(np.isfinite(sens.score), sens.score, np.inf), kind="stable")
         if result.cfg.output.figures:
@@ -94,8 +85,7 @@ def write_sensitivity(result, sens, folder: RunFolder, argv: list[str], notes: l
             "alpha": result.cfg.score.alpha, "beta": result.cfg.score.beta,
             "penetration_distance": result.cfg.penetration.distance, "theta_ties": int(sens.theta_ties),
             "notes": notes, "timings_s": timings, "versions": versions(), "platform": platform_info(result.cfg),
-            "files": {f.name: sha256_file(f) for f in sorted(tmp.iterdir()) if f.is_file()
-                      and not f.name.startswith(".")},
+            "files": file_hashes(tmp),
         }
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
 
