@@ -42,9 +42,12 @@ from ..catheter.design import Configuration, make_configuration
 from ..catheter.mesh import pack_meshes
 from ..catheter.params import design_parameters
 from ..config import SweepConfig
+from ..errors import JaxcathError
+from ..fit.problem import window_size
+from .score import normalisers
 from .sdf import build_sdf, sdf_penetration
 from .sensitivity import config_rows, gather_problems, pose_through_fit, segment_distance
-from .stages import build_problems, fix_roll, make_solver, neighbour_pass, solve_starts
+from .stages import build_problems, design_space_pads, fix_roll, make_solver, neighbour_pass, solve_starts
 
 __all__ = ["topology", "design_named", "project_lengths", "Trace", "optimize_lengths", "exact_objective",
            "OptimizeRun", "starting_lengths", "run_optimize"]
@@ -193,22 +196,6 @@ def _aggregate(J: np.ndarray, G: np.ndarray, how: str, t: float = 0.02) -> tuple
     return np.array(vals), np.array(grads)
 
 
-def _pads(cfg: SweepConfig, tops: list[str], aortas: list[Aorta]) -> dict:
-    """Sample, vertex, ring and window sizes that hold every design of these topologies."""
-    from ..catheter.design import pack_designs
-    from ..fit.problem import window_size
-
-    d = cfg.design
-    longest = []
-    for top in tops:
-        n_p, n_d = _split(top)
-        longest.append(design_named(top, [d.length_max_mm] * (n_p + n_d), cfg))
-    batch = pack_designs(longest, d, n_parts=3 * d.max_actuators + 3, n_actuators=d.max_actuators)
-    m = pack_meshes(longest, cfg.optimize.mesh_resolution_mm)
-    T = window_size(batch.length.max(), [a.centerline for a in aortas])
-    return {"P": batch.sample_part.shape[1], "V": m.part.shape[1], "R": m.ring_part.shape[1], "T": T}
-
-
 def optimize_lengths(cfg: SweepConfig, aortas: list[Aorta], starts: dict[str, list[np.ndarray]], refs,
                      log=None) -> Trace:
     """Optimise the actuator lengths of every (topology, start) at once.
@@ -236,7 +223,9 @@ def optimize_lengths(cfg: SweepConfig, aortas: list[Aorta], starts: dict[str, li
         x[i, :n_act[i]] = project_lengths(tops[i], xs, cfg)
     start_names = np.array([design_named(t, x[i, :n_act[i]], cfg).name for i, t in enumerate(tops)])
     sdfs = [build_sdf(a.vertices, a.faces) for a in aortas]
-    pads = _pads(cfg, sorted(set(tops)), aortas)
+    # every step the same shapes (the design space's longest member, at the surrogate's mesh)
+    pads = design_space_pads(cfg, cfg.optimize.mesh_resolution_mm)
+    pads["T"] = window_size(float(pads["L"]), [a.centerline for a in aortas])
     steps = cfg.optimize.steps
     sched = optax.cosine_decay_schedule(cfg.optimize.learning_rate, steps, alpha=0.1)
     opt = optax.adam(sched)
@@ -327,10 +316,11 @@ def run_optimize(cfg: SweepConfig, aortas: list[Aorta], log=print) -> OptimizeRu
     timings = {}
     grid = run_study(cfg, aortas, log=log)
     timings["grid_sweep"] = time.perf_counter() - t0
-    refs = []
+    refs = [normalisers(r.scores) for r in grid]
     for r in grid:
-        s = r.scores
-        refs.append((float(np.max(s.d_p[s.ranked])), float(np.max(s.theta[s.ranked]))))
+        if not r.scores.ranked.any():
+            raise JaxcathError(f"{r.aorta.name}: no configuration of the grid sweep is ranked, so eq. (11) has no "
+                               "normalisers to optimise against; check the fits (scores.csv's note column)")
     a, b, how = cfg.score.alpha, cfg.score.beta, cfg.optimize.aggregate
     g_obj, g_d, g_t = exact_objective(grid, refs, a, b, how)
     names = np.asarray(grid[0].batch.names).astype(str)

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..fit.solution import usable
 
-__all__ = ["Scores", "score_configurations", "failed_problems"]
+__all__ = ["Scores", "score_configurations", "normalisers", "failed_problems"]
 
 
 @dataclass(frozen=True)
@@ -42,6 +42,16 @@ class Scores:
     def order(self) -> np.ndarray:
         """Configuration indices, best first (the unranked last)."""
         return np.argsort(self.rank, kind="stable")
+
+
+def _ranked_max(x: np.ndarray, ranked: np.ndarray) -> float:
+    return float(np.max(x[ranked])) if ranked.any() else 0.0
+
+
+def normalisers(scores: Scores) -> tuple[float, float]:
+    """Eq. (11)'s normalisers of a ranking: the largest d_p (mm) and theta (rad) over the ranked
+    configurations (0 where none is ranked)."""
+    return _ranked_max(scores.d_p, scores.ranked), _ranked_max(scores.theta, scores.ranked)
 
 
 def failed_problems(status: np.ndarray, objective: np.ndarray, penetration: np.ndarray) -> np.ndarray:
@@ -94,7 +104,7 @@ def score_configurations(batch, c: np.ndarray, penetration: np.ndarray, w: np.nd
     ranked = (n_pos > 0) & (n_failed == 0) & np.isfinite(d_p) & np.isfinite(theta)
 
     def norm(x):
-        m = np.max(x[ranked]) if ranked.any() else 0.0
+        m = _ranked_max(x, ranked)
         return x / m if m > 0 else np.zeros_like(x)
 
     score = np.where(ranked, alpha * norm(d_p) + beta * norm(theta), np.nan)

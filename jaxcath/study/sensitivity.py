@@ -44,6 +44,7 @@ from ..catheter.params import DesignParams, design_parameters, design_rows
 from ..fit.implicit import implicit_solution
 from ..fit.problem import Problem, gather_problem, make_sweep_data, window_size
 from ..meshes.scene import AortaScene
+from .score import normalisers
 from .sweep import SweepResult
 
 __all__ = ["ANATOMY_PARAMETERS", "Sensitivity", "pose_through_fit", "problem_outputs", "problem_jacobians",
@@ -266,9 +267,7 @@ def sensitivities(result: SweepResult, chunk: int = 64) -> Sensitivity:
         ties += int(any(not np.allclose(jbend[rows[a], b], g, rtol=1e-3, atol=1e-9) for a, b in near))
         grad_theta[ci] = g
     alpha, beta = cfg.score.alpha, cfg.score.beta
-    ranked = sc.ranked
-    d_ref = float(np.max(sc.d_p[ranked])) if ranked.any() else 0.0
-    theta_ref = float(np.max(sc.theta[ranked])) if ranked.any() else 0.0
+    d_ref, theta_ref = normalisers(sc)
     inv_d = 1.0 / d_ref if d_ref > 0 else 0.0
     inv_t = 1.0 / theta_ref if theta_ref > 0 else 0.0
     score = alpha * d_p * inv_d + beta * theta * inv_t

@@ -108,8 +108,8 @@ def build_problems(cfg: SweepConfig, aortas: list[Aorta], configs: list[Configur
     and the aorta window to fixed sizes, so that batches of changing designs (``jaxcath
     optimize``'s iterations) share one compiled program."""
     K = cfg.design.max_actuators
-    space = design_space_pads(cfg)
     if configs is None:  # a sweep: shapes of the whole design space, whichever subset it holds
+        space = design_space_pads(cfg)
         configs = enumerate_configurations(cfg.components, cfg.design)
         n_points, n_configs, length = max(n_points or 0, space["P"]), space["C"], float(space["L"])
     else:
@@ -137,11 +137,12 @@ def build_problems(cfg: SweepConfig, aortas: list[Aorta], configs: list[Configur
     return Problems(configs, batch, cls, p_of, c, j, jg, data, T, dtype, tuple(short))
 
 
-def design_space_pads(cfg: SweepConfig) -> dict:
+def design_space_pads(cfg: SweepConfig, mesh_resolution_mm: float | None = None) -> dict:
     """Pad sizes that hold every configuration of ``cfg``'s design space (``design.only``
     ignored): ``C`` configurations (rounded up to a multiple of 64), ``P`` catheter samples,
-    ``V`` mesh vertices and ``R`` mesh rings, and ``L`` the longest catheter (mm). Its longest
-    member, family 1 with every actuator at the longest length, has the most of each."""
+    ``V`` mesh vertices and ``R`` mesh rings (at ``mesh_resolution_mm``, default
+    ``design.mesh_resolution_mm``), and ``L`` the longest catheter (mm). Its longest member,
+    family 1 with every actuator at the longest length, has the most of each."""
     import dataclasses
     import math
 
@@ -154,7 +155,7 @@ def design_space_pads(cfg: SweepConfig) -> dict:
     n = count_configurations(cfg.components, space)
     longest = make_configuration(1, (d.length_max_mm,) * d.max_actuators, (), cfg.components)
     pk = pack_designs([longest], d)
-    t = mesh_template(longest, d.mesh_resolution_mm)
+    t = mesh_template(longest, mesh_resolution_mm or d.mesh_resolution_mm)
     return {"C": -(-n // 64) * 64 if n < 100_000 else n, "P": pk.sample_part.shape[1], "V": len(t.s),
             "R": len(t.ring_s), "L": math.ceil(longest.length_mm)}
 
