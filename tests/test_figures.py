@@ -76,11 +76,9 @@ def _names_families(c: int):
     return names, fams
 
 
-def test_plot_scores_png_and_bar_order(tmp_path, monkeypatch):
-    c = 110
-    names, fams = _names_families(c)
-    scores = np.random.default_rng(0).uniform(0.1, 1.0, c)
-    scores[[3, 50]] = np.nan
+@pytest.fixture
+def bar_heights(monkeypatch) -> dict:
+    """The heights of the last ``Axes.bar`` call, under ``"height"``."""
     captured = {}
     real_bar = matplotlib.axes.Axes.bar
 
@@ -89,6 +87,14 @@ def test_plot_scores_png_and_bar_order(tmp_path, monkeypatch):
         return real_bar(self, x, height, *args, **kwargs)
 
     monkeypatch.setattr(matplotlib.axes.Axes, "bar", spy_bar)
+    return captured
+
+
+def test_plot_scores_png_and_bar_order(tmp_path, bar_heights):
+    c = 110
+    names, fams = _names_families(c)
+    scores = np.random.default_rng(0).uniform(0.1, 1.0, c)
+    scores[[3, 50]] = np.nan
     path = tmp_path / "sub" / "scores.png"
     n_before = len(plt.get_fignums())
     figures.plot_scores(names, fams, scores, path, title="scores")
@@ -97,7 +103,7 @@ def test_plot_scores_png_and_bar_order(tmp_path, monkeypatch):
     h, w = img.shape[:2]
     assert w > 3 * h  # wide 22 x 6 in figure
     assert w == pytest.approx(22 * 150, abs=5) and h == pytest.approx(6 * 150, abs=5)
-    heights = captured["height"]
+    heights = bar_heights["height"]
     finite = np.sort(scores[np.isfinite(scores)])
     np.testing.assert_allclose(heights[: c - 2], finite)
     assert np.all(np.diff(heights[: c - 2]) >= 0)
@@ -216,7 +222,7 @@ def test_all_three_fast(tmp_path):
                           list("abcde"), tmp_path / "p.png")
 
 
-def test_plot_scores_large_sweep_labels_the_best(tmp_path, monkeypatch):
+def test_plot_scores_large_sweep_labels_the_best(tmp_path, bar_heights):
     """1,001 configurations: the best 40 get labelled bars (in score order), the rest a
     distribution per family; NaN scores are counted, not drawn."""
     c = 1001
@@ -224,15 +230,7 @@ def test_plot_scores_large_sweep_labels_the_best(tmp_path, monkeypatch):
     names = [f"{n}-{k}" for k, n in enumerate(names)]
     scores = np.random.default_rng(1).uniform(0.1, 1.0, c)
     scores[[5, 700]] = np.nan
-    captured = {}
-    real_bar = matplotlib.axes.Axes.bar
-
-    def spy_bar(self, x, height, *args, **kwargs):
-        captured["height"] = np.asarray(height, float)
-        return real_bar(self, x, height, *args, **kwargs)
-
-    monkeypatch.setattr(matplotlib.axes.Axes, "bar", spy_bar)
     figures.plot_scores(names, fams, scores, tmp_path / "big.png", title="big")
-    np.testing.assert_allclose(captured["height"], np.sort(scores[np.isfinite(scores)])[:40])
+    np.testing.assert_allclose(bar_heights["height"], np.sort(scores[np.isfinite(scores)])[:40])
     img = _read_png(tmp_path / "big.png")
     assert img.shape[1] == pytest.approx(22 * 150, abs=5)

@@ -35,6 +35,7 @@ __all__ = [
     "score_order",
     "decimate_mesh",
     "plot_scores",
+    "family_handles",
     "plot_aorta_3d",
     "plot_profiles",
 ]
@@ -60,6 +61,15 @@ def _prepare_path(path: str | os.PathLike) -> Path:
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     return p
+
+
+def family_handles(families) -> list:
+    """Legend patches for the families present (one ``other`` patch for any unknown family)."""
+    present = sorted({int(f) for f in np.asarray(families).reshape(-1).tolist()})
+    handles = [Patch(color=_FAMILY_COLORS[f], label=FAMILY_LABELS[f]) for f in present if f in FAMILY_LABELS]
+    if any(f not in FAMILY_LABELS for f in present):
+        handles.append(Patch(color=_OTHER_COLOR, label="other"))
+    return handles
 
 
 def _labelled_max() -> int:
@@ -162,14 +172,7 @@ def plot_scores(
         ax.set_ylabel("score S (eq. 11)")
         ax.grid(axis="y", alpha=0.3)
         ax.set_axisbelow(True)
-        present = sorted({int(f) for f in fam.tolist()})
-        handles = [
-            Patch(color=_FAMILY_COLORS[f], label=FAMILY_LABELS[f])
-            for f in present
-            if f in FAMILY_LABELS
-        ]
-        if any(f not in FAMILY_LABELS for f in present):
-            handles.append(Patch(color=_OTHER_COLOR, label="other"))
+        handles = family_handles(fam)
         if nan_x.size:
             handles.append(Line2D([], [], ls="none", marker="x", color=_OTHER_COLOR,
                                   label="no score (NaN)"))

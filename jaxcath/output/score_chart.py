@@ -10,9 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 from matplotlib.figure import Figure
-from matplotlib.patches import Patch
 
-from .figures import _FAMILY_COLORS, _OTHER_COLOR, FAMILY_LABELS, score_order
+from .figures import _FAMILY_COLORS, _OTHER_COLOR, family_handles, score_order
 
 __all__ = ["LABELLED_MAX", "plot_scores_large"]
 
@@ -46,8 +45,7 @@ def plot_scores_large(names: list[str], fam: np.ndarray, s: np.ndarray, out, tit
         ax.grid(axis="y", alpha=0.3)
         ax.set_axisbelow(True)
         present = sorted({int(f) for f in fam.tolist()})
-        ax.legend(handles=[Patch(color=_FAMILY_COLORS.get(f, _OTHER_COLOR), label=FAMILY_LABELS.get(f, "other"))
-                           for f in present], loc="upper left")
+        ax.legend(handles=family_handles(fam), loc="upper left")
         groups, labels = [], []
         for f in present:
             v = s[(fam == f) & finite]
