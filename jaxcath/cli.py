@@ -9,7 +9,7 @@ Exit status:
 * 3: the run folder is complete, but some configurations have non-finite or infeasible fits;
   they are not ranked (``scores.csv``'s ``note`` column says which), so check them before
   trusting the ranking.
-* 130, 143, 129: interrupted by SIGINT, SIGTERM or SIGHUP; no partial output is left (a run
+* 130, 143, 129: interrupted by SIGINT, SIGTERM or SIGHUP; no run folder is written (a run
   folder is complete or absent).
 """
 
@@ -111,25 +111,44 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     from . import runtime
     from .output.rundir import write_run
     from .output.staging import claim_run_folder
+    from .output.store import open_store
     from .study.sweep import load_aorta, run_sweep
 
     cfg = _load(args)
     runtime.enable_cache()
     # claimed before the work: a clash with another run, or an unwritable output.root, is
-    # found now rather than after the sweep
-    with claim_run_folder(cfg.output.root, cfg.output.run_id) as folder:
+    # found now rather than after the sweep; an interrupted run of the same id is resumed
+    folder = claim_run_folder(cfg.output.root, cfg.output.run_id, resumable=True)
+    with _keep_note(folder), folder:
+        if folder.resumed:
+            print(f"resuming run {folder.run_id} from its finished blocks")
         t0 = time.perf_counter()
         aorta = load_aorta(cfg)
         for line in aorta.notes:
             print(f"aorta: {line}")
         t_aorta = time.perf_counter() - t0
-        result = run_sweep(cfg, aorta, log=print)  # prints the size first; refuses one too large
+        # prints the size first; refuses one too large; streams each block into the staging folder
+        result = run_sweep(cfg, aorta, log=print, store=open_store(folder.staging, cfg))
         result.timings_s["aorta"] = t_aorta  # loading, repair and centre-line extraction
         result.timings_s["total"] += t_aorta
         path = write_run(result, figures=cfg.output.figures, folder=folder)
     print(f"run folder: {path}")
+    if result.resumed_blocks:
+        print(f"resumed: {result.resumed_blocks} of {result.blocks} blocks read back, not recomputed")
     _print_summary(result)
     return _trust([result])
+
+
+@contextlib.contextmanager
+def _keep_note(folder):
+    """On the way out of an interrupted or failed run: one line saying where its finished
+    blocks are kept and how to resume them."""
+    try:
+        yield
+    finally:
+        if folder.kept:
+            print(f"jaxcath: the finished blocks are kept in {folder.staging}; the same command with "
+                  f"output.run_id={folder.run_id} resumes it", file=sys.stderr)
 
 
 def _check_patients(patients: list[str]) -> None:
@@ -249,8 +268,8 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
 
 
 def _cmd_cohort(args: argparse.Namespace) -> int:
-    from .output.cohort import write_cohort
-    from .study.cohort import cohort_table, expand_patients, run_cohort
+    from .output.cohort import run_cohort_folder
+    from .study.cohort import cohort_table, expand_patients
 
     cfg = _load(args)
     _check_patients(args.patients)
@@ -259,16 +278,16 @@ def _cmd_cohort(args: argparse.Namespace) -> int:
     from .output.staging import claim_run_folder
 
     runtime.enable_cache()
-    with claim_run_folder(cfg.output.root, cfg.output.run_id, prefix="cohort-") as claimed:
-        print(f"cohort: {len(specs)} patients")
-        results = run_cohort(cfg, specs)
-        folder = write_cohort(results, figures=cfg.output.figures, folder=claimed)
+    claimed = claim_run_folder(cfg.output.root, cfg.output.run_id, prefix="cohort-", resumable=True)
+    with _keep_note(claimed), claimed:
+        print(f"cohort: {len(specs)} patients" + (f", resuming run {claimed.run_id}" if claimed.resumed else ""))
+        results = run_cohort_folder(cfg, specs, claimed, cluster=args.cluster or "")
+        folder = claimed.commit()
     t = cohort_table(results)
-    r0 = results[0]
     print(f"cohort folder: {folder}")
     print(f"{len(results)} patients, {sum(r.n_problems for r in results)} problems, "
-          f"{sum(r.n_lanes for r in results)} lanes in one solve; fit {r0.timings_s['fit']:.1f} s "
-          f"(compile {r0.timings_s['compile']:.1f} s)")
+          f"{sum(r.n_lanes for r in results)} lanes; fit {sum(r.timings_s.get('fit', 0) for r in results):.1f} s, "
+          f"compile {sum(r.timings_s.get('compile', 0) for r in results):.1f} s (summed over patients)")
     print(f"{'':>4}  {'name':<14} " + " ".join(f"{p[:12]:>12}" for p in t.patients) + f" {'mean':>7} {'worst':>7}")
     for n, i in enumerate(t.order[:10], start=1):
         print(f"{n:>4}  {t.names[i]:<14} " + " ".join(f"{v:12.4f}" for v in t.score[i])
@@ -342,11 +361,14 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("config", nargs="?", default=None, help="TOML config file (default: built-in defaults)")
     sw.add_argument("overrides", nargs="*", help="dotted key=value overrides, e.g. design.max_actuators=1")
     sw.set_defaults(func=_cmd_sweep)
-    co = sub.add_parser("cohort", help="run the design study over several patients in one batched solve")
+    co = sub.add_parser("cohort", help="run the design study over several patients, serially or on a Dask cluster")
     co.add_argument("config", nargs="?", default=None, help="TOML config file (default: built-in defaults)")
     co.add_argument("overrides", nargs="*", help="dotted key=value overrides")
     co.add_argument("--patients", nargs="+", required=True, metavar="SPEC",
                     help="mesh files, folders of meshes, synthaorta:PATH#N, or synthaorta:PATH (every case)")
+    co.add_argument("--cluster", default="", metavar="local:N|tcp://HOST:PORT",
+                    help="run the patients as Dask tasks: local:N starts N worker processes here, tcp://HOST:PORT "
+                    "uses a running Dask scheduler (output.root must then be on a file system every worker sees)")
     co.set_defaults(func=_cmd_cohort)
     se = sub.add_parser("sensitivity", help="gradients of d_p, theta and the score with respect to the design "
                         "and the anatomy, by implicit differentiation through the fit")
@@ -395,11 +417,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"jaxcath: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("jaxcath: interrupted (SIGINT); no partial output was left", file=sys.stderr)
+        print("jaxcath: interrupted (SIGINT); no run folder was written", file=sys.stderr)
         return 130
     except Terminated as exc:
         name = signal.Signals(exc.signum).name
-        print(f"jaxcath: terminated ({name}); no partial output was left", file=sys.stderr)
+        print(f"jaxcath: terminated ({name}); no run folder was written", file=sys.stderr)
         return 128 + exc.signum
 
 

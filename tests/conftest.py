@@ -67,8 +67,8 @@ def small_run(tmp_path_factory) -> SmallRun:
     results = []
     original = sweep_mod.run_sweep
 
-    def recording_run_sweep(cfg, aorta=None, log=None):
-        res = original(cfg, aorta, log)
+    def recording_run_sweep(cfg, aorta=None, log=None, **kw):
+        res = original(cfg, aorta, log, **kw)
         results.append(res)
         return res
 

@@ -413,8 +413,10 @@ def test_export_configuration_without_positions(small_run, tmp_path, capsys):
 
 
 def test_the_same_command_gives_the_same_bytes(small_run, tmp_path, capsys):
-    """Determinism: the same sweep again (another run id) writes a byte-identical scores.csv
-    and the same result arrays, bit for bit."""
+    """Determinism: the same sweep again (another run id) writes a byte-identical scores.csv,
+    trajectories.npz and results.zarr."""
+    from jaxcath.output.store import tree_hash
+
     root = tmp_path / "again"
     overrides = [o for o in small_run.overrides if not o.startswith(("output.root=", "output.run_id="))]
     assert cli.main(["sweep", *overrides, f"output.root={root}", "output.run_id=again"]) == 0
@@ -425,6 +427,8 @@ def test_the_same_command_gives_the_same_bytes(small_run, tmp_path, capsys):
     assert a.files == b.files
     for k in a.files:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    assert (root / "again" / "trajectories.npz").read_bytes() == (small_run.folder / "trajectories.npz").read_bytes()
+    assert tree_hash(root / "again" / "results.zarr") == tree_hash(small_run.folder / "results.zarr")
 
 
 def test_any_subset_has_the_design_spaces_shapes(no_compile):

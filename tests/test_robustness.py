@@ -147,13 +147,14 @@ def _stages():
     import jaxcath.fit
     import jaxcath.output.report
     import jaxcath.output.rundir
+    import jaxcath.study.blocks
     import jaxcath.study.sweep
 
     return {
         "aorta": (jaxcath.study.sweep, "load_aorta"),
         "compile": (jaxcath.fit.LaneSolver, "compile"),
         "fit": (jaxcath.fit.LaneSolver, "solve"),
-        "penetration": (jaxcath.study.sweep, "penetrate_patient"),
+        "penetration": (jaxcath.study.blocks, "penetrate"),
         "writing": (jaxcath.output.rundir, "trajectory_arrays"),
         "figures": (jaxcath.output.report, "make_figures"),
     }
@@ -166,9 +167,18 @@ def test_sigterm_at_each_stage_leaves_nothing(small_run, tmp_path, monkeypatch, 
     root = tmp_path / "out"
     rc, out, err = _run(["sweep", *SMALL_OVERRIDES, f"output.root={root}", "output.run_id=t"])
     assert rc == 143, err
-    assert err.strip().splitlines()[-1] == "jaxcath: terminated (SIGTERM); no partial output was left"
+    assert err.strip().splitlines()[-1] == "jaxcath: terminated (SIGTERM); no run folder was written"
     assert "Traceback" not in err
-    _nothing_under(root)
+    if stage in ("writing", "figures"):  # after the sweep's one block: kept to resume, not a run folder
+        assert [p.name for p in root.iterdir()] == [f"{STAGING_PREFIX}t"]
+        assert (root / f"{STAGING_PREFIX}t" / ".resume" / "block-0.json").is_file()
+        assert "output.run_id=t resumes it" in err
+        monkeypatch.undo()
+        rc, out, err = _run(["sweep", *SMALL_OVERRIDES, f"output.root={root}", "output.run_id=t"])
+        assert rc == 0 and "resumed: 1 of 1 blocks" in out, err
+        assert [p.name for p in root.iterdir()] == ["t"]
+    else:
+        _nothing_under(root)
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handlers restored after main
 
 
@@ -198,7 +208,7 @@ def test_sigterm_from_outside(tmp_path):
         assert (root / "t" / "manifest.json").is_file()
     else:
         assert p.returncode == 143, err
-        assert err.strip().splitlines()[-1] == "jaxcath: terminated (SIGTERM); no partial output was left"
+        assert err.strip().splitlines()[-1] == "jaxcath: terminated (SIGTERM); no run folder was written"
         _nothing_under(root)
 
 
@@ -414,10 +424,10 @@ def _copy_run(small_run, tmp_path) -> Path:
 def _resign(run: Path) -> None:
     """Update the manifest's checksums, as a careful tamperer would: the reader's own checks
     must still catch what is wrong."""
-    from jaxcath.output.rundir import sha256_file
+    from jaxcath.output.rundir import file_hashes
 
     man = json.loads((run / "manifest.json").read_text())
-    man["files"] = {p.name: sha256_file(p) for p in run.iterdir() if p.name != "manifest.json"}
+    man["files"] = {k: v for k, v in file_hashes(run).items() if k != "manifest.json"}
     (run / "manifest.json").write_text(json.dumps(man))
 
 

@@ -354,7 +354,7 @@ def _structure(result):
     s = arc_length(result.aorta.centerline)
     window = np.searchsorted(s, s[result.j] + result.batch.length[result.c] + 1e-3, side="right") - result.j
     return {"c": result.c, "j": result.j, "samples": result.batch.sample_mask.sum(1),
-            "vertices": result.meshes.mask.sum(1), "rings": result.meshes.ring_s.shape,
+            "vertices": result.mesh_batch().mask.sum(1), "rings": result.mesh_batch().ring_s.shape,
             "sample_part": result.batch.sample_part, "window": window}
 
 

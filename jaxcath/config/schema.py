@@ -268,16 +268,22 @@ class ScoreConfig:
 @dataclass(frozen=True)
 class OutputConfig:
     """Where run folders go; ``run_id`` empty means a timestamp; ``top`` configurations are
-    shown in the profile figure."""
+    shown in the profile figure. A sweep is solved and written in blocks of ``block_configs``
+    configurations (the unit of streaming and of resuming); ``trajectories``: also write
+    ``trajectories.npz`` with every catheter's points (``auto``: when the sweep has at most
+    50,000 problems; ``yes``; ``no``)."""
 
     root: str = "outputs"
     run_id: str = ""
     figures: bool = True
     top: int = 5
     progress: bool = True
+    block_configs: int = 64
+    trajectories: Literal["auto", "yes", "no"] = "auto"
 
     def _check(self, key: str) -> None:
         _int_range(f"{key}.top", self.top, 1, 1000)
+        _int_range(f"{key}.block_configs", self.block_configs, 1, 100_000)
         if not self.root.strip():
             raise JaxcathError(f"{key}.root is empty; name the folder run folders go in (default 'outputs')")
         if "\0" in self.root or any(ord(ch) < 32 for ch in self.root):

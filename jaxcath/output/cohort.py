@@ -15,7 +15,7 @@ import numpy as np
 
 from ..study.cohort import CohortTable, cohort_table, distinct_names
 
-__all__ = ["write_cohort", "plot_cohort"]
+__all__ = ["write_cohort", "write_cohort_files", "plot_cohort", "run_patient", "run_cohort_folder"]
 
 
 def write_cohort(results, root: str | Path = "outputs", run_id: str = "", figures: bool = True,
@@ -45,10 +45,18 @@ def _best_name(r) -> str | None:
 
 
 def _write_cohort_contents(results, tmp: Path, run_id: str, figures: bool) -> None:
-    from .rundir import trust_note, write_run
+    from .rundir import write_run
 
     for r, name in zip(results, folder_names([r.aorta.name for r in results])):
         write_run(r, tmp, name, figures=figures)
+    write_cohort_files(results, tmp, run_id, figures)
+
+
+def write_cohort_files(results, tmp: Path, run_id: str, figures: bool, timings: dict | None = None,
+                       extra: dict | None = None) -> None:
+    """``cohort.csv``, ``cohort.json`` and ``cohort.png`` of the patients' results into ``tmp``."""
+    from .rundir import trust_note
+
     t = cohort_table(results)
     _write_table(t, results, tmp / "cohort.csv")
     pick = t.pick
@@ -64,8 +72,9 @@ def _write_cohort_contents(results, tmp: Path, run_id: str, figures: bool) -> No
         "notes": [f"{r.aorta.name}: {note}" for r in results if (note := trust_note(r))]
         + [f"{r.aorta.name}: {r.aorta.notes[-1]}; left out of the mean, the worst case and the pick"
            for r, out in zip(results, t.left_out) if out],
-        "timings_s": {k: round(float(v), 3) for k, v in results[0].timings_s.items()
-                      if k in ("aorta", "compile", "fit")},
+        "timings_s": {k: round(float(v), 3) for k, v in (timings if timings is not None else {
+            k: sum(float(r.timings_s.get(k, 0.0)) for r in results) for k in ("aorta", "compile", "fit")}).items()},
+        **(extra or {}),
     }
     (tmp / "cohort.json").write_text(json.dumps(summary, indent=2) + "\n")
     if figures:
@@ -87,8 +96,13 @@ def _write_table(t: CohortTable, results, path: Path) -> None:
                         + [f"{t.mean[i]:.6g}", f"{t.worst[i]:.6g}", int(i == t.pick)])
 
 
+#: Up to this many patients, the cohort figure marks each; beyond, a box per configuration.
+MARKED_PATIENTS = 10
+
+
 def plot_cohort(t: CohortTable, path: Path, top: int = 20) -> None:
-    """Figure: the ``top`` configurations by worst case; per patient score, mean and worst."""
+    """Figure: the ``top`` configurations by worst case; per patient score (a marker each, or
+    beyond :data:`MARKED_PATIENTS` patients their distribution as a box), mean and worst."""
     from matplotlib.figure import Figure  # no pyplot: no backend switch
 
     idx = [i for i in t.order if t.complete[i]][:top]
@@ -98,9 +112,15 @@ def plot_cohort(t: CohortTable, path: Path, top: int = 20) -> None:
     y = np.arange(len(idx))[::-1]
     ax.barh(y, t.worst[idx], color="0.85", label="worst case")
     markers = "osD^v<>ph*"
-    for p in [p for p in range(P) if not t.left_out[p]]:
-        ax.scatter(t.score[idx, p], y, s=18, marker=markers[p % len(markers)], zorder=3,
-                   label=t.patients[p])
+    used = [p for p in range(P) if not t.left_out[p]]
+    if len(used) <= MARKED_PATIENTS:
+        for p in used:
+            ax.scatter(t.score[idx, p], y, s=18, marker=markers[p % len(markers)], zorder=3,
+                       label=t.patients[p])
+    elif idx:  # many patients: one marker each would be noise; their distribution per configuration
+        ax.boxplot([t.score[i, used] for i in idx], positions=y, vert=False, widths=0.5, showfliers=True,
+                   flierprops={"markersize": 2}, medianprops={"color": "tab:blue"}, zorder=3)
+        ax.plot([], [], color="tab:blue", label=f"{len(used)} patients: median, quartiles")
     ax.scatter(t.mean[idx], y, marker="|", s=160, color="k", zorder=4, label="mean")
     ax.set_yticks(y, [("* " if i == t.pick else "") + t.names[i] for i in idx], fontsize=8)
     ax.set_xlabel("eq. (11) score (lower is better)")
@@ -111,3 +131,147 @@ def plot_cohort(t: CohortTable, path: Path, top: int = 20) -> None:
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
+
+
+def run_patient(cfg, spec: str, name: str, root: str | Path, figures: bool = True, worker: bool = False) -> str:
+    """Patient ``spec``'s complete run folder ``root/<name>``, streamed and resumable: the
+    sweep goes block by block into ``root/.tmp-<name>`` (:mod:`.store`), renamed into place
+    when complete. A patient whose folder is complete already is left alone, so a task run
+    twice (a Dask retry) writes nothing twice. Returns ``name``.
+
+    ``worker``: this is a fresh process (a Dask worker): set up XLA's flags, the compile cache
+    and, for ``fit.dtype=float64``, JAX's 64-bit mode first, as the CLI does.
+    """
+    import os
+    import shutil
+
+    from ..study.cohort import load_patient
+    from ..study.sweep import run_sweep
+    from .rundir import write_contents
+    from .store import open_store
+
+    if worker:
+        from .. import runtime
+
+        runtime.setup(cache=True)
+        if cfg.fit.dtype == "float64":
+            import jax
+
+            jax.config.update("jax_enable_x64", True)
+    root = Path(root)
+    final = root / name
+    if (final / "manifest.json").is_file():
+        return name
+    stage = root / f".tmp-{name}"
+    stage.mkdir(exist_ok=True)
+    aorta, pcfg = load_patient(cfg, spec, name)
+    result = run_sweep(pcfg, aorta, store=open_store(stage, pcfg), allow_short=True)
+    write_contents(result, stage, name, figures)
+    shutil.rmtree(stage / ".resume", ignore_errors=True)
+    os.rename(stage, final)
+    return name
+
+
+def _check_files(specs: list[str]) -> None:
+    """A patient's mesh file that does not exist is one line before any patient is solved."""
+    from ..errors import JaxcathError
+
+    for spec in specs:
+        if not spec.startswith(("builtin", "synthaorta:")) and not Path(spec).is_file():
+            raise JaxcathError(f"--patients: {spec}: no such file; check the path (nothing was computed)")
+
+
+def _client(spec: str):
+    """A Dask client for ``--cluster``: ``local:N`` (a LocalCluster of N worker processes, one
+    thread each) or ``tcp://HOST:PORT`` (a running scheduler: dask-jobqueue, dask-ssh, ...)."""
+    from ..errors import JaxcathError
+
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise JaxcathError("--cluster needs Dask's distributed scheduler: pip install 'jaxcath[cluster]' (dask and "
+                           "distributed)") from None
+    if spec.startswith("local:"):
+        try:
+            n = int(spec[len("local:"):])
+        except ValueError:
+            n = 0
+        if not 1 <= n <= 256:
+            raise JaxcathError(f"--cluster {spec}: local:N needs a worker count N from 1 to 256 (local:2)")
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+        return Client(cluster), cluster
+    if spec.startswith(("tcp://", "tls://")):
+        try:
+            return Client(spec, timeout="30s"), None
+        except (OSError, TimeoutError) as exc:
+            raise JaxcathError(f"--cluster {spec}: cannot reach the Dask scheduler ({exc}); check the address and "
+                               "that the scheduler runs") from None
+    raise JaxcathError(f"--cluster {spec!r}: give local:N (N worker processes here) or tcp://HOST:PORT (a Dask "
+                       "scheduler)")
+
+
+def run_cohort_folder(cfg, specs: list[str], folder, cluster: str = "", log=print) -> list:
+    """A cohort streamed into a claimed folder (:class:`~jaxcath.output.staging.RunFolder`):
+    each patient's run folder (:func:`run_patient`) serially or as Dask tasks (``cluster``),
+    each recorded in the cohort's resume state as it finishes, then the cohort's own files from
+    the patients' folders as written (:func:`~jaxcath.output.load.load_run`), so a serial, a
+    distributed and a resumed cohort write the same ``cohort.csv``. Returns the patients'
+    results; the caller commits the folder."""
+    import hashlib
+    import time
+
+    from ..config import to_toml
+    from ..study.cohort import check_cohort_config, patient_names
+    from .load import load_run
+    from .store import RunState
+
+    check_cohort_config(cfg, len(specs))
+    _check_files(specs)
+    names = patient_names(specs)
+    stage = Path(folder.staging)
+    clean = type(cfg.output)()
+    import dataclasses
+
+    fp = hashlib.sha256((to_toml(dataclasses.replace(cfg, output=clean)) + "\n".join(specs)).encode()).hexdigest()
+    state = RunState(stage, {"fingerprint": fp, "patients": names}, what="configuration or patient list")
+    state.start()
+    todo = [i for i in range(len(specs)) if state.done(i) is None]
+    resumed = len(specs) - len(todo)
+    if resumed:
+        log(f"cohort: {resumed} of {len(specs)} patients finished before, resumed")
+    t0 = time.perf_counter()
+    if cluster and todo:
+        client, local = _client(cluster)
+        try:
+            log(f"cohort: {len(todo)} patients as tasks on {cluster} ({len(client.scheduler_info()['workers'])} "
+                "workers)")
+            from distributed import as_completed
+
+            futs = {client.submit(run_patient, cfg, specs[i], names[i], str(stage), cfg.output.figures, True,
+                                  key=f"jaxcath-patient-{i}-{fp[:12]}", retries=2, pure=False): i for i in todo}
+            for fut in as_completed(futs):
+                fut.result()  # a task's error (a bad mesh) is raised here, as in the serial run
+                state.mark(futs[fut], {"patient": names[futs[fut]]})
+        finally:
+            client.close()
+            if local is not None:
+                local.close()
+    else:
+        for i in todo:
+            log(f"cohort: patient {i + 1} of {len(specs)}: {names[i]}")
+            run_patient(cfg, specs[i], names[i], stage, cfg.output.figures)
+            state.mark(i, {"patient": names[i]})
+    results = [load_run(stage / n) for n in names]
+    for r in results:
+        if r.n_problems == 0:
+            log(f"  {r.aorta.name}: {r.aorta.notes[-1]}; left out of the cohort's pick")
+    if all(r.n_problems == 0 for r in results):
+        from ..errors import JaxcathError
+
+        raise JaxcathError(f"aorta '{results[0].aorta.name}': {results[0].aorta.notes[-1].split(': no positions')[0]}"
+                           " (and so is every other patient's)")
+    timings = {k: sum(float(r.timings_s.get(k, 0.0)) for r in results) for k in ("aorta", "compile", "fit")}
+    timings["patients_wall"] = time.perf_counter() - t0
+    write_cohort_files(results, stage, folder.run_id, cfg.output.figures, timings,
+                       extra={"cluster": cluster or "serial", "patients_resumed": resumed})
+    return results

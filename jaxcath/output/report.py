@@ -12,15 +12,13 @@ from .figures import plot_aorta_3d, plot_profiles, plot_scores
 FIGURES = ("scores.png", "aorta_3d.png", "profiles.png")
 
 
-def _catheters_at(arrays: dict, ci: int, label: str, color: str, n: int = 4) -> list[dict]:
-    valid = np.nonzero(arrays["valid"][ci])[0]
-    if len(valid) == 0:
+def _catheters_at(result, ci: int, label: str, color: str, n: int = 4) -> list[dict]:
+    rows = np.nonzero(result.c == ci)[0]  # configuration ci's problems, positions in order
+    if len(rows) == 0:
         return []
-    picks = np.unique(np.linspace(0, len(valid) - 1, n).round().astype(int))
-    out = []
-    for slot in valid[picks]:  # same label: the legend shows it once
-        out.append({"label": label, "color": color, "points": arrays["points"][ci, slot]})
-    return out
+    picks = rows[np.unique(np.linspace(0, len(rows) - 1, n).round().astype(int))]
+    # same label: the legend shows it once; points recomputed from the solutions
+    return [{"label": label, "color": color, "points": p} for p in result.catheter_points(picks)]
 
 
 def make_figures(result, arrays: dict, folder: Path, top: int = 5) -> list[Path]:
@@ -34,9 +32,9 @@ def make_figures(result, arrays: dict, folder: Path, top: int = 5) -> list[Path]
     order = s.order
     scored = [int(i) for i in order if np.isfinite(s.score[i])]  # NaN: no positions here
     best, worst = (scored[0], scored[-1]) if scored else (int(order[0]), int(order[0]))
-    cats = _catheters_at(arrays, best, f"best: {b.names[best]}", "tab:green")
+    cats = _catheters_at(result, best, f"best: {b.names[best]}", "tab:green")
     if worst != best:
-        cats += _catheters_at(arrays, worst, f"worst: {b.names[worst]}", "tab:red")
+        cats += _catheters_at(result, worst, f"worst: {b.names[worst]}", "tab:red")
     plot_aorta_3d(result.aorta.vertices, result.aorta.faces, result.aorta.centerline, cats,
                   folder / FIGURES[1], title=f"{result.aorta.name}: best and worst configuration")
 

@@ -21,12 +21,15 @@ from pathlib import Path
 import numpy as np
 
 from ..catheter.design import Configuration
-from ..catheter.kinematics import paper_eta, w_to_radius_eta
 from ..config import to_toml
 from ..fit.runner import default_workers
 from ..fit.solution import STATUS_NAMES
-from ..polyline import arc_length
+from ..study.blocks import GRID_FIELDS, BlockResult, to_grids
 from .staging import RunFolder, claim_run_folder
+from .store import STORE_NAME, ResultStore, sweep_fingerprint, tree_hash
+
+#: ``output.trajectories=auto`` writes ``trajectories.npz`` up to this many problems.
+TRAJECTORIES_AUTO_MAX = 50_000
 
 SCORE_COLUMNS = ["rank", "name", "family", "lengths_mm", "catheter_length_mm", "positions", "d_p",
                  "theta_rad", "score", "problems_failed", "note"]
@@ -42,44 +45,63 @@ def versions() -> dict[str, str]:
     return out
 
 
-def trajectory_arrays(result) -> dict[str, np.ndarray]:
-    """The ``trajectories.npz`` arrays (C, J, ...) of a :class:`~jaxcath.study.sweep.SweepResult`."""
+def trajectory_arrays(result, points: bool = True) -> dict[str, np.ndarray]:
+    """The ``trajectories.npz`` arrays (C, J, ...) of a :class:`~jaxcath.study.sweep.SweepResult`
+    (``points``: with every catheter's centre line, recomputed; memory grows with the sweep)."""
     batch = result.batch
-    C, K = batch.actuator_length.shape
-    counts = np.bincount(result.c, minlength=C)
-    J = max(1, counts.max())
-    P = batch.sample_part.shape[1]
-    slot = np.concatenate([np.arange(n) for n in counts]) if len(result.c) else np.zeros(0, int)
-    c = result.c
+    C = batch.actuator_length.shape[0]
+    J = _positions_padded(result)
+    blk = BlockResult(*(np.asarray(getattr(result, f)) for f in
+                        ("c", "j", "q", "w", "objective", "solver_objective", "constraint", "status", "start_kind",
+                         "penetration", "n_outside")))
+    out = {"names": batch.names.astype(str), **to_grids(blk, batch, result.aorta.centerline, slice(0, C), J)}
+    if points:
+        P = batch.sample_part.shape[1]
+        counts = np.bincount(result.c, minlength=C)
+        slot = np.concatenate([np.arange(n) for n in counts]) if len(result.c) else np.zeros(0, int)
+        grid = np.full((C, J, P, 3), np.nan)
+        grid[result.c, slot] = result.catheter_points()
+        out["points"] = grid
+    return out
 
-    def grid(values, fill, dtype=None):
-        values = np.asarray(values)
-        out = np.full((C, J) + values.shape[1:], fill, dtype or values.dtype)
-        out[c, slot] = values
-        return out
 
-    radius, _ = w_to_radius_eta(result.w)
-    radius = np.where(batch.actuator_mask[c], radius, np.nan)
-    eta = paper_eta(result.w, batch.actuator_mask[c])
-    position_mm = arc_length(result.aorta.centerline)
-    return {
-        "names": batch.names.astype(str),
-        "position_index": grid(result.j, -1, np.int64),
-        "position_mm": grid(position_mm[result.j], np.nan, np.float64),
-        "valid": grid(np.ones(len(c), bool), False, bool),
-        "objective": grid(result.objective, np.nan, np.float64),
-        "objective_solver": grid(result.solver_objective, np.nan, np.float64),
-        "penetration": grid(result.penetration, np.nan, np.float64),
-        "n_outside": grid(result.n_outside, 0, np.int64),
-        "quaternion": grid(result.q, np.nan, np.float64),
-        "radius": grid(radius, np.nan, np.float64),
-        "eta": grid(eta, np.nan, np.float64),
-        "bending_vector": grid(result.w, np.nan, np.float64),
-        "points": grid(result.points.reshape(len(c), P, 3), np.nan, np.float64),
-        "status": grid(result.status, -1, np.int64),
-        "start_kind": grid(result.start_kind, -1, np.int64),
-        "constraint": grid(result.constraint, np.nan, np.float64),
-    }
+def _positions_padded(result) -> int:
+    C = result.batch.actuator_length.shape[0]
+    return max(1, int(np.bincount(result.c, minlength=C).max())) if len(result.c) else 1
+
+
+def write_result_store(result, folder: Path) -> None:
+    """``results.zarr`` of a result computed in memory (a library call of ``run_sweep`` without
+    a store), block by block as a streamed sweep writes it."""
+    from ..study.blocks import block_ranges
+
+    arrays = trajectory_arrays(result, points=False)
+    bc = result.cfg.output.block_configs
+    store = ResultStore(folder, sweep_fingerprint(result.cfg, result.aorta), list(result.batch.names),
+                        _positions_padded(result), result.batch.actuator_length.shape[1], bc,
+                        attrs={"aorta": result.aorta.name})
+    for k, rows in enumerate(block_ranges(len(result.batch.names), bc)):
+        store.write_block(k, {n: arrays[n][rows] for n in GRID_FIELDS}, {})
+    store.finish()
+
+
+def save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """``numpy.savez_compressed`` with fixed member dates: the same arrays give the same bytes
+    (numpy stamps each member with the current time), so runs can be compared file by file."""
+    import zipfile
+
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, allowZip64=True) as zf:
+        for name, a in arrays.items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            with zf.open(info, "w", force_zip64=True) as fh:
+                np.lib.format.write_array(fh, np.asanyarray(a), allow_pickle=False)
+
+
+def keeps_trajectories(result) -> bool:
+    """Whether the run folder gets ``trajectories.npz`` (``output.trajectories``)."""
+    mode = result.cfg.output.trajectories
+    return mode == "yes" or (mode == "auto" and result.n_problems <= TRAJECTORIES_AUTO_MAX)
 
 
 def score_rows(result) -> list[dict]:
@@ -120,16 +142,21 @@ def write_run(result, root: str | Path = "outputs", run_id: str = "", figures: b
         as the CLI does, so a clash is found before computing. It is committed here.
     """
     folder = folder if folder is not None else claim_run_folder(root, run_id)
-    return folder.fill(lambda staging, name: _write_contents(result, staging, name, figures))
+    return folder.fill(lambda staging, name: write_contents(result, staging, name, figures))
 
 
-def _write_contents(result, tmp: Path, run_id: str, figures: bool) -> None:
+def write_contents(result, tmp: Path, run_id: str, figures: bool) -> None:
+    """Everything of a run folder into ``tmp`` (not committed: :func:`write_run` does that)."""
     import trimesh
 
     t0 = time.perf_counter()
     write_scores(result, tmp / "scores.csv")
-    arrays = trajectory_arrays(result)
-    np.savez_compressed(tmp / "trajectories.npz", **arrays)
+    if not (tmp / STORE_NAME).is_dir():  # a streamed sweep wrote it already, block by block
+        write_result_store(result, tmp)
+    keep = keeps_trajectories(result)
+    arrays = trajectory_arrays(result, points=keep)
+    if keep:
+        save_npz(tmp / "trajectories.npz", arrays)
     np.savetxt(tmp / "aorta_centerline.csv", result.aorta.centerline, delimiter=",", header="x,y,z",
                comments="", fmt="%.6f")
     trimesh.Trimesh(result.aorta.vertices, result.aorta.faces, process=False).export(tmp / "aorta.ply")
@@ -155,6 +182,8 @@ def _write_contents(result, tmp: Path, run_id: str, figures: bool) -> None:
         "configurations": int(result.batch.n_configs),
         "problems": int(result.n_problems),
         "lanes": int(result.n_lanes),
+        "blocks": int(result.blocks),
+        "blocks_resumed": int(result.resumed_blocks),
         "status_counts": {_key(n): int(np.sum(result.status == k)) for k, n in STATUS_NAMES.items()},
         "lane_status_counts": {_key(n): int(np.sum(result.lane_status == k)) for k, n in STATUS_NAMES.items()},
         "configurations_unranked": int(np.sum(s.problems_failed > 0)),
@@ -198,8 +227,17 @@ def write_scores(result, path: Path) -> None:
 
 def file_hashes(folder: Path) -> dict[str, str]:
     """The SHA-256 of every file in ``folder`` (not the hidden ones: the staging lock and owner),
-    by name: a manifest's ``files``."""
-    return {f.name: sha256_file(f) for f in sorted(folder.iterdir()) if f.is_file() and not f.name.startswith(".")}
+    and of each ``.zarr`` store (:func:`~jaxcath.output.store.tree_hash`), by name: a manifest's
+    ``files``."""
+    out = {}
+    for f in sorted(folder.iterdir()):
+        if f.name.startswith("."):
+            continue
+        if f.is_file():
+            out[f.name] = sha256_file(f)
+        elif f.name.endswith(".zarr") and f.is_dir():  # a chunked store: one hash over its files
+            out[f.name] = tree_hash(f)
+    return out
 
 
 def fmt_number(x) -> str:

@@ -13,6 +13,12 @@ A run folder is complete or absent, and two runs never write into one another's:
   claim under the same root finds staging folders whose lock is free and removes them
   (:func:`remove_stale`); ``jaxcath export`` never accepts one.
 
+A sweep streams its results into the staging folder block by block (:mod:`.store`). Once a block
+is done the folder is *resumable* (``.resume/state.json`` and at least one ``.resume/block-*.json``):
+then neither an interruption (:meth:`RunFolder.discard`) nor :func:`remove_stale` removes it,
+and a later claim of the same explicit run id with ``resumable=True`` takes it over (its lock
+and ``.owner``) instead of starting afresh; :attr:`RunFolder.resumed` says so.
+
 The lock, not a recorded pid, decides whether a staging folder is alive: pids are reused, and
 a lock dies with its process. ``.owner`` inside the folder records the pid, host and start
 time for messages only; it is removed before the rename.
@@ -39,7 +45,8 @@ try:  # POSIX; elsewhere the claim is the exclusive mkdir alone
 except ImportError:  # pragma: no cover
     fcntl = None
 
-__all__ = ["RunFolder", "claim_run_folder", "check_run_id", "new_run_id", "remove_stale", "STAGING_PREFIX"]
+__all__ = ["RunFolder", "claim_run_folder", "has_finished_blocks", "check_run_id", "new_run_id", "remove_stale",
+           "STAGING_PREFIX"]
 
 #: Staging folders are ``root/.tmp-<run-id>``.
 STAGING_PREFIX = ".tmp-"
@@ -76,6 +83,8 @@ class RunFolder:
         self.root, self.run_id, self.staging, self._fd = root, run_id, staging, fd
         self.final = root / run_id
         self.committed = False
+        self.resumed = False  # taken over from an interrupted run of the same id
+        self.kept = False  # discard() kept it: it holds finished blocks to resume from
         self._made = made  # folders the claim created (output.root and its parents), deepest first
 
     def fill(self, write) -> Path:
@@ -93,6 +102,7 @@ class RunFolder:
         if self._fd is None and not self.committed:
             raise RuntimeError("this run folder was already discarded")
         (self.staging / _OWNER).unlink(missing_ok=True)
+        shutil.rmtree(self.staging / ".resume", ignore_errors=True)  # the in-progress state goes with success
         try:
             _rename_noreplace(self.staging, self.final)
         except FileExistsError:
@@ -105,8 +115,12 @@ class RunFolder:
 
     def discard(self) -> None:
         """Remove the staging folder, and ``output.root`` if the claim made it and it is empty
-        (idempotent): a failed run leaves the file system as it found it."""
-        if not self.committed:
+        (idempotent): a failed run leaves the file system as it found it. A resumable folder
+        (finished blocks) is kept, unlocked, for the same command to resume (:attr:`kept`)."""
+        if not self.committed and self._fd is not None and has_finished_blocks(self.staging):
+            self.kept = True
+            (self.staging / _OWNER).unlink(missing_ok=True)
+        elif not self.committed and not self.kept:
             shutil.rmtree(self.staging, ignore_errors=True)
             for d in self._made:
                 try:
@@ -128,7 +142,8 @@ class RunFolder:
             self.discard()
 
 
-def claim_run_folder(root: str | Path, run_id: str = "", prefix: str = "", key: str = "output.run_id") -> RunFolder:
+def claim_run_folder(root: str | Path, run_id: str = "", prefix: str = "", key: str = "output.run_id",
+                     resumable: bool = False) -> RunFolder:
     """Claim ``root/<run_id>`` for this process (a generated id when ``run_id`` is empty).
 
     Raises a one-line :class:`JaxcathError`, before any work, when ``root`` cannot be created
@@ -144,6 +159,9 @@ def claim_run_folder(root: str | Path, run_id: str = "", prefix: str = "", key: 
         Prefix of generated ids (``cohort-``).
     key : str
         The config key named in messages.
+    resumable : bool
+        Take over a resumable staging folder of the same explicit ``run_id`` left by an
+        interrupted run (the returned folder's ``resumed`` is then True).
     """
     root = Path(root)
     check_run_id(key, run_id)
@@ -167,6 +185,10 @@ def claim_run_folder(root: str | Path, run_id: str = "", prefix: str = "", key: 
                 raise JaxcathError(f"{key}: '{final}' already exists ({kind}); choose another run id")
             continue
         staging = root / f"{STAGING_PREFIX}{name}"
+        if run_id and resumable and has_finished_blocks(staging):
+            taken = _take_over(root, name, staging, made)
+            if taken is not None:
+                return taken
         try:
             os.mkdir(staging)
         except FileExistsError:
@@ -208,16 +230,50 @@ def _own(root: Path, name: str, staging: Path, made: tuple[Path, ...]) -> RunFol
     return RunFolder(root, name, staging, fd, made)
 
 
+def has_finished_blocks(staging: Path) -> bool:
+    """Whether ``staging`` holds a resumable sweep: its state and at least one finished block."""
+    res = Path(staging) / ".resume"
+    try:
+        return (res / "state.json").is_file() and any(p.name.startswith("block-") and p.suffix == ".json"
+                                                      for p in res.iterdir())
+    except OSError:
+        return False
+
+
+def _take_over(root: Path, name: str, staging: Path, made: tuple[Path, ...]) -> RunFolder | None:
+    """Lock an interrupted run's resumable staging folder for this process (None if a live
+    run holds it: the caller then refuses the id)."""
+    if fcntl is None or staging.is_symlink():  # pragma: no cover
+        return None
+    try:
+        fd = _lock_if_free(staging)
+    except OSError:
+        return None
+    if fd is None:
+        return None
+    try:
+        owner = {"pid": os.getpid(), "host": socket.gethostname(),
+                 "started": _dt.datetime.now().isoformat(timespec="seconds"), "resumed": True}
+        (staging / _OWNER).write_text(json.dumps(owner) + "\n")
+    except BaseException:
+        os.close(fd)
+        raise
+    folder = RunFolder(root, name, staging, fd, made)
+    folder.resumed = True
+    return folder
+
+
 def remove_stale(root: Path) -> list[Path]:
     """Remove the abandoned staging folders under ``root`` (lock free, older than
-    :data:`STALE_AFTER_S`); returns what was removed."""
+    :data:`STALE_AFTER_S`, nothing to resume); returns what was removed."""
     out = []
     try:
         entries = list(os.scandir(root))
     except OSError:
         return out
     for e in entries:
-        if e.name.startswith(STAGING_PREFIX) and _try_remove_stale(Path(e.path)):
+        if e.name.startswith(STAGING_PREFIX) and not has_finished_blocks(Path(e.path)) \
+                and _try_remove_stale(Path(e.path)):
             out.append(Path(e.path))
     return out
 

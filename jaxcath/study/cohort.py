@@ -1,8 +1,8 @@
-"""Cohorts: one design study over several patients, solved in one batch.
+"""Cohorts: one design study over several patients.
 
-:func:`run_cohort` loads every patient's anatomy, solves all (patient, configuration,
-position) problems in the same lanes (:func:`~jaxcath.study.sweep.run_study`) and
-:func:`write_cohort` writes one folder holding each patient's complete run folder and the
+:func:`run_cohort` runs the study on each patient (:func:`~jaxcath.study.sweep.run_sweep`,
+the same compiled program for every patient of a size class), and
+:func:`~jaxcath.output.cohort.write_cohort` writes one folder holding each patient's complete run folder and the
 cohort table ``cohort.csv``: each configuration's eq. (11) score per patient, its mean and its
 worst case, and the configuration a manufacturer would pick for the whole group
 (:mod:`jaxcath.output.cohort` writes it).
@@ -28,7 +28,8 @@ from ..config import SweepConfig
 from ..errors import JaxcathError
 from ..meshes.io import MESH_EXTENSIONS as MESH_SUFFIXES
 
-__all__ = ["CohortTable", "expand_patients", "distinct_names", "patient_names", "run_cohort", "cohort_table"]
+__all__ = ["CohortTable", "expand_patients", "distinct_names", "patient_names", "run_cohort", "cohort_table",
+           "load_patient", "check_cohort_config"]
 
 #: File names a patient's run folder may not take (they are the cohort's own files).
 RESERVED = {"cohort.csv", "cohort.json", "cohort.png"}
@@ -82,33 +83,45 @@ def patient_names(specs: list[str]) -> list[str]:
     return distinct_names([anatomy_name(spec) for spec in specs])
 
 
+def check_cohort_config(cfg: SweepConfig, n_patients: int) -> None:
+    """One line when a key meant for one anatomy is set for a cohort of several."""
+    if n_patients > 1 and (cfg.aorta.centerline or cfg.aorta.start):
+        key = "aorta.centerline" if cfg.aorta.centerline else "aorta.start/end"
+        raise JaxcathError(f"{key} is for one anatomy, but the cohort has {n_patients} patients; leave it empty "
+                           "so each patient's centre line is found from its own mesh")
+
+
+def load_patient(cfg: SweepConfig, spec: str, name: str):
+    """Patient ``spec``'s anatomy named ``name``, and the configuration that reruns that
+    patient alone (``aorta.mesh`` names it)."""
+    a = dataclasses.replace(load_anatomy(cfg.aorta, mesh=spec), name=name)
+    return a, dataclasses.replace(cfg, aorta=dataclasses.replace(cfg.aorta, mesh=a.source))
+
+
 def run_cohort(cfg: SweepConfig, specs: list[str], log=print):
-    """Load every patient of ``specs`` and solve the study on all of them at once; ``log``
-    gets one line per loading note, the study's size and each patient left out.
+    """Load every patient of ``specs`` and run the study on each, one after the other, in
+    memory (``jaxcath cohort`` streams each into its folder instead, serially or on a Dask
+    cluster; the results are the same). ``log`` gets one line per loading note and each
+    patient left out.
 
     Returns the list of :class:`~jaxcath.study.sweep.SweepResult` (one per patient, in order), with
     unique patient names.
     """
-    import time
+    from .sweep import run_sweep
 
-    from .sweep import run_study
-
-    if len(specs) > 1 and (cfg.aorta.centerline or cfg.aorta.start):
-        key = "aorta.centerline" if cfg.aorta.centerline else "aorta.start/end"
-        raise JaxcathError(f"{key} is for one anatomy, but the cohort has {len(specs)} patients; leave it empty "
-                           "so each patient's centre line is found from its own mesh")
-    t0 = time.perf_counter()
-    aortas = []
+    check_cohort_config(cfg, len(specs))
+    results = []
     for spec, name in zip(specs, patient_names(specs)):
-        a = dataclasses.replace(load_anatomy(cfg.aorta, mesh=spec), name=name)
+        a, pcfg = load_patient(cfg, spec, name)
         for line in a.notes:
             log(f"  {name}: {line}")
-        aortas.append(a)
-    results = run_study(cfg, aortas, t_aorta=time.perf_counter() - t0, log=log)
-    for r in results:  # each run folder's config.toml reruns that patient alone
-        r.cfg = dataclasses.replace(cfg, aorta=dataclasses.replace(cfg.aorta, mesh=r.aorta.source))
+        r = run_sweep(pcfg, a, allow_short=len(specs) > 1)
         if r.n_problems == 0:
             log(f"  {r.aorta.name}: {r.aorta.notes[-1]}; left out of the cohort's pick")
+        results.append(r)
+    if all(r.n_problems == 0 for r in results):
+        raise JaxcathError(f"aorta '{results[0].aorta.name}': {results[0].aorta.notes[-1].split(': no positions')[0]}"
+                           " (and so is every other patient's)")
     return results
 
 

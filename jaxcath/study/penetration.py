@@ -40,16 +40,18 @@ def pose_and_screen(q, origin, w, part_length, part_actuator, ring_part, ring_s,
 
 
 def penetrate(cfg, scene: AortaScene, meshes: MeshBatch, batch: DesignBatch, c, origin, best, dtype,
-              centerline):
+              centerline, mesh_index=None):
     """Eq. (10) per problem: pose meshes in JAX in fixed-size chunks, test them on the host.
 
     ``c`` (N,) configurations, ``origin`` (N, 3) mm proximal ends, ``best`` anything with ``q``
     (N, 4) and ``w`` (N, K, 2) (a :class:`~jaxcath.fit.solution.LaneResult`); returns the
-    penetration (N,) mm^2 and the vertices outside (N,).
+    penetration (N,) mm^2 and the vertices outside (N,). ``mesh_index`` (N,) are the problems'
+    rows of ``meshes`` where those hold only some configurations (default ``c``).
 
     Vertices that a conservative screen proves inside skip the ray casting; the result is the
     same as testing every vertex (checked in the tests)."""
     N = len(c)
+    mi = np.asarray(c if mesh_index is None else mesh_index)
     V = meshes.part.shape[1]
     B = max(1, cfg.penetration.chunk_vertices // V)  # not min(N, ...): one program for any sweep size
     pen = np.zeros(N)
@@ -60,14 +62,14 @@ def penetrate(cfg, scene: AortaScene, meshes: MeshBatch, batch: DesignBatch, c, 
     for start in range(0, N, B):
         idx = np.arange(start, min(start + B, N))
         padded = np.concatenate([idx, np.full(B - len(idx), idx[0])])
-        cc = c[padded]
+        cc, mc = c[padded], mi[padded]
         verts, sure = pose_and_screen(
             arr(best.q[padded]), arr(origin[padded]), arr(best.w[padded]),
             arr(batch.part_length[cc]), arr(batch.part_actuator[cc], jnp.int32),
-            arr(meshes.ring_part[cc], jnp.int32), arr(meshes.ring_s[cc]), arr(meshes.ring[cc], jnp.int32),
-            arr(meshes.radial[cc]), arr(meshes.ring_radius[cc]), cl, r_in)
+            arr(meshes.ring_part[mc], jnp.int32), arr(meshes.ring_s[mc]), arr(meshes.ring[mc], jnp.int32),
+            arr(meshes.radial[mc]), arr(meshes.ring_radius[mc]), cl, r_in)
         n = len(idx)
-        p, k = scene.penetration(np.asarray(verts)[:n], meshes.mask[c[idx]], np.asarray(sure)[:n],
+        p, k = scene.penetration(np.asarray(verts)[:n], meshes.mask[mi[idx]], np.asarray(sure)[:n],
                                  cfg.penetration.distance)
         pen[idx], n_out[idx] = p, k
     return pen, n_out

@@ -190,13 +190,13 @@ def problem_jacobians(result: SweepResult, dp: DesignParams, chunk: int, idx: np
         padded = sel[np.concatenate([idx, np.full(chunk - len(idx), idx[0])])]  # one compiled shape
         c, j = result.c[padded], result.j[padded]
         pb = gather_problems(data, jnp.asarray(c, jnp.int32), jnp.asarray(j, jnp.int32), T)
-        rows = config_rows(dp, result.meshes, c)
+        rows = config_rows(dp, result.mesh_batch(), c)
         q, w = jnp.asarray(result.q[padded], dt), jnp.asarray(result.w[padded], dt)
-        m = result.meshes
+        m = result.mesh_batch()
         verts, _ = _pose(q, pb.origin, w, pb.part_length, pb.part_actuator, rows["ring_part"],
                         jnp.asarray(m.ring_s[c], dt), rows["ring"], jnp.asarray(m.radial[c], dt))
         verts = np.asarray(verts, np.float64)
-        out, wall = scene.contacts(verts, result.meshes.mask[c], None, cfg.penetration.distance)
+        out, wall = scene.contacts(verts, result.mesh_batch().mask[c], None, cfg.penetration.distance)
         feet = np.zeros_like(wall)
         feet[out] = wall_feet(wall[out], cl)
         (pv, bv), (jp, jb) = _jacobians(jnp.asarray(p_all[c], dt), pb, jax.tree.map(jnp.asarray, rows), q, w,
@@ -217,7 +217,7 @@ def sensitivities(result: SweepResult, chunk: int = 64) -> Sensitivity:
     """
     t0 = time.perf_counter()
     cfg = result.cfg
-    dp = design_parameters(result.batch, result.meshes, cfg.components, cfg.design)
+    dp = design_parameters(result.batch, result.mesh_batch(), cfg.components, cfg.design)
     c = result.c
     sc = result.scores
     batch = result.batch

@@ -39,8 +39,8 @@ from .penetration import penetrate
 from .score import Scores, failed_problems, score_configurations
 
 __all__ = ["Problems", "Fits", "build_problems", "design_space_pads", "make_solver", "geometric_guesses",
-           "solve_starts", "neighbour_guesses", "neighbour_pass", "fix_roll", "pose_centerlines", "penetrate_patient",
-           "score_patient",
+           "sweep_designs", "solve_starts", "neighbour_guesses", "neighbour_pass", "fix_roll", "pose_centerlines",
+           "penetrate_patient", "score_patient",
            "select_best", "take", "merge", "fit_dtype"]
 
 
@@ -98,15 +98,26 @@ def fit_dtype(cfg: SweepConfig):
     return jnp.float64
 
 
+def sweep_designs(cfg: SweepConfig) -> tuple[list[Configuration], DesignBatch, dict]:
+    """A sweep's configurations (``design.only`` applied), their padded topology as
+    :func:`build_problems` packs it (to the design space's sizes) and those sizes
+    (:func:`design_space_pads`)."""
+    K = cfg.design.max_actuators
+    space = design_space_pads(cfg)
+    configs = enumerate_configurations(cfg.components, cfg.design)
+    return configs, pack_designs(configs, cfg.design, n_parts=3 * K + 3, n_actuators=K, n_points=space["P"]), space
+
+
 def build_problems(cfg: SweepConfig, aortas: list[Aorta], configs: list[Configuration] | None = None,
-                   n_points: int | None = None, window: int | None = None) -> Problems:
+                   n_points: int | None = None, window: int | None = None, allow_short: bool = False) -> Problems:
     """Stage 1: enumerate the configurations, find every position on every patient, and stack
     the padded data. A patient shorter than every catheter gets no problems and a line in
     ``short`` (a cohort goes on without it); if no patient has a problem, one line refuses it.
 
     ``configs`` replaces the enumeration; ``n_points`` and ``window`` pad the catheter samples
     and the aorta window to fixed sizes, so that batches of changing designs (``jaxcath
-    optimize``'s iterations) share one compiled program."""
+    optimize``'s iterations) share one compiled program. ``allow_short``: a study whose every
+    patient is too short has no problems instead of being refused (one patient of a cohort)."""
     K = cfg.design.max_actuators
     if configs is None:  # a sweep: shapes of the whole design space, whichever subset it holds
         space = design_space_pads(cfg)
@@ -126,7 +137,7 @@ def build_problems(cfg: SweepConfig, aortas: list[Aorta], configs: list[Configur
         c.append(np.concatenate([np.full(len(x), i, np.int32) for i, x in enumerate(pos)]))
         j.append(np.concatenate(pos).astype(np.int32))
         p_of.append(np.full(len(c[-1]), p, np.int32))
-    if all(short):
+    if all(short) and not allow_short:
         raise JaxcathError(f"aorta '{aortas[0].name}': {short[0].split(': no positions')[0]}"
                            + (" (and so is every other patient's)" if len(aortas) > 1 else ""))
     p_of, c, j = np.concatenate(p_of), np.concatenate(c), np.concatenate(j)

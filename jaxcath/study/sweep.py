@@ -1,8 +1,10 @@
-"""The design study end to end: :func:`run_study` chains the stages of :mod:`.stages`.
+"""The design study end to end, chaining the stages of :mod:`.stages`.
 
-:func:`run_sweep` runs one anatomy, :func:`run_study` several in one batched solve (a
-cohort): every (patient, configuration, position, start) lane goes into the same compiled
-program. The result is a :class:`SweepResult` per anatomy; writing it is
+:func:`run_sweep` runs one anatomy block by block (:mod:`.blocks`): each block of
+configurations is solved and, when a result store is given, written to it at once, so memory
+does not grow with the sweep and a killed sweep resumes from its last finished block.
+:func:`run_study` solves several anatomies in one batched solve, in memory (``jaxcath
+optimize`` uses it). The result is a :class:`SweepResult` per anatomy; writing it is
 :mod:`jaxcath.output.rundir`'s job.
 """
 
@@ -11,6 +13,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field, replace
 
+import jax.numpy as jnp
 import numpy as np
 
 from ..anatomy.aorta import Aorta
@@ -18,8 +21,11 @@ from ..anatomy.load import load_anatomy
 from ..catheter.design import DesignBatch
 from ..catheter.mesh import MeshBatch, pack_meshes
 from ..config import SweepConfig
+from ..fit.solution import STATUS_NAMES
+from ..meshes.scene import AortaScene
+from .blocks import block_ranges, catheter_points, concat_blocks, from_grids, solve_block, to_grids
 from .estimate import check_budget, estimate_study
-from .score import Scores
+from .score import Scores, failed_problems, score_configurations
 from .stages import (
     build_problems,
     design_space_pads,
@@ -43,13 +49,16 @@ class SweepResult:
     configuration index, ``j`` (N,) aorta position index, ``q`` (N, 4), ``w`` (N, K, 2) 1/mm,
     ``objective`` (N,) eq. (4) point-to-point as written, mm^2, ``solver_objective`` (N,) what
     the solver minimised and ranked its starts by, mm^2, ``constraint`` (N,), ``status`` (N,),
-    ``start_kind`` (N,), ``points`` (N, P, 3) mm, ``penetration`` (N,) mm^2, ``n_outside`` (N,).
-    Per configuration: ``scores``. Per lane: ``lane_status``.
+    ``start_kind`` (N,), ``penetration`` (N,) mm^2, ``n_outside`` (N,). Per configuration:
+    ``scores``. Per lane: ``lane_status``. ``points`` (N, P, 3) mm, the catheters' centre lines,
+    only where a stage kept them; :meth:`catheter_points` recomputes them otherwise.
+    ``blocks`` and ``resumed_blocks``: how many blocks the sweep had, and how many a resumed
+    run read back from its store instead of solving.
     """
 
     cfg: SweepConfig
     batch: DesignBatch
-    meshes: MeshBatch
+    meshes: MeshBatch | None
     aorta: Aorta
     c: np.ndarray
     j: np.ndarray
@@ -60,17 +69,38 @@ class SweepResult:
     constraint: np.ndarray
     status: np.ndarray
     start_kind: np.ndarray
-    points: np.ndarray
     penetration: np.ndarray
     n_outside: np.ndarray
     scores: Scores
     lane_status: np.ndarray
     timings_s: dict = field(default_factory=dict)
     n_lanes: int = 0
+    points: np.ndarray | None = None
+    blocks: int = 1
+    resumed_blocks: int = 0
 
     @property
     def n_problems(self) -> int:
         return len(self.c)
+
+    def mesh_batch(self) -> MeshBatch:
+        """The configurations' mesh templates (padded to the design space's sizes), packed on
+        first use when the sweep did not keep them."""
+        if self.meshes is None:
+            pads = design_space_pads(self.cfg)
+            self.meshes = pack_meshes(list(self.batch.configurations), self.cfg.design.mesh_resolution_mm,
+                                      n_vertices=pads["V"], n_rings=pads["R"])
+        return self.meshes
+
+    def catheter_points(self, idx=None) -> np.ndarray:
+        """(n, P, 3) float64 mm: the catheter centre lines of problems ``idx`` (default all),
+        NaN padding; recomputed from the solutions unless the sweep kept them."""
+        idx = np.arange(self.n_problems) if idx is None else np.asarray(idx, np.int64)
+        if self.points is not None:
+            return self.points[idx]
+        dtype = jnp.float64 if self.cfg.fit.dtype == "float64" else jnp.float32
+        return catheter_points(self.batch, self.aorta.centerline, self.c[idx], self.j[idx], self.q[idx],
+                               self.w[idx], dtype)
 
 
 def load_aorta(cfg: SweepConfig) -> Aorta:
@@ -86,8 +116,9 @@ def _progress(total: int, desc: str, enabled: bool):
     return tqdm(total=total, desc=desc, unit="lane", leave=False, mininterval=0.5)
 
 
-def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None, log=None) -> SweepResult:
-    """Run the whole design study of ``cfg`` on one anatomy.
+def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None, log=None, store=None,
+              allow_short: bool = False) -> SweepResult:
+    """Run the whole design study of ``cfg`` on one anatomy, block by block.
 
     Parameters
     ----------
@@ -96,10 +127,74 @@ def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None, log=None) -> SweepRe
         Anatomy to use instead of the one ``cfg.aorta`` names.
     log : callable, optional
         Gets the study's estimated size as one line (the CLI passes ``print``).
+    store : callable, optional
+        ``store(aorta, names, J, K, block_configs)`` returns where each block's results go (a
+        :class:`~jaxcath.output.store.ResultStore`: ``done(k)``, ``read_block(k)``,
+        ``write_block(k, grids, record)``). A block the store already holds is read back, not
+        solved. Without one, the results stay in memory.
+    allow_short : bool
+        A centre line shorter than every catheter gives a result with no problems (nothing
+        ranked, a note) instead of one error line: a cohort goes on without that patient.
     """
-    t0 = time.perf_counter()
+    t_start = time.perf_counter()
     aorta = aorta if aorta is not None else load_aorta(cfg)
-    return run_study(cfg, [aorta], t_aorta=time.perf_counter() - t0, log=log)[0]
+    t_aorta = time.perf_counter() - t_start
+    size = estimate_study(cfg, [aorta.centerline])  # before enumerating anything
+    if log is not None:
+        log(f"size: {size.describe()}")
+    check_budget(cfg, size)
+    t0 = time.perf_counter()
+    problems = build_problems(cfg, [aorta], allow_short=allow_short)
+    if problems.short[0]:
+        aorta = replace(aorta, notes=aorta.notes + (problems.short[0],))
+    solver = make_solver(cfg, problems)
+    timings: dict[str, float] = {"aorta": t_aorta, "problems": time.perf_counter() - t0, "compile": solver.compile()}
+    batch, K, C = problems.batch, cfg.design.max_actuators, len(problems.configs)
+    J = max(1, int(np.bincount(problems.c, minlength=C).max())) if problems.n else 1
+    ranges = block_ranges(C, cfg.output.block_configs)
+    sink = store(aorta, list(batch.names), J, K, cfg.output.block_configs) if store is not None else None
+    scene = AortaScene(aorta.vertices, aorta.faces)
+    pads = design_space_pads(cfg)  # the design space's mesh sizes: one posing program for any subset
+    n_lanes = problems.n * (len(cfg.fit.start_kinds) + 2 * cfg.fit.neighbour_passes)
+    bar = _progress(n_lanes, "fit", cfg.output.progress)
+    parts, records, resumed = [], [], 0
+    for name in ("fit", "meshes", "penetration"):
+        timings[name] = 0.0
+    try:
+        for k, rows in enumerate(ranges):
+            record = sink.done(k) if sink is not None else None
+            if problems.n == 0:  # a short patient: nothing to solve, nothing to store
+                grids, record = to_grids(concat_blocks([], K), batch, aorta.centerline, rows, J), {"lanes": 0}
+            elif record is not None:
+                grids, resumed = sink.read_block(k), resumed + 1
+                if bar is not None:
+                    bar.update(record["lanes"])
+            else:
+                blk, record = solve_block(cfg, problems, solver, scene, rows, pads, bar)
+                grids = to_grids(blk, batch, aorta.centerline, rows, J)
+                if sink is not None:
+                    sink.write_block(k, grids, record)
+                for name, v in record["timings_s"].items():
+                    timings[name] += v
+            parts.append(from_grids(grids, rows))  # the stored values, also without a store: one path
+            records.append(record)
+    finally:
+        if bar is not None:
+            bar.close()
+    flat = concat_blocks(parts, K)
+    t0 = time.perf_counter()
+    failed = failed_problems(flat.status, flat.objective, flat.penetration)
+    scores = score_configurations(batch, flat.c, flat.penetration, flat.w, cfg.score.alpha, cfg.score.beta, failed)
+    timings["score"] = time.perf_counter() - t0
+    timings["total"] = time.perf_counter() - t_start
+    counts = {k: sum(r.get("lane_status_counts", {}).get(str(k), 0) for r in records) for k in STATUS_NAMES}
+    lane_status = np.repeat(np.array(list(counts), np.int32), list(counts.values()))
+    return SweepResult(
+        cfg=cfg, batch=batch, meshes=None, aorta=aorta, c=flat.c, j=flat.j, q=flat.q, w=flat.w,
+        objective=flat.objective, solver_objective=flat.solver_objective, constraint=flat.constraint,
+        status=flat.status, start_kind=flat.start_kind, penetration=flat.penetration, n_outside=flat.n_outside,
+        scores=scores, lane_status=lane_status, timings_s=timings, n_lanes=int(sum(r["lanes"] for r in records)),
+        blocks=len(ranges), resumed_blocks=resumed)
 
 
 def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0, log=None) -> list[SweepResult]:
@@ -164,6 +259,6 @@ def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0, log=N
         results.append(SweepResult(
             cfg=cfg, batch=problems.batch, meshes=meshes, aorta=a, c=problems.c[m], j=problems.j[m], q=best.q,
             w=best.w, objective=best.objective, solver_objective=best.solver_objective, constraint=best.constraint,
-            status=best.status, start_kind=fits.start_kind[m], points=points[m], penetration=pen, n_outside=n_out,
-            scores=scores, lane_status=fits.lane_status[lanes_p], timings_s=tp, n_lanes=int(lanes_p.sum())))
+            status=best.status, start_kind=fits.start_kind[m], penetration=pen, n_outside=n_out, scores=scores,
+            lane_status=fits.lane_status[lanes_p], timings_s=tp, n_lanes=int(lanes_p.sum()), points=points[m]))
     return results

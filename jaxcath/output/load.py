@@ -1,0 +1,80 @@
+"""Reading a finished run folder back: :func:`load_run`.
+
+The folder's ``config.toml`` gives the configurations and their padded designs, ``results.zarr``
+the solutions, ``aorta.ply`` and ``aorta_centerline.csv`` the anatomy; the scores are
+recomputed from the stored penetrations and bending vectors by eq. (11), so they are the
+sweep's own to the last bit, and catheter points are recomputed on demand
+(:meth:`~jaxcath.study.sweep.SweepResult.catheter_points`).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import JaxcathError
+from ..fit.solution import STATUS_NAMES
+from ..study.blocks import concat_blocks, from_grids
+from ..study.score import failed_problems, score_configurations
+from .staging import STAGING_PREFIX
+from .store import STORE_NAME, read_store
+
+__all__ = ["load_run"]
+
+
+def load_run(folder: str | Path):
+    """A finished run folder as a :class:`~jaxcath.study.sweep.SweepResult`.
+
+    Parameters
+    ----------
+    folder : str or Path
+        ``outputs/<run-id>`` (or a cohort's ``<patient>`` folder).
+
+    Returns
+    -------
+    SweepResult
+        ``cfg``, ``batch``, ``aorta``, every problem's solution and status, ``scores``;
+        ``timings_s`` and the lane counts from ``manifest.json``.
+    """
+    import trimesh
+
+    from ..anatomy.aorta import Aorta
+    from ..config import load_config
+    from ..study.stages import sweep_designs
+    from ..study.sweep import SweepResult
+
+    folder = Path(folder)
+    if folder.name.startswith(STAGING_PREFIX):
+        raise JaxcathError(f"{folder}: a staging folder of an unfinished run, not a run folder; finish (resume) "
+                           "it first")
+    for name in ("config.toml", "manifest.json", STORE_NAME, "aorta.ply", "aorta_centerline.csv"):
+        if not (folder / name).exists():
+            raise JaxcathError(f"{folder}: no {name}; not a finished jaxcath run folder (or one from an older version)")
+    try:
+        manifest = json.loads((folder / "manifest.json").read_text())
+    except ValueError as exc:
+        raise JaxcathError(f"{folder / 'manifest.json'}: not valid JSON ({exc}); the folder is damaged") from None
+    cfg = load_config(folder / "config.toml", [])
+    _configs, batch, _space = sweep_designs(cfg)
+    attrs, grids = read_store(folder / STORE_NAME)
+    if list(attrs.get("names", [])) != [str(n) for n in batch.names]:
+        raise JaxcathError(f"{folder}: config.toml's configurations are not those of {STORE_NAME}; the folder was "
+                           "edited or damaged")
+    flat = concat_blocks([from_grids(grids, slice(0, len(batch.names)))], batch.actuator_length.shape[1])
+    mesh = trimesh.load(folder / "aorta.ply", process=False, force="mesh")
+    centerline = np.loadtxt(folder / "aorta_centerline.csv", delimiter=",", skiprows=1, ndmin=2)
+    aorta = Aorta(np.asarray(mesh.vertices), np.asarray(mesh.faces), centerline, manifest.get("aorta", folder.name),
+                  source=manifest.get("aorta_source", ""), notes=tuple(manifest.get("aorta_notes", ())))
+    failed = failed_problems(flat.status, flat.objective, flat.penetration)
+    scores = score_configurations(batch, flat.c, flat.penetration, flat.w, cfg.score.alpha, cfg.score.beta, failed)
+    counts = manifest.get("lane_status_counts", {})
+    by_code = [counts.get(n.replace(" ", "_").replace("-", "_"), 0) for n in STATUS_NAMES.values()]
+    lane_status = np.repeat(np.array(list(STATUS_NAMES), np.int32), by_code)
+    return SweepResult(cfg=cfg, batch=batch, meshes=None, aorta=aorta, c=flat.c, j=flat.j, q=flat.q, w=flat.w,
+                       objective=flat.objective, solver_objective=flat.solver_objective, constraint=flat.constraint,
+                       status=flat.status, start_kind=flat.start_kind, penetration=flat.penetration,
+                       n_outside=flat.n_outside, scores=scores, lane_status=lane_status,
+                       timings_s=dict(manifest.get("timings_s", {})), n_lanes=int(manifest.get("lanes", 0)),
+                       blocks=int(manifest.get("blocks", 1)), resumed_blocks=int(manifest.get("blocks_resumed", 0)))

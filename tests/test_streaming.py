@@ -1,0 +1,198 @@
+"""Large sweeps (issue 14): results streamed block by block into results.zarr, exactly-once
+resume after SIGKILL at any stage, a mismatched resume refused, and a Dask cohort equal to
+the serial one, byte for byte."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from contextlib import redirect_stderr, redirect_stdout
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import SMALL_OVERRIDES
+
+from jaxcath import cli
+from jaxcath.output.store import tree_hash
+
+ROOT = Path(__file__).resolve().parents[1]
+#: Four configurations in blocks of one: four blocks, so a kill can land between any two.
+NAMES = "vmif-20,mmvif-40-10,mvmif-20-10,vmif-10"
+BASE = [o for o in SMALL_OVERRIDES if not o.startswith("design.only=")] + [f"design.only={NAMES}",
+                                                                          "output.block_configs=1"]
+
+
+def _cmd(root: Path, run_id: str, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "jaxcath.cli", "sweep", *BASE, f"output.root={root}", f"output.run_id={run_id}",
+            *extra]
+
+
+def _run(root, run_id, *extra):
+    return subprocess.run(_cmd(root, run_id, *extra), capture_output=True, text=True, cwd=ROOT, timeout=600)
+
+
+def _results(folder: Path) -> dict:
+    return {"scores": (folder / "scores.csv").read_bytes(), "npz": (folder / "trajectories.npz").read_bytes(),
+            "zarr": tree_hash(folder / "results.zarr")}
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    root = tmp_path_factory.mktemp("stream")
+    p = _run(root, "full")
+    assert p.returncode == 0, p.stderr
+    return root, _results(root / "full")
+
+
+def _kill_when(root: Path, run_id: str, ready, *extra) -> None:
+    """Start the sweep, SIGKILL it as soon as ``ready(staging)`` holds."""
+    proc = subprocess.Popen(_cmd(root, run_id, *extra), cwd=ROOT, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    staging = root / f".tmp-{run_id}"
+    try:
+        t0 = time.time()
+        while not ready(staging):
+            assert proc.poll() is None, "the sweep ended before the kill point"
+            assert time.time() - t0 < 300
+            time.sleep(0.01)
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait()
+
+
+@pytest.mark.parametrize("point, ready, at_least", [
+    ("fit", lambda s: (s / ".resume" / "block-0.json").exists(), 1),
+    ("write", lambda s: (s / "scores.csv").exists(), 4),
+])
+def test_killed_at_any_stage_resumes_to_the_same_bytes(uninterrupted, point, ready, at_least):
+    """SIGKILL while block 2 is fitted, or while the folder is written: the same command
+    finishes from the kept blocks, byte for byte. (A kill before the first block: the next run
+    removes the leftover and starts afresh, tests/test_robustness.py.)"""
+    root, want = uninterrupted
+    run_id = f"k-{point}"
+    # figures on in the write case: they take seconds after scores.csv, a wide window for the kill
+    extra = ("output.figures=true",) if point == "write" else ()
+    _kill_when(root, run_id, ready, *extra)
+    assert not (root / run_id).exists()  # complete or absent
+    p = _run(root, run_id, *extra)
+    assert p.returncode == 0, p.stderr
+    folder = root / run_id
+    assert _results(folder) == want
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["blocks"] == 4 and at_least <= manifest["blocks_resumed"] <= 4
+    assert f"resumed: {manifest['blocks_resumed']} of 4 blocks" in p.stdout
+    assert not (folder / ".resume").exists() and not (root / f".tmp-{run_id}").exists()  # state cleaned up
+
+
+def test_a_different_config_under_the_same_run_id_is_refused(small_run, tmp_path, monkeypatch):
+    import jaxcath.output.rundir
+
+    def stop(*a, **k):  # the sweep's blocks are done; stop while the folder is written
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    args = ["sweep", *SMALL_OVERRIDES, f"output.root={tmp_path}", "output.run_id=m"]
+    out, err = io.StringIO(), io.StringIO()
+    with redirect_stdout(out), redirect_stderr(err):
+        monkeypatch.setattr(jaxcath.output.rundir, "write_scores", stop)
+        assert cli.main(args) == 143
+        monkeypatch.undo()
+        kept = tmp_path / ".tmp-m" / ".resume" / "block-0.json"
+        assert kept.is_file()
+        err.seek(0)
+        err.truncate(0)
+        assert cli.main([*args, "fit.iterations=4"]) == 2
+        lines = err.getvalue().strip().splitlines()
+        refusal = [line for line in lines if line.startswith("jaxcath: error:")]
+        assert len(refusal) == 1 and "different configuration" in refusal[0] and "output.run_id" in refusal[0]
+        assert "Traceback" not in err.getvalue() and kept.is_file()  # the finished block is kept
+        assert cli.main(args) == 0  # the same command resumes it
+    assert (tmp_path / "m" / "scores.csv").read_bytes() == (small_run.folder / "scores.csv").read_bytes()
+
+
+def test_block_size_does_not_change_a_bit(small_run, tmp_path):
+    """Blocks are independent: one block of every configuration or one block each give the
+    same arrays (what makes a resumed or distributed sweep equal an uninterrupted one)."""
+    from jaxcath.config import load_config
+    from jaxcath.study.sweep import run_sweep
+
+    a = run_sweep(load_config(None, [*SMALL_OVERRIDES, "output.block_configs=1"]))
+    b = small_run.result
+    assert a.blocks == 3 and b.blocks == 1
+    for f in ("c", "j", "q", "w", "objective", "penetration", "n_outside", "status", "start_kind"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+    np.testing.assert_array_equal(a.scores.score, b.scores.score)
+
+
+def test_the_store_is_plain_zarr_and_load_run_gives_the_sweep_back(small_run):
+    """results.zarr opens with zarr alone (documented layout); load_run rebuilds the result,
+    scores to the bit, and recomputes catheter points equal to the stored ones."""
+    import zarr
+
+    from jaxcath.output.load import load_run
+
+    g = zarr.open_group(small_run.folder / "results.zarr", mode="r")
+    r = small_run.result
+    assert list(g.attrs["names"]) == list(r.batch.names)
+    assert g["penetration"].shape[0] == len(r.batch.names) and g["bending_vector"].shape[2:] == (2, 2)
+    npz = np.load(small_run.folder / "trajectories.npz", allow_pickle=False)
+    for k in ("penetration", "quaternion", "bending_vector", "status", "valid"):
+        np.testing.assert_array_equal(g[k][...], npz[k], err_msg=k)
+    back = load_run(small_run.folder)
+    np.testing.assert_array_equal(back.scores.score, r.scores.score)
+    np.testing.assert_array_equal(back.scores.rank, r.scores.rank)
+    np.testing.assert_array_equal(back.w, r.w)
+    idx = np.arange(0, r.n_problems, 17)
+    pts = back.catheter_points(idx)
+    want = npz["points"][back.c[idx], np.concatenate([np.arange(n) for n in np.bincount(back.c)])[idx]]
+    np.testing.assert_allclose(pts, want, atol=1e-5, equal_nan=True)  # centre line re-read at 1 um
+
+
+def test_dask_cohort_equals_the_serial_one(tmp_path):
+    """A 2-worker LocalCluster and the serial cohort give byte-identical cohort.csv and patient
+    results."""
+    pytest.importorskip("distributed")
+    args = ["cohort", "design.only=vmif-10,mvmif-20-10", *[o for o in SMALL_OVERRIDES
+                                                           if not o.startswith("design.only=")],
+            f"output.root={tmp_path}", "output.figures=false"]
+    pats = ["--patients", "builtin:0", "builtin:1"]
+    out, err = io.StringIO(), io.StringIO()
+    with redirect_stdout(out), redirect_stderr(err):
+        assert cli.main([*args, "output.run_id=serial", *pats]) == 0, err.getvalue()
+        assert cli.main([*args, "output.run_id=dask", *pats, "--cluster", "local:2"]) == 0, err.getvalue()
+    assert "as tasks on local:2 (2 workers)" in out.getvalue()
+    a, b = tmp_path / "serial", tmp_path / "dask"
+    assert (a / "cohort.csv").read_bytes() == (b / "cohort.csv").read_bytes()
+    for p in ("builtin-0", "builtin-1"):
+        assert (a / p / "scores.csv").read_bytes() == (b / p / "scores.csv").read_bytes()
+        assert tree_hash(a / p / "results.zarr") == tree_hash(b / p / "results.zarr")
+    assert json.loads((b / "cohort.json").read_text())["cluster"] == "local:2"
+
+
+def test_a_killed_cohort_resumes_its_finished_patients(tmp_path):
+    """SIGKILL after the first patient: the rerun does not redo it and writes the same table."""
+    args = [sys.executable, "-m", "jaxcath.cli", "cohort", "design.only=vmif-10",
+            *[o for o in SMALL_OVERRIDES if not o.startswith("design.only=")], f"output.root={tmp_path}",
+            "output.figures=false"]
+    pats = ["--patients", "builtin:0", "builtin:1"]
+    full = subprocess.run([*args, "output.run_id=full", *pats], capture_output=True, text=True, cwd=ROOT)
+    assert full.returncode == 0, full.stderr
+    proc = subprocess.Popen([*args, "output.run_id=k", *pats], cwd=ROOT, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    marker = tmp_path / ".tmp-k" / ".resume" / "block-0.json"
+    t0 = time.time()
+    while not marker.exists():
+        assert proc.poll() is None and time.time() - t0 < 300
+        time.sleep(0.01)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    again = subprocess.run([*args, "output.run_id=k", *pats], capture_output=True, text=True, cwd=ROOT)
+    assert again.returncode == 0, again.stderr
+    assert "patients finished before, resumed" in again.stdout
+    assert "patient 1 of 2" not in again.stdout and "patient 2 of 2" in again.stdout
+    assert (tmp_path / "k" / "cohort.csv").read_bytes() == (tmp_path / "full" / "cohort.csv").read_bytes()
