@@ -23,8 +23,10 @@ __all__ = ["export_mesh", "verify_run"]
 #: The arrays export reads, their dtype kinds and dimensions (C, J, ...).
 _ARRAYS = {"names": ("U", 1), "position_index": ("i", 2), "valid": ("b", 2), "quaternion": ("f", 3),
            "bending_vector": ("f", 4), "points": ("f", 4)}
-#: Files whose checksum export needs.
+#: Files whose checksum export needs: the config and the solutions (``trajectories.npz``, or
+#: ``results.zarr`` in a large run that has no npz).
 _CHECKED = ("config.toml", "trajectories.npz")
+_CHECKED_LARGE = ("config.toml", "results.zarr", "aorta_centerline.csv")
 
 
 def verify_run(run: Path) -> dict:
@@ -39,7 +41,9 @@ def verify_run(run: Path) -> dict:
         state = "is still being written by a live run" if is_live(run) else "was left by an interrupted run"
         raise JaxcathError(f"'{run}' is a staging folder that {state}, not a finished run folder; export "
                            "from the run folder itself")
-    missing = [f for f in ("manifest.json", *_CHECKED) if not (run / f).is_file()]
+    checked = _CHECKED if (run / "trajectories.npz").is_file() or not (run / "results.zarr").is_dir() \
+        else _CHECKED_LARGE
+    missing = [f for f in ("manifest.json", *checked) if not (run / f).exists()]
     if missing:
         raise JaxcathError(f"'{run}' is not a run folder (no {missing[0]})")
     try:
@@ -51,8 +55,11 @@ def verify_run(run: Path) -> dict:
     if not isinstance(files, dict):
         raise JaxcathError(f"{run / 'manifest.json'} records no file checksums (a run folder from an older jaxcath, "
                            "or an edited manifest); re-run the sweep to export from it")
-    for name in _CHECKED:
-        if files.get(name) != sha256_file(run / name):
+    from .store import tree_hash
+
+    for name in checked:
+        path = run / name
+        if files.get(name) != (tree_hash(path) if path.is_dir() else sha256_file(path)):
             raise JaxcathError(f"{run / name} does not match the checksum in manifest.json (edited or damaged "
                                "since the run); export needs the files as the run wrote them, re-run the sweep")
     return manifest
@@ -84,6 +91,27 @@ def _load_arrays(traj: Path) -> dict[str, np.ndarray]:
     return out
 
 
+def _load_store(run: Path) -> dict[str, np.ndarray]:
+    """The arrays export needs from a run without ``trajectories.npz``: ``results.zarr`` and the
+    centre line (a catheter's proximal end is its position's centre-line point)."""
+    from .store import read_store
+
+    attrs, grids = read_store(run / "results.zarr")
+    try:
+        cl = np.loadtxt(run / "aorta_centerline.csv", delimiter=",", skiprows=1, ndmin=2)
+    except ValueError as exc:
+        raise JaxcathError(f"{run / 'aorta_centerline.csv'}: cannot be read ({one_line(exc)}); the run folder is "
+                           "damaged") from None
+    names = np.asarray(attrs.get("names", []), dtype=str)
+    pos = grids["position_index"]
+    if len(names) != pos.shape[0] or pos.max(initial=-1) >= len(cl):
+        raise JaxcathError(f"{run / 'results.zarr'}: its names or positions do not match the run; the folder is "
+                           "damaged")
+    origin = np.where(pos[..., None] >= 0, cl[np.clip(pos, 0, None)], np.nan)
+    return {"names": names, "position_index": pos, "valid": grids["valid"], "quaternion": grids["quaternion"],
+            "bending_vector": grids["bending_vector"], "points": origin[:, :, None, :]}
+
+
 def export_mesh(run: Path, name: str, position: int, output: Path) -> Path:
     """Write the posed catheter mesh (aorta frame, mm) of ``name`` at aorta point ``position``.
 
@@ -112,7 +140,7 @@ def export_mesh(run: Path, name: str, position: int, output: Path) -> Path:
         raise JaxcathError(f"-o {output}: is a folder; name a .ply or .stl file")
     verify_run(run)
     cfg = load_config(run / "config.toml")
-    z = _load_arrays(run / "trajectories.npz")
+    z = _load_arrays(run / "trajectories.npz") if (run / "trajectories.npz").is_file() else _load_store(run)
     names = [str(n) for n in z["names"]]
     if name not in names:
         import difflib
