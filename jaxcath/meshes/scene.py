@@ -117,11 +117,23 @@ class AortaScene:
         n_out : (B,) int
             Number of vertices outside.
         """
-        out, wall = self.contacts(vertices, mask, inside, distance)
-        diff = np.where(out[..., None], np.nan_to_num(vertices) - wall, 0.0)
-        d_p = np.einsum("bvk,bvk->b", diff, diff)
-        d_p[~np.all(np.isfinite(vertices).all(axis=2) | ~mask, axis=1)] = np.nan
-        return d_p, out.sum(axis=1)
+        # only the candidates and the outside vertices are touched: a batch holds millions of
+        # vertices, and full-size temporaries cost more than the ray casting itself
+        B, V, _ = vertices.shape
+        flat = vertices.reshape(-1, 3)
+        real = mask.reshape(-1)
+        finite = np.isfinite(flat).all(axis=1)
+        sel = real & finite
+        if inside is not None:
+            sel &= ~inside.reshape(-1)
+        cand = np.flatnonzero(sel)
+        out = cand[self.outside(flat[cand])] if len(cand) else cand
+        pts = np.asarray(flat[out], np.float64)
+        d2 = np.sum((pts - self.nearest_wall_point(pts, distance)) ** 2, axis=1)
+        row = out // V
+        d_p = np.bincount(row, weights=d2, minlength=B).astype(np.float64)
+        d_p[~(finite | ~real).reshape(B, V).all(axis=1)] = np.nan
+        return d_p, np.bincount(row, minlength=B)
 
 
 def check_watertight(vertices: np.ndarray, faces: np.ndarray, name: str) -> None:

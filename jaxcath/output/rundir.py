@@ -25,11 +25,13 @@ from ..config import to_toml
 from ..fit.runner import default_workers
 from ..fit.solution import STATUS_NAMES
 from ..study.blocks import GRID_FIELDS, BlockResult, to_grids
+from ..study.estimate import POINTS_MAX_PROBLEMS
 from .staging import RunFolder, claim_run_folder
 from .store import STORE_NAME, ResultStore, sweep_fingerprint, tree_hash
+from .vtk_files import write_vtk_files
 
 #: ``output.trajectories=auto`` writes ``trajectories.npz`` up to this many problems.
-TRAJECTORIES_AUTO_MAX = 50_000
+TRAJECTORIES_AUTO_MAX = POINTS_MAX_PROBLEMS
 
 SCORE_COLUMNS = ["rank", "name", "family", "lengths_mm", "catheter_length_mm", "positions", "d_p",
                  "theta_rad", "score", "problems_failed", "note"]
@@ -160,8 +162,12 @@ def write_contents(result, tmp: Path, run_id: str, figures: bool) -> None:
     np.savetxt(tmp / "aorta_centerline.csv", result.aorta.centerline, delimiter=",", header="x,y,z",
                comments="", fmt="%.6f")
     trimesh.Trimesh(result.aorta.vertices, result.aorta.faces, process=False).export(tmp / "aorta.ply")
+    t_vtk = time.perf_counter()
+    write_vtk_files(result, tmp)  # aorta.vtp, centerline.vtp, catheters/ (ParaView, 3D Slicer)
+    t_vtk = time.perf_counter() - t_vtk
     (tmp / "config.toml").write_text(to_toml(result.cfg))
     timings = dict(result.timings_s)
+    timings["vtk"] = t_vtk
     timings["write"] = time.perf_counter() - t0
     if figures:
         t1 = time.perf_counter()

@@ -5,12 +5,14 @@ step can allow millions of configurations), :func:`estimate_study` adds the posi
 anatomy's centre line, and :func:`check_budget` refuses, with one line, a study whose estimated
 peak memory is past ``limits.memory_gib`` (by default 90% of this machine's memory).
 
-The memory model is linear, fitted to peak resident sizes measured on the reference machine:
-a fixed part (JAX, XLA, the compiled program, the aorta scene), a part per configuration (its
-padded topology and catheter mesh) and a part per problem (its lanes, its solution and its
-catheter points, held until the run folder is written). It errs high: the default sweep is
-estimated at 1.8 GiB and peaked at 1.68-1.77 GiB cold; ``design.max_actuators=3`` (1,001
-configurations, 56,161 problems) at 3.4 GiB and peaked at 3.07 GiB.
+The memory model is linear, fitted to peak resident sizes measured on the reference machine
+for the streamed sweep (:mod:`.blocks`: one block of lanes and meshes at a time): a fixed part
+(JAX, XLA, the compiled programs, the aorta scene), a part per configuration (its padded
+topology), a part per problem (its solution, kept as flat arrays) and, for a run that writes
+``trajectories.npz`` (up to 50,000 problems), every catheter's points. It errs high: the
+default sweep is estimated at 1.74 GiB and peaked at 1.68 GiB; ``design.max_actuators=3
+design.length_step_mm=5`` (6,447 configurations, 355,109 problems) at 2.4 GiB and peaked at
+2.31 GiB (before streaming, every result was held: 1,001 configurations took 3.07 GiB).
 """
 
 from __future__ import annotations
@@ -29,8 +31,11 @@ __all__ = ["StudySize", "count_configurations", "estimate_study", "check_budget"
 
 #: Memory model (GiB): fixed + per configuration + per problem.
 MEM_FIXED_GIB = 1.5
-MEM_PER_CONFIG_GIB = 0.25e-3
-MEM_PER_PROBLEM_GIB = 30e-6
+MEM_PER_CONFIG_GIB = 0.06e-3
+MEM_PER_PROBLEM_GIB = 1.5e-6
+#: Catheter points per problem, held only for ``trajectories.npz`` (at most this many problems).
+MEM_POINTS_PER_PROBLEM_GIB = 28.5e-6
+POINTS_MAX_PROBLEMS = 50_000
 #: Time model (s per problem on one core, both stages); compilation when not cached.
 FIT_S_PER_PROBLEM_CORE = 1.05e-3
 PENETRATION_S_PER_PROBLEM = 0.55e-3
@@ -125,8 +130,11 @@ def estimate_study(cfg, centerlines) -> StudySize:
     S = len(cfg.fit.start_kinds)
     lanes = N * (S + 2 * cfg.fit.neighbour_passes)
     cores = max(1, min(os.cpu_count() or 1, 8))
-    mem = MEM_FIXED_GIB + MEM_PER_CONFIG_GIB * C + MEM_PER_PROBLEM_GIB * N
-    secs = FIT_S_PER_PROBLEM_CORE * N / cores * (lanes / max(N, 1)) / 4 + PENETRATION_S_PER_PROBLEM * N
+    npz = cfg.output.trajectories == "yes" or (cfg.output.trajectories == "auto" and N <= POINTS_MAX_PROBLEMS)
+    mem = MEM_FIXED_GIB + MEM_PER_CONFIG_GIB * C + (MEM_PER_PROBLEM_GIB + npz * MEM_POINTS_PER_PROBLEM_GIB) * N
+    K = max(1, cfg.design.max_actuators)
+    secs = (FIT_S_PER_PROBLEM_CORE * N / cores * (lanes / max(N, 1)) / 4 * max(1.0, K / 2)
+            + PENETRATION_S_PER_PROBLEM * N)
     return StudySize(int(round(C)), int(round(N)), int(round(lanes)), mem, secs)
 
 
