@@ -348,6 +348,8 @@ def _cmd_centerline(args: argparse.Namespace) -> int:
 def _cmd_export(args: argparse.Namespace) -> int:
     from .output.export import export_mesh
 
+    if args.config_name is None:
+        raise JaxcathError("--name: name the configuration to export (as in scores.csv), e.g. --name mvmif-40-10")
     out = export_mesh(Path(args.run), args.config_name, args.position, Path(args.output))
     print(f"wrote {out}")
     return 0
@@ -390,11 +392,12 @@ def build_parser() -> argparse.ArgumentParser:
     cl.add_argument("--spacing", type=float, default=3.97, help="point spacing in mm (default 3.97)")
     cl.add_argument("-o", "--output", help="output CSV (header x,y,z, mm); default <mesh>_centerline.csv here")
     cl.set_defaults(func=_cmd_centerline)
-    ex = sub.add_parser("export", help="write a catheter mesh at one position of a run (PLY or STL)")
+    ex = sub.add_parser("export", help="write a catheter mesh at one position of a run (PLY, STL, VTP or GLB)")
     ex.add_argument("run", help="run folder (outputs/<run-id>)")
-    ex.add_argument("--config", dest="config_name", required=True, help="configuration name, e.g. mvmif-40-10")
+    ex.add_argument("--name", dest="config_name", help="configuration name, e.g. mvmif-40-10 (as in scores.csv)")
+    ex.add_argument("--config", dest="config_name", help=argparse.SUPPRESS)  # deprecated alias of --name
     ex.add_argument("--position", type=int, required=True, help="aorta centre-line point index j")
-    ex.add_argument("-o", "--output", required=True, help="output file (.ply or .stl)")
+    ex.add_argument("-o", "--output", required=True, help="output file (.ply, .stl, .vtp or .glb)")
     ex.set_defaults(func=_cmd_export)
     return p
 

@@ -314,7 +314,7 @@ def _template(small_run, name):
 
 def test_export_ply(small_run, traj, tmp_path, capsys):
     out = tmp_path / "sub" / "c.ply"
-    rc = cli.main(["export", str(small_run.folder), "--config", "mmvif-40-10", "--position", "0", "-o", str(out)])
+    rc = cli.main(["export", str(small_run.folder), "--name", "mmvif-40-10", "--position", "0", "-o", str(out)])
     assert rc == 0
     assert capsys.readouterr().out.strip() == f"wrote {out}"
     assert sorted(p.name for p in out.parent.iterdir()) == ["c.ply"]  # no temporary left
@@ -337,7 +337,7 @@ def test_export_ply(small_run, traj, tmp_path, capsys):
 
 
 def test_export_stl_matches_ply(small_run, tmp_path):
-    args = ["export", str(small_run.folder), "--config", "mvmif-20-10", "--position", "3"]
+    args = ["export", str(small_run.folder), "--name", "mvmif-20-10", "--position", "3"]
     assert cli.main(args + ["-o", str(tmp_path / "c.ply")]) == 0
     assert cli.main(args + ["-o", str(tmp_path / "c.STL")]) == 0
     ply = trimesh.load(tmp_path / "c.ply", process=False)
@@ -349,7 +349,7 @@ def test_export_stl_matches_ply(small_run, tmp_path):
 
 
 def _export_error(small_run, capsys, name, position, out):
-    rc = cli.main(["export", str(small_run.folder), "--config", name, "--position", str(position), "-o", str(out)])
+    rc = cli.main(["export", str(small_run.folder), "--name", name, "--position", str(position), "-o", str(out)])
     cap = capsys.readouterr()
     assert rc == 2
     assert cap.out == ""
@@ -380,7 +380,7 @@ def test_export_bad_suffix(small_run, tmp_path, capsys):
 
 
 def test_export_not_a_run_folder(tmp_path, capsys):
-    rc = cli.main(["export", str(tmp_path), "--config", "vmif-20", "--position", "0", "-o", str(tmp_path / "c.ply")])
+    rc = cli.main(["export", str(tmp_path), "--name", "vmif-20", "--position", "0", "-o", str(tmp_path / "c.ply")])
     err = capsys.readouterr().err.rstrip("\n")
     assert rc == 2 and "\n" not in err and "not a run folder" in err
 
@@ -406,7 +406,7 @@ def test_export_configuration_without_positions(small_run, tmp_path, capsys):
     arrays["position_index"][ci] = -1
     np.savez(run / "trajectories.npz", **arrays)
     _sign(run)
-    rc = cli.main(["export", str(run), "--config", "mmvif-40-10", "--position", "0", "-o", str(tmp_path / "c.ply")])
+    rc = cli.main(["export", str(run), "--name", "mmvif-40-10", "--position", "0", "-o", str(tmp_path / "c.ply")])
     err = capsys.readouterr().err.rstrip("\n")
     assert rc == 2 and "\n" not in err and "--position" in err
     assert not (tmp_path / "c.ply").exists()

@@ -227,7 +227,7 @@ def test_sigkill_leftover_is_cleaned_by_the_next_run_and_refused_by_export(tmp_p
     assert p.returncode == -signal.SIGKILL
     leftover = root / f"{STAGING_PREFIX}killed"
     assert leftover.is_dir()
-    rc = cli.main(["export", str(leftover), "--config", "vmif-20", "--position", "0", "-o", str(tmp_path / "c.ply")])
+    rc = cli.main(["export", str(leftover), "--name", "vmif-20", "--position", "0", "-o", str(tmp_path / "c.ply")])
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1 and "interrupted run" in err and not (tmp_path / "c.ply").exists()
     # the next run under the same root removes it (its owner is gone), and the id is free again
@@ -432,7 +432,7 @@ def _resign(run: Path) -> None:
 
 
 def _export(run: Path, out: Path, name="mvmif-20-10", position=0):
-    return _run(["export", str(run), "--config", name, "--position", str(position), "-o", str(out)])
+    return _run(["export", str(run), "--name", name, "--position", str(position), "-o", str(out)])
 
 
 def _arrays(run: Path) -> dict:

@@ -208,11 +208,11 @@ def test_a_large_run_without_trajectories_still_exports(small_run, tmp_path, cap
     assert cli.main(["sweep", *args]) == 0
     assert not (tmp_path / "z" / "trajectories.npz").exists() and (tmp_path / "z" / "results.zarr").is_dir()
     for run, out in ((tmp_path / "z", tmp_path / "a.ply"), (small_run.folder, tmp_path / "b.ply")):
-        assert cli.main(["export", str(run), "--config", "mvmif-20-10", "--position", "2", "-o", str(out)]) == 0
+        assert cli.main(["export", str(run), "--name", "mvmif-20-10", "--position", "2", "-o", str(out)]) == 0
     capsys.readouterr()
     a, b = (trimesh.load(tmp_path / f, process=False) for f in ("a.ply", "b.ply"))
     np.testing.assert_allclose(a.vertices, b.vertices, atol=1e-4)  # the centre line is re-read at 1 um
     (tmp_path / "z" / "results.zarr" / "penetration" / "zarr.json").write_text("{}")  # damaged
-    assert cli.main(["export", str(tmp_path / "z"), "--config", "mvmif-20-10", "--position", "2", "-o",
+    assert cli.main(["export", str(tmp_path / "z"), "--name", "mvmif-20-10", "--position", "2", "-o",
                      str(tmp_path / "c.ply")]) == 2
     assert "checksum" in capsys.readouterr().err and not (tmp_path / "c.ply").exists()

@@ -1,4 +1,5 @@
-"""VTK XML PolyData (``.vtp``, what VMTK and SimVascular write): reader and writer.
+"""VTK XML PolyData (``.vtp``, what VMTK and SimVascular write): reader (the writer,
+:func:`write_vtp`, is in :mod:`.vtk_xml_write` and re-exported here).
 
 Read with numpy, ``xml.etree``, ``base64`` and ``zlib``: DataArrays in ascii, base64
 ``binary`` (UInt32 or UInt64 headers, header and data encoded separately or together), zlib
@@ -14,13 +15,13 @@ import base64
 import math
 import re
 import zlib
-from pathlib import Path
 from xml.etree import ElementTree as ET
 
 import numpy as np
 
 from ..errors import JaxcathError, one_line, parse_error
 from .vtk_cells import cells_from_offsets, fan_triangles, split_cells, strip_triangles
+from .vtk_xml_write import write_vtp  # re-exported: the writer lives in its own module
 
 __all__ = ["parse_vtp", "write_vtp"]
 
@@ -249,89 +250,3 @@ def parse_vtp(data: bytes, name: str, want: str = "faces"):
     if want == "faces":
         return v, np.concatenate(faces)
     return v, lines
-
-
-# --------------------------------------------------------------------------------------------
-# writer
-# --------------------------------------------------------------------------------------------
-
-def _xml_array(values: np.ndarray, vtk_type: str, name: str, ncomp: int, encoding: str,
-               compress: bool, header: np.dtype, appended: list, block_size: int) -> str:
-    """One ``<DataArray>`` element; binary payloads go to ``appended`` for appended encodings."""
-    attrs = f'type="{vtk_type}" Name="{name}"' + (f' NumberOfComponents="{ncomp}"' if ncomp > 1 else "")
-    if encoding == "ascii":
-        fmt = "%.17g" if vtk_type.startswith("Float") else "%d"
-        body = " ".join(fmt % x for x in values.ravel())
-        return f'<DataArray {attrs} format="ascii">{body}</DataArray>'
-    raw = np.ascontiguousarray(values, "<" + _VTK_XML_TYPES[vtk_type]).tobytes()
-    if compress:
-        blocks = [raw[i:i + block_size] for i in range(0, len(raw), block_size)] or [b""]
-        comp = [zlib.compress(b) for b in blocks]
-        last = len(blocks[-1]) if len(blocks[-1]) != block_size else 0
-        head = np.array([len(blocks), block_size, last, *map(len, comp)], header).tobytes()
-        data = b"".join(comp)
-    else:
-        head = np.array([len(raw)], header).tobytes()
-        data = raw
-    if encoding == "binary":
-        # Header and data base64-encoded separately, as VTK does.
-        body = (base64.b64encode(head) + base64.b64encode(data)).decode("ascii")
-        return f'<DataArray {attrs} format="binary">{body}</DataArray>'
-    offset = sum(len(b) for b in appended)
-    appended.append(head + data if encoding == "appended"
-                    else base64.b64encode(head) + base64.b64encode(data))
-    return f'<DataArray {attrs} format="appended" offset="{offset}"/>'
-
-
-def write_vtp(path, vertices, faces=None, *, lines=None, encoding: str = "binary",
-              compress: bool = False, header_type: str = "UInt64",
-              block_size: int = 32768) -> None:
-    """Write a VTK XML PolyData file (triangles and/or polylines).
-
-    Parameters
-    ----------
-    path : str or Path
-    vertices : (V, 3) float, any units (written as Float64)
-    faces : (F, 3) int, optional
-        Triangles, written as ``Polys``.
-    lines : list of (n_i,) int arrays, optional
-        Polylines (e.g. a centre line), written as ``Lines``.
-    encoding : {"ascii", "binary", "appended", "appended-base64"}
-        ``binary`` is base64 inside each DataArray; ``appended`` is raw bytes in an
-        ``<AppendedData>`` block.
-    compress : bool
-        zlib-compress binary payloads (``compressor="vtkZLibDataCompressor"``).
-    header_type : {"UInt32", "UInt64"}
-    block_size : int, bytes
-        Uncompressed size of each zlib block.
-    """
-    if encoding not in ("ascii", "binary", "appended", "appended-base64"):
-        raise ValueError(f"unknown VTP encoding '{encoding}'")
-    v = np.asarray(vertices, np.float64).reshape(-1, 3)
-    f = np.zeros((0, 3), np.int64) if faces is None else np.asarray(faces, np.int64).reshape(-1, 3)
-    lines = [] if lines is None else [np.asarray(ln, np.int64).ravel() for ln in lines]
-    header = np.dtype("<" + _VTK_XML_TYPES[header_type])
-    compress = compress and encoding != "ascii"
-    app: list[bytes] = []
-    arr = lambda vals, typ, nm, nc=1: _xml_array(vals, typ, nm, nc, encoding, compress, header,  # noqa: E731
-                                                 app, block_size)
-    parts = [f'<Piece NumberOfPoints="{len(v)}" NumberOfVerts="0" NumberOfLines="{len(lines)}" '
-             f'NumberOfStrips="0" NumberOfPolys="{len(f)}">',
-             "<Points>", arr(v, "Float64", "Points", 3), "</Points>"]
-    if len(f):
-        parts += ["<Polys>", arr(f.ravel(), "Int64", "connectivity"),
-                  arr(np.arange(1, len(f) + 1) * 3, "Int64", "offsets"), "</Polys>"]
-    if lines:
-        parts += ["<Lines>", arr(np.concatenate(lines), "Int64", "connectivity"),
-                  arr(np.cumsum([len(ln) for ln in lines]), "Int64", "offsets"), "</Lines>"]
-    parts.append("</Piece>")
-    comp_attr = ' compressor="vtkZLibDataCompressor"' if compress else ""
-    head = (f'<?xml version="1.0"?>\n<VTKFile type="PolyData" version="1.0" '
-            f'byte_order="LittleEndian" header_type="{header_type}"{comp_attr}>\n<PolyData>\n')
-    body = "\n".join(parts) + "\n</PolyData>\n"
-    out = (head + body).encode("ascii")
-    if app:
-        enc = "raw" if encoding == "appended" else "base64"
-        out += f'<AppendedData encoding="{enc}">\n_'.encode() + b"".join(app) + b"\n</AppendedData>\n"
-    out += b"</VTKFile>\n"
-    Path(path).write_bytes(out)

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import JaxcathError, one_line
+from ..meshes.vtk_xml import write_vtp
 from .staging import STAGING_PREFIX, is_live
 
 __all__ = ["export_mesh", "verify_run"]
@@ -27,6 +28,8 @@ _ARRAYS = {"names": ("U", 1), "position_index": ("i", 2), "valid": ("b", 2), "qu
 #: ``results.zarr`` in a large run that has no npz).
 _CHECKED = ("config.toml", "trajectories.npz")
 _CHECKED_LARGE = ("config.toml", "results.zarr", "aorta_centerline.csv")
+#: The file types ``jaxcath export`` writes (by suffix, case-insensitive).
+EXPORT_SUFFIXES = (".ply", ".stl", ".vtp", ".glb")
 
 
 def verify_run(run: Path) -> dict:
@@ -124,7 +127,8 @@ def export_mesh(run: Path, name: str, position: int, output: Path) -> Path:
     position : int
         Aorta centre-line point index ``j`` of the catheter's proximal end.
     output : Path
-        ``.ply`` or ``.stl`` file.
+        ``.ply``, ``.stl``, ``.vtp`` (VTK XML PolyData, for ParaView and 3D Slicer) or ``.glb``
+        (binary glTF) file.
     """
     import jax.numpy as jnp
     import trimesh
@@ -134,10 +138,11 @@ def export_mesh(run: Path, name: str, position: int, output: Path) -> Path:
     from ..config import load_config
 
     run, output = Path(run), Path(output)
-    if output.suffix.lower() not in (".ply", ".stl"):
-        raise JaxcathError(f"-o {output}: the file must end in .ply or .stl")
+    suffix = output.suffix.lower()
+    if suffix not in EXPORT_SUFFIXES:
+        raise JaxcathError(f"-o {output}: the file must end in .ply, .stl, .vtp or .glb")
     if output.is_dir():
-        raise JaxcathError(f"-o {output}: is a folder; name a .ply or .stl file")
+        raise JaxcathError(f"-o {output}: is a folder; name a .ply, .stl, .vtp or .glb file")
     verify_run(run)
     cfg = load_config(run / "config.toml")
     z = _load_arrays(run / "trajectories.npz") if (run / "trajectories.npz").is_file() else _load_store(run)
@@ -146,7 +151,7 @@ def export_mesh(run: Path, name: str, position: int, output: Path) -> Path:
         import difflib
 
         hint = difflib.get_close_matches(name, names, n=1)
-        raise JaxcathError(f"--config: no configuration '{name}' in {run}"
+        raise JaxcathError(f"--name: no configuration '{name}' in {run}"
                            + (f" (did you mean '{hint[0]}'?)" if hint else ""))
     ci = names.index(name)
     pos, valid = z["position_index"][ci], z["valid"][ci]
@@ -184,7 +189,12 @@ def export_mesh(run: Path, name: str, position: int, output: Path) -> Path:
     tmp = output.with_name(f".{output.name}.tmp{output.suffix}")
     try:
         output.parent.mkdir(parents=True, exist_ok=True)
-        mesh.export(tmp)
+        if suffix == ".vtp":
+            write_vtp(tmp, verts, t.faces, encoding="appended", compress=True)
+        elif suffix == ".glb":
+            tmp.write_bytes(mesh.export(file_type="glb"))
+        else:
+            mesh.export(tmp)
         tmp.replace(output)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
