@@ -14,7 +14,8 @@ Fit: :class:`FitOptions`, :class:`LaneSolver`, :func:`solve_problem` (one proble
 Study: :func:`run_sweep`, :func:`run_study`, :class:`SweepResult`, :func:`score_configurations`,
 :func:`run_cohort`, :func:`cohort_table`, :func:`sensitivities` (gradients through the fit),
 :func:`run_optimize` (continuous actuator lengths).
-Output: :func:`write_run`, :func:`write_cohort`.
+Output: :func:`write_run`, :func:`write_cohort`, :func:`load_run` (a finished run folder back as a
+:class:`SweepResult`, catheter points recomputed on demand).
 Errors: :class:`JaxcathError`.
 
 Importing jaxcath changes no global state: no XLA flags, no matplotlib backend, no x64 switch.
@@ -26,7 +27,7 @@ from .config import SweepConfig, load_config
 from .errors import JaxcathError
 from .fit import FitOptions, LaneSolver, gather_lanes, solve_lanes, solve_problem
 from .meshes import detect_units, load_mesh, read_centerline, read_mesh, repair_mesh
-from .output import write_cohort, write_run
+from .output import load_run, write_cohort, write_run
 from .polyline import resample_polyline
 from .study import (
     SweepResult,
@@ -39,7 +40,8 @@ from .study import (
     sensitivities,
 )
 
-__version__ = "0.1.0"
+#: The one source of the version: ``pyproject.toml`` reads it (``[tool.setuptools.dynamic]``).
+__version__ = "0.2.0"
 
 __all__ = [
     "Aorta", "builtin_aorta", "resample_polyline", "SweepConfig", "load_config", "Configuration",
@@ -47,5 +49,5 @@ __all__ = [
     "solve_lanes", "gather_lanes", "arc_transform", "chain_points", "write_run", "score_configurations",
     "SweepResult", "run_sweep", "run_study", "load_anatomy", "read_mesh", "read_centerline", "detect_units",
     "load_mesh", "repair_mesh", "extract_centerline", "read_synthaorta", "run_cohort", "cohort_table",
-    "write_cohort", "sensitivities", "run_optimize",
+    "write_cohort", "sensitivities", "run_optimize", "load_run", "__version__",
 ]

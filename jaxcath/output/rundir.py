@@ -197,6 +197,7 @@ def write_contents(result, tmp: Path, run_id: str, figures: bool) -> None:
         "timings_s": {k: round(float(v), 4) for k, v in timings.items()},
         "versions": versions(),
         "platform": platform_info(result.cfg),
+        "provenance": provenance(result.aorta.source, result.cfg),
         "files": file_hashes(tmp),
     }
     (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
@@ -258,6 +259,55 @@ def sha256_file(path: Path) -> str:
         for block in iter(lambda: fh.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+def input_files(source: str, cfg=None) -> list[Path]:
+    """The files an anatomy was read from: a mesh file (and ``aorta.centerline``'s file), or a
+    SynthAorta case's node, skeleton and connectivity files; none for the built-in aorta."""
+    files: list[Path] = []
+    if source.startswith("synthaorta:"):
+        from ..anatomy.synthaorta import parse_spec
+
+        try:
+            folder, n = parse_spec(source)
+        except Exception:  # a spec the loader took has parsed before; never fail a finished run on this
+            return files
+        files += [folder / "MeshNodes" / f"MeshNodes_{n}.bin", folder / "SkeletonData" / f"SkeletonNodes_{n}.bin",
+                  folder / "SkeletonData" / f"SkeletonRadii_{n}.bin"]
+        files += sorted((folder / "ConnectivityMatrices").glob("*.bin"))
+    elif source and not source.startswith("builtin") and Path(source).is_file():
+        files.append(Path(source))
+    if cfg is not None and cfg.aorta.centerline and Path(cfg.aorta.centerline).is_file():
+        files.append(Path(cfg.aorta.centerline))
+    return [f for f in files if f.is_file()]
+
+
+def provenance(source: str, cfg=None) -> dict:
+    """Where a run came from: the SHA-256 of its input files (by absolute path), the exact
+    command line, and the git commit of the jaxcath source when it is a git checkout (with
+    ``dirty`` when it has uncommitted changes)."""
+    import shlex
+    import sys
+
+    return {"inputs": {str(f.resolve()): sha256_file(f) for f in input_files(source, cfg)},
+            "command": shlex.join(sys.argv) if sys.argv and sys.argv[0] else "",
+            "git": _git_commit()}
+
+
+def _git_commit() -> dict:
+    import subprocess
+
+    src = Path(__file__).resolve().parents[2]
+    if not (src / ".git").exists():
+        return {}
+    try:
+        head = subprocess.run(["git", "-C", str(src), "rev-parse", "HEAD"], capture_output=True, text=True,
+                              timeout=5).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(src), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=5).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return {}
+    return {"commit": head, "dirty": bool(dirty)} if head else {}
 
 
 def platform_info(cfg) -> dict:

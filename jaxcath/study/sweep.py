@@ -108,12 +108,13 @@ def load_aorta(cfg: SweepConfig) -> Aorta:
     return load_anatomy(cfg.aorta)
 
 
-def _progress(total: int, desc: str, enabled: bool):
+def _progress(total: int, desc: str, enabled: bool, unit: str = "lane"):
+    """A ``tqdm.auto`` bar (a widget in a notebook, text in a terminal), or None."""
     if not enabled:
         return None
     from tqdm.auto import tqdm
 
-    return tqdm(total=total, desc=desc, unit="lane", leave=False, mininterval=0.5)
+    return tqdm(total=total, desc=desc, unit=unit, leave=False, mininterval=0.5)
 
 
 def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None, log=None, store=None,
@@ -148,7 +149,14 @@ def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None, log=None, store=None
     if problems.short[0]:
         aorta = replace(aorta, notes=aorta.notes + (problems.short[0],))
     solver = make_solver(cfg, problems)
-    timings: dict[str, float] = {"aorta": t_aorta, "problems": time.perf_counter() - t0, "compile": solver.compile()}
+    t_problems = time.perf_counter() - t0
+    stage = _progress(1, "compiling the solver (cached after the first run)", cfg.output.progress, unit="program")
+    try:
+        timings: dict[str, float] = {"aorta": t_aorta, "problems": t_problems, "compile": solver.compile()}
+    finally:
+        if stage is not None:
+            stage.update(1)
+            stage.close()
     batch, K, C = problems.batch, cfg.design.max_actuators, len(problems.configs)
     J = max(1, int(np.bincount(problems.c, minlength=C).max())) if problems.n else 1
     ranges = block_ranges(C, cfg.output.block_configs)
@@ -170,6 +178,8 @@ def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None, log=None, store=None
                 if bar is not None:
                     bar.update(record["lanes"])
             else:
+                if bar is not None:
+                    bar.set_description(f"block {k + 1}/{len(ranges)}: fit, then eq. (10)")
                 blk, record = solve_block(cfg, problems, solver, scene, rows, pads, bar)
                 grids = to_grids(blk, batch, aorta.centerline, rows, J)
                 if sink is not None:
