@@ -21,6 +21,7 @@ Errors: :class:`JaxcathError`.
 Importing jaxcath changes no global state: no XLA flags, no matplotlib backend, no x64 switch.
 """
 
+from . import runtime
 from .anatomy import Aorta, builtin_aorta, extract_centerline, load_anatomy, read_synthaorta
 from .catheter import Configuration, arc_transform, chain_points, enumerate_configurations, pack_designs
 from .config import SweepConfig, load_config
@@ -49,5 +50,5 @@ __all__ = [
     "solve_lanes", "gather_lanes", "arc_transform", "chain_points", "write_run", "score_configurations",
     "SweepResult", "run_sweep", "run_study", "load_anatomy", "read_mesh", "read_centerline", "detect_units",
     "load_mesh", "repair_mesh", "extract_centerline", "read_synthaorta", "run_cohort", "cohort_table",
-    "write_cohort", "sensitivities", "run_optimize", "load_run", "__version__",
+    "write_cohort", "sensitivities", "run_optimize", "load_run", "runtime", "__version__",
 ]

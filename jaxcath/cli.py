@@ -358,9 +358,9 @@ def _cmd_export(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="jaxcath", description="Patient-specific design of multi-component "
                                 "steerable catheters, batched in JAX.")
-    from . import __version__
+    import jaxcath  # the package's one version (jaxcath.__version__)
 
-    p.add_argument("--version", action="version", version=f"jaxcath {__version__}")
+    p.add_argument("--version", action="version", version=f"jaxcath {jaxcath.__version__}")
     sub = p.add_subparsers(dest="command", required=True)
     sw = sub.add_parser("sweep", help="run the design study and write a run folder under outputs/")
     sw.add_argument("config", nargs="?", default=None, help="TOML config file (default: built-in defaults)")

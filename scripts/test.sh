@@ -2,6 +2,13 @@
 # The test suite: set up .venv/ if needed, run the linter (ruff), then pytest. Extra arguments go to pytest.
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/setup.sh"
+# Headless Chromium for the report's browser test (Debian's chromium; optional: without it that
+# test skips with a reason). Installed only as root with apt-get, never fatal.
+if ! command -v chromium >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
+  echo "setup: installing chromium (headless, for the report's browser test)"
+  { apt-get install -y -qq chromium || { apt-get update -qq && apt-get install -y -qq chromium; }; } >/dev/null 2>&1 \
+    || echo "setup: could not install chromium; the browser test will be skipped"
+fi
 # the linter first (pyproject.toml's [tool.ruff]): CI enforces it as it enforces the tests
 .venv/bin/ruff check --quiet jaxcath benchmarks tests examples
 if [ "$#" -gt 0 ]; then

@@ -54,7 +54,8 @@ def _write_cohort_contents(results, tmp: Path, run_id: str, figures: bool) -> No
 
 def write_cohort_files(results, tmp: Path, run_id: str, figures: bool, timings: dict | None = None,
                        extra: dict | None = None) -> None:
-    """``cohort.csv``, ``cohort.json`` and ``cohort.png`` of the patients' results into ``tmp``."""
+    """``cohort.csv``, ``cohort.json``, and with ``figures`` ``cohort.png`` and ``cohort_report.html``, of the
+    patients' results into ``tmp``."""
     from .rundir import trust_note
 
     t = cohort_table(results)
@@ -78,7 +79,10 @@ def write_cohort_files(results, tmp: Path, run_id: str, figures: bool, timings: 
     }
     (tmp / "cohort.json").write_text(json.dumps(summary, indent=2) + "\n")
     if figures:
+        from .report_html import write_cohort_report
+
         plot_cohort(t, tmp / "cohort.png")
+        write_cohort_report(results, t, tmp)  # cohort_report.html, self-contained
 
 
 def _write_table(t: CohortTable, results, path: Path) -> None:

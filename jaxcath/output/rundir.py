@@ -175,6 +175,12 @@ def write_contents(result, tmp: Path, run_id: str, figures: bool) -> None:
 
         make_figures(result, arrays, tmp, top=result.cfg.output.top)
         timings["figures"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
+        from .report_html import write_report
+
+        stages = {**{k: v for k, v in timings.items() if k != "total"}, "sweep": result.timings_s["total"]}
+        write_report(result, tmp, timings=stages)  # report.html: one self-contained page, offline
+        timings["report"] = time.perf_counter() - t1
     timings["sweep"] = result.timings_s["total"]
     timings["total"] = result.timings_s["total"] + (time.perf_counter() - t0)
     s = result.scores

@@ -32,7 +32,7 @@ __all__ = ["CohortTable", "expand_patients", "distinct_names", "patient_names", 
            "load_patient", "check_cohort_config"]
 
 #: File names a patient's run folder may not take (they are the cohort's own files).
-RESERVED = {"cohort.csv", "cohort.json", "cohort.png"}
+RESERVED = {"cohort.csv", "cohort.json", "cohort.png", "cohort_report.html"}
 
 
 def expand_patients(specs: list[str]) -> list[str]:
