@@ -131,7 +131,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         result = run_sweep(cfg, aorta, log=print, store=open_store(folder.staging, cfg))
         result.timings_s["aorta"] = t_aorta  # loading, repair and centre-line extraction
         result.timings_s["total"] += t_aorta
-        path = write_run(result, figures=cfg.output.figures, folder=folder)
+        path = write_run(result, figures=cfg.output.figures, folder=folder, command=args.command_line)
     print(f"run folder: {path}")
     if result.resumed_blocks:
         print(f"resumed: {result.resumed_blocks} of {result.blocks} blocks read back, not recomputed")
@@ -281,7 +281,7 @@ def _cmd_cohort(args: argparse.Namespace) -> int:
     claimed = claim_run_folder(cfg.output.root, cfg.output.run_id, prefix="cohort-", resumable=True)
     with _keep_note(claimed), claimed:
         print(f"cohort: {len(specs)} patients" + (f", resuming run {claimed.run_id}" if claimed.resumed else ""))
-        results = run_cohort_folder(cfg, specs, claimed, cluster=args.cluster or "")
+        results = run_cohort_folder(cfg, specs, claimed, cluster=args.cluster or "", command=args.command_line)
         folder = claimed.commit()
     t = cohort_table(results)
     print(f"cohort folder: {folder}")
@@ -409,6 +409,9 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv)
+    import shlex
+
+    args.command_line = shlex.join(["jaxcath", *argv])  # the manifest's provenance
     if args.command in ("sweep", "cohort", "sensitivity", "optimize") and args.config is not None \
             and "=" in args.config:
         args.overrides = [args.config] + list(args.overrides)

@@ -137,7 +137,8 @@ def plot_cohort(t: CohortTable, path: Path, top: int = 20) -> None:
     fig.savefig(path, dpi=130)
 
 
-def run_patient(cfg, spec: str, name: str, root: str | Path, figures: bool = True, worker: bool = False) -> str:
+def run_patient(cfg, spec: str, name: str, root: str | Path, figures: bool = True, worker: bool = False,
+                command: str = "") -> str:
     """Patient ``spec``'s complete run folder ``root/<name>``, streamed and resumable: the
     sweep goes block by block into ``root/.tmp-<name>`` (:mod:`.store`), renamed into place
     when complete. A patient whose folder is complete already is left alone, so a task run
@@ -170,7 +171,7 @@ def run_patient(cfg, spec: str, name: str, root: str | Path, figures: bool = Tru
     stage.mkdir(exist_ok=True)
     aorta, pcfg = load_patient(cfg, spec, name)
     result = run_sweep(pcfg, aorta, store=open_store(stage, pcfg), allow_short=True)
-    write_contents(result, stage, name, figures)
+    write_contents(result, stage, name, figures, command)
     shutil.rmtree(stage / ".resume", ignore_errors=True)
     os.rename(stage, final)
     return name
@@ -214,7 +215,7 @@ def _client(spec: str):
                        "scheduler)")
 
 
-def run_cohort_folder(cfg, specs: list[str], folder, cluster: str = "", log=print) -> list:
+def run_cohort_folder(cfg, specs: list[str], folder, cluster: str = "", log=print, command: str = "") -> list:
     """A cohort streamed into a claimed folder (:class:`~jaxcath.output.staging.RunFolder`):
     each patient's run folder (:func:`run_patient`) serially or as Dask tasks (``cluster``),
     each recorded in the cohort's resume state as it finishes, then the cohort's own files from
@@ -251,7 +252,7 @@ def run_cohort_folder(cfg, specs: list[str], folder, cluster: str = "", log=prin
                 "workers)")
             from distributed import as_completed
 
-            futs = {client.submit(run_patient, cfg, specs[i], names[i], str(stage), cfg.output.figures, True,
+            futs = {client.submit(run_patient, cfg, specs[i], names[i], str(stage), cfg.output.figures, True, command,
                                   key=f"jaxcath-patient-{i}-{fp[:12]}", retries=2, pure=False): i for i in todo}
             for fut in as_completed(futs):
                 fut.result()  # a task's error (a bad mesh) is raised here, as in the serial run
@@ -263,7 +264,7 @@ def run_cohort_folder(cfg, specs: list[str], folder, cluster: str = "", log=prin
     else:
         for i in todo:
             log(f"cohort: patient {i + 1} of {len(specs)}: {names[i]}")
-            run_patient(cfg, specs[i], names[i], stage, cfg.output.figures)
+            run_patient(cfg, specs[i], names[i], stage, cfg.output.figures, command=command)
             state.mark(i, {"patient": names[i]})
     results = [load_run(stage / n) for n in names]
     for r in results:

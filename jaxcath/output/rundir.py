@@ -126,7 +126,7 @@ def score_rows(result) -> list[dict]:
 
 
 def write_run(result, root: str | Path = "outputs", run_id: str = "", figures: bool = True,
-              folder: RunFolder | None = None) -> Path:
+              folder: RunFolder | None = None, command: str = "") -> Path:
     """Write a complete run folder and return its path.
 
     Parameters
@@ -144,10 +144,10 @@ def write_run(result, root: str | Path = "outputs", run_id: str = "", figures: b
         as the CLI does, so a clash is found before computing. It is committed here.
     """
     folder = folder if folder is not None else claim_run_folder(root, run_id)
-    return folder.fill(lambda staging, name: write_contents(result, staging, name, figures))
+    return folder.fill(lambda staging, name: write_contents(result, staging, name, figures, command))
 
 
-def write_contents(result, tmp: Path, run_id: str, figures: bool) -> None:
+def write_contents(result, tmp: Path, run_id: str, figures: bool, command: str = "") -> None:
     """Everything of a run folder into ``tmp`` (not committed: :func:`write_run` does that)."""
     import trimesh
 
@@ -203,7 +203,7 @@ def write_contents(result, tmp: Path, run_id: str, figures: bool) -> None:
         "timings_s": {k: round(float(v), 4) for k, v in timings.items()},
         "versions": versions(),
         "platform": platform_info(result.cfg),
-        "provenance": provenance(result.aorta.source, result.cfg),
+        "provenance": provenance(result.aorta.source, result.cfg, command),
         "files": file_hashes(tmp),
     }
     (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
@@ -288,16 +288,12 @@ def input_files(source: str, cfg=None) -> list[Path]:
     return [f for f in files if f.is_file()]
 
 
-def provenance(source: str, cfg=None) -> dict:
+def provenance(source: str, cfg=None, command: str = "") -> dict:
     """Where a run came from: the SHA-256 of its input files (by absolute path), the exact
-    command line, and the git commit of the jaxcath source when it is a git checkout (with
-    ``dirty`` when it has uncommitted changes)."""
-    import shlex
-    import sys
-
+    command line (the CLI passes it; empty for a library call) and the git commit of the
+    jaxcath source when it is a git checkout (with ``dirty`` when it has uncommitted changes)."""
     return {"inputs": {str(f.resolve()): sha256_file(f) for f in input_files(source, cfg)},
-            "command": shlex.join(sys.argv) if sys.argv and sys.argv[0] else "",
-            "git": _git_commit()}
+            "command": command, "git": _git_commit()}
 
 
 def _git_commit() -> dict:
