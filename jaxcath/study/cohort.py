@@ -94,7 +94,10 @@ def check_cohort_config(cfg: SweepConfig, n_patients: int) -> None:
 def load_patient(cfg: SweepConfig, spec: str, name: str):
     """Patient ``spec``'s anatomy named ``name``, and the configuration that reruns that
     patient alone (``aorta.mesh`` names it)."""
-    a = dataclasses.replace(load_anatomy(cfg.aorta, mesh=spec), name=name)
+    from .sweep import stage_progress
+
+    with stage_progress(f"{name}: loading the anatomy (units, repair, centre line)", cfg.output.progress):
+        a = dataclasses.replace(load_anatomy(cfg.aorta, mesh=spec), name=name)
     return a, dataclasses.replace(cfg, aorta=dataclasses.replace(cfg.aorta, mesh=a.source))
 
 

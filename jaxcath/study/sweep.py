@@ -10,6 +10,7 @@ optimize`` uses it). The result is a :class:`SweepResult` per anatomy; writing i
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass, field, replace
 
@@ -105,7 +106,21 @@ class SweepResult:
 
 def load_aorta(cfg: SweepConfig) -> Aorta:
     """The anatomy named by ``cfg.aorta`` (see :func:`~jaxcath.anatomy.load.load_anatomy`)."""
-    return load_anatomy(cfg.aorta)
+    with stage_progress("loading the anatomy (units, repair, centre line)", cfg.output.progress):
+        return load_anatomy(cfg.aorta)
+
+
+@contextlib.contextmanager
+def stage_progress(desc: str, enabled: bool):
+    """A one-step ``tqdm.auto`` bar for a long stage without steps of its own (it shows that
+    something runs, and for how long), or nothing when ``enabled`` is false."""
+    bar = _progress(1, desc, enabled, unit="stage")
+    try:
+        yield
+    finally:
+        if bar is not None:
+            bar.update(1)
+            bar.close()
 
 
 def _progress(total: int, desc: str, enabled: bool, unit: str = "lane"):
@@ -150,13 +165,8 @@ def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None, log=None, store=None
         aorta = replace(aorta, notes=aorta.notes + (problems.short[0],))
     solver = make_solver(cfg, problems)
     t_problems = time.perf_counter() - t0
-    stage = _progress(1, "compiling the solver (cached after the first run)", cfg.output.progress, unit="program")
-    try:
+    with stage_progress("compiling the solver (cached after the first run)", cfg.output.progress):
         timings: dict[str, float] = {"aorta": t_aorta, "problems": t_problems, "compile": solver.compile()}
-    finally:
-        if stage is not None:
-            stage.update(1)
-            stage.close()
     batch, K, C = problems.batch, cfg.design.max_actuators, len(problems.configs)
     J = max(1, int(np.bincount(problems.c, minlength=C).max())) if problems.n else 1
     ranges = block_ranges(C, cfg.output.block_configs)
