@@ -17,8 +17,11 @@ fi
 # Two pytest processes side by side. Why: the gradient tests compile many large programs, and
 # one process holding every program of the suite ran out of memory mappings (LLVM "Unable to
 # allocate section memory", vm.max_map_count); and most of their time is single-threaded
-# compilation, so on 2 cores the two groups overlap well.
-GRADIENT_TESTS=(tests/test_implicit.py tests/test_sensitivity.py tests/test_optimize.py)
+# compilation, so on 2 cores the two groups overlap well. The streaming and notebook tests join
+# them: they mostly wait on child processes (resumed sweeps, Dask workers, a kernel), which
+# balances the two groups' wall times.
+GRADIENT_TESTS=(tests/test_implicit.py tests/test_sensitivity.py tests/test_optimize.py tests/test_streaming.py
+                tests/test_notebook.py)
 log="$(mktemp -t jaxcath-gradient-tests.XXXXXX)"
 trap 'rm -f "$log"' EXIT
 .venv/bin/python -m pytest -p no:cacheprovider "${GRADIENT_TESTS[@]}" >"$log" 2>&1 &
@@ -27,7 +30,7 @@ rc=0
 .venv/bin/python -m pytest "${GRADIENT_TESTS[@]/#/--ignore=}" tests || rc=$?
 grad_rc=0
 wait "$grad_pid" || grad_rc=$?
-echo "---- gradient tests (${GRADIENT_TESTS[*]}) ----"
+echo "---- second group (${GRADIENT_TESTS[*]}) ----"
 cat "$log"
 [ "$rc" -ne 0 ] && exit "$rc"
 exit "$grad_rc"
