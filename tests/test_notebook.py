@@ -35,5 +35,8 @@ def test_import_changes_no_backend(tmp_path):
     code = ("import os, matplotlib; b = matplotlib.get_backend(); import jaxcath, jaxcath.output; import jax; "
             "assert matplotlib.get_backend() == b, matplotlib.get_backend(); "
             "assert 'XLA_FLAGS' not in os.environ; assert not jax.config.jax_enable_x64; print('ok')")
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}  # an earlier test's CLI call set it here
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, env=env)
     assert p.returncode == 0 and p.stdout.strip() == "ok", p.stderr

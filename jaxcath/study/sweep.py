@@ -124,8 +124,13 @@ def stage_progress(desc: str, enabled: bool):
 
 
 def _progress(total: int, desc: str, enabled: bool, unit: str = "lane"):
-    """A ``tqdm.auto`` bar (a widget in a notebook, text in a terminal), or None."""
-    if not enabled:
+    """A ``tqdm.auto`` bar (a widget in a notebook, text in a terminal), or None: also when
+    stderr is not a terminal (a log file, CI, a pipe), where a bar's carriage returns are noise
+    and would break the one-line error a failing stage prints."""
+    import sys
+
+    interactive = "ipykernel" in sys.modules or (hasattr(sys.stderr, "isatty") and sys.stderr.isatty())
+    if not enabled or not interactive:
         return None
     from tqdm.auto import tqdm
 
