@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import shlex
 import signal
 import sys
 import threading
@@ -205,7 +206,7 @@ def _cmd_sensitivity(args: argparse.Namespace) -> int:
             print(f"aorta: {line}")
         result = run_sweep(cfg, aorta, log=print)
         sens = sensitivities(result)
-        path = write_sensitivity(result, sens, folder, ["jaxcath"] + list(sys.argv[1:]), notes)
+        path = write_sensitivity(result, sens, folder, shlex.split(args.command_line), notes)
     print(f"run folder: {path}")
     print(f"gradients of {len(sens.names)} configurations x {len(sens.parameters)} parameters in "
           f"{sens.seconds:.1f} s (fit {result.timings_s['fit']:.1f} s); d_ref {sens.d_ref:.3f} mm, "
@@ -248,7 +249,12 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
                 print(f"aorta {a.name}: {line}")
         run = run_optimize(cfg, aortas, log=print)
         o = cfg.optimize
-        extra = {"command": ["jaxcath"] + list(sys.argv[1:]), "patients": [a.name for a in aortas],
+        from .output.rundir import provenance
+
+        prov = provenance(aortas[0].source, cfg, args.command_line)
+        for a in aortas[1:]:  # every patient's input files
+            prov["inputs"].update(provenance(a.source)["inputs"])
+        extra = {"command": shlex.split(args.command_line), "provenance": prov, "patients": [a.name for a in aortas],
                  "d_ref_mm": [r[0] for r in run.refs], "theta_ref_rad": [r[1] for r in run.refs],
                  "alpha": cfg.score.alpha, "beta": cfg.score.beta, "aggregate": o.aggregate, "steps": o.steps,
                  "learning_rate_mm": o.learning_rate, "starts": o.starts, "sharpness_per_mm": o.sharpness,
@@ -409,8 +415,6 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv)
-    import shlex
-
     args.command_line = shlex.join(["jaxcath", *argv])  # the manifest's provenance
     if args.command in ("sweep", "cohort", "sensitivity", "optimize") and args.config is not None \
             and "=" in args.config:

@@ -69,6 +69,7 @@ def test_optimize_folder(optimize_run):
                              "grid_d_p", "grid_theta_rad", "grid_objective", "note"]
     assert {r["topology"] for r in rows} == {"mvif", "vmif"}
     man = json.loads((run / "manifest.json").read_text())
+    assert man["provenance"]["command"].startswith("jaxcath optimize") and "git" in man["provenance"]
     d_ref, t_ref = man["d_ref_mm"][0], man["theta_ref_rad"][0]
     a, b = man["alpha"], man["beta"]
     with open(run / "scores.csv") as fh:

@@ -517,6 +517,7 @@ def test_cli_sensitivity_folder(cli_run):
     man = json.loads((folder / "manifest.json").read_text())
     assert man["kind"] == "sensitivity" and man["configurations"] == 2
     assert man["parameters"][-2:] == ["aorta.scale", "aorta.radius_scale"]
+    assert man["provenance"]["command"].startswith("jaxcath sensitivity") and man["provenance"]["inputs"] == {}
     assert set(man["files"]) == {"sensitivity.csv", "sensitivity.png", "scores.csv", "config.toml"}
     for name, digest in man["files"].items():
         assert hashlib.sha256((folder / name).read_bytes()).hexdigest() == digest, name

@@ -6,13 +6,14 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import shlex
 import time
 from pathlib import Path
 
 import numpy as np
 
 from ..config import to_toml
-from .rundir import file_hashes, fmt_number, platform_info, versions, write_csv, write_scores
+from .rundir import file_hashes, fmt_number, platform_info, provenance, versions, write_csv, write_scores
 from .staging import RunFolder
 
 __all__ = ["SENSITIVITY_COLUMNS", "sensitivity_rows", "write_sensitivity", "plot_tornado"]
@@ -85,6 +86,7 @@ def write_sensitivity(result, sens, folder: RunFolder, argv: list[str], notes: l
             "alpha": result.cfg.score.alpha, "beta": result.cfg.score.beta,
             "penetration_distance": result.cfg.penetration.distance, "theta_ties": int(sens.theta_ties),
             "notes": notes, "timings_s": timings, "versions": versions(), "platform": platform_info(result.cfg),
+            "provenance": provenance(result.aorta.source, result.cfg, shlex.join(argv)),
             "files": file_hashes(tmp),
         }
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
