@@ -184,7 +184,7 @@ def test_a_killed_cohort_resumes_its_finished_patients(tmp_path):
     assert full.returncode == 0, full.stderr
     proc = subprocess.Popen([*args, "output.run_id=k", *pats], cwd=ROOT, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
-    marker = tmp_path / ".tmp-k" / ".resume" / "block-0.json"
+    marker = tmp_path / ".tmp-k" / ".resume" / "block-patient-builtin-0.json"
     t0 = time.time()
     while not marker.exists():
         assert proc.poll() is None and time.time() - t0 < 300
@@ -216,3 +216,31 @@ def test_a_large_run_without_trajectories_still_exports(small_run, tmp_path, cap
     assert cli.main(["export", str(tmp_path / "z"), "--name", "mvmif-20-10", "--position", "2", "-o",
                      str(tmp_path / "c.ply")]) == 2
     assert "checksum" in capsys.readouterr().err and not (tmp_path / "c.ply").exists()
+
+
+def test_a_resumed_cohort_keeps_its_patients_when_the_list_changes(small_run, tmp_path):
+    """Interrupted after two patients, resumed with one of them replaced: the kept patient is
+    not recomputed (the same bytes), the dropped one leaves no trace, the new one is solved."""
+    from jaxcath.config import load_config
+    from jaxcath.output.cohort import run_cohort_folder
+    from jaxcath.output.staging import claim_run_folder
+
+    cfg = load_config(None, [*SMALL_OVERRIDES, "output.figures=false"])
+    lines = []
+    first = claim_run_folder(tmp_path, "c", resumable=True)
+    run_cohort_folder(cfg, ["builtin:0", "builtin:1"], first, log=lines.append)
+    kept = tree_hash(first.staging / "builtin-0" / "results.zarr")
+    first.discard()  # as an interruption after both patients would
+    assert first.kept and (tmp_path / ".tmp-c" / "builtin-1").is_dir()
+    again = claim_run_folder(tmp_path, "c", resumable=True)
+    assert again.resumed
+    lines.clear()
+    results = run_cohort_folder(cfg, ["builtin:0", "builtin:2"], again, log=lines.append)
+    assert any("1 of 2 patients finished before" in line for line in lines)
+    assert not any("builtin-0" in line and "patient" in line for line in lines if "of 2:" in line)
+    folder = again.commit()
+    assert sorted(p.name for p in folder.iterdir()) == ["builtin-0", "builtin-2", "cohort.csv", "cohort.json"]
+    assert tree_hash(folder / "builtin-0" / "results.zarr") == kept
+    assert [r.aorta.name for r in results] == ["builtin-0", "builtin-2"]
+    header = (folder / "cohort.csv").read_text().splitlines()[0]
+    assert "score_builtin-2" in header and "builtin-1" not in header

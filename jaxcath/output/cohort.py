@@ -177,6 +177,30 @@ def run_patient(cfg, spec: str, name: str, root: str | Path, figures: bool = Tru
     return name
 
 
+def _finished(stage: Path, state, name: str, spec: str) -> bool:
+    """Patient ``name``'s folder is complete and was made from ``spec``."""
+    record = state.done(f"patient-{name}")
+    return record is not None and record.get("spec") == spec and (stage / name / "manifest.json").is_file()
+
+
+def _drop_other_patients(stage: Path, wanted: dict[str, str], state) -> None:
+    """Remove what a resumed cohort holds of patients no longer in it (or now another spec):
+    their folders, partial folders and records, so the cohort folder holds exactly its patients."""
+    import shutil
+
+    for rec in sorted(state.resume.glob("block-patient-*.json")):
+        name = rec.stem[len("block-patient-"):]
+        done = state.done(f"patient-{name}") or {}
+        if wanted.get(name) != done.get("spec"):
+            rec.unlink(missing_ok=True)
+            shutil.rmtree(stage / name, ignore_errors=True)
+    for d in stage.iterdir():
+        if d.is_dir() and not d.name.startswith(".resume"):
+            name = d.name.removeprefix(".tmp-")
+            if name not in wanted or (d.name == name and not _finished(stage, state, name, wanted[name])):
+                shutil.rmtree(d, ignore_errors=True)
+
+
 def _check_files(specs: list[str]) -> None:
     """A patient's mesh file that does not exist is one line before any patient is solved."""
     from ..errors import JaxcathError
@@ -237,10 +261,13 @@ def run_cohort_folder(cfg, specs: list[str], folder, cluster: str = "", log=prin
     clean = type(cfg.output)()
     import dataclasses
 
-    fp = hashlib.sha256((to_toml(dataclasses.replace(cfg, output=clean)) + "\n".join(specs)).encode()).hexdigest()
-    state = RunState(stage, {"fingerprint": fp, "patients": names}, what="configuration or patient list")
+    fp = hashlib.sha256(to_toml(dataclasses.replace(cfg, output=clean)).encode()).hexdigest()
+    # the configuration decides the results; each finished patient is recorded by its folder
+    # name and spec, so a rerun with patients added or removed keeps those it already has
+    state = RunState(stage, {"fingerprint": fp}, what="configuration")
     state.start()
-    todo = [i for i in range(len(specs)) if state.done(i) is None]
+    _drop_other_patients(stage, dict(zip(names, specs)), state)
+    todo = [i for i in range(len(specs)) if not _finished(stage, state, names[i], specs[i])]
     resumed = len(specs) - len(todo)
     if resumed:
         log(f"cohort: {resumed} of {len(specs)} patients finished before, resumed")
@@ -256,7 +283,8 @@ def run_cohort_folder(cfg, specs: list[str], folder, cluster: str = "", log=prin
                                   key=f"jaxcath-patient-{i}-{fp[:12]}", retries=2, pure=False): i for i in todo}
             for fut in as_completed(futs):
                 fut.result()  # a task's error (a bad mesh) is raised here, as in the serial run
-                state.mark(futs[fut], {"patient": names[futs[fut]]})
+                i = futs[fut]
+                state.mark(f"patient-{names[i]}", {"patient": names[i], "spec": specs[i]})
         finally:
             client.close()
             if local is not None:
@@ -265,7 +293,7 @@ def run_cohort_folder(cfg, specs: list[str], folder, cluster: str = "", log=prin
         for i in todo:
             log(f"cohort: patient {i + 1} of {len(specs)}: {names[i]}")
             run_patient(cfg, specs[i], names[i], stage, cfg.output.figures, command=command)
-            state.mark(i, {"patient": names[i]})
+            state.mark(f"patient-{names[i]}", {"patient": names[i], "spec": specs[i]})
     results = [load_run(stage / n) for n in names]
     for r in results:
         if r.n_problems == 0:
