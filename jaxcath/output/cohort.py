@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..study.cohort import CohortTable, cohort_table, distinct_names
+from .staging import RESUME_DIR
 
 __all__ = ["write_cohort", "write_cohort_files", "plot_cohort", "run_patient", "run_cohort_folder"]
 
@@ -172,7 +173,7 @@ def run_patient(cfg, spec: str, name: str, root: str | Path, figures: bool = Tru
     aorta, pcfg = load_patient(cfg, spec, name)
     result = run_sweep(pcfg, aorta, store=open_store(stage, pcfg), allow_short=True)
     write_contents(result, stage, name, figures, command)
-    shutil.rmtree(stage / ".resume", ignore_errors=True)
+    shutil.rmtree(stage / RESUME_DIR, ignore_errors=True)
     os.rename(stage, final)
     return name
 
@@ -195,7 +196,7 @@ def _drop_other_patients(stage: Path, wanted: dict[str, str], state) -> None:
             rec.unlink(missing_ok=True)
             shutil.rmtree(stage / name, ignore_errors=True)
     for d in stage.iterdir():
-        if d.is_dir() and not d.name.startswith(".resume"):
+        if d.is_dir() and d.name != RESUME_DIR:
             name = d.name.removeprefix(".tmp-")
             if name not in wanted or (d.name == name and not _finished(stage, state, name, wanted[name])):
                 shutil.rmtree(d, ignore_errors=True)
@@ -250,7 +251,7 @@ def run_cohort_folder(cfg, specs: list[str], folder, cluster: str = "", log=prin
     import time
 
     from ..config import to_toml
-    from ..study.cohort import check_cohort_config, patient_names
+    from ..study.cohort import check_cohort_config, check_left_out, patient_names
     from .load import load_run
     from .store import RunState
 
@@ -295,14 +296,7 @@ def run_cohort_folder(cfg, specs: list[str], folder, cluster: str = "", log=prin
             run_patient(cfg, specs[i], names[i], stage, cfg.output.figures, command=command)
             state.mark(f"patient-{names[i]}", {"patient": names[i], "spec": specs[i]})
     results = [load_run(stage / n) for n in names]
-    for r in results:
-        if r.n_problems == 0:
-            log(f"  {r.aorta.name}: {r.aorta.notes[-1]}; left out of the cohort's pick")
-    if all(r.n_problems == 0 for r in results):
-        from ..errors import JaxcathError
-
-        raise JaxcathError(f"aorta '{results[0].aorta.name}': {results[0].aorta.notes[-1].split(': no positions')[0]}"
-                           " (and so is every other patient's)")
+    check_left_out(results, log)
     timings = {k: sum(float(r.timings_s.get(k, 0.0)) for r in results) for k in ("aorta", "compile", "fit")}
     timings["patients_wall"] = time.perf_counter() - t0
     write_cohort_files(results, stage, folder.run_id, cfg.output.figures, timings,

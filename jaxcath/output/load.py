@@ -17,7 +17,7 @@ import numpy as np
 from ..errors import JaxcathError
 from ..fit.solution import STATUS_NAMES
 from ..study.blocks import concat_blocks, from_grids
-from ..study.score import failed_problems, score_configurations
+from .rundir import status_key
 from .staging import STAGING_PREFIX
 from .store import STORE_NAME, read_store
 
@@ -43,7 +43,7 @@ def load_run(folder: str | Path):
     from ..anatomy.aorta import Aorta
     from ..config import load_config
     from ..study.stages import sweep_designs
-    from ..study.sweep import SweepResult
+    from ..study.sweep import result_from_blocks
 
     folder = Path(folder)
     if folder.name.startswith(STAGING_PREFIX):
@@ -67,14 +67,8 @@ def load_run(folder: str | Path):
     centerline = np.loadtxt(folder / "aorta_centerline.csv", delimiter=",", skiprows=1, ndmin=2)
     aorta = Aorta(np.asarray(mesh.vertices), np.asarray(mesh.faces), centerline, manifest.get("aorta", folder.name),
                   source=manifest.get("aorta_source", ""), notes=tuple(manifest.get("aorta_notes", ())))
-    failed = failed_problems(flat.status, flat.objective, flat.penetration)
-    scores = score_configurations(batch, flat.c, flat.penetration, flat.w, cfg.score.alpha, cfg.score.beta, failed)
     counts = manifest.get("lane_status_counts", {})
-    by_code = [counts.get(n.replace(" ", "_").replace("-", "_"), 0) for n in STATUS_NAMES.values()]
-    lane_status = np.repeat(np.array(list(STATUS_NAMES), np.int32), by_code)
-    return SweepResult(cfg=cfg, batch=batch, meshes=None, aorta=aorta, c=flat.c, j=flat.j, q=flat.q, w=flat.w,
-                       objective=flat.objective, solver_objective=flat.solver_objective, constraint=flat.constraint,
-                       status=flat.status, start_kind=flat.start_kind, penetration=flat.penetration,
-                       n_outside=flat.n_outside, scores=scores, lane_status=lane_status,
-                       timings_s=dict(manifest.get("timings_s", {})), n_lanes=int(manifest.get("lanes", 0)),
-                       blocks=int(manifest.get("blocks", 1)), resumed_blocks=int(manifest.get("blocks_resumed", 0)))
+    by_code = {code: counts.get(status_key(n), 0) for code, n in STATUS_NAMES.items()}
+    return result_from_blocks(cfg, batch, aorta, flat, by_code, timings_s=dict(manifest.get("timings_s", {})),
+                              n_lanes=int(manifest.get("lanes", 0)), blocks=int(manifest.get("blocks", 1)),
+                              resumed_blocks=int(manifest.get("blocks_resumed", 0)))

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..polyline import arc_length
 from .figures import plot_aorta_3d, plot_profiles, plot_scores
 
 #: File names of the figures in a run folder.
@@ -21,7 +22,23 @@ def _catheters_at(result, ci: int, label: str, color: str, n: int = 4) -> list[d
     return [{"label": label, "color": color, "points": p} for p in result.catheter_points(picks)]
 
 
-def make_figures(result, arrays: dict, folder: Path, top: int = 5) -> list[Path]:
+def problem_bending(result) -> np.ndarray:
+    """(N,) rad: the bending each problem needs, ``max_k |w_k| L_k`` over its actuators
+    (``w`` (N, K, 2) in 1/mm, ``L`` (C, K) mm; 0 for a catheter without actuators)."""
+    w = np.asarray(result.w, float)
+    if w.size == 0:
+        return np.zeros(len(result.c))
+    kappa = np.nan_to_num(np.hypot(w[..., 0], w[..., 1]))
+    return np.max(kappa * np.asarray(result.batch.actuator_length, float)[result.c], axis=1, initial=0.0)
+
+
+def positions_mm(result) -> np.ndarray:
+    """(N,) mm: arc length of each problem's proximal end q_j along the centre line."""
+    s = arc_length(np.asarray(result.aorta.centerline, float))
+    return s[np.asarray(result.j, int)] if len(result.j) else np.zeros(0)
+
+
+def make_figures(result, folder: Path, top: int = 5) -> list[Path]:
     """Write the score chart, the 3-D view (best and worst configuration at several
     positions) and the penetration / bending profiles of the ``top`` configurations."""
     folder = Path(folder)
@@ -38,14 +55,13 @@ def make_figures(result, arrays: dict, folder: Path, top: int = 5) -> list[Path]
     plot_aorta_3d(result.aorta.vertices, result.aorta.faces, result.aorta.centerline, cats,
                   folder / FIGURES[1], title=f"{result.aorta.name}: best and worst configuration")
 
-    L = b.actuator_length
+    pos_all, bend_all = positions_mm(result), problem_bending(result)
     pos, pen, bend, labels = [], [], [], []
     for ci in order[:top]:
-        v = arrays["valid"][ci]
-        kappa = np.hypot(arrays["bending_vector"][ci, v, :, 0], arrays["bending_vector"][ci, v, :, 1])
-        pos.append(arrays["position_mm"][ci, v])
-        pen.append(arrays["penetration"][ci, v])
-        bend.append(np.nanmax(np.nan_to_num(kappa) * L[ci][None, :], axis=1))
+        rows = np.nonzero(result.c == ci)[0]  # positions in order
+        pos.append(pos_all[rows])
+        pen.append(np.asarray(result.penetration)[rows])
+        bend.append(bend_all[rows])
         labels.append(f"#{s.rank[ci]} {b.names[ci]}")
     plot_profiles(pos, pen, bend, labels, folder / FIGURES[2],
                   title="penetration d_pj (eq. 10) and required bending max_k L_k/R_k along the path")

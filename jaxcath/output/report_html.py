@@ -17,6 +17,7 @@ import numpy as np
 
 from ..fit.solution import STATUS_NAMES
 from ..polyline import arc_length
+from .report import positions_mm, problem_bending
 
 __all__ = ["REPORT_NAME", "COHORT_REPORT_NAME", "write_report", "write_cohort_report", "aorta_figure", "top_rows",
            "problem_bending", "decimate_surface"]
@@ -90,22 +91,6 @@ def _page(title: str, parts: list[str]) -> str:
             "<script>window.PlotlyConfig = {MathJaxConfig: 'local'};</script>\n"
             f"<script>{get_plotlyjs()}</script>\n</head>\n<body>\n" + "\n".join(parts)
             + f"\n{footer}\n</body>\n</html>\n")
-
-
-def problem_bending(result) -> np.ndarray:
-    """(N,) rad: the bending each problem needs, ``max_k |w_k| L_k`` over its actuators
-    (``w`` (N, K, 2) in 1/mm, ``L`` (C, K) mm; 0 for a catheter without actuators)."""
-    w = np.asarray(result.w, float)
-    if w.size == 0:
-        return np.zeros(len(result.c))
-    kappa = np.nan_to_num(np.hypot(w[..., 0], w[..., 1]))
-    return np.max(kappa * np.asarray(result.batch.actuator_length, float)[result.c], axis=1, initial=0.0)
-
-
-def _positions_mm(result) -> np.ndarray:
-    """(N,) mm: arc length of each problem's proximal end q_j along the centre line."""
-    s = arc_length(np.asarray(result.aorta.centerline, float))
-    return s[np.asarray(result.j, int)] if len(result.j) else np.zeros(0)
 
 
 def _status_note(s, i: int) -> str:
@@ -254,7 +239,7 @@ def aorta_figure(result):
                                name="aorta centre line", hoverinfo="skip"))
     ranked = [int(i) for i in s.order if s.ranked[i] and s.positions[i] > 0]
     picks = [(ranked[0], "best", "#2ca02c")] + ([(ranked[-1], "worst", "#d62728")] if len(ranked) > 1 else [])
-    pos_mm = _positions_mm(result)
+    pos_mm = positions_mm(result)
     rows = {ci: np.nonzero(np.asarray(result.c) == ci)[0] for ci, _, _ in picks}
     steps_j = np.unique(np.concatenate([np.asarray(result.j)[r] for r in rows.values()] + [np.zeros(0, int)]))
     if len(steps_j) > MAX_SLIDER_STEPS:
@@ -304,7 +289,7 @@ def _profiles_figure(result, top: int):
     from plotly.subplots import make_subplots
 
     b, s = result.batch, result.scores
-    pos, bend = _positions_mm(result), problem_bending(result)
+    pos, bend = positions_mm(result), problem_bending(result)
     c = np.asarray(result.c)
     fig = make_subplots(rows=2, cols=1, shared_xaxes=True, vertical_spacing=0.08,
                         subplot_titles=("penetration d_pj along the path (eq. 10)",

@@ -24,14 +24,11 @@ from ..catheter.design import Configuration
 from ..config import to_toml
 from ..fit.runner import default_workers
 from ..fit.solution import STATUS_NAMES
-from ..study.blocks import GRID_FIELDS, BlockResult, to_grids
-from ..study.estimate import POINTS_MAX_PROBLEMS
+from ..study.blocks import GRID_FIELDS, BlockResult, grid_slots, positions_padded, to_grids
+from ..study.estimate import keeps_points
 from .staging import RunFolder, claim_run_folder
 from .store import STORE_NAME, ResultStore, sweep_fingerprint, tree_hash
 from .vtk_files import write_vtk_files
-
-#: ``output.trajectories=auto`` writes ``trajectories.npz`` up to this many problems.
-TRAJECTORIES_AUTO_MAX = POINTS_MAX_PROBLEMS
 
 SCORE_COLUMNS = ["rank", "name", "family", "lengths_mm", "catheter_length_mm", "positions", "d_p",
                  "theta_rad", "score", "problems_failed", "note"]
@@ -52,24 +49,14 @@ def trajectory_arrays(result, points: bool = True) -> dict[str, np.ndarray]:
     (``points``: with every catheter's centre line, recomputed; memory grows with the sweep)."""
     batch = result.batch
     C = batch.actuator_length.shape[0]
-    J = _positions_padded(result)
-    blk = BlockResult(*(np.asarray(getattr(result, f)) for f in
-                        ("c", "j", "q", "w", "objective", "solver_objective", "constraint", "status", "start_kind",
-                         "penetration", "n_outside")))
+    J = positions_padded(result.c, C)
+    blk = BlockResult(*(np.asarray(getattr(result, f)) for f in BlockResult._fields))
     out = {"names": batch.names.astype(str), **to_grids(blk, batch, result.aorta.centerline, slice(0, C), J)}
     if points:
-        P = batch.sample_part.shape[1]
-        counts = np.bincount(result.c, minlength=C)
-        slot = np.concatenate([np.arange(n) for n in counts]) if len(result.c) else np.zeros(0, int)
-        grid = np.full((C, J, P, 3), np.nan)
-        grid[result.c, slot] = result.catheter_points()
+        grid = np.full((C, J, batch.sample_part.shape[1], 3), np.nan)
+        grid[result.c, grid_slots(result.c, C)] = result.catheter_points()
         out["points"] = grid
     return out
-
-
-def _positions_padded(result) -> int:
-    C = result.batch.actuator_length.shape[0]
-    return max(1, int(np.bincount(result.c, minlength=C).max())) if len(result.c) else 1
 
 
 def write_result_store(result, folder: Path) -> None:
@@ -78,11 +65,10 @@ def write_result_store(result, folder: Path) -> None:
     from ..study.blocks import block_ranges
 
     arrays = trajectory_arrays(result, points=False)
-    bc = result.cfg.output.block_configs
+    bc, (C, K) = result.cfg.output.block_configs, result.batch.actuator_length.shape
     store = ResultStore(folder, sweep_fingerprint(result.cfg, result.aorta), list(result.batch.names),
-                        _positions_padded(result), result.batch.actuator_length.shape[1], bc,
-                        attrs={"aorta": result.aorta.name})
-    for k, rows in enumerate(block_ranges(len(result.batch.names), bc)):
+                        arrays["valid"].shape[1], K, bc, attrs={"aorta": result.aorta.name})
+    for k, rows in enumerate(block_ranges(C, bc)):
         store.write_block(k, {n: arrays[n][rows] for n in GRID_FIELDS}, {})
     store.finish()
 
@@ -102,8 +88,7 @@ def save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
 
 def keeps_trajectories(result) -> bool:
     """Whether the run folder gets ``trajectories.npz`` (``output.trajectories``)."""
-    mode = result.cfg.output.trajectories
-    return mode == "yes" or (mode == "auto" and result.n_problems <= TRAJECTORIES_AUTO_MAX)
+    return keeps_points(result.cfg.output.trajectories, result.n_problems)
 
 
 def score_rows(result) -> list[dict]:
@@ -155,10 +140,8 @@ def write_contents(result, tmp: Path, run_id: str, figures: bool, command: str =
     write_scores(result, tmp / "scores.csv")
     if not (tmp / STORE_NAME).is_dir():  # a streamed sweep wrote it already, block by block
         write_result_store(result, tmp)
-    keep = keeps_trajectories(result)
-    arrays = trajectory_arrays(result, points=keep)
-    if keep:
-        save_npz(tmp / "trajectories.npz", arrays)
+    if keeps_trajectories(result):
+        save_npz(tmp / "trajectories.npz", trajectory_arrays(result))
     np.savetxt(tmp / "aorta_centerline.csv", result.aorta.centerline, delimiter=",", header="x,y,z",
                comments="", fmt="%.6f")
     trimesh.Trimesh(result.aorta.vertices, result.aorta.faces, process=False).export(tmp / "aorta.ply")
@@ -173,7 +156,7 @@ def write_contents(result, tmp: Path, run_id: str, figures: bool, command: str =
         t1 = time.perf_counter()
         from .report import make_figures
 
-        make_figures(result, arrays, tmp, top=result.cfg.output.top)
+        make_figures(result, tmp, top=result.cfg.output.top)
         timings["figures"] = time.perf_counter() - t1
         t1 = time.perf_counter()
         from .report_html import write_report
@@ -196,8 +179,8 @@ def write_contents(result, tmp: Path, run_id: str, figures: bool, command: str =
         "lanes": int(result.n_lanes),
         "blocks": int(result.blocks),
         "blocks_resumed": int(result.resumed_blocks),
-        "status_counts": {_key(n): int(np.sum(result.status == k)) for k, n in STATUS_NAMES.items()},
-        "lane_status_counts": {_key(n): int(np.sum(result.lane_status == k)) for k, n in STATUS_NAMES.items()},
+        "status_counts": {status_key(n): int(np.sum(result.status == k)) for k, n in STATUS_NAMES.items()},
+        "lane_status_counts": {status_key(n): int(np.sum(result.lane_status == k)) for k, n in STATUS_NAMES.items()},
         "configurations_unranked": int(np.sum(s.problems_failed > 0)),
         "trust": trust_note(result),
         "timings_s": {k: round(float(v), 4) for k, v in timings.items()},
@@ -209,7 +192,7 @@ def write_contents(result, tmp: Path, run_id: str, figures: bool, command: str =
     (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
 
 
-def _key(status_name: str) -> str:  # "iteration limit" -> "iteration_limit"
+def status_key(status_name: str) -> str:  # "iteration limit" -> "iteration_limit"
     return status_name.replace(" ", "_").replace("-", "_")
 
 

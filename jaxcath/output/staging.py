@@ -46,10 +46,12 @@ except ImportError:  # pragma: no cover
     fcntl = None
 
 __all__ = ["RunFolder", "claim_run_folder", "has_finished_blocks", "check_run_id", "new_run_id", "remove_stale",
-           "STAGING_PREFIX"]
+           "STAGING_PREFIX", "RESUME_DIR"]
 
 #: Staging folders are ``root/.tmp-<run-id>``.
 STAGING_PREFIX = ".tmp-"
+#: A staging folder's in-progress state (:mod:`.store`): kept after an interruption, removed on commit.
+RESUME_DIR = ".resume"
 #: A staging folder whose lock is free is only taken as abandoned once it is this old (s): its
 #: creator takes the lock right after ``mkdir``, and a cleaner must not race it in between.
 STALE_AFTER_S = 10.0
@@ -102,7 +104,7 @@ class RunFolder:
         if self._fd is None and not self.committed:
             raise RuntimeError("this run folder was already discarded")
         (self.staging / _OWNER).unlink(missing_ok=True)
-        shutil.rmtree(self.staging / ".resume", ignore_errors=True)  # the in-progress state goes with success
+        shutil.rmtree(self.staging / RESUME_DIR, ignore_errors=True)  # the in-progress state goes with success
         try:
             _rename_noreplace(self.staging, self.final)
         except FileExistsError:
@@ -232,7 +234,7 @@ def _own(root: Path, name: str, staging: Path, made: tuple[Path, ...]) -> RunFol
 
 def has_finished_blocks(staging: Path) -> bool:
     """Whether ``staging`` holds a resumable sweep: its state and at least one finished block."""
-    res = Path(staging) / ".resume"
+    res = Path(staging) / RESUME_DIR
     try:
         return (res / "state.json").is_file() and any(p.name.startswith("block-") and p.suffix == ".json"
                                                       for p in res.iterdir())

@@ -29,13 +29,13 @@ import numpy as np
 
 from ..errors import JaxcathError
 from ..study.blocks import GRID_FIELDS, trailing_shape
+from .staging import RESUME_DIR
 
 __all__ = ["LAYOUT", "RunState", "ResultStore", "RESUME_DIR", "STORE_NAME", "write_json_atomic", "tree_hash",
            "read_store",
            "sweep_fingerprint", "open_store"]
 
 STORE_NAME = "results.zarr"
-RESUME_DIR = ".resume"
 LAYOUT = "jaxcath-results/1"
 
 def write_json_atomic(path: Path, obj) -> None:

@@ -29,8 +29,8 @@ from ..polyline import arc_length
 from .penetration import penetrate
 from .stages import Problems, _centerlines, fix_roll, neighbour_pass, solve_starts
 
-__all__ = ["GRID_FIELDS", "BlockResult", "block_ranges", "solve_block", "to_grids", "from_grids", "catheter_points",
-           "concat_blocks"]
+__all__ = ["GRID_FIELDS", "BlockResult", "block_ranges", "grid_slots", "positions_padded", "solve_block", "to_grids",
+           "from_grids", "catheter_points", "concat_blocks"]
 
 #: Grid arrays of a sweep's results, name -> (dtype, fill value, trailing shape: "" scalar,
 #: "4" quaternion, "K" per actuator, "K2" bending vector); shape (C, J) + trailing.
@@ -111,13 +111,24 @@ def solve_block(cfg: SweepConfig, problems: Problems, solver, scene, rows: slice
     return blk, record
 
 
+def grid_slots(c: np.ndarray, C: int) -> np.ndarray:
+    """(N,) each problem's position slot in its configuration's row of a (C, J) grid (problems
+    configuration-major, positions in order)."""
+    counts = np.bincount(np.asarray(c, np.int64), minlength=C)
+    return np.concatenate([np.arange(n) for n in counts]) if len(c) else np.zeros(0, np.int64)
+
+
+def positions_padded(c: np.ndarray, C: int) -> int:
+    """J, the grids' position axis: the most positions any configuration has (at least 1)."""
+    return max(1, int(np.bincount(np.asarray(c, np.int64), minlength=C).max())) if len(c) else 1
+
+
 def to_grids(blk: BlockResult, batch, centerline: np.ndarray, rows: slice, J: int) -> dict[str, np.ndarray]:
     """The :data:`GRID_FIELDS` arrays (rows, J, ...) of a block of configurations ``rows``."""
     C = rows.stop - rows.start
     K = batch.actuator_length.shape[1]
     local = blk.c - rows.start
-    counts = np.bincount(local, minlength=C)
-    slot = np.concatenate([np.arange(n) for n in counts]) if len(local) else np.zeros(0, np.int64)
+    slot = grid_slots(local, C)
     radius, _ = w_to_radius_eta(blk.w)
     mask = batch.actuator_mask[blk.c]
     s = arc_length(np.asarray(centerline, float))

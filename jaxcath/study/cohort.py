@@ -29,7 +29,7 @@ from ..errors import JaxcathError
 from ..meshes.io import MESH_EXTENSIONS as MESH_SUFFIXES
 
 __all__ = ["CohortTable", "expand_patients", "distinct_names", "patient_names", "run_cohort", "cohort_table",
-           "load_patient", "check_cohort_config"]
+           "load_patient", "check_cohort_config", "check_left_out"]
 
 #: File names a patient's run folder may not take (they are the cohort's own files).
 RESERVED = {"cohort.csv", "cohort.json", "cohort.png", "cohort_report.html"}
@@ -118,14 +118,20 @@ def run_cohort(cfg: SweepConfig, specs: list[str], log=print):
         a, pcfg = load_patient(cfg, spec, name)
         for line in a.notes:
             log(f"  {name}: {line}")
-        r = run_sweep(pcfg, a, allow_short=len(specs) > 1)
+        results.append(run_sweep(pcfg, a, allow_short=len(specs) > 1))
+    check_left_out(results, log)
+    return results
+
+
+def check_left_out(results, log=print) -> None:
+    """One ``log`` line per patient without positions (left out of the pick), and one error
+    line when that is every patient."""
+    for r in results:
         if r.n_problems == 0:
             log(f"  {r.aorta.name}: {r.aorta.notes[-1]}; left out of the cohort's pick")
-        results.append(r)
     if all(r.n_problems == 0 for r in results):
         raise JaxcathError(f"aorta '{results[0].aorta.name}': {results[0].aorta.notes[-1].split(': no positions')[0]}"
                            " (and so is every other patient's)")
-    return results
 
 
 @dataclass(frozen=True)

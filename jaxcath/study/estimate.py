@@ -27,7 +27,7 @@ from ..catheter.design import enumerate_configurations, grid_steps
 from ..errors import JaxcathError
 from ..fit.initial import positions
 
-__all__ = ["StudySize", "count_configurations", "estimate_study", "check_budget", "machine_memory_gib"]
+__all__ = ["StudySize", "keeps_points", "count_configurations", "estimate_study", "check_budget", "machine_memory_gib"]
 
 #: Memory model (GiB): fixed + per configuration + per problem.
 MEM_FIXED_GIB = 1.5
@@ -110,6 +110,12 @@ def _length_histogram(comps, design) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(lengths), np.concatenate(counts)
 
 
+def keeps_points(mode: str, n_problems: float) -> bool:
+    """Whether a run folder gets ``trajectories.npz`` with every catheter's points
+    (``output.trajectories``: ``yes``, or ``auto`` up to :data:`POINTS_MAX_PROBLEMS` problems)."""
+    return mode == "yes" or (mode == "auto" and n_problems <= POINTS_MAX_PROBLEMS)
+
+
 def count_configurations(comps, design) -> int:
     """Number of configurations ``design`` allows (``design.only`` counts its names)."""
     if design.only.strip():
@@ -130,7 +136,7 @@ def estimate_study(cfg, centerlines) -> StudySize:
     S = len(cfg.fit.start_kinds)
     lanes = N * (S + 2 * cfg.fit.neighbour_passes)
     cores = max(1, min(os.cpu_count() or 1, 8))
-    npz = cfg.output.trajectories == "yes" or (cfg.output.trajectories == "auto" and N <= POINTS_MAX_PROBLEMS)
+    npz = keeps_points(cfg.output.trajectories, N)
     mem = MEM_FIXED_GIB + MEM_PER_CONFIG_GIB * C + (MEM_PER_PROBLEM_GIB + npz * MEM_POINTS_PER_PROBLEM_GIB) * N
     K = max(1, cfg.design.max_actuators)
     secs = (FIT_S_PER_PROBLEM_CORE * N / cores * (lanes / max(N, 1)) / 4 * max(1.0, K / 2)

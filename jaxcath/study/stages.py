@@ -120,12 +120,13 @@ def build_problems(cfg: SweepConfig, aortas: list[Aorta], configs: list[Configur
     patient is too short has no problems instead of being refused (one patient of a cohort)."""
     K = cfg.design.max_actuators
     if configs is None:  # a sweep: shapes of the whole design space, whichever subset it holds
-        space = design_space_pads(cfg)
-        configs = enumerate_configurations(cfg.components, cfg.design)
-        n_points, n_configs, length = max(n_points or 0, space["P"]), space["C"], float(space["L"])
+        configs, batch, space = sweep_designs(cfg)
+        n_configs, length = space["C"], float(space["L"])
+        if (n_points or 0) > space["P"]:
+            batch = pack_designs(configs, cfg.design, n_parts=3 * K + 3, n_actuators=K, n_points=n_points)
     else:
         n_configs, length = None, 0.0
-    batch = pack_designs(configs, cfg.design, n_parts=3 * K + 3, n_actuators=K, n_points=n_points)
+        batch = pack_designs(configs, cfg.design, n_parts=3 * K + 3, n_actuators=K, n_points=n_points)
     cls = [a.centerline for a in aortas]
     p_of, c, j, short = [], [], [], []
     for p, (a, cl) in enumerate(zip(aortas, cls)):

@@ -24,7 +24,15 @@ from ..catheter.mesh import MeshBatch, pack_meshes
 from ..config import SweepConfig
 from ..fit.solution import STATUS_NAMES
 from ..meshes.scene import AortaScene
-from .blocks import block_ranges, catheter_points, concat_blocks, from_grids, solve_block, to_grids
+from .blocks import (
+    block_ranges,
+    catheter_points,
+    concat_blocks,
+    from_grids,
+    positions_padded,
+    solve_block,
+    to_grids,
+)
 from .estimate import check_budget, estimate_study
 from .score import Scores, failed_problems, score_configurations
 from .stages import (
@@ -39,7 +47,7 @@ from .stages import (
     solve_starts,
 )
 
-__all__ = ["SweepResult", "load_aorta", "run_sweep", "run_study"]
+__all__ = ["SweepResult", "load_aorta", "run_sweep", "run_study", "result_from_blocks"]
 
 
 @dataclass
@@ -173,7 +181,7 @@ def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None, log=None, store=None
     with stage_progress("compiling the solver (cached after the first run)", cfg.output.progress):
         timings: dict[str, float] = {"aorta": t_aorta, "problems": t_problems, "compile": solver.compile()}
     batch, K, C = problems.batch, cfg.design.max_actuators, len(problems.configs)
-    J = max(1, int(np.bincount(problems.c, minlength=C).max())) if problems.n else 1
+    J = positions_padded(problems.c, C)
     ranges = block_ranges(C, cfg.output.block_configs)
     sink = store(aorta, list(batch.names), J, K, cfg.output.block_configs) if store is not None else None
     scene = AortaScene(aorta.vertices, aorta.faces)
@@ -206,20 +214,30 @@ def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None, log=None, store=None
     finally:
         if bar is not None:
             bar.close()
-    flat = concat_blocks(parts, K)
     t0 = time.perf_counter()
-    failed = failed_problems(flat.status, flat.objective, flat.penetration)
-    scores = score_configurations(batch, flat.c, flat.penetration, flat.w, cfg.score.alpha, cfg.score.beta, failed)
+    counts = {k: sum(r.get("lane_status_counts", {}).get(str(k), 0) for r in records) for k in STATUS_NAMES}
+    result = result_from_blocks(cfg, batch, aorta, concat_blocks(parts, K), counts, timings_s=timings,
+                                n_lanes=int(sum(r["lanes"] for r in records)), blocks=len(ranges),
+                                resumed_blocks=resumed)
     timings["score"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
-    counts = {k: sum(r.get("lane_status_counts", {}).get(str(k), 0) for r in records) for k in STATUS_NAMES}
-    lane_status = np.repeat(np.array(list(counts), np.int32), list(counts.values()))
+    return result
+
+
+def result_from_blocks(cfg: SweepConfig, batch: DesignBatch, aorta: Aorta, flat, lane_counts: dict,
+                       **extra) -> SweepResult:
+    """A :class:`SweepResult` of flat per-problem results (a :class:`~.blocks.BlockResult`,
+    configuration-major), scored by eq. (11) with the failed fits unranked; ``lane_counts``
+    maps each status code to its number of lanes. A sweep and a run folder read back
+    (:func:`~jaxcath.output.load.load_run`) go through here, so their scores are the same bits."""
+    failed = failed_problems(flat.status, flat.objective, flat.penetration)
+    scores = score_configurations(batch, flat.c, flat.penetration, flat.w, cfg.score.alpha, cfg.score.beta, failed)
+    lane_status = np.repeat(np.array(list(lane_counts), np.int32), list(lane_counts.values()))
     return SweepResult(
         cfg=cfg, batch=batch, meshes=None, aorta=aorta, c=flat.c, j=flat.j, q=flat.q, w=flat.w,
         objective=flat.objective, solver_objective=flat.solver_objective, constraint=flat.constraint,
         status=flat.status, start_kind=flat.start_kind, penetration=flat.penetration, n_outside=flat.n_outside,
-        scores=scores, lane_status=lane_status, timings_s=timings, n_lanes=int(sum(r["lanes"] for r in records)),
-        blocks=len(ranges), resumed_blocks=resumed)
+        scores=scores, lane_status=lane_status, **extra)
 
 
 def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0, log=None) -> list[SweepResult]:
