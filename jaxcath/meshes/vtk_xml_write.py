@@ -36,7 +36,9 @@ def _xml_array(values: np.ndarray, vtk_type: str, name: str, ncomp: int, encodin
     raw = np.ascontiguousarray(values, _TYPES[vtk_type]).tobytes()
     if compress:
         blocks = [raw[i:i + block_size] for i in range(0, len(raw), block_size)] or [b""]
-        comp = [zlib.compress(b) for b in blocks]
+        # level 1: about 3x faster than zlib's default 6 and, on meshes and float arrays, a few
+        # percent larger (run folders write hundreds of these files)
+        comp = [zlib.compress(b, 1) for b in blocks]
         last = len(blocks[-1]) if len(blocks[-1]) != block_size else 0
         head = np.array([len(blocks), block_size, last, *map(len, comp)], header).tobytes()
         data = b"".join(comp)

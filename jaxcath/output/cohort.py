@@ -10,6 +10,7 @@ import csv
 import json
 import re
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -138,22 +139,25 @@ def plot_cohort(t: CohortTable, path: Path, top: int = 20) -> None:
     fig.savefig(path, dpi=130)
 
 
-def run_patient(cfg, spec: str, name: str, root: str | Path, figures: bool = True, worker: bool = False,
-                command: str = "") -> str:
-    """Patient ``spec``'s complete run folder ``root/<name>``, streamed and resumable: the
-    sweep goes block by block into ``root/.tmp-<name>`` (:mod:`.store`), renamed into place
-    when complete. A patient whose folder is complete already is left alone, so a task run
-    twice (a Dask retry) writes nothing twice. Returns ``name``.
+class PatientRun(NamedTuple):
+    """A patient solved but not yet written (:func:`solve_patient`): its result and the
+    partial folder that holds its streamed blocks."""
+
+    name: str
+    result: object
+    stage: Path
+    final: Path
+
+
+def solve_patient(cfg, spec: str, name: str, root: str | Path, worker: bool = False) -> PatientRun | None:
+    """Patient ``spec``'s sweep, streamed block by block into ``root/.tmp-<name>``
+    (:mod:`.store`, resumable); ``None`` when its folder ``root/<name>`` is complete already.
 
     ``worker``: this is a fresh process (a Dask worker): set up XLA's flags, the compile cache
     and, for ``fit.dtype=float64``, JAX's 64-bit mode first, as the CLI does.
     """
-    import os
-    import shutil
-
     from ..study.cohort import load_patient
     from ..study.sweep import run_sweep
-    from .rundir import write_contents
     from .store import open_store
 
     if worker:
@@ -167,14 +171,35 @@ def run_patient(cfg, spec: str, name: str, root: str | Path, figures: bool = Tru
     root = Path(root)
     final = root / name
     if (final / "manifest.json").is_file():
-        return name
+        return None
     stage = root / f".tmp-{name}"
     stage.mkdir(exist_ok=True)
     aorta, pcfg = load_patient(cfg, spec, name)
-    result = run_sweep(pcfg, aorta, store=open_store(stage, pcfg), allow_short=True)
-    write_contents(result, stage, name, figures, command)
-    shutil.rmtree(stage / RESUME_DIR, ignore_errors=True)
-    os.rename(stage, final)
+    return PatientRun(name, run_sweep(pcfg, aorta, store=open_store(stage, pcfg), allow_short=True), stage, final)
+
+
+def finish_patient(run: PatientRun | None, figures: bool = True, command: str = "", patients: int = 1) -> None:
+    """Write a solved patient's run folder (:func:`~jaxcath.output.rundir.write_contents`) into
+    its partial folder, drop the resume state and rename it into place: complete or absent.
+    ``patients``: the cohort's size (``output.trajectories=auto`` counts the cohort's problems)."""
+    import os
+    import shutil
+
+    from .rundir import write_contents
+
+    if run is None:
+        return
+    write_contents(run.result, run.stage, run.name, figures, command, patients)
+    shutil.rmtree(run.stage / RESUME_DIR, ignore_errors=True)
+    os.rename(run.stage, run.final)
+
+
+def run_patient(cfg, spec: str, name: str, root: str | Path, figures: bool = True, worker: bool = False,
+                command: str = "", patients: int = 1) -> str:
+    """Patient ``spec``'s complete run folder ``root/<name>``: :func:`solve_patient` then
+    :func:`finish_patient`. A patient whose folder is complete already is left alone, so a task
+    run twice (a Dask retry) writes nothing twice. Returns ``name``."""
+    finish_patient(solve_patient(cfg, spec, name, root, worker), figures, command, patients)
     return name
 
 
@@ -240,6 +265,29 @@ def _client(spec: str):
                        "scheduler)")
 
 
+def _serial_patients(cfg, specs, names, todo, stage: Path, state, log, command: str) -> None:
+    """The patients one after the other in this process, each written (figures, VTK files,
+    report) in a background thread while the next one is solved: the writing is mostly
+    single-threaded Python, the fit and eq. (10) keep the cores busy meanwhile. At most one
+    patient waits to be written, so memory stays bounded; a writer's error is raised here."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    def finish(run, i):
+        finish_patient(run, cfg.output.figures, command, len(specs))
+        state.mark(f"patient-{names[i]}", {"patient": names[i], "spec": specs[i]})
+
+    pending = None
+    with ThreadPoolExecutor(1, thread_name_prefix="jaxcath-write") as pool:
+        for i in todo:
+            log(f"cohort: patient {i + 1} of {len(specs)}: {names[i]}")
+            run = solve_patient(cfg, specs[i], names[i], stage)
+            if pending is not None:
+                pending.result()
+            pending = pool.submit(finish, run, i)
+        if pending is not None:
+            pending.result()
+
+
 def run_cohort_folder(cfg, specs: list[str], folder, cluster: str = "", log=print, command: str = "") -> list:
     """A cohort streamed into a claimed folder (:class:`~jaxcath.output.staging.RunFolder`):
     each patient's run folder (:func:`run_patient`) serially or as Dask tasks (``cluster``),
@@ -281,6 +329,7 @@ def run_cohort_folder(cfg, specs: list[str], folder, cluster: str = "", log=prin
             from distributed import as_completed
 
             futs = {client.submit(run_patient, cfg, specs[i], names[i], str(stage), cfg.output.figures, True, command,
+                                  len(specs),
                                   key=f"jaxcath-patient-{i}-{fp[:12]}", retries=2, pure=False): i for i in todo}
             for fut in as_completed(futs):
                 fut.result()  # a task's error (a bad mesh) is raised here, as in the serial run
@@ -291,10 +340,7 @@ def run_cohort_folder(cfg, specs: list[str], folder, cluster: str = "", log=prin
             if local is not None:
                 local.close()
     else:
-        for i in todo:
-            log(f"cohort: patient {i + 1} of {len(specs)}: {names[i]}")
-            run_patient(cfg, specs[i], names[i], stage, cfg.output.figures, command=command)
-            state.mark(f"patient-{names[i]}", {"patient": names[i], "spec": specs[i]})
+        _serial_patients(cfg, specs, names, todo, stage, state, log, command)
     results = [load_run(stage / n) for n in names]
     check_left_out(results, log)
     timings = {k: sum(float(r.timings_s.get(k, 0.0)) for r in results) for k in ("aorta", "compile", "fit")}

@@ -78,17 +78,21 @@ def save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
     (numpy stamps each member with the current time), so runs can be compared file by file."""
     import zipfile
 
-    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, allowZip64=True) as zf:
+    # level 1: float arrays compress little better at numpy's default 6, at 3x the time
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1, allowZip64=True) as zf:
         for name, a in arrays.items():
             info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
             info.compress_type = zipfile.ZIP_DEFLATED
+            info._compresslevel = 1  # ZipFile's compresslevel covers only write()/writestr() (3.11-3.13)
             with zf.open(info, "w", force_zip64=True) as fh:
                 np.lib.format.write_array(fh, np.asanyarray(a), allow_pickle=False)
 
 
-def keeps_trajectories(result) -> bool:
-    """Whether the run folder gets ``trajectories.npz`` (``output.trajectories``)."""
-    return keeps_points(result.cfg.output.trajectories, result.n_problems)
+def keeps_trajectories(result, patients: int = 1) -> bool:
+    """Whether the run folder gets ``trajectories.npz`` (``output.trajectories``). In a cohort
+    of ``patients``, ``auto`` counts the cohort's problems (patients x this one's), so a large
+    cohort's folders hold solutions, not every catheter point, wherever they were computed."""
+    return keeps_points(result.cfg.output.trajectories, result.n_problems * max(1, patients))
 
 
 def score_rows(result) -> list[dict]:
@@ -132,15 +136,16 @@ def write_run(result, root: str | Path = "outputs", run_id: str = "", figures: b
     return folder.fill(lambda staging, name: write_contents(result, staging, name, figures, command))
 
 
-def write_contents(result, tmp: Path, run_id: str, figures: bool, command: str = "") -> None:
-    """Everything of a run folder into ``tmp`` (not committed: :func:`write_run` does that)."""
+def write_contents(result, tmp: Path, run_id: str, figures: bool, command: str = "", patients: int = 1) -> None:
+    """Everything of a run folder into ``tmp`` (not committed: :func:`write_run` does that);
+    ``patients``: the size of the cohort this folder is one patient of (:func:`keeps_trajectories`)."""
     import trimesh
 
     t0 = time.perf_counter()
     write_scores(result, tmp / "scores.csv")
     if not (tmp / STORE_NAME).is_dir():  # a streamed sweep wrote it already, block by block
         write_result_store(result, tmp)
-    if keeps_trajectories(result):
+    if keeps_trajectories(result, patients):
         save_npz(tmp / "trajectories.npz", trajectory_arrays(result))
     np.savetxt(tmp / "aorta_centerline.csv", result.aorta.centerline, delimiter=",", header="x,y,z",
                comments="", fmt="%.6f")
