@@ -129,7 +129,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             print(f"aorta: {line}")
         t_aorta = time.perf_counter() - t0
         # prints the size first; refuses one too large; streams each block into the staging folder
-        result = run_sweep(cfg, aorta, log=print, store=open_store(folder.staging, cfg))
+        with _cluster_blocks(args.cluster, cfg, aorta, folder.staging) as remote:
+            result = run_sweep(cfg, aorta, log=print, store=open_store(folder.staging, cfg), remote=remote)
         result.timings_s["aorta"] = t_aorta  # loading, repair and centre-line extraction
         result.timings_s["total"] += t_aorta
         path = write_run(result, figures=cfg.output.figures, folder=folder, command=args.command_line)
@@ -138,6 +139,24 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         print(f"resumed: {result.resumed_blocks} of {result.blocks} blocks read back, not recomputed")
     _print_summary(result)
     return _trust([result])
+
+
+@contextlib.contextmanager
+def _cluster_blocks(spec: str, cfg, aorta, staging):
+    """``run_sweep``'s ``remote`` for ``--cluster`` (the blocks as Dask tasks), or None; the
+    client and a LocalCluster it started are closed on the way out."""
+    if not spec:
+        yield None
+        return
+    from .output.cluster import block_runner, client_for
+
+    client, local = client_for(spec)
+    try:
+        yield block_runner(client, cfg, aorta, staging)
+    finally:
+        client.close()
+        if local is not None:
+            local.close()
 
 
 @contextlib.contextmanager
@@ -371,6 +390,10 @@ def build_parser() -> argparse.ArgumentParser:
     sw = sub.add_parser("sweep", help="run the design study and write a run folder under outputs/")
     sw.add_argument("config", nargs="?", default=None, help="TOML config file (default: built-in defaults)")
     sw.add_argument("overrides", nargs="*", help="dotted key=value overrides, e.g. design.max_actuators=1")
+    sw.add_argument("--cluster", default="", metavar="local:N|tcp://HOST:PORT",
+                    help="solve the sweep's blocks (output.block_configs configurations each) as Dask tasks: local:N "
+                    "starts N worker processes here, tcp://HOST:PORT uses a running Dask scheduler (output.root "
+                    "must then be on a file system every worker sees)")
     sw.set_defaults(func=_cmd_sweep)
     co = sub.add_parser("cohort", help="run the design study over several patients, serially or on a Dask cluster")
     co.add_argument("config", nargs="?", default=None, help="TOML config file (default: built-in defaults)")

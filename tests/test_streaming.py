@@ -153,6 +153,22 @@ def test_the_store_is_plain_zarr_and_load_run_gives_the_sweep_back(small_run):
     np.testing.assert_allclose(pts, want, atol=1e-5, equal_nan=True)  # centre line re-read at 1 um
 
 
+def test_a_sweep_killed_then_resumed_on_dask_gives_the_same_bytes(uninterrupted):
+    """A sweep SIGKILLed after its first block, then the same command with ``--cluster local:2``:
+    the finished blocks are read back, the rest are solved by two worker processes, and the
+    folder's results equal the uninterrupted serial run's, byte for byte."""
+    pytest.importorskip("distributed")
+    root, want = uninterrupted
+    _kill_when(root, "dask", lambda s: (s / ".resume" / "block-0.json").exists())
+    p = _run(root, "dask", "--cluster", "local:2")
+    assert p.returncode == 0, p.stderr
+    assert "as tasks on 2 Dask workers" in p.stdout and "resumed:" in p.stdout
+    assert _results(root / "dask") == want
+    m = json.loads((root / "dask" / "manifest.json").read_text())
+    assert 1 <= m["blocks_resumed"] < m["blocks"] == 4
+    assert not (root / "dask" / ".resume").exists()
+
+
 def test_dask_cohort_equals_the_serial_one(tmp_path):
     """A 2-worker LocalCluster and the serial cohort give byte-identical cohort.csv and patient
     results."""
@@ -244,3 +260,16 @@ def test_a_resumed_cohort_keeps_its_patients_when_the_list_changes(small_run, tm
     assert [r.aorta.name for r in results] == ["builtin-0", "builtin-2"]
     header = (folder / "cohort.csv").read_text().splitlines()[0]
     assert "score_builtin-2" in header and "builtin-1" not in header
+
+
+def test_a_large_cohort_keeps_solutions_not_points():
+    """``output.trajectories=auto`` counts a cohort's problems: the paper's 7,793 problems keep
+    every point alone, not as one of 7 patients (54,551 problems); ``yes`` and ``no`` are kept."""
+    from types import SimpleNamespace
+
+    from jaxcath.output.rundir import keeps_trajectories
+
+    r = lambda mode: SimpleNamespace(cfg=SimpleNamespace(output=SimpleNamespace(trajectories=mode)), n_problems=7793)
+    assert keeps_trajectories(r("auto")) and keeps_trajectories(r("auto"), patients=6)
+    assert not keeps_trajectories(r("auto"), patients=7)
+    assert keeps_trajectories(r("yes"), patients=100) and not keeps_trajectories(r("no"))

@@ -15,6 +15,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..study.cohort import CohortTable, cohort_table, distinct_names
+from .cluster import client_for, worker_setup
 from .staging import RESUME_DIR
 
 __all__ = ["write_cohort", "write_cohort_files", "plot_cohort", "run_patient", "run_cohort_folder"]
@@ -161,13 +162,7 @@ def solve_patient(cfg, spec: str, name: str, root: str | Path, worker: bool = Fa
     from .store import open_store
 
     if worker:
-        from .. import runtime
-
-        runtime.setup(cache=True)
-        if cfg.fit.dtype == "float64":
-            import jax
-
-            jax.config.update("jax_enable_x64", True)
+        worker_setup(cfg)
     root = Path(root)
     final = root / name
     if (final / "manifest.json").is_file():
@@ -236,35 +231,6 @@ def _check_files(specs: list[str]) -> None:
             raise JaxcathError(f"--patients: {spec}: no such file; check the path (nothing was computed)")
 
 
-def _client(spec: str):
-    """A Dask client for ``--cluster``: ``local:N`` (a LocalCluster of N worker processes, one
-    thread each) or ``tcp://HOST:PORT`` (a running scheduler: dask-jobqueue, dask-ssh, ...)."""
-    from ..errors import JaxcathError
-
-    try:
-        from distributed import Client, LocalCluster
-    except ImportError:
-        raise JaxcathError("--cluster needs Dask's distributed scheduler: pip install 'jaxcath[cluster]' (dask and "
-                           "distributed)") from None
-    if spec.startswith("local:"):
-        try:
-            n = int(spec[len("local:"):])
-        except ValueError:
-            n = 0
-        if not 1 <= n <= 256:
-            raise JaxcathError(f"--cluster {spec}: local:N needs a worker count N from 1 to 256 (local:2)")
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
-        return Client(cluster), cluster
-    if spec.startswith(("tcp://", "tls://")):
-        try:
-            return Client(spec, timeout="30s"), None
-        except (OSError, TimeoutError) as exc:
-            raise JaxcathError(f"--cluster {spec}: cannot reach the Dask scheduler ({exc}); check the address and "
-                               "that the scheduler runs") from None
-    raise JaxcathError(f"--cluster {spec!r}: give local:N (N worker processes here) or tcp://HOST:PORT (a Dask "
-                       "scheduler)")
-
-
 def _serial_patients(cfg, specs, names, todo, stage: Path, state, log, command: str) -> None:
     """The patients one after the other in this process, each written (figures, VTK files,
     report) in a background thread while the next one is solved: the writing is mostly
@@ -322,7 +288,7 @@ def run_cohort_folder(cfg, specs: list[str], folder, cluster: str = "", log=prin
         log(f"cohort: {resumed} of {len(specs)} patients finished before, resumed")
     t0 = time.perf_counter()
     if cluster and todo:
-        client, local = _client(cluster)
+        client, local = client_for(cluster)
         try:
             log(f"cohort: {len(todo)} patients as tasks on {cluster} ({len(client.scheduler_info()['workers'])} "
                 "workers)")

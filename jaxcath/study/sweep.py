@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import time
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
@@ -22,6 +23,7 @@ from ..anatomy.load import load_anatomy
 from ..catheter.design import DesignBatch
 from ..catheter.mesh import MeshBatch, pack_meshes
 from ..config import SweepConfig
+from ..fit.runner import LaneSolver
 from ..fit.solution import STATUS_NAMES
 from ..meshes.scene import AortaScene
 from .blocks import (
@@ -36,6 +38,7 @@ from .blocks import (
 from .estimate import check_budget, estimate_study
 from .score import Scores, failed_problems, score_configurations
 from .stages import (
+    Problems,
     build_problems,
     design_space_pads,
     fix_roll,
@@ -47,7 +50,8 @@ from .stages import (
     solve_starts,
 )
 
-__all__ = ["SweepResult", "load_aorta", "run_sweep", "run_study", "result_from_blocks"]
+__all__ = ["SweepResult", "SweepPlan", "load_aorta", "plan_sweep", "solve_stored_block", "run_sweep", "run_study",
+           "result_from_blocks"]
 
 
 @dataclass
@@ -145,8 +149,42 @@ def _progress(total: int, desc: str, enabled: bool, unit: str = "lane"):
     return tqdm(total=total, desc=desc, unit=unit, leave=False, mininterval=0.5)
 
 
+class SweepPlan(NamedTuple):
+    """What every block of one anatomy's sweep shares, in the process that solves them:
+    ``problems`` (:class:`~.stages.Problems`), ``solver`` (its chunk program, compiled on first
+    use), ``pads`` (the design space's mesh sizes: one posing program for any subset), ``J``
+    (positions per configuration, padded) and ``ranges`` (each block's configuration rows)."""
+
+    problems: Problems
+    solver: LaneSolver
+    pads: dict
+    J: int
+    ranges: list
+
+
+def plan_sweep(cfg: SweepConfig, aorta: Aorta, allow_short: bool = False) -> SweepPlan:
+    """Stages 1-2 of one anatomy's sweep: its problems, its solver and its blocks. The same
+    in every process given the same ``cfg`` and ``aorta``, so any process can solve any block."""
+    problems = build_problems(cfg, [aorta], allow_short=allow_short)
+    C = len(problems.configs)
+    return SweepPlan(problems, make_solver(cfg, problems), design_space_pads(cfg), positions_padded(problems.c, C),
+                     block_ranges(C, cfg.output.block_configs))
+
+
+def solve_stored_block(cfg: SweepConfig, plan: SweepPlan, scene, aorta: Aorta, k: int, sink=None,
+                       progress=None) -> tuple[dict, dict]:
+    """Block ``k`` of ``plan`` solved (:func:`~.blocks.solve_block`, eq. (10) against ``scene``)
+    and, given a store ``sink``, written into it. Returns its grids and its record."""
+    rows = plan.ranges[k]
+    blk, record = solve_block(cfg, plan.problems, plan.solver, scene, rows, plan.pads, progress)
+    grids = to_grids(blk, plan.problems.batch, aorta.centerline, rows, plan.J)
+    if sink is not None:
+        sink.write_block(k, grids, record)
+    return grids, record
+
+
 def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None, log=None, store=None,
-              allow_short: bool = False) -> SweepResult:
+              allow_short: bool = False, remote=None) -> SweepResult:
     """Run the whole design study of ``cfg`` on one anatomy, block by block.
 
     Parameters
@@ -164,6 +202,11 @@ def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None, log=None, store=None
     allow_short : bool
         A centre line shorter than every catheter gives a result with no problems (nothing
         ranked, a note) instead of one error line: a cohort goes on without that patient.
+    remote : callable, optional
+        ``remote(todo, progress)`` has the blocks ``todo`` (indices) solved elsewhere and written
+        into the store, and returns when all are (:func:`jaxcath.output.cluster.block_runner`:
+        Dask tasks); they are then read back like resumed blocks. Needs ``store``. This
+        process then neither compiles the solver nor builds the ray-casting scene.
     """
     t_start = time.perf_counter()
     aorta = aorta if aorta is not None else load_aorta(cfg)
@@ -172,41 +215,50 @@ def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None, log=None, store=None
     if log is not None:
         log(f"size: {size.describe()}")
     check_budget(cfg, size)
+    if remote is not None and store is None:
+        raise ValueError("run_sweep: remote blocks need a store to be written into")
     t0 = time.perf_counter()
-    problems = build_problems(cfg, [aorta], allow_short=allow_short)
+    plan = plan_sweep(cfg, aorta, allow_short)
+    problems = plan.problems
     if problems.short[0]:
         aorta = replace(aorta, notes=aorta.notes + (problems.short[0],))
-    solver = make_solver(cfg, problems)
-    t_problems = time.perf_counter() - t0
-    with stage_progress("compiling the solver (cached after the first run)", cfg.output.progress):
-        timings: dict[str, float] = {"aorta": t_aorta, "problems": t_problems, "compile": solver.compile()}
-    batch, K, C = problems.batch, cfg.design.max_actuators, len(problems.configs)
-    J = positions_padded(problems.c, C)
-    ranges = block_ranges(C, cfg.output.block_configs)
-    sink = store(aorta, list(batch.names), J, K, cfg.output.block_configs) if store is not None else None
-    scene = AortaScene(aorta.vertices, aorta.faces)
-    pads = design_space_pads(cfg)  # the design space's mesh sizes: one posing program for any subset
+    timings: dict[str, float] = {"aorta": t_aorta, "problems": time.perf_counter() - t0, "compile": 0.0}
+    if remote is None:
+        with stage_progress("compiling the solver (cached after the first run)", cfg.output.progress):
+            timings["compile"] = plan.solver.compile()
+    batch, K, ranges = problems.batch, cfg.design.max_actuators, plan.ranges
+    sink = store(aorta, list(batch.names), plan.J, K, cfg.output.block_configs) if store is not None else None
+    scene = AortaScene(aorta.vertices, aorta.faces) if remote is None else None
     n_lanes = problems.n * (len(cfg.fit.start_kinds) + 2 * cfg.fit.neighbour_passes)
     bar = _progress(n_lanes, "fit", cfg.output.progress)
     parts, records, resumed = [], [], 0
     for name in ("fit", "meshes", "penetration"):
         timings[name] = 0.0
     try:
+        elsewhere: set[int] = set()
+        if remote is not None and problems.n:
+            elsewhere = {k for k in range(len(ranges)) if sink.done(k) is None}
+            if bar is not None:
+                bar.update(sum(sink.done(k)["lanes"] for k in range(len(ranges)) if k not in elsewhere))
+            if elsewhere:
+                remote(sorted(elsewhere), bar)
         for k, rows in enumerate(ranges):
             record = sink.done(k) if sink is not None else None
             if problems.n == 0:  # a short patient: nothing to solve, nothing to store
-                grids, record = to_grids(concat_blocks([], K), batch, aorta.centerline, rows, J), {"lanes": 0}
-            elif record is not None:
+                grids, record = to_grids(concat_blocks([], K), batch, aorta.centerline, rows, plan.J), {"lanes": 0}
+            elif record is None and remote is not None:
+                raise RuntimeError(f"run_sweep: block {k} was not written by the remote runner")
+            elif record is not None and k not in elsewhere:
                 grids, resumed = sink.read_block(k), resumed + 1
-                if bar is not None:
+                if bar is not None and remote is None:
                     bar.update(record["lanes"])
             else:
-                if bar is not None:
-                    bar.set_description(f"block {k + 1}/{len(ranges)}: fit, then eq. (10)")
-                blk, record = solve_block(cfg, problems, solver, scene, rows, pads, bar)
-                grids = to_grids(blk, batch, aorta.centerline, rows, J)
-                if sink is not None:
-                    sink.write_block(k, grids, record)
+                if record is None:
+                    if bar is not None:
+                        bar.set_description(f"block {k + 1}/{len(ranges)}: fit, then eq. (10)")
+                    grids, record = solve_stored_block(cfg, plan, scene, aorta, k, sink, bar)
+                else:  # solved just now by another process (``remote``): read back, its time counts
+                    grids = sink.read_block(k)
                 for name, v in record["timings_s"].items():
                     timings[name] += v
             parts.append(from_grids(grids, rows))  # the stored values, also without a store: one path
