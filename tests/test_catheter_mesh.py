@@ -26,3 +26,21 @@ def test_components_closed_outward_and_ring_posing_matches():
     assert m.is_watertight and m.is_winding_consistent
     parts = m.split(only_watertight=False)
     assert len(parts) == len(c.parts) and all(p.volume > 0 for p in parts)
+
+
+def test_template_rings_equal_a_global_unique_over_the_whole_mesh():
+    """The templates are built from cached per-part surfaces; their rings equal the brute-force
+    definition (distinct (part, arc length, radius) triples of the whole mesh, sorted), and the
+    faces index the concatenated vertices."""
+    configs = enumerate_configurations(ComponentsConfig(), DesignConfig())
+    for c in configs[::9]:
+        t = mesh_template(c, 1.1)
+        rr = np.round(np.hypot(t.radial[:, 0], t.radial[:, 1]), 9)
+        keys, inv = np.unique(np.stack([t.part, np.round(t.s, 9), rr], axis=1), axis=0, return_inverse=True)
+        np.testing.assert_array_equal(t.ring, inv.reshape(-1))
+        np.testing.assert_array_equal(t.ring_part, keys[:, 0])
+        np.testing.assert_array_equal(t.ring_s, keys[:, 1])
+        np.testing.assert_array_equal(t.ring_radius, keys[:, 2])
+        assert t.faces.min() == 0 and t.faces.max() == len(t.s) - 1
+        # every part's faces stay within that part's vertices
+        assert np.all(t.part[t.faces] == t.part[t.faces[:, :1]])

@@ -10,6 +10,7 @@ count; padding vertices repeat vertex 0 and are masked.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -49,8 +50,12 @@ class MeshTemplate:
     ring_radius: np.ndarray
 
 
-def _tube(part: int, length: float, radius: float, res: float, v0: int):
-    """One closed cylinder/torus-section surface; returns (part, s, radial, faces)."""
+@functools.lru_cache(maxsize=1024)
+def _tube(length: float, radius: float, res: float):
+    """One closed cylinder/torus-section surface, its vertices numbered from 0: (s, radial,
+    faces, ring, ring_s, ring_radius), ``ring`` indexing its distinct (arc length, radius)
+    pairs in sorted order. Cached, read-only: a sweep's thousands of configurations are
+    made of a few dozen distinct parts."""
     n_around = max(8, int(math.ceil(2 * math.pi * radius / res)))
     n_rings = max(2, int(math.ceil(length / res)) + 1)
     n_cap = max(1, int(math.ceil(radius / res)))
@@ -89,24 +94,29 @@ def _tube(part: int, length: float, radius: float, res: float, v0: int):
         cap = [strip(rings[m], rings[m + 1]) for m in range(len(rings) - 1)] + [fan(rings[-1], centre)]
         cap = np.concatenate(cap)
         faces.append(cap[:, ::-1] if flip else cap)
-    f = np.concatenate(faces)
-    f = f + v0  # side strips wind outward in a right-handed (u, v, n) frame
-    return np.full(len(s), part), s, radial, f
+    f = np.concatenate(faces)  # side strips wind outward in a right-handed (u, v, n) frame
+    # rings: vertices sharing an arc length and a radius share a frame (rounded, so that the
+    # cap's outer ring is the side's end ring)
+    rr = np.round(np.hypot(radial[:, 0], radial[:, 1]), 9)
+    keys, inv = np.unique(np.stack([np.round(s, 9), rr], axis=1), axis=0, return_inverse=True)
+    out = (s, radial, f.astype(np.int64), inv.reshape(-1).astype(np.int32), keys[:, 0], keys[:, 1])
+    for x in out:
+        x.setflags(write=False)
+    return out
 
 
 def mesh_template(config: Configuration, resolution_mm: float) -> MeshTemplate:
-    """Template mesh of a configuration at about ``resolution_mm`` vertex spacing."""
-    parts, ss, rads, faces = [], [], [], []
-    v0 = 0
-    for i, p in enumerate(config.parts):
-        pi, si, ri, fi = _tube(i, p.length_mm, p.diameter_mm / 2, resolution_mm, v0)
-        parts.append(pi), ss.append(si), rads.append(ri), faces.append(fi)
-        v0 += len(si)
-    part, s, radial = np.concatenate(parts).astype(np.int32), np.concatenate(ss), np.concatenate(rads)
-    rr = np.round(np.hypot(radial[:, 0], radial[:, 1]), 9)
-    keys, ring = np.unique(np.stack([part, np.round(s, 9), rr], axis=1), axis=0, return_inverse=True)
-    return MeshTemplate(part, s, radial, np.concatenate(faces).astype(np.int64), ring.reshape(-1).astype(np.int32),
-                        keys[:, 0].astype(np.int32), keys[:, 1], keys[:, 2])
+    """Template mesh of a configuration at about ``resolution_mm`` vertex spacing.
+
+    The parts' surfaces follow one another (vertices, then rings, numbered part by part), so
+    the rings come sorted by (part, arc length, radius)."""
+    tubes = [_tube(float(p.length_mm), p.diameter_mm / 2, float(resolution_mm)) for p in config.parts]
+    nv = np.cumsum([0] + [len(t[0]) for t in tubes])
+    nr = np.cumsum([0] + [len(t[4]) for t in tubes])
+    cat = lambda k, off=None: np.concatenate([t[k] + (off[i] if off is not None else 0) for i, t in enumerate(tubes)])
+    part = np.repeat(np.arange(len(tubes), dtype=np.int32), np.diff(nv))
+    return MeshTemplate(part, cat(0), cat(1), cat(2, nv), cat(3, nr.astype(np.int32)),
+                        np.repeat(np.arange(len(tubes), dtype=np.int32), np.diff(nr)), cat(4), cat(5))
 
 
 @dataclass(frozen=True)
