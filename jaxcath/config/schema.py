@@ -194,6 +194,9 @@ class FitConfig:
     ``distance`` is the point-to-curve distance the solver minimises: ``segment`` (to the
     polyline) or ``point`` (to its vertices, eq. (3) as written); with ``segment``,
     ``polish_iterations`` final LM steps minimise eq. (4) point-to-point as written.
+    ``size_classes``: the solver compiles one program per class of catheter length, each
+    padded only to its longest member (0: 3 classes for design spaces of 1,000 configurations
+    or more, else 1; the classes depend on the design space, never on the subset a sweep holds).
     """
 
     iterations: int = 2
@@ -211,6 +214,7 @@ class FitConfig:
     damping: float = 1e-3
     ftol: float = 1e-4
     constraint_tol: float = 1e-3
+    size_classes: int = 0
 
     @property
     def start_kinds(self) -> tuple[str, ...]:
@@ -224,6 +228,7 @@ class FitConfig:
         _int_range(f"{key}.neighbour_passes", self.neighbour_passes, 0, 20)
         _int_range(f"{key}.chunk_size", self.chunk_size, 1, 65536)
         _int_range(f"{key}.workers", self.workers, 0, 256)
+        _int_range(f"{key}.size_classes", self.size_classes, 0, 8)
         kinds = self.start_kinds
         valid = ("shape", "shape-extended", "chord")
         bad = [k for k in kinds if k not in valid]

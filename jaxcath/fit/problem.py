@@ -105,9 +105,11 @@ def window_size(length_max: float, centerline) -> int:
     return -(-n // _WINDOW_QUANTUM) * _WINDOW_QUANTUM
 
 
-def gather_lanes(data: SweepData, c: jax.Array, j: jax.Array, T: int) -> Lanes:
+def gather_lanes(data: SweepData, c: jax.Array, j: jax.Array, T: int, P: int | None = None) -> Lanes:
     """:class:`~jaxcath.fit.lanes.Lanes` of problems (configuration c (B,), window start j
-    (B,)): :func:`gather_problem`'s fields, gathered straight into lane-minor layout.
+    (B,)): :func:`gather_problem`'s fields, gathered straight into lane-minor layout. ``P``
+    (static) keeps only the first P catheter samples: a size class whose configurations all
+    have at most P (their samples come first, the padding after).
 
     Equal to ``to_lanes(vmap(gather_problem))`` (tested), but without its transposes: XLA:CPU
     fused those into the nearest-vertex kernels outside the solver's loops, which then ran 10x
@@ -122,8 +124,11 @@ def gather_lanes(data: SweepData, c: jax.Array, j: jax.Array, T: int) -> Lanes:
     ws = jnp.take(data.aorta_s, idx, mode="clip") - data.aorta_s[j][None]
     qmask = ws <= data.length[c][None] + 1e-3
     d = jnp.take(aorta_t, j + 1, axis=1) - jnp.take(aorta_t, j, axis=1)
-    chain = Chain(cols(data.part_length), cols(data.part_actuator), cols(data.sample_part), cols(data.sample_s))
-    lanes = Lanes(chain, cols(data.sample_mask), cols(data.kappa_max), cols(data.actuator_mask), window[:, 0],
+    # a class's leading samples; all of them without a slice op (the full program stays the same)
+    first = (lambda x: x) if P is None or P >= data.sample_s.shape[1] else (lambda x: x[:, :P])
+    chain = Chain(cols(data.part_length), cols(data.part_actuator), cols(first(data.sample_part)),
+                  cols(first(data.sample_s)))
+    lanes = Lanes(chain, cols(first(data.sample_mask)), cols(data.kappa_max), cols(data.actuator_mask), window[:, 0],
                   d / safe_norm(d, axis=0), window, qmask)
     # why: stored once; fused into the first nearest-vertex pass, the masks were recomputed
     # for every (point, window point) pair

@@ -23,14 +23,16 @@ from .solution import FitOptions, LaneResult
 __all__ = ["LaneSolver", "default_workers", "solver_compiler_options"]
 
 
-def solve_chunk(data: SweepData, c, j, q0, w0, opts: FitOptions, T: int, iterations, rounds) -> LaneResult:
+def solve_chunk(data: SweepData, c, j, q0, w0, opts: FitOptions, T: int, iterations, rounds,
+                P: int | None = None) -> LaneResult:
     """Lanes (B,) of problems from initial guesses q0 (B, 4), w0 (B, K, 2): the lane-minor
     kernel (:func:`~jaxcath.fit.lanes.solve_lanes`), equal to ``vmap`` of
-    :func:`~jaxcath.fit.reference.solve_problem` (tested) and about 3x faster on the CPU."""
-    return solve_lanes(gather_lanes(data, c, j, T), q0.T, jnp.moveaxis(w0, 0, -1), opts, iterations, rounds)
+    :func:`~jaxcath.fit.reference.solve_problem` (tested) and about 3x faster on the CPU.
+    ``T`` window points and ``P`` catheter samples (static; default all of ``data``'s)."""
+    return solve_lanes(gather_lanes(data, c, j, T, P), q0.T, jnp.moveaxis(w0, 0, -1), opts, iterations, rounds)
 
 
-def chunk_program(opts: FitOptions, T: int):
+def chunk_program(opts: FitOptions, T: int, P: int | None = None):
     """The jitted chunk solver: one single-device program.
 
     Not split across devices with ``shard_map``: XLA compiles an SPMD-partitioned program
@@ -39,7 +41,7 @@ def chunk_program(opts: FitOptions, T: int):
     swap close ranks). :class:`LaneSolver` runs this one program from several host threads
     instead, so every lane gets bitwise the same result on any machine with the same build.
     """
-    fn = lambda data, c, j, q0, w0, n, m: solve_chunk(data, c, j, q0, w0, opts, T, n, m)
+    fn = lambda data, c, j, q0, w0, n, m: solve_chunk(data, c, j, q0, w0, opts, T, n, m, P)
     return jax.jit(fn, compiler_options=solver_compiler_options())
 
 
@@ -78,7 +80,7 @@ def default_workers() -> int:
 
 
 class LaneSolver:
-    """Solves any number of lanes in fixed-size chunks with one compiled program.
+    """Solves any number of lanes in fixed-size chunks with one compiled program per size class.
 
     ``workers`` host threads each take the next chunk and run the compiled program on it; XLA
     runs the calls concurrently, and as each lane's arithmetic does not depend
@@ -92,36 +94,58 @@ class LaneSolver:
     T : int
         Aorta window size (static).
     chunk : int
-        Lanes per compiled call; the last chunk is padded.
+        Lanes per compiled call; the last chunk of each class is padded.
     n_actuators : int
     workers : int, optional
         Host threads (default :func:`default_workers`).
+    classes : sequence of (P, T) int pairs, optional
+        Size classes: catheter samples and window points of each class's program (default one
+        class, all of ``data``'s samples and ``T``).
+    config_class : (C,) int array, optional
+        Each configuration row's class (default 0). A lane runs in its configuration's class;
+        the classes are fixed by the design space, so a lane gets the same bits in any sweep.
+    needed : sequence of int, optional
+        The classes :meth:`compile` compiles up front (default all); others compile on first use.
     """
 
     def __init__(self, data: SweepData, opts: FitOptions, T: int, chunk: int, n_actuators: int,
-                 workers: int | None = None):
+                 workers: int | None = None, classes=None, config_class=None, needed=None):
         self.data, self.opts, self.T, self.chunk, self.K = data, opts, T, chunk, n_actuators
         self.workers = default_workers() if workers is None else max(1, int(workers))
         self.dtype = data.aorta.dtype
-        self._compiled = None
+        self.classes = tuple((int(p), int(t)) for p, t in (classes or [(data.sample_s.shape[1], T)]))
+        C = data.sample_s.shape[0]
+        self.config_class = np.zeros(C, np.int32) if config_class is None else np.asarray(config_class, np.int32)
+        self.needed = tuple(range(len(self.classes))) if needed is None else tuple(int(b) for b in needed)
+        self._compiled: dict[int, object] = {}
         self.compile_s = 0.0
 
     def _args(self, c, j, q0, w0, iterations, rounds):
         return (self.data, jnp.asarray(c, jnp.int32), jnp.asarray(j, jnp.int32), jnp.asarray(q0, self.dtype),
                 jnp.asarray(w0, self.dtype), jnp.asarray(iterations, jnp.int32), jnp.asarray(rounds, jnp.int32))
 
-    def compile(self) -> float:
-        """Compile the chunk program (or reuse one of the same shapes); returns the seconds
-        it took (0 when reused)."""
-        if self._compiled is None:
-            t0 = time.perf_counter()
+    def _program(self, b: int):
+        """Class ``b``'s compiled chunk program (compiled, or reused from one of the same shapes)."""
+        if b not in self._compiled:
             B, K = self.chunk, self.K
+            P, T = self.classes[b]
+            full = P >= self.data.sample_s.shape[1]
             args = self._args(np.zeros(B), np.zeros(B), np.tile([1.0, 0, 0, 0], (B, 1)), np.zeros((B, K, 2)), 1, 1)
-            key = (self.opts, self.T, str(jax.devices()[0].platform),
+            key = (self.opts, T, None if full else P, str(jax.devices()[0].platform),
                    tuple((a.shape, str(a.dtype)) for a in jax.tree_util.tree_leaves(args)))
             if key not in _COMPILED:
-                _COMPILED[key] = chunk_program(self.opts, self.T).lower(*args).compile()
-            self._compiled = _COMPILED[key]
+                _COMPILED[key] = chunk_program(self.opts, T, None if full else P).lower(*args).compile()
+            self._compiled[b] = _COMPILED[key]
+        return self._compiled[b]
+
+    def compile(self) -> float:
+        """Compile the needed classes' programs (or reuse ones of the same shapes); returns the
+        seconds it took (0 when reused)."""
+        t0 = time.perf_counter()
+        missing = [b for b in self.needed if b not in self._compiled]
+        for b in missing:
+            self._program(b)
+        if missing:
             self.compile_s = time.perf_counter() - t0
         return self.compile_s
 
@@ -138,29 +162,41 @@ class LaneSolver:
             K = self.K
             return LaneResult(np.zeros((0, 4)), np.zeros((0, K, 2)), np.zeros(0), np.zeros(0), np.zeros(0),
                               np.zeros(0, np.int32), np.zeros(0, np.int32))
-        starts = list(range(0, N, B))
-        outs: list = [None] * len(starts)
+        cls = self.config_class[np.asarray(c, np.int64)]
+        # chunks of each class's lanes, in lane order within a class
+        tasks = []
+        for b in np.unique(cls):
+            idx = np.nonzero(cls == b)[0]
+            tasks += [(int(b), idx[k:k + B]) for k in range(0, len(idx), B)]
+        outs: list = [None] * len(tasks)
         lock = threading.Lock()
 
         def run(k: int) -> None:
-            sl = slice(starts[k], min(starts[k] + B, N))
-            n = sl.stop - sl.start
-            pad = lambda a: np.concatenate([a[sl], np.repeat(a[sl][:1], B - n, axis=0)]) if n < B else a[sl]
-            res = self._compiled(*self._args(pad(c), pad(j), pad(q0), pad(w0), iterations, rounds))
+            b, sl = tasks[k]
+            n = len(sl)
+            rows = np.concatenate([sl, np.repeat(sl[:1], B - n)]) if n < B else sl
+            res = self._program(b)(*self._args(c[rows], j[rows], q0[rows], w0[rows], iterations, rounds))
             outs[k] = [np.asarray(x)[:n] for x in res]
             if progress is not None:
                 with lock:
                     progress.update(n)
 
-        workers = min(self.workers, len(starts))
+        workers = min(self.workers, len(tasks))
         if workers == 1:
-            for k in range(len(starts)):
+            for k in range(len(tasks)):
                 run(k)
         else:
             pool = ThreadPoolExecutor(workers, thread_name_prefix="jaxcath-solve")
             try:
-                for f in [pool.submit(run, k) for k in range(len(starts))]:
+                for f in [pool.submit(run, k) for k in range(len(tasks))]:
                     f.result()
             finally:  # on Ctrl-C or SIGTERM: drop the queued chunks, wait only for the running ones
                 pool.shutdown(wait=True, cancel_futures=True)
-        return LaneResult(*(np.concatenate([o[f] for o in outs]) for f in range(len(LaneResult._fields))))
+        order = np.concatenate([sl for _, sl in tasks])
+        fields = []
+        for f in range(len(LaneResult._fields)):
+            x = np.concatenate([o[f] for o in outs])
+            out = np.empty_like(x)
+            out[order] = x
+            fields.append(out)
+        return LaneResult(*fields)

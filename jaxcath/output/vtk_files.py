@@ -99,7 +99,8 @@ def posed_contact_map(result, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     count, depth = np.zeros(A, np.int64), np.zeros(A)
     if len(idx) == 0:
         return count, depth
-    meshes = result.mesh_batch()
+    rows = np.unique(np.asarray(result.c, np.int64)[idx])  # only the configurations posed
+    meshes = result.mesh_batch(rows)
     dtype = _fit_dtype(cfg)
     arr = lambda a, t=dtype: jnp.asarray(a, t)  # noqa: E731
     cl_np = np.asarray(aorta.centerline, np.float64)
@@ -111,13 +112,14 @@ def posed_contact_map(result, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         sel = idx[start: start + B]
         padded = np.concatenate([sel, np.full(B - len(sel), sel[0])])
         cc = c_all[padded]
+        mc = np.searchsorted(rows, cc)  # the posed configurations' rows of ``meshes``
         verts, sure = pose_and_screen(
             arr(q_all[padded]), arr(origin_all[padded]), arr(w_all[padded]),
             arr(batch.part_length[cc]), arr(batch.part_actuator[cc], jnp.int32),
-            arr(meshes.ring_part[cc], jnp.int32), arr(meshes.ring_s[cc]), arr(meshes.ring[cc], jnp.int32),
-            arr(meshes.radial[cc]), arr(meshes.ring_radius[cc]), cl, r_in)
+            arr(meshes.ring_part[mc], jnp.int32), arr(meshes.ring_s[mc]), arr(meshes.ring[mc], jnp.int32),
+            arr(meshes.radial[mc]), arr(meshes.ring_radius[mc]), cl, r_in)
         n = len(sel)
-        k, d = contact_map(scene, np.asarray(verts)[:n], meshes.mask[c_all[sel]], np.asarray(sure)[:n])
+        k, d = contact_map(scene, np.asarray(verts)[:n], meshes.mask[mc[:n]], np.asarray(sure)[:n])
         count += k
         np.maximum(depth, d, out=depth)
     return count, depth

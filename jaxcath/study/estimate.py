@@ -27,7 +27,8 @@ from ..catheter.design import enumerate_configurations, grid_steps
 from ..errors import JaxcathError
 from ..fit.initial import positions
 
-__all__ = ["StudySize", "keeps_points", "count_configurations", "estimate_study", "check_budget", "machine_memory_gib"]
+__all__ = ["StudySize", "keeps_points", "design_lengths", "count_configurations", "estimate_study", "check_budget",
+           "machine_memory_gib"]
 
 #: Memory model (GiB): fixed + per configuration + per problem.
 MEM_FIXED_GIB = 1.5
@@ -114,6 +115,12 @@ def keeps_points(mode: str, n_problems: float) -> bool:
     """Whether a run folder gets ``trajectories.npz`` with every catheter's points
     (``output.trajectories``: ``yes``, or ``auto`` up to :data:`POINTS_MAX_PROBLEMS` problems)."""
     return mode == "yes" or (mode == "auto" and n_problems <= POINTS_MAX_PROBLEMS)
+
+
+def design_lengths(comps, design) -> np.ndarray:
+    """The distinct catheter lengths (mm) of a design space (``design.only`` ignored), from the
+    same counting as :func:`count_configurations`, without enumerating the configurations."""
+    return _length_histogram(comps, design)[0]
 
 
 def count_configurations(comps, design) -> int:

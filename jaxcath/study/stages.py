@@ -17,6 +17,7 @@ stages 1-4 on a sample. The start bookkeeping (:func:`select_best`, :func:`take`
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import NamedTuple
 
 import jax
@@ -52,7 +53,9 @@ class Problems(NamedTuple):
     the patient's centre line) of each problem, grouped by patient; jg : (N,) int, the
     position in the stacked centre lines; data : the device arrays; window : T (static);
     dtype : the fit's dtype; short : one line per patient whose centre line is shorter than
-    every catheter (it has no problems), empty for the others.
+    every catheter (it has no problems), empty for the others; classes : the solver's size
+    classes, (P, T) each (:func:`size_classes`; empty: one program for all), and
+    config_class : (C,) int, each configuration's class.
     """
 
     configs: list[Configuration]
@@ -66,6 +69,8 @@ class Problems(NamedTuple):
     window: int
     dtype: object
     short: tuple[str, ...] = ()
+    classes: tuple = ()
+    config_class: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -146,7 +151,41 @@ def build_problems(cfg: SweepConfig, aortas: list[Aorta], configs: list[Configur
     T = max(window_size(max(batch.length.max(), length), cls), window or 0)
     data = make_sweep_data(batch, cls, T, dtype, n_configs=n_configs)
     jg = (centerline_offsets(cls, T)[p_of] + j).astype(np.int32)
-    return Problems(configs, batch, cls, p_of, c, j, jg, data, T, dtype, tuple(short))
+    classes, config_class = size_classes(cfg, batch, cls, T) if n_configs is not None else ((), None)
+    return Problems(configs, batch, cls, p_of, c, j, jg, data, T, dtype, tuple(short), classes, config_class)
+
+
+def size_classes(cfg: SweepConfig, batch, centerlines, T: int) -> tuple[tuple, np.ndarray]:
+    """The solver's size classes for a sweep of ``cfg``'s design space: ``(P, T)`` per class
+    (catheter samples, window points) and each configuration's class (C,).
+
+    ``fit.size_classes`` classes (0: 3 for a design space of 1,000 configurations or more, else
+    1) split the design space's catheter lengths evenly; class b holds the configurations up to
+    its length L_b, padded to ``1 + L_b / spacing + parts`` samples (no configuration that
+    short has more) and to the window that length needs on these centre lines. The classes
+    come from the design space (``design.only`` ignored) and the anatomy, so a configuration
+    runs in the same program, with the same bits, whichever subset a sweep holds. Shorter
+    catheters then skip most padding: each (point, window point) pair costs the same.
+    """
+    from .estimate import count_configurations, design_lengths
+
+    d = cfg.design
+    n = cfg.fit.size_classes or (3 if count_configurations(cfg.components, replace(d, only="")) >= 1000 else 1)
+    P_full = batch.sample_part.shape[1]
+    if n == 1:
+        return ((P_full, T),), np.zeros(len(batch.length), np.int32)
+    lengths = design_lengths(cfg.components, replace(d, only=""))
+    lo, hi = float(lengths.min()), float(design_space_pads(cfg)["L"])
+    bounds = [lo + (hi - lo) * (b + 1) / n for b in range(n - 1)] + [np.inf]
+    n_parts = batch.part_length.shape[1]
+    classes = []
+    for Lb in bounds:
+        P = P_full if not np.isfinite(Lb) else min(P_full, int(np.ceil(1 + Lb / d.point_spacing_mm)) + n_parts)
+        classes.append((P, T if not np.isfinite(Lb) else min(T, window_size(Lb, centerlines))))
+    config_class = np.searchsorted(np.array(bounds), batch.length - 1e-6).astype(np.int32)
+    real = batch.sample_mask.sum(axis=1)
+    assert np.all(real <= np.array([p for p, _ in classes])[config_class]), "a size class too small"
+    return tuple(classes), config_class
 
 
 def design_space_pads(cfg: SweepConfig, mesh_resolution_mm: float | None = None) -> dict:
@@ -174,8 +213,11 @@ def design_space_pads(cfg: SweepConfig, mesh_resolution_mm: float | None = None)
 
 def make_solver(cfg: SweepConfig, problems: Problems) -> LaneSolver:
     """Stage 2: the chunk solver for these problems (compile it with ``.compile()``)."""
+    cc = problems.config_class
+    needed = np.unique(cc[problems.c]) if cc is not None and problems.n else None
     return LaneSolver(problems.data, FitOptions.from_config(cfg.fit), problems.window, cfg.fit.chunk_size,
-                      cfg.design.max_actuators, workers=cfg.fit.workers or None)
+                      cfg.design.max_actuators, workers=cfg.fit.workers or None, classes=problems.classes or None,
+                      config_class=cc, needed=needed)
 
 
 def select_best(result: LaneResult, n_start: int) -> np.ndarray:

@@ -96,13 +96,18 @@ class SweepResult:
     def n_problems(self) -> int:
         return len(self.c)
 
-    def mesh_batch(self) -> MeshBatch:
+    def mesh_batch(self, rows=None) -> MeshBatch:
         """The configurations' mesh templates (padded to the design space's sizes), packed on
-        first use when the sweep did not keep them."""
-        if self.meshes is None:
+        first use when the sweep did not keep them; ``rows`` (sorted configuration indices):
+        only those configurations' templates, in that order (not kept)."""
+        if self.meshes is None or rows is not None:
             pads = design_space_pads(self.cfg)
-            self.meshes = pack_meshes(list(self.batch.configurations), self.cfg.design.mesh_resolution_mm,
-                                      n_vertices=pads["V"], n_rings=pads["R"])
+            configs = list(self.batch.configurations)
+            meshes = pack_meshes(configs if rows is None else [configs[i] for i in rows],
+                                 self.cfg.design.mesh_resolution_mm, n_vertices=pads["V"], n_rings=pads["R"])
+            if rows is not None:
+                return meshes
+            self.meshes = meshes
         return self.meshes
 
     def catheter_points(self, idx=None) -> np.ndarray:
