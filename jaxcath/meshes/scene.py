@@ -127,13 +127,19 @@ class AortaScene:
         if inside is not None:
             sel &= ~inside.reshape(-1)
         cand = np.flatnonzero(sel)
-        out = cand[self.outside(flat[cand])] if len(cand) else cand
-        pts = np.asarray(flat[out], np.float64)
-        d2 = np.sum((pts - self.nearest_wall_point(pts, distance)) ** 2, axis=1)
-        row = out // V
-        d_p = np.bincount(row, weights=d2, minlength=B).astype(np.float64)
+        d_p, n_out = self.penetration_of(flat[cand], cand // V, B, distance)
         d_p[~(finite | ~real).reshape(B, V).all(axis=1)] = np.nan
-        return d_p, np.bincount(row, minlength=B)
+        return d_p, n_out
+
+    def penetration_of(self, points: np.ndarray, rows: np.ndarray, B: int,
+                       distance: str = "vertex") -> tuple[np.ndarray, np.ndarray]:
+        """Eq. (10) from candidate vertices alone: points (n, 3) mm, each of mesh ``rows`` (n,)
+        of B; every other vertex is known to be inside. Returns d_p (B,) mm^2 and n_out (B,)."""
+        out = self.outside(points) if len(points) else np.zeros(0, bool)
+        pts = np.asarray(points[out], np.float64)
+        d2 = np.sum((pts - self.nearest_wall_point(pts, distance)) ** 2, axis=1)
+        row = np.asarray(rows)[out]
+        return np.bincount(row, weights=d2, minlength=B).astype(np.float64), np.bincount(row, minlength=B)
 
 
 def check_watertight(vertices: np.ndarray, faces: np.ndarray, name: str) -> None:

@@ -39,6 +39,23 @@ def pose_and_screen(q, origin, w, part_length, part_actuator, ring_part, ring_s,
     return jax.vmap(one)(q, origin, w, part_length, part_actuator, ring_part, ring_s, ring, radial, ring_radius)
 
 
+@jax.jit
+def pose_and_candidates(q, origin, w, part_length, part_actuator, mc, ring_part, ring_s, ring, radial, ring_radius,
+                        mask, centerline, r_in):
+    """:func:`pose_and_screen` of B problems whose meshes are rows ``mc`` (B,) of the
+    templates (ring_part (C, R), ..., mask (C, V): gathered here, so the host sends each
+    template once, not once per problem), and what the host needs of it: the posed meshes
+    (B, V, 3), the vertices to ray-cast (B, V) (real, finite and not proven inside) and which
+    meshes have a non-finite real vertex (B,). Formed here, fused into the posing, these spare
+    the host passes over every vertex: the screen leaves about 3% of them."""
+    g = lambda x: x[mc]
+    verts, sure = pose_and_screen(q, origin, w, part_length, part_actuator, g(ring_part), g(ring_s), g(ring),
+                                  g(radial), g(ring_radius), centerline, r_in)
+    finite = jnp.all(jnp.isfinite(verts), axis=-1)
+    m = g(mask)
+    return verts, m & finite & ~sure, jnp.any(m & ~finite, axis=-1)
+
+
 def penetrate(cfg, scene: AortaScene, meshes: MeshBatch, batch: DesignBatch, c, origin, best, dtype,
               centerline, mesh_index=None):
     """Eq. (10) per problem: pose meshes in JAX in fixed-size chunks, test them on the host.
@@ -59,17 +76,24 @@ def penetrate(cfg, scene: AortaScene, meshes: MeshBatch, batch: DesignBatch, c, 
     arr = lambda a, t=dtype: jnp.asarray(a, t)
     cl = arr(centerline)
     r_in = arr(scene.inscribed_radius(centerline))
+    # the templates on the device once, their rows padded to a multiple of 64 (one program for
+    # any block); each chunk then sends only its problems' indices and poses
+    Cm = meshes.part.shape[0]
+    rows = np.concatenate([np.arange(Cm), np.zeros(-Cm % 64, np.int64)])
+    templates = (arr(meshes.ring_part[rows], jnp.int32), arr(meshes.ring_s[rows]), arr(meshes.ring[rows], jnp.int32),
+                 arr(meshes.radial[rows]), arr(meshes.ring_radius[rows]), jnp.asarray(meshes.mask[rows]))
     for start in range(0, N, B):
         idx = np.arange(start, min(start + B, N))
         padded = np.concatenate([idx, np.full(B - len(idx), idx[0])])
         cc, mc = c[padded], mi[padded]
-        verts, sure = pose_and_screen(
+        verts, cand, bad = pose_and_candidates(
             arr(best.q[padded]), arr(origin[padded]), arr(best.w[padded]),
-            arr(batch.part_length[cc]), arr(batch.part_actuator[cc], jnp.int32),
-            arr(meshes.ring_part[mc], jnp.int32), arr(meshes.ring_s[mc]), arr(meshes.ring[mc], jnp.int32),
-            arr(meshes.radial[mc]), arr(meshes.ring_radius[mc]), cl, r_in)
+            arr(batch.part_length[cc]), arr(batch.part_actuator[cc], jnp.int32), jnp.asarray(mc, jnp.int32),
+            *templates, cl, r_in)
         n = len(idx)
-        p, k = scene.penetration(np.asarray(verts)[:n], meshes.mask[mi[idx]], np.asarray(sure)[:n],
-                                 cfg.penetration.distance)
+        flat = np.flatnonzero(np.asarray(cand)[:n])  # the candidates, in vertex order
+        pts = np.asarray(verts).reshape(-1, 3)[flat]
+        p, k = scene.penetration_of(pts, flat // V, n, cfg.penetration.distance)
+        p[np.asarray(bad)[:n]] = np.nan
         pen[idx], n_out[idx] = p, k
     return pen, n_out
