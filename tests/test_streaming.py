@@ -273,3 +273,30 @@ def test_a_large_cohort_keeps_solutions_not_points():
     assert keeps_trajectories(r("auto")) and keeps_trajectories(r("auto"), patients=6)
     assert not keeps_trajectories(r("auto"), patients=7)
     assert keeps_trajectories(r("yes"), patients=100) and not keeps_trajectories(r("no"))
+
+
+def test_a_cohort_patient_solved_for_another_config_restarts(tmp_path):
+    """A patient's partial folder whose blocks were solved under another fingerprint (its spec,
+    or the cohort's resolved settings, changed) is emptied and solved afresh, not refused."""
+    from jaxcath.config import load_config
+    from jaxcath.output.cohort import run_patient
+
+    stage = tmp_path / ".tmp-builtin-0"
+    (stage / ".resume").mkdir(parents=True)
+    (stage / ".resume" / "state.json").write_text(json.dumps({"fingerprint": "another"}))
+    (stage / ".resume" / "block-0.json").write_text("{}")
+    cfg = load_config(None, [*BASE, "output.figures=false"])
+    assert run_patient(cfg, "builtin:0", "builtin-0", tmp_path) == "builtin-0"
+    m = json.loads((tmp_path / "builtin-0" / "manifest.json").read_text())
+    assert m["blocks_resumed"] == 0 and m["blocks"] == 4 and not stage.exists()
+
+
+def test_a_large_cohort_resolves_its_size_classes():
+    """``fit.size_classes=0`` is resolved for the whole cohort: 3 classes from 1,000
+    configuration-patient pairs (10 patients of the paper's 110 configurations), 1 below."""
+    from jaxcath.config import load_config
+    from jaxcath.study.cohort import cohort_config
+
+    cfg = load_config(None, [])
+    assert cohort_config(cfg, 9).fit.size_classes == 1 and cohort_config(cfg, 10).fit.size_classes == 3
+    assert cohort_config(load_config(None, ["fit.size_classes=2"]), 100).fit.size_classes == 2

@@ -159,7 +159,7 @@ def solve_patient(cfg, spec: str, name: str, root: str | Path, worker: bool = Fa
     """
     from ..study.cohort import load_patient
     from ..study.sweep import run_sweep
-    from .store import open_store
+    from .store import open_store, sweep_fingerprint
 
     if worker:
         worker_setup(cfg)
@@ -170,7 +170,24 @@ def solve_patient(cfg, spec: str, name: str, root: str | Path, worker: bool = Fa
     stage = root / f".tmp-{name}"
     stage.mkdir(exist_ok=True)
     aorta, pcfg = load_patient(cfg, spec, name)
+    _restart_if_changed(stage, sweep_fingerprint(pcfg, aorta))
     return PatientRun(name, run_sweep(pcfg, aorta, store=open_store(stage, pcfg), allow_short=True), stage, final)
+
+
+def _restart_if_changed(stage: Path, fingerprint: str) -> None:
+    """Empty a patient's partial folder whose blocks were solved for another configuration or
+    anatomy (the cohort's own fingerprint already matched: the patient's spec or its resolved
+    settings changed), so it restarts rather than being refused."""
+    import json
+    import shutil
+
+    try:
+        old = json.loads((stage / RESUME_DIR / "state.json").read_text()).get("fingerprint")
+    except (OSError, ValueError):
+        return
+    if old != fingerprint:
+        shutil.rmtree(stage)
+        stage.mkdir()
 
 
 def finish_patient(run: PatientRun | None, figures: bool = True, command: str = "", patients: int = 1) -> None:
@@ -265,7 +282,7 @@ def run_cohort_folder(cfg, specs: list[str], folder, cluster: str = "", log=prin
     import time
 
     from ..config import to_toml
-    from ..study.cohort import check_cohort_config, check_left_out, patient_names
+    from ..study.cohort import check_cohort_config, check_left_out, cohort_config, patient_names
     from .load import load_run
     from .store import RunState
 
@@ -277,6 +294,8 @@ def run_cohort_folder(cfg, specs: list[str], folder, cluster: str = "", log=prin
     import dataclasses
 
     fp = hashlib.sha256(to_toml(dataclasses.replace(cfg, output=clean)).encode()).hexdigest()
+    # resolved after the fingerprint: a cohort rerun with more patients keeps those it has
+    cfg = cohort_config(cfg, len(specs))
     # the configuration decides the results; each finished patient is recorded by its folder
     # name and spec, so a rerun with patients added or removed keeps those it already has
     state = RunState(stage, {"fingerprint": fp}, what="configuration")

@@ -29,7 +29,7 @@ from ..errors import JaxcathError
 from ..meshes.io import MESH_EXTENSIONS as MESH_SUFFIXES
 
 __all__ = ["CohortTable", "expand_patients", "distinct_names", "patient_names", "run_cohort", "cohort_table",
-           "load_patient", "check_cohort_config", "check_left_out"]
+           "load_patient", "check_cohort_config", "cohort_config", "check_left_out"]
 
 #: File names a patient's run folder may not take (they are the cohort's own files).
 RESERVED = {"cohort.csv", "cohort.json", "cohort.png", "cohort_report.html"}
@@ -91,6 +91,17 @@ def check_cohort_config(cfg: SweepConfig, n_patients: int) -> None:
                            "so each patient's centre line is found from its own mesh")
 
 
+def cohort_config(cfg: SweepConfig, n_patients: int) -> SweepConfig:
+    """The configuration each of a cohort's patients runs: ``fit.size_classes=0`` resolved for
+    the whole cohort (:func:`~jaxcath.study.stages.auto_size_classes`), so every patient of a
+    large cohort gets the faster classes and its folder's ``config.toml`` says which."""
+    from .stages import auto_size_classes
+
+    if cfg.fit.size_classes:
+        return cfg
+    return dataclasses.replace(cfg, fit=dataclasses.replace(cfg.fit, size_classes=auto_size_classes(cfg, n_patients)))
+
+
 def load_patient(cfg: SweepConfig, spec: str, name: str):
     """Patient ``spec``'s anatomy named ``name``, and the configuration that reruns that
     patient alone (``aorta.mesh`` names it)."""
@@ -113,6 +124,7 @@ def run_cohort(cfg: SweepConfig, specs: list[str], log=print):
     from .sweep import run_sweep
 
     check_cohort_config(cfg, len(specs))
+    cfg = cohort_config(cfg, len(specs))
     results = []
     for spec, name in zip(specs, patient_names(specs)):
         a, pcfg = load_patient(cfg, spec, name)

@@ -155,22 +155,33 @@ def build_problems(cfg: SweepConfig, aortas: list[Aorta], configs: list[Configur
     return Problems(configs, batch, cls, p_of, c, j, jg, data, T, dtype, tuple(short), classes, config_class)
 
 
+def auto_size_classes(cfg: SweepConfig, patients: int = 1) -> int:
+    """``fit.size_classes=0``'s choice: 3 classes when the design space (``design.only``
+    ignored) times the patients holds 1,000 configurations or more, else 1 (each class costs
+    one compile, about 12-25 s cold, 3-4 s cached; on the paper's study 3 classes make the fit
+    1.24x faster, on 1,001 three-actuator configurations 1.6x)."""
+    from .estimate import count_configurations
+
+    n = count_configurations(cfg.components, replace(cfg.design, only=""))
+    return 3 if n * max(1, patients) >= 1000 else 1
+
+
 def size_classes(cfg: SweepConfig, batch, centerlines, T: int) -> tuple[tuple, np.ndarray]:
     """The solver's size classes for a sweep of ``cfg``'s design space: ``(P, T)`` per class
     (catheter samples, window points) and each configuration's class (C,).
 
-    ``fit.size_classes`` classes (0: 3 for a design space of 1,000 configurations or more, else
-    1) split the design space's catheter lengths evenly; class b holds the configurations up to
+    ``fit.size_classes`` classes (0: :func:`auto_size_classes`) split the design space's
+    catheter lengths evenly; class b holds the configurations up to
     its length L_b, padded to ``1 + L_b / spacing + parts`` samples (no configuration that
     short has more) and to the window that length needs on these centre lines. The classes
     come from the design space (``design.only`` ignored) and the anatomy, so a configuration
     runs in the same program, with the same bits, whichever subset a sweep holds. Shorter
     catheters then skip most padding: each (point, window point) pair costs the same.
     """
-    from .estimate import count_configurations, design_lengths
+    from .estimate import design_lengths
 
     d = cfg.design
-    n = cfg.fit.size_classes or (3 if count_configurations(cfg.components, replace(d, only="")) >= 1000 else 1)
+    n = cfg.fit.size_classes or auto_size_classes(cfg)
     P_full = batch.sample_part.shape[1]
     if n == 1:
         return ((P_full, T),), np.zeros(len(batch.length), np.int32)
