@@ -168,6 +168,8 @@ class LaneSolver:
         for b in np.unique(cls):
             idx = np.nonzero(cls == b)[0]
             tasks += [(int(b), idx[k:k + B]) for k in range(0, len(idx), B)]
+        for b in {b for b, _ in tasks}:  # compiled here, not by two threads at once
+            self._program(b)
         outs: list = [None] * len(tasks)
         lock = threading.Lock()
 
