@@ -300,3 +300,35 @@ def test_a_large_cohort_resolves_its_size_classes():
     cfg = load_config(None, [])
     assert cohort_config(cfg, 9).fit.size_classes == 1 and cohort_config(cfg, 10).fit.size_classes == 3
     assert cohort_config(load_config(None, ["fit.size_classes=2"]), 100).fit.size_classes == 2
+
+
+def test_a_resumed_cohort_redoes_patients_solved_with_other_size_classes(tmp_path):
+    """A finished patient counts only when its spec and its size classes are the cohort's now:
+    a cohort that grew past 1,000 configuration-patient pairs solves its earlier patients
+    again with the new classes, so every patient of its table was solved alike."""
+    from jaxcath.config import load_config
+    from jaxcath.output.cohort import _drop_other_patients, _finished, _record
+    from jaxcath.output.store import RunState
+
+    state = RunState(tmp_path, {"fingerprint": "f"})
+    state.start()
+    (tmp_path / "builtin-0").mkdir()
+    (tmp_path / "builtin-0" / "manifest.json").write_text("{}")
+    state.mark("patient-builtin-0", _record("builtin-0", "builtin:0", load_config(None, [])))  # size_classes 0
+    assert _finished(tmp_path, state, "builtin-0", ("builtin:0", 0))
+    assert not _finished(tmp_path, state, "builtin-0", ("builtin:0", 3))
+    _drop_other_patients(tmp_path, {"builtin-0": ("builtin:0", 3)}, state)
+    assert not (tmp_path / "builtin-0").exists() and state.done("patient-builtin-0") is None
+
+
+def test_a_dask_worker_that_cannot_see_the_run_folder_says_so(tmp_path):
+    """A block task on a worker whose file system lacks the run folder (the driver's store) is
+    one line naming the folder, not a store of its own somewhere else."""
+    from jaxcath.anatomy.builtin import builtin_aorta
+    from jaxcath.config import load_config
+    from jaxcath.errors import JaxcathError
+    from jaxcath.output.cluster import solve_block_task
+
+    with pytest.raises(JaxcathError, match="not visible from this Dask worker"):
+        solve_block_task(load_config(None, list(BASE)), builtin_aorta(), str(tmp_path / "elsewhere"), 0)
+    assert not (tmp_path / "elsewhere").exists()

@@ -50,7 +50,7 @@ class MeshTemplate:
     ring_radius: np.ndarray
 
 
-@functools.lru_cache(maxsize=1024)
+@functools.lru_cache(maxsize=256)
 def _tube(length: float, radius: float, res: float):
     """One closed cylinder/torus-section surface, its vertices numbered from 0: (s, radial,
     faces, ring, ring_s, ring_radius), ``ring`` indexing its distinct (arc length, radius)

@@ -195,8 +195,9 @@ class FitConfig:
     polyline) or ``point`` (to its vertices, eq. (3) as written); with ``segment``,
     ``polish_iterations`` final LM steps minimise eq. (4) point-to-point as written.
     ``size_classes``: the solver compiles one program per class of catheter length, each
-    padded only to its longest member (0: 3 classes for design spaces of 1,000 configurations
-    or more, else 1; the classes depend on the design space, never on the subset a sweep holds).
+    padded only to its longest member (0: 3 classes when the design space, times the patients
+    of a cohort, holds 1,000 configurations or more, else 1; the classes depend on the design
+    space, never on the subset a sweep holds).
     """
 
     iterations: int = 2

@@ -215,21 +215,33 @@ def run_patient(cfg, spec: str, name: str, root: str | Path, figures: bool = Tru
     return name
 
 
-def _finished(stage: Path, state, name: str, spec: str) -> bool:
-    """Patient ``name``'s folder is complete and was made from ``spec``."""
+def _record(name: str, spec: str, cfg) -> dict:
+    """A finished patient's record: its folder name, its spec and the size classes it was
+    solved with (resolved for the cohort: :func:`~jaxcath.study.cohort.cohort_config`)."""
+    return {"patient": name, "spec": spec, "size_classes": int(cfg.fit.size_classes)}
+
+
+def _key(record: dict) -> tuple:
+    return record.get("spec"), record.get("size_classes")
+
+
+def _finished(stage: Path, state, name: str, want: tuple) -> bool:
+    """Patient ``name``'s folder is complete and was made as ``want`` (spec, size classes) says."""
     record = state.done(f"patient-{name}")
-    return record is not None and record.get("spec") == spec and (stage / name / "manifest.json").is_file()
+    return record is not None and _key(record) == want and (stage / name / "manifest.json").is_file()
 
 
-def _drop_other_patients(stage: Path, wanted: dict[str, str], state) -> None:
-    """Remove what a resumed cohort holds of patients no longer in it (or now another spec):
-    their folders, partial folders and records, so the cohort folder holds exactly its patients."""
+def _drop_other_patients(stage: Path, wanted: dict[str, tuple], state) -> None:
+    """Remove what a resumed cohort holds of patients no longer in it, or now made otherwise
+    (another spec, or other size classes: a cohort that grew past 1,000 configuration-patient
+    pairs): their folders, partial folders and records, so the cohort folder holds exactly its
+    patients, all solved alike."""
     import shutil
 
     for rec in sorted(state.resume.glob("block-patient-*.json")):
         name = rec.stem[len("block-patient-"):]
         done = state.done(f"patient-{name}") or {}
-        if wanted.get(name) != done.get("spec"):
+        if wanted.get(name) != _key(done):
             rec.unlink(missing_ok=True)
             shutil.rmtree(stage / name, ignore_errors=True)
     for d in stage.iterdir():
@@ -252,12 +264,14 @@ def _serial_patients(cfg, specs, names, todo, stage: Path, state, log, command: 
     """The patients one after the other in this process, each written (figures, VTK files,
     report) in a background thread while the next one is solved: the writing is mostly
     single-threaded Python, the fit and eq. (10) keep the cores busy meanwhile. At most one
-    patient waits to be written, so memory stays bounded; a writer's error is raised here."""
+    patient waits to be written, so memory stays bounded. A writer's error is raised here once
+    the next patient is solved (or, when that solve fails first, that error is; the writer
+    still finishes and records its patient)."""
     from concurrent.futures import ThreadPoolExecutor
 
     def finish(run, i):
         finish_patient(run, cfg.output.figures, command, len(specs))
-        state.mark(f"patient-{names[i]}", {"patient": names[i], "spec": specs[i]})
+        state.mark(f"patient-{names[i]}", _record(names[i], specs[i], cfg))
 
     pending = None
     with ThreadPoolExecutor(1, thread_name_prefix="jaxcath-write") as pool:
@@ -294,14 +308,16 @@ def run_cohort_folder(cfg, specs: list[str], folder, cluster: str = "", log=prin
     import dataclasses
 
     fp = hashlib.sha256(to_toml(dataclasses.replace(cfg, output=clean)).encode()).hexdigest()
-    # resolved after the fingerprint: a cohort rerun with more patients keeps those it has
+    # resolved after the fingerprint and recorded per patient: a rerun with patients added or
+    # removed keeps those it has, unless the resolved size classes changed (they are redone)
     cfg = cohort_config(cfg, len(specs))
     # the configuration decides the results; each finished patient is recorded by its folder
-    # name and spec, so a rerun with patients added or removed keeps those it already has
+    # name, spec and size classes
     state = RunState(stage, {"fingerprint": fp}, what="configuration")
     state.start()
-    _drop_other_patients(stage, dict(zip(names, specs)), state)
-    todo = [i for i in range(len(specs)) if not _finished(stage, state, names[i], specs[i])]
+    wanted = {n: (sp, int(cfg.fit.size_classes)) for n, sp in zip(names, specs)}
+    _drop_other_patients(stage, wanted, state)
+    todo = [i for i in range(len(specs)) if not _finished(stage, state, names[i], wanted[names[i]])]
     resumed = len(specs) - len(todo)
     if resumed:
         log(f"cohort: {resumed} of {len(specs)} patients finished before, resumed")
@@ -313,13 +329,15 @@ def run_cohort_folder(cfg, specs: list[str], folder, cluster: str = "", log=prin
                 "workers)")
             from distributed import as_completed
 
-            futs = {client.submit(run_patient, cfg, specs[i], names[i], str(stage), cfg.output.figures, True, command,
-                                  len(specs),
-                                  key=f"jaxcath-patient-{i}-{fp[:12]}", retries=2, pure=False): i for i in todo}
+            where = stage.resolve()  # a worker elsewhere resolves a relative path against its own directory
+            token = hashlib.sha256(f"{fp}\0{where}".encode()).hexdigest()[:16]  # this cohort's tasks only
+            futs = {client.submit(run_patient, cfg, specs[i], names[i], str(where), cfg.output.figures, True, command,
+                                  len(specs), key=f"jaxcath-patient-{i}-{token}", retries=2, pure=False): i
+                    for i in todo}
             for fut in as_completed(futs):
                 fut.result()  # a task's error (a bad mesh) is raised here, as in the serial run
                 i = futs[fut]
-                state.mark(f"patient-{names[i]}", {"patient": names[i], "spec": specs[i]})
+                state.mark(f"patient-{names[i]}", _record(names[i], specs[i], cfg))
         finally:
             client.close()
             if local is not None:

@@ -195,7 +195,8 @@ def size_classes(cfg: SweepConfig, batch, centerlines, T: int) -> tuple[tuple, n
         classes.append((P, T if not np.isfinite(Lb) else min(T, window_size(Lb, centerlines))))
     config_class = np.searchsorted(np.array(bounds), batch.length - 1e-6).astype(np.int32)
     real = batch.sample_mask.sum(axis=1)
-    assert np.all(real <= np.array([p for p, _ in classes])[config_class]), "a size class too small"
+    if np.any(real > np.array([p for p, _ in classes])[config_class]):  # the bound above: never expected
+        raise RuntimeError("size_classes: a configuration has more samples than its class holds")
     return tuple(classes), config_class
 
 
@@ -225,7 +226,7 @@ def design_space_pads(cfg: SweepConfig, mesh_resolution_mm: float | None = None)
 def make_solver(cfg: SweepConfig, problems: Problems) -> LaneSolver:
     """Stage 2: the chunk solver for these problems (compile it with ``.compile()``)."""
     cc = problems.config_class
-    needed = np.unique(cc[problems.c]) if cc is not None and problems.n else None
+    needed = np.unique(cc[problems.c]) if cc is not None else None  # none for a patient without problems
     return LaneSolver(problems.data, FitOptions.from_config(cfg.fit), problems.window, cfg.fit.chunk_size,
                       cfg.design.max_actuators, workers=cfg.fit.workers or None, classes=problems.classes or None,
                       config_class=cc, needed=needed)

@@ -209,8 +209,8 @@ def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None, log=None, store=None
         ranked, a note) instead of one error line: a cohort goes on without that patient.
     remote : callable, optional
         ``remote(todo, progress)`` has the blocks ``todo`` (indices) solved elsewhere and written
-        into the store, and returns when all are (:func:`jaxcath.output.cluster.block_runner`:
-        Dask tasks); they are then read back like resumed blocks. Needs ``store``. This
+        into the store, and returns their records ``{k: record}`` when all are
+        (:func:`jaxcath.output.cluster.block_runner`: Dask tasks); they are then read back. Needs ``store``. This
         process then neither compiles the solver nor builds the ray-casting scene.
     """
     t_start = time.perf_counter()
@@ -241,14 +241,16 @@ def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None, log=None, store=None
         timings[name] = 0.0
     try:
         elsewhere: set[int] = set()
+        remote_records: dict = {}
         if remote is not None and problems.n:
             elsewhere = {k for k in range(len(ranges)) if sink.done(k) is None}
             if bar is not None:
                 bar.update(sum(sink.done(k)["lanes"] for k in range(len(ranges)) if k not in elsewhere))
-            if elsewhere:
-                remote(sorted(elsewhere), bar)
+            remote_records = remote(sorted(elsewhere), bar) if elsewhere else {}
         for k, rows in enumerate(ranges):
             record = sink.done(k) if sink is not None else None
+            if record is None and k in elsewhere:
+                record = remote_records.get(k)  # its marker may not be visible here yet
             if problems.n == 0:  # a short patient: nothing to solve, nothing to store
                 grids, record = to_grids(concat_blocks([], K), batch, aorta.centerline, rows, plan.J), {"lanes": 0}
             elif record is None and remote is not None:
