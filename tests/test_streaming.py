@@ -285,10 +285,10 @@ def test_a_cohort_patient_solved_for_another_config_restarts(tmp_path):
     (stage / ".resume").mkdir(parents=True)
     (stage / ".resume" / "state.json").write_text(json.dumps({"fingerprint": "another"}))
     (stage / ".resume" / "block-0.json").write_text("{}")
-    cfg = load_config(None, [*BASE, "output.figures=false"])
+    cfg = load_config(None, [*BASE, "design.only=vmif-10", "output.figures=false"])
     assert run_patient(cfg, "builtin:0", "builtin-0", tmp_path) == "builtin-0"
     m = json.loads((tmp_path / "builtin-0" / "manifest.json").read_text())
-    assert m["blocks_resumed"] == 0 and m["blocks"] == 4 and not stage.exists()
+    assert m["blocks_resumed"] == 0 and m["blocks"] == 1 and not stage.exists()
 
 
 def test_a_large_cohort_resolves_its_size_classes():
