@@ -78,12 +78,13 @@ def save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
     (numpy stamps each member with the current time), so runs can be compared file by file."""
     import zipfile
 
-    # level 1: float arrays compress little better at numpy's default 6, at 3x the time
-    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1, allowZip64=True) as zf:
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, allowZip64=True) as zf:
         for name, a in arrays.items():
             info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
             info.compress_type = zipfile.ZIP_DEFLATED
-            info._compresslevel = 1  # ZipFile's compresslevel covers only write()/writestr() (3.11-3.13)
+            # level 1: float arrays compress little better at numpy's default 6, at 3x the time
+            # (set on the member: ZipFile's own compresslevel covers only write()/writestr())
+            info._compresslevel = 1
             with zf.open(info, "w", force_zip64=True) as fh:
                 np.lib.format.write_array(fh, np.asanyarray(a), allow_pickle=False)
 

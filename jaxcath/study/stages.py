@@ -151,7 +151,7 @@ def build_problems(cfg: SweepConfig, aortas: list[Aorta], configs: list[Configur
     T = max(window_size(max(batch.length.max(), length), cls), window or 0)
     data = make_sweep_data(batch, cls, T, dtype, n_configs=n_configs)
     jg = (centerline_offsets(cls, T)[p_of] + j).astype(np.int32)
-    classes, config_class = size_classes(cfg, batch, cls, T) if n_configs is not None else ((), None)
+    classes, config_class = size_classes(cfg, batch, cls, T, length) if n_configs is not None else ((), None)
     return Problems(configs, batch, cls, p_of, c, j, jg, data, T, dtype, tuple(short), classes, config_class)
 
 
@@ -166,9 +166,10 @@ def auto_size_classes(cfg: SweepConfig, patients: int = 1) -> int:
     return 3 if n * max(1, patients) >= 1000 else 1
 
 
-def size_classes(cfg: SweepConfig, batch, centerlines, T: int) -> tuple[tuple, np.ndarray]:
+def size_classes(cfg: SweepConfig, batch, centerlines, T: int, longest: float) -> tuple[tuple, np.ndarray]:
     """The solver's size classes for a sweep of ``cfg``'s design space: ``(P, T)`` per class
-    (catheter samples, window points) and each configuration's class (C,).
+    (catheter samples, window points) and each configuration's class (C,); ``longest`` (mm) is
+    the design space's longest catheter (:func:`design_space_pads`'s ``L``).
 
     ``fit.size_classes`` classes (0: :func:`auto_size_classes`) split the design space's
     catheter lengths evenly; class b holds the configurations up to
@@ -186,7 +187,7 @@ def size_classes(cfg: SweepConfig, batch, centerlines, T: int) -> tuple[tuple, n
     if n == 1:
         return ((P_full, T),), np.zeros(len(batch.length), np.int32)
     lengths = design_lengths(cfg.components, replace(d, only=""))
-    lo, hi = float(lengths.min()), float(design_space_pads(cfg)["L"])
+    lo, hi = float(lengths.min()), float(longest)
     bounds = [lo + (hi - lo) * (b + 1) / n for b in range(n - 1)] + [np.inf]
     n_parts = batch.part_length.shape[1]
     classes = []

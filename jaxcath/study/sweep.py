@@ -100,7 +100,7 @@ class SweepResult:
         """The configurations' mesh templates (padded to the design space's sizes), packed on
         first use when the sweep did not keep them; ``rows`` (sorted configuration indices):
         only those configurations' templates, in that order (not kept)."""
-        if self.meshes is None or rows is not None:
+        if rows is not None or self.meshes is None:
             pads = design_space_pads(self.cfg)
             configs = list(self.batch.configurations)
             meshes = pack_meshes(configs if rows is None else [configs[i] for i in rows],
@@ -240,32 +240,28 @@ def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None, log=None, store=None
     for name in ("fit", "meshes", "penetration"):
         timings[name] = 0.0
     try:
-        elsewhere: set[int] = set()
-        remote_records: dict = {}
+        elsewhere: dict[int, dict] = {}  # blocks solved just now by other processes: their records
         if remote is not None and problems.n:
-            elsewhere = {k for k in range(len(ranges)) if sink.done(k) is None}
-            if bar is not None:
-                bar.update(sum(sink.done(k)["lanes"] for k in range(len(ranges)) if k not in elsewhere))
-            remote_records = remote(sorted(elsewhere), bar) if elsewhere else {}
+            todo = [k for k in range(len(ranges)) if sink.done(k) is None]
+            elsewhere = remote(todo, bar) if todo else {}
+            if set(todo) - set(elsewhere):
+                raise RuntimeError(f"run_sweep: the remote runner returned no record of blocks "
+                                   f"{sorted(set(todo) - set(elsewhere))}")
         for k, rows in enumerate(ranges):
-            record = sink.done(k) if sink is not None else None
-            if record is None and k in elsewhere:
-                record = remote_records.get(k)  # its marker may not be visible here yet
             if problems.n == 0:  # a short patient: nothing to solve, nothing to store
                 grids, record = to_grids(concat_blocks([], K), batch, aorta.centerline, rows, plan.J), {"lanes": 0}
-            elif record is None and remote is not None:
-                raise RuntimeError(f"run_sweep: block {k} was not written by the remote runner")
-            elif record is not None and k not in elsewhere:
+            elif k in elsewhere:  # read back; its marker may not be visible here yet, the task's record is
+                grids, record = sink.read_block(k), elsewhere[k]
+                for name, v in record["timings_s"].items():
+                    timings[name] += v
+            elif (record := sink.done(k) if sink is not None else None) is not None:  # finished before
                 grids, resumed = sink.read_block(k), resumed + 1
-                if bar is not None and remote is None:
+                if bar is not None:
                     bar.update(record["lanes"])
             else:
-                if record is None:
-                    if bar is not None:
-                        bar.set_description(f"block {k + 1}/{len(ranges)}: fit, then eq. (10)")
-                    grids, record = solve_stored_block(cfg, plan, scene, aorta, k, sink, bar)
-                else:  # solved just now by another process (``remote``): read back, its time counts
-                    grids = sink.read_block(k)
+                if bar is not None:
+                    bar.set_description(f"block {k + 1}/{len(ranges)}: fit, then eq. (10)")
+                grids, record = solve_stored_block(cfg, plan, scene, aorta, k, sink, bar)
                 for name, v in record["timings_s"].items():
                     timings[name] += v
             parts.append(from_grids(grids, rows))  # the stored values, also without a store: one path
