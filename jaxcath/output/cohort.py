@@ -159,7 +159,7 @@ def solve_patient(cfg, spec: str, name: str, root: str | Path, worker: bool = Fa
     """
     from ..study.cohort import load_patient
     from ..study.sweep import run_sweep
-    from .store import open_store, sweep_fingerprint
+    from .store import open_store
 
     if worker:
         worker_setup(cfg)
@@ -170,24 +170,9 @@ def solve_patient(cfg, spec: str, name: str, root: str | Path, worker: bool = Fa
     stage = root / f".tmp-{name}"
     stage.mkdir(exist_ok=True)
     aorta, pcfg = load_patient(cfg, spec, name)
-    _restart_if_changed(stage, sweep_fingerprint(pcfg, aorta))
-    return PatientRun(name, run_sweep(pcfg, aorta, store=open_store(stage, pcfg), allow_short=True), stage, final)
-
-
-def _restart_if_changed(stage: Path, fingerprint: str) -> None:
-    """Empty a patient's partial folder whose blocks were solved for another configuration or
-    anatomy (the cohort's own fingerprint already matched: the patient's spec or its resolved
-    settings changed), so it restarts rather than being refused."""
-    import json
-    import shutil
-
-    try:
-        old = json.loads((stage / RESUME_DIR / "state.json").read_text()).get("fingerprint")
-    except (OSError, ValueError):
-        return
-    if old != fingerprint:
-        shutil.rmtree(stage)
-        stage.mkdir()
+    # a partial folder of another fingerprint restarts: the cohort's own state matched already
+    return PatientRun(name, run_sweep(pcfg, aorta, store=open_store(stage, pcfg, restart=True), allow_short=True),
+                      stage, final)
 
 
 def finish_patient(run: PatientRun | None, figures: bool = True, command: str = "", patients: int = 1) -> None:
@@ -315,7 +300,7 @@ def run_cohort_folder(cfg, specs: list[str], folder, cluster: str = "", log=prin
     # name, spec and size classes
     state = RunState(stage, {"fingerprint": fp}, what="configuration")
     state.start()
-    wanted = {n: (sp, int(cfg.fit.size_classes)) for n, sp in zip(names, specs)}
+    wanted = {n: _key(_record(n, sp, cfg)) for n, sp in zip(names, specs)}
     _drop_other_patients(stage, wanted, state)
     todo = [i for i in range(len(specs)) if not _finished(stage, state, names[i], wanted[names[i]])]
     resumed = len(specs) - len(todo)

@@ -63,12 +63,13 @@ def sweep_fingerprint(cfg, aorta) -> str:
     return h.hexdigest()
 
 
-def open_store(folder: Path, cfg, key: str = "output.run_id"):
+def open_store(folder: Path, cfg, key: str = "output.run_id", restart: bool = False):
     """The ``store`` argument of :func:`~jaxcath.study.sweep.run_sweep` for a run folder being
-    written: it opens (or, resuming, reopens) ``folder/results.zarr``."""
+    written: it opens (or, resuming, reopens) ``folder/results.zarr``; ``restart``: a store of
+    another sweep there starts afresh instead of being refused (:class:`RunState`)."""
     def make(aorta, names, J, K, block_configs):
         return ResultStore(folder, sweep_fingerprint(cfg, aorta), names, J, K, block_configs,
-                           attrs={"aorta": aorta.name}, key=key)
+                           attrs={"aorta": aorta.name}, key=key, restart=restart)
     return make
 
 
@@ -87,13 +88,21 @@ class RunState:
     ``block-<k>.json`` per finished unit (a sweep's block, a cohort's patient).
 
     ``state`` (a JSON-able dict holding the fingerprint) is written on first use; a folder
-    holding another state is refused with one line naming ``key``.
+    holding another state is refused with one line naming ``key``, or with ``restart``, its
+    finished units are dropped and it starts afresh (a cohort's patient: the cohort's own state
+    already matched, so only that patient's spec or resolved settings changed).
     """
 
-    def __init__(self, folder: Path, state: dict, key: str = "output.run_id", what: str = "configuration or anatomy"):
+    def __init__(self, folder: Path, state: dict, key: str = "output.run_id", what: str = "configuration or anatomy",
+                 restart: bool = False):
+        import shutil
+
         self.folder = Path(folder)
         self.resume = self.folder / RESUME_DIR
         old = self._read("state.json")
+        if old is not None and old != state and restart:
+            shutil.rmtree(self.resume)
+            old = None
         if old is not None and old != state:
             raise JaxcathError(f"{key}: '{self.folder.name.removeprefix('.tmp-')}' holds an interrupted run of a "
                                f"different {what}; rerun it with the same command to resume it, or choose another "
@@ -148,7 +157,7 @@ class ResultStore:
     """
 
     def __init__(self, folder: Path, fingerprint: str, names, J: int, K: int, block_configs: int,
-                 attrs: dict | None = None, key: str = "output.run_id"):
+                 attrs: dict | None = None, key: str = "output.run_id", restart: bool = False):
         import zarr
 
         self.folder = Path(folder)
@@ -157,7 +166,7 @@ class ResultStore:
         self.n_blocks = -(-self.C // self.bc)
         self.run_state = RunState(self.folder, {
             "fingerprint": fingerprint, "configurations": self.C, "positions": self.J, "actuators": self.K,
-            "block_configs": self.bc, "blocks": self.n_blocks, "layout": LAYOUT}, key)
+            "block_configs": self.bc, "blocks": self.n_blocks, "layout": LAYOUT}, key, restart=restart)
         if self.run_state.new:  # a new store: arrays first, then the state that makes the folder resumable
             g = zarr.open_group(self.path, mode="w", attributes={
                 "names": [str(n) for n in names], "block_configs": self.bc, "layout": LAYOUT, **(attrs or {})})
