@@ -26,9 +26,9 @@ import numpy as np
 from ..meshes.scene import AortaScene
 from ..meshes.vtk_xml import write_vtp
 from ..polyline import arc_length
-from ..study.penetration import pose_and_screen
+from ..study.penetration import posed_candidates
 
-__all__ = ["write_vtk_files", "contact_map", "top_configurations", "centerline_frame", "write_pvd"]
+__all__ = ["write_vtk_files", "contact_map", "contacts_of", "top_configurations", "centerline_frame", "write_pvd"]
 
 #: The chunk :func:`jaxcath.study.blocks.catheter_points` computes centre lines in (its default).
 _POINTS_CHUNK = 4096
@@ -71,15 +71,25 @@ def contact_map(scene: AortaScene, vertices: np.ndarray, mask: np.ndarray,
     depth : (A,) float64, mm
         The largest distance from such an outside vertex to this aorta vertex (0 where none).
     """
-    A = len(scene.vertices)
     vertices = np.asarray(vertices, np.float64)
-    out, _ = scene.contacts(vertices, np.asarray(mask, bool), inside, "vertex")
-    b, v = np.nonzero(out)
+    B, V, _ = vertices.shape
+    sel = np.asarray(mask, bool) & np.all(np.isfinite(vertices), axis=-1)
+    if inside is not None:
+        sel &= ~np.asarray(inside, bool)
+    flat = np.flatnonzero(sel)
+    return contacts_of(scene, vertices.reshape(-1, 3)[flat], flat // V)
+
+
+def contacts_of(scene: AortaScene, points: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`contact_map` from the candidate vertices alone: ``points`` (m, 3) mm, each of mesh
+    ``rows`` (m,); every other vertex is known to be inside."""
+    A = len(scene.vertices)
     count, depth = np.zeros(A, np.int64), np.zeros(A)
-    if len(b) == 0:
+    out = scene.outside(points) if len(points) else np.zeros(0, bool)
+    if not out.any():
         return count, depth
-    d, near = scene.tree.query(vertices[b, v], workers=-1)
-    pairs = np.unique(b.astype(np.int64) * A + near)  # one count per (mesh, aorta vertex)
+    d, near = scene.tree.query(np.asarray(points[out], np.float64), workers=-1)
+    pairs = np.unique(np.asarray(rows, np.int64)[out] * A + near)  # one count per (mesh, aorta vertex)
     count += np.bincount(pairs % A, minlength=A)
     np.maximum.at(depth, near, d)
     return count, depth
@@ -100,26 +110,13 @@ def posed_contact_map(result, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if len(idx) == 0:
         return count, depth
     rows = np.unique(np.asarray(result.c, np.int64)[idx])  # only the configurations posed
-    meshes = result.mesh_batch(rows)
-    dtype = _fit_dtype(cfg)
-    arr = lambda a, t=dtype: jnp.asarray(a, t)  # noqa: E731
-    cl_np = np.asarray(aorta.centerline, np.float64)
-    cl, r_in = arr(cl_np), arr(scene.inscribed_radius(cl_np))
-    B = max(1, cfg.penetration.chunk_vertices // meshes.part.shape[1])
-    c_all, origin_all = np.asarray(result.c, np.int64), cl_np[np.asarray(result.j, np.int64)]
-    q_all, w_all = np.asarray(result.q), np.asarray(result.w)
-    for start in range(0, len(idx), B):
-        sel = idx[start: start + B]
-        padded = np.concatenate([sel, np.full(B - len(sel), sel[0])])
-        cc = c_all[padded]
-        mc = np.searchsorted(rows, cc)  # the posed configurations' rows of ``meshes``
-        verts, sure = pose_and_screen(
-            arr(q_all[padded]), arr(origin_all[padded]), arr(w_all[padded]),
-            arr(batch.part_length[cc]), arr(batch.part_actuator[cc], jnp.int32),
-            arr(meshes.ring_part[mc], jnp.int32), arr(meshes.ring_s[mc]), arr(meshes.ring[mc], jnp.int32),
-            arr(meshes.radial[mc]), arr(meshes.ring_radius[mc]), cl, r_in)
-        n = len(sel)
-        k, d = contact_map(scene, np.asarray(verts)[:n], meshes.mask[mc[:n]], np.asarray(sure)[:n])
+    c = np.asarray(result.c, np.int64)[idx]
+    cl = np.asarray(aorta.centerline, np.float64)
+    for _, pts, mesh_rows, _ in posed_candidates(cfg, scene, result.mesh_batch(rows), batch, c,
+                                                 cl[np.asarray(result.j, np.int64)[idx]], np.asarray(result.q)[idx],
+                                                 np.asarray(result.w)[idx], _fit_dtype(cfg), cl,
+                                                 mesh_index=np.searchsorted(rows, c)):
+        k, d = contacts_of(scene, pts, mesh_rows)
         count += k
         np.maximum(depth, d, out=depth)
     return count, depth

@@ -21,7 +21,7 @@ from ..catheter.mesh import MeshBatch, pose_mesh
 from ..fit.objective import pairwise_sq
 from ..meshes.scene import AortaScene
 
-__all__ = ["pose_and_screen", "penetrate"]
+__all__ = ["pose_and_screen", "pose_and_candidates", "posed_candidates", "penetrate"]
 
 
 @jax.jit
@@ -56,23 +56,20 @@ def pose_and_candidates(q, origin, w, part_length, part_actuator, mc, ring_part,
     return verts, m & finite & ~sure, jnp.any(m & ~finite, axis=-1)
 
 
-def penetrate(cfg, scene: AortaScene, meshes: MeshBatch, batch: DesignBatch, c, origin, best, dtype,
-              centerline, mesh_index=None):
-    """Eq. (10) per problem: pose meshes in JAX in fixed-size chunks, test them on the host.
+def posed_candidates(cfg, scene: AortaScene, meshes: MeshBatch, batch: DesignBatch, c, origin, q, w, dtype,
+                     centerline, mesh_index=None):
+    """Pose N problems' meshes in JAX in fixed-size chunks and yield, per chunk, what the host
+    tests: ``idx`` (n,) the chunk's problems, ``points`` (m, 3) mm its ray-cast candidates in
+    vertex order, ``rows`` (m,) each candidate's problem (0..n-1) and ``bad`` (n,) the meshes
+    with a non-finite real vertex. Every other real vertex is proven inside.
 
-    ``c`` (N,) configurations, ``origin`` (N, 3) mm proximal ends, ``best`` anything with ``q``
-    (N, 4) and ``w`` (N, K, 2) (a :class:`~jaxcath.fit.solution.LaneResult`); returns the
-    penetration (N,) mm^2 and the vertices outside (N,). ``mesh_index`` (N,) are the problems'
-    rows of ``meshes`` where those hold only some configurations (default ``c``).
-
-    Vertices that a conservative screen proves inside skip the ray casting; the result is the
-    same as testing every vertex (checked in the tests)."""
+    ``c`` (N,) configurations, ``origin`` (N, 3) mm proximal ends, ``q`` (N, 4), ``w`` (N, K, 2);
+    ``mesh_index`` (N,) are the problems' rows of ``meshes`` where those hold only some
+    configurations (default ``c``)."""
     N = len(c)
     mi = np.asarray(c if mesh_index is None else mesh_index)
     V = meshes.part.shape[1]
     B = max(1, cfg.penetration.chunk_vertices // V)  # not min(N, ...): one program for any sweep size
-    pen = np.zeros(N)
-    n_out = np.zeros(N, np.int64)
     arr = lambda a, t=dtype: jnp.asarray(a, t)
     cl = arr(centerline)
     r_in = arr(scene.inscribed_radius(centerline))
@@ -87,13 +84,31 @@ def penetrate(cfg, scene: AortaScene, meshes: MeshBatch, batch: DesignBatch, c, 
         padded = np.concatenate([idx, np.full(B - len(idx), idx[0])])
         cc, mc = c[padded], mi[padded]
         verts, cand, bad = pose_and_candidates(
-            arr(best.q[padded]), arr(origin[padded]), arr(best.w[padded]),
+            arr(q[padded]), arr(origin[padded]), arr(w[padded]),
             arr(batch.part_length[cc]), arr(batch.part_actuator[cc], jnp.int32), jnp.asarray(mc, jnp.int32),
             *templates, cl, r_in)
         n = len(idx)
         flat = np.flatnonzero(np.asarray(cand)[:n])  # the candidates, in vertex order
-        pts = np.asarray(verts).reshape(-1, 3)[flat]
-        p, k = scene.penetration_of(pts, flat // V, n, cfg.penetration.distance)
-        p[np.asarray(bad)[:n]] = np.nan
+        yield idx, np.asarray(verts).reshape(-1, 3)[flat], flat // V, np.asarray(bad)[:n]
+
+
+def penetrate(cfg, scene: AortaScene, meshes: MeshBatch, batch: DesignBatch, c, origin, best, dtype,
+              centerline, mesh_index=None):
+    """Eq. (10) per problem: meshes posed in JAX (:func:`posed_candidates`), tested on the host.
+
+    ``c`` (N,) configurations, ``origin`` (N, 3) mm proximal ends, ``best`` anything with ``q``
+    (N, 4) and ``w`` (N, K, 2) (a :class:`~jaxcath.fit.solution.LaneResult`); returns the
+    penetration (N,) mm^2 and the vertices outside (N,). ``mesh_index`` (N,) are the problems'
+    rows of ``meshes`` where those hold only some configurations (default ``c``).
+
+    Vertices that a conservative screen proves inside skip the ray casting; the result is the
+    same as testing every vertex (checked in the tests)."""
+    N = len(c)
+    pen = np.zeros(N)
+    n_out = np.zeros(N, np.int64)
+    for idx, pts, rows, bad in posed_candidates(cfg, scene, meshes, batch, c, origin, best.q, best.w, dtype,
+                                                centerline, mesh_index):
+        p, k = scene.penetration_of(pts, rows, len(idx), cfg.penetration.distance)
+        p[bad] = np.nan
         pen[idx], n_out[idx] = p, k
     return pen, n_out
