@@ -149,6 +149,155 @@ def test_glb_scene_applies_node_transforms(tmp_path, tube):
 
 
 # --------------------------------------------------------------------------------------------
+# OBJ per the format (issue 22, finding 5)
+# --------------------------------------------------------------------------------------------
+
+def _obj_text(v, f, negative=False, interleave=False, corner="{}"):
+    """The tube as OBJ: all vertices then all faces, or each face after the vertices it is
+    the first to use (so a negative index counts back from the vertices defined so far)."""
+    vline = lambda p: "v {:.17g} {:.17g} {:.17g}".format(*p)  # noqa: E731
+    if not interleave:
+        lines = [vline(p) for p in v]
+        lines += ["f " + " ".join(corner.format(i - len(v) if negative else i + 1) for i in tri) for tri in f]
+        return "\n".join(lines) + "\n"
+    lines, defined = [], 0
+    for tri in f:
+        while defined <= tri.max():
+            lines.append(vline(v[defined]))
+            defined += 1
+        lines.append("f " + " ".join(corner.format(i - defined if negative else i + 1) for i in tri))
+    return "\n".join(lines) + "\n"
+
+
+@pytest.mark.parametrize("interleave", [False, True])
+@pytest.mark.parametrize("corner", ["{}", "{}/1", "{}//1", "{}/1/1"])
+def test_obj_negative_indices_equal_positive(tmp_path, tube, interleave, corner):
+    v, f = tube
+    (tmp_path / "pos.obj").write_text(_obj_text(v, f, False, interleave, corner))
+    (tmp_path / "neg.obj").write_text(_obj_text(v, f, True, interleave, corner))
+    pv, pf = read_mesh(tmp_path / "pos.obj")
+    nv, nf = read_mesh(tmp_path / "neg.obj")
+    np.testing.assert_array_equal(pv, v)
+    np.testing.assert_array_equal(pf, f)
+    np.testing.assert_array_equal(nv, pv)
+    np.testing.assert_array_equal(nf, pf)
+
+
+BLENDER_OBJ = """\
+# Blender 4.1.1
+# www.blender.org
+mtllib aorta.mtl
+o Cube
+v 1.000000 1.000000 -1.000000
+v 1.000000 -1.000000 -1.000000
+v 1.000000 1.000000 1.000000
+v 1.000000 -1.000000 1.000000
+v -1.000000 1.000000 -1.000000
+v -1.000000 -1.000000 -1.000000
+v -1.000000 1.000000 1.000000
+v -1.000000 -1.000000 1.000000
+vn -0.0000 1.0000 -0.0000
+vn -0.0000 -0.0000 1.0000
+vn -1.0000 -0.0000 -0.0000
+vn -0.0000 -1.0000 -0.0000
+vn 1.0000 -0.0000 -0.0000
+vn -0.0000 -0.0000 -1.0000
+vt 0.625000 0.500000
+vt 0.875000 0.500000
+vt 0.875000 0.750000
+vt 0.625000 0.750000
+s 0
+usemtl Material
+f 1/1/1 5/2/1 7/3/1 3/4/1
+f 4/4/2 3/4/2 7/3/2 8/1/2
+f 8/1/3 7/3/3 5/2/3 6/1/3
+f 6/1/4 2/2/4 4/3/4 8/4/4
+f 2/1/5 1/2/5 3/3/5 4/4/5
+f 6/1/6 5/2/6 1/3/6 2/4/6
+o Wedge
+  # an indented comment, a group, smoothing off, a polyline and a curve parameter (ignored)
+g wedge_group
+v 3 0 0 # a trailing comment
+v 4 0 0
+v 3 1 0
+v 3 0 \\
+  1
+vp 0.5
+s off
+l 1 2
+f -4/1 -3/2 -2/3
+f 9//1 10//1 \\
+   12//1
+f 10 11 12 9 # a quad written with plain indices
+"""
+
+
+def test_obj_blender_style_objects_groups_and_polygons(tmp_path):
+    """Header comments, mtllib, two objects, vt/vn, v/vt/vn and v//vn corners, quads, a
+    backslash continuation and CRLF line ends: every object in one surface, quads fanned."""
+    cube = [[0, 4, 6], [0, 6, 2], [3, 2, 6], [3, 6, 7], [7, 6, 4], [7, 4, 5], [5, 1, 3], [5, 3, 7],
+            [1, 0, 2], [1, 2, 3], [5, 4, 0], [5, 0, 1]]
+    want_f = cube + [[8, 9, 10], [8, 9, 11], [9, 10, 11], [9, 11, 8]]
+    for newline in ("\n", "\r\n"):
+        path = tmp_path / "blender.obj"
+        path.write_bytes(BLENDER_OBJ.replace("\n", newline).encode())
+        v, f = read_mesh(path)
+        assert v.shape == (12, 3) and v.dtype == np.float64
+        np.testing.assert_array_equal(v[8:], [[3, 0, 0], [4, 0, 0], [3, 1, 0], [3, 0, 1]])
+        np.testing.assert_array_equal(v[0], [1, 1, -1])
+        np.testing.assert_array_equal(f, want_f)
+
+
+@pytest.mark.parametrize("kw", [{}, {"include_normals": True}, {"include_texture": True}],
+                         ids=["plain", "normals", "texture"])
+def test_obj_written_by_trimesh_reads_back_equal(tmp_path, tube, kw):
+    v, f = tube
+    m = trimesh.Trimesh(v, f, process=False)
+    if kw.get("include_texture"):
+        m.visual = trimesh.visual.TextureVisuals(uv=np.random.default_rng(0).random((len(v), 2)))
+    (tmp_path / "t.obj").write_text(m.export(file_type="obj", **kw))
+    rv, rf = read_mesh(tmp_path / "t.obj")
+    np.testing.assert_allclose(rv, v, atol=1e-6)
+    np.testing.assert_array_equal(rf, f)
+
+
+@pytest.mark.parametrize("faces, fragment", [
+    ("f 1 2 3\nf 0 1 2\n", "line 7: face index 0 is out of range (OBJ indices start at 1"),
+    ("f 1 2 3\nf 1 2 5\n", "line 7: face index 5 is out of range (the file has 4 vertices)"),
+    ("f -1 -2 -3\n\nf -1 -2 -5\n", "line 8: face index -5 is out of range (4 vertices are defined before"),
+    ("v 2 2 2\nf 1 2 3 \\\n 4\nf 1 2 6\n", "line 9: face index 6 is out of range (the file has 5 vertices)"),
+    ("f 1 2\n", "line 6: a face needs at least 3 corners, this one has 2"),
+    ("f 1 2 x\n", "line 6: a face index is not an integer"),
+    ("f 1/1 /2 3\n", "line 6: a face corner has no vertex index"),
+    ("v 1 2\nf 1 2 3\n", "line 6: a vertex needs 3 coordinates (x y z), this one has 2"),
+    ("v 1 2 z\n", "line 6: a vertex coordinate is not a number"),
+])
+def test_obj_malformed_statement_names_the_line(tmp_path, faces, fragment):
+    path = tmp_path / "bad.obj"
+    path.write_text("# a square\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n" + faces)
+    with pytest.raises(JaxcathError) as ei:
+        read_mesh(path)
+    msg = str(ei.value)
+    assert msg.startswith("bad.obj: ") and fragment in msg and "\n" not in msg, msg
+
+
+def test_obj_of_two_million_faces_loads_in_seconds(tmp_path):
+    """The reader is linear and vectorised (another module repairs 2 M-face meshes)."""
+    import time
+
+    # 1 M vertices, then 1 M quads (2 M triangles) counting back from the last vertex
+    path = tmp_path / "big.obj"
+    path.write_bytes(b"# big\no big\n" + b"v 12.3456789 -45.6789012 789.0123456\n" * 1_000_000
+                     + b"vt 0.5 0.5\nvn 0 0 1\n" + b"f -4/1/1 -3/1/1 -2/1/1 -1/1/1\n" * 1_000_000)
+    t0 = time.perf_counter()
+    v, f = read_mesh(path)
+    seconds = time.perf_counter() - t0
+    assert v.shape == (1_000_000, 3) and f.shape == (2_000_000, 3)
+    np.testing.assert_array_equal(v[-1], [12.3456789, -45.6789012, 789.0123456])
+    np.testing.assert_array_equal(f[-2:], [[999_996, 999_997, 999_998], [999_996, 999_998, 999_999]])
+    assert seconds < 15.0, seconds  # about 2 s on a 2-core VM (trimesh: 10 s, and every face wrong)
+
+# --------------------------------------------------------------------------------------------
 # centre lines
 # --------------------------------------------------------------------------------------------
 

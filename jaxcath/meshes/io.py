@@ -3,7 +3,9 @@
 Surface formats, chosen by extension (case-insensitive):
 
 - ``.stl`` (ASCII and binary; read here, so that a truncated file is reported as such),
-- ``.obj``, ``.ply`` (ASCII and binary), ``.off``, ``.glb`` (through trimesh; a glTF scene is
+- ``.obj`` (read with numpy, :mod:`jaxcath.meshes.obj`: negative indices, ``v/vt/vn`` corners,
+  polygons, every object and group merged),
+- ``.ply`` (ASCII and binary), ``.off``, ``.glb`` (through trimesh; a glTF scene is
   flattened with its node transforms applied),
 - ``.vtp`` (VTK XML PolyData, what VMTK and SimVascular write; :mod:`jaxcath.meshes.vtk_xml`) and
   ``.vtk`` (legacy VTK, POLYDATA or UNSTRUCTURED_GRID; :mod:`jaxcath.meshes.vtk_legacy`), read with
@@ -29,6 +31,7 @@ import numpy as np
 from ..errors import JaxcathError, one_line, parse_error
 from ..polyline import arc_length
 from .geometry import bbox_diagonal
+from .obj import parse_obj
 from .vtk_legacy import parse_vtk, write_vtk
 from .vtk_xml import parse_vtp, write_vtp
 
@@ -157,7 +160,7 @@ def _soup(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 # --------------------------------------------------------------------------------------------
-# OBJ, PLY, OFF, GLB through trimesh
+# PLY, OFF, GLB through trimesh
 # --------------------------------------------------------------------------------------------
 
 def _read_trimesh(data: bytes, ext: str, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -226,6 +229,8 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
             v, f = parse_vtp(data, name)
         elif ext == ".vtk":
             v, f = parse_vtk(data, name)
+        elif ext == ".obj":
+            v, f = parse_obj(data, name)
         else:
             v, f = _read_trimesh(data, ext, name)
     except JaxcathError:
