@@ -73,17 +73,17 @@ def main(argv):
     n_vert = int(mask.sum())
 
     t0 = time.perf_counter()
-    exact, n_out = scene.penetration(verts, mask)
+    exact, n_out, _ = scene.penetration(verts, mask)
     exact_s = time.perf_counter() - t0
     # the same with one ray per vertex (Open3D's default), to show why the package votes over 3
     one_ray = scene.outside
     scene.outside = lambda pts: one_ray(pts, nsamples=1)
     t0 = time.perf_counter()
-    exact1, _ = scene.penetration(verts, mask)
+    exact1, _, _ = scene.penetration(verts, mask)
     exact1_s = time.perf_counter() - t0
     scene.outside = one_ray
     t0 = time.perf_counter()
-    screened, _ = scene.penetration(verts, mask, sure)
+    screened, _, _ = scene.penetration(verts, mask, sure)
     screen_s = time.perf_counter() - t0
 
     t0 = time.perf_counter()

@@ -46,7 +46,6 @@ def main(argv: list[str]) -> int:
 
     from jaxcath import load_config, run_sweep
     from jaxcath.catheter.mesh import pose_mesh
-    from jaxcath.meshes.scene import AortaScene
     from jaxcath.study.penetration import penetrate
     from jaxcath.study.sdf import build_sdf, sdf_penetration
 
@@ -102,8 +101,8 @@ def main(argv: list[str]) -> int:
     # the sweep's stage once more, in this warm process (the sweep's own timing may include
     # compiling its posing program)
     t0 = time.perf_counter()
-    pen_exact, _ = penetrate(cfg, AortaScene(aorta.vertices, aorta.faces), m, r.batch, r.c, cl[r.j],
-                             SimpleNamespace(q=r.q, w=r.w), dtype, cl)
+    pen_exact = penetrate(cfg, aorta.scene(), m, r.batch, r.c, cl[r.j],
+                          SimpleNamespace(q=r.q, w=r.w), dtype, cl).d_p
     exact_warm_s = time.perf_counter() - t0
     assert np.array_equal(np.nan_to_num(pen_exact, nan=-1.0), np.nan_to_num(r.penetration, nan=-1.0))
 

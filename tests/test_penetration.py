@@ -88,7 +88,7 @@ def test_inside_points_give_zero(coarse, fine):
     pts = np.column_stack([rr * np.cos(ph), rr * np.sin(ph), rng.uniform(-99.9, 99.9, n)])
     for _, scene in (coarse, fine):
         assert not scene.outside(pts).any()
-        d_p, n_out = scene.penetration(pts[None], np.ones((1, n), bool))
+        d_p, n_out, _ = scene.penetration(pts[None], np.ones((1, n), bool))
         assert d_p[0] == 0.0 and n_out[0] == 0
 
 
@@ -115,7 +115,7 @@ def test_crossing_matches_brute_force(coarse, fine, depth):
     pts = _crossing_catheter(depth)
     assert_clear_of_wall(pts)
     for mesh, scene in (coarse, fine):
-        d_p, n_out = scene.penetration(pts[None], np.ones((1, len(pts)), bool))
+        d_p, n_out, _ = scene.penetration(pts[None], np.ones((1, len(pts)), bool))
         ref, ref_n = brute_force(pts, mesh.vertices)
         assert n_out[0] == ref_n > 0
         assert d_p[0] == pytest.approx(ref, rel=1e-9)
@@ -126,7 +126,7 @@ def test_through_the_cap_matches_brute_force(fine):
     z = 80.2 + 0.4 * np.arange(60)  # along the axis, out through the top cap by 3.8 mm
     pts = np.column_stack([np.full_like(z, 2.0), np.full_like(z, -1.0), z])
     assert_clear_of_wall(pts)
-    d_p, n_out = scene.penetration(pts[None], np.ones((1, len(pts)), bool))
+    d_p, n_out, _ = scene.penetration(pts[None], np.ones((1, len(pts)), bool))
     ref, ref_n = brute_force(pts, mesh.vertices)
     assert n_out[0] == ref_n == np.sum(z > 100.0)
     assert d_p[0] == pytest.approx(ref, rel=1e-9)
@@ -144,7 +144,7 @@ def test_closed_form_on_vertex_columns(fine, depth):
     inside = np.column_stack([np.full(5, 3.0), np.zeros(5), np.arange(5.0)])
     pts = np.concatenate([np.column_stack([(R + t) * np.cos(phi), (R + t) * np.sin(phi), z]), inside])
     assert_clear_of_wall(pts)
-    d_p, n_out = scene.penetration(pts[None], np.ones((1, len(pts)), bool))
+    d_p, n_out, _ = scene.penetration(pts[None], np.ones((1, len(pts)), bool))
     assert n_out[0] == len(z)
     assert d_p[0] == pytest.approx(np.sum(t**2), rel=1e-9)
 
@@ -163,7 +163,7 @@ def test_closed_form_within_mesh_spacing(fine):
     half_diag = 0.5 * math.hypot(arc * (R + 6.0) / R, 1.0)
     assert np.all(d >= t - 1e-9)
     assert np.all(d <= t + half_diag)
-    d_p, _ = scene.penetration(pts[None], np.ones((1, n), bool))
+    d_p, _, _ = scene.penetration(pts[None], np.ones((1, n), bool))
     assert np.sum(t**2) <= d_p[0] <= np.sum((t + half_diag) ** 2)
 
 
@@ -185,7 +185,7 @@ def test_mask_nan_and_batch_rows(coarse):
     mask[2, -2:] = False
     b[3, 7] = [np.nan, 0.0, 0.0]  # row 3: a real NaN vertex -> NaN
     mask[4] = False               # row 4: all padding -> 0
-    d_p, n_out = scene.penetration(b, mask)
+    d_p, n_out, _ = scene.penetration(b, mask)
 
     assert d_p[0] == pytest.approx(ref) and n_out[0] == ref_n
     r1, n1 = brute_force(base, mesh.vertices, mask=mask[1])
@@ -219,7 +219,7 @@ def test_sdf_surrogate_approaches_eq10():
     vals = jnp.asarray(grid.values)
     pts = _crossing_catheter(3.0, n=60) * np.array([1.0, 1.0, 0.6])  # z in [-18, 18]
     assert_clear_of_wall(pts, height=60.0)
-    hard, n_out = scene.penetration(pts[None], np.ones((1, len(pts)), bool))
+    hard, n_out, _ = scene.penetration(pts[None], np.ones((1, len(pts)), bool))
     assert n_out[0] > 0 and hard[0] > 1.0
     jp = jnp.asarray(pts, jnp.float32)
     mask = jnp.ones(len(pts), bool)
@@ -263,7 +263,7 @@ def test_catheter_mesh_penetration_grows_with_shift(fine, straight_catheter):
     for s in shifts:
         v = straight_catheter + np.array([s, 0.0, 0.0])
         assert_clear_of_wall(v, band=1e-3)
-        d_p, n_out = scene.penetration(v[None], np.ones((1, len(v)), bool))
+        d_p, n_out, _ = scene.penetration(v[None], np.ones((1, len(v)), bool))
         ref, ref_n = brute_force(v, mesh.vertices)
         assert n_out[0] == ref_n
         assert d_p[0] == pytest.approx(ref, rel=1e-9, abs=1e-12)
@@ -291,5 +291,5 @@ def test_builtin_aorta_centerline_inside():
     n = np.cross(t, [0.0, 0.0, 1.0])
     n /= np.linalg.norm(n)
     p = a.centerline[i] + (a.radius[i] + 2.0) * n
-    d_p, n_out = scene.penetration(p[None, None], np.ones((1, 1), bool))
+    d_p, n_out, _ = scene.penetration(p[None, None], np.ones((1, 1), bool))
     assert n_out[0] == 1 and 2.0 - 0.05 <= math.sqrt(d_p[0]) <= 2.0 + 1.0

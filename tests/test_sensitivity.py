@@ -448,8 +448,8 @@ def test_surface_penetration_is_at_most_the_vertex_one():
     pts = u * radius
     mask = np.ones(pts.shape[:2], bool)
     mask[1, 150:] = False  # padding is not counted
-    dv, nv = scene.penetration(pts, mask, distance="vertex")
-    ds, ns = scene.penetration(pts, mask, distance="surface")
+    dv, nv, _ = scene.penetration(pts, mask, distance="vertex")
+    ds, ns, _ = scene.penetration(pts, mask, distance="surface")
     np.testing.assert_array_equal(nv, ns)  # the same vertices are outside
     assert dv[0] == ds[0] == 0 and nv[0] == 0
     assert np.all(ds[1:] > 0)

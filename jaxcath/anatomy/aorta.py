@@ -33,6 +33,11 @@ class Aorta:
         Where it came from (``"builtin"``, a mesh file, ``"synthaorta:PATH#N"``).
     notes : tuple of str
         What loading did, one line each (units taken, repairs, how the centre line was found).
+    end_faces : (k,) int64, or None
+        The triangles that close the vessel's ends (caps the repair added, the flat cut faces
+        of a surface that arrived closed, the built-in tube's end disks). They are not wall: a
+        catheter vertex past one of them has left the modelled vessel and is counted as past
+        an end, never as penetration (eq. 10). None: unknown (every face is wall).
     """
 
     vertices: np.ndarray
@@ -42,6 +47,7 @@ class Aorta:
     radius: np.ndarray | None = None
     source: str = "builtin"
     notes: tuple[str, ...] = ()
+    end_faces: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         v = np.asarray(self.vertices, dtype=np.float64)
@@ -61,6 +67,28 @@ class Aorta:
             if r.shape != (c.shape[0],):
                 raise ValueError(f"radius must be ({c.shape[0]},), got {r.shape}")
             object.__setattr__(self, "radius", r)
+        if self.end_faces is not None:
+            e = np.unique(np.asarray(self.end_faces, dtype=np.int64).reshape(-1))
+            if len(e) and (e[0] < 0 or e[-1] >= f.shape[0]):
+                raise ValueError(f"end_faces must index faces (0..{f.shape[0] - 1})")
+            object.__setattr__(self, "end_faces", e)
+
+    def scene(self):
+        """The ray-casting :class:`~jaxcath.meshes.scene.AortaScene` of this surface, with its
+        end faces marked (so eq. 10 and the contact map count only the wall)."""
+        from ..meshes.scene import AortaScene  # Open3D: imported on first use only
+
+        return AortaScene(self.vertices, self.faces, self.end_faces)
+
+    def end_clearance(self, points: np.ndarray | None = None) -> np.ndarray:
+        """(n,) mm: distance from each point (default: the centre line's) to the nearest end
+        face; inf where the ends are unknown or there are none."""
+        pts = self.centerline if points is None else np.asarray(points, np.float64)
+        if self.end_faces is None or len(self.end_faces) == 0:
+            return np.full(len(pts), np.inf)
+        from ..meshes.geometry import point_triangle_distance
+
+        return point_triangle_distance(pts, self.vertices[self.faces[self.end_faces]])
 
     @property
     def centerline_length_mm(self) -> float:

@@ -306,10 +306,12 @@ def builtin_aorta(seed: int = 0, spacing_mm: float = 3.97, mesh_spacing_mm: floa
         v_all.append(cv)
         f_all.append(cf)
         nv += len(cv)
+    faces_all = np.concatenate(f_all).astype(np.int64)
     return Aorta(
         vertices=np.concatenate(v_all),
-        faces=np.concatenate(f_all).astype(np.int64),
+        faces=faces_all,
         centerline=centerline,
         name=f"builtin_aorta(seed={seed})",
         radius=radius,
+        end_faces=np.arange(len(faces), len(faces_all)),  # the two end disks: not wall
     )

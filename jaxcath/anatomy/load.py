@@ -22,6 +22,7 @@ from ..polyline import arc_length, resample_polyline
 from .aorta import Aorta
 from .builtin import builtin_aorta
 from .transform import transform_anatomy
+from .vessel_ends import end_faces
 
 __all__ = ["Surface", "load_surface", "load_anatomy", "orient_centerline", "anatomy_name",
            "check_centerline_inside", "spline_through"]
@@ -153,7 +154,8 @@ def _load(acfg: AortaConfig, mesh: str | None) -> Aorta:
     n_out = check_centerline_inside(scene, cl, Path(acfg.centerline).name or surf.name)
     notes.append(f"centre line {arc_length(cl)[-1]:.0f} mm, {len(cl)} points at {acfg.spacing_mm} mm"
                  + (f", {n_out} end points on or outside the wall" if n_out else ", all inside the lumen"))
-    return Aorta(surf.vertices, surf.faces, cl, surf.name, source=spec, notes=tuple(notes))
+    ends = end_faces(surf.vertices, surf.faces, surf.caps)
+    return Aorta(surf.vertices, surf.faces, cl, surf.name, source=spec, notes=tuple(notes), end_faces=ends)
 
 
 def orient_centerline(scene, centerline: np.ndarray) -> tuple[np.ndarray, str]:

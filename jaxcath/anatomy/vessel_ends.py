@@ -16,7 +16,7 @@ import numpy as np
 from ..meshes.geometry import face_geometry
 from ..meshes.topology import edge_table
 
-__all__ = ["VesselEnd", "find_vessel_ends", "ends_from_caps", "candidate_ends"]
+__all__ = ["VesselEnd", "find_vessel_ends", "ends_from_caps", "candidate_ends", "end_faces"]
 
 
 @dataclass(frozen=True)
@@ -215,6 +215,14 @@ def candidate_ends(v, f, caps=None) -> list[VesselEnd]:
             if not taken[e.face_ids].any()
             and all(np.linalg.norm(e.centre - c.centre) > 0.5 * max(e.radius, c.radius) for c in capped)]
     return sorted(capped + flat, key=lambda e: -e.radius)
+
+
+def end_faces(v, f, caps=None) -> np.ndarray:
+    """(k,) int64, sorted: the triangles of every vessel end of a closed lumen surface
+    (:func:`candidate_ends`): the faces that close the vessel, not its wall."""
+    ends = candidate_ends(v, f, caps)
+    ids = [np.asarray(e.face_ids, np.int64) for e in ends]
+    return np.unique(np.concatenate(ids)) if ids else np.zeros(0, np.int64)
 
 
 def _unit(x) -> np.ndarray:

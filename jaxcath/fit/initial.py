@@ -78,15 +78,16 @@ def curvature_integral(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return s, np.concatenate([np.zeros((1, 2)), np.cumsum(inc, axis=0)])
 
 
-def positions(centerline: np.ndarray, lengths: np.ndarray) -> list[np.ndarray]:
-    """Aorta positions per configuration: every ``q_j`` from the first point until the tip of a
+def positions(centerline: np.ndarray, lengths: np.ndarray, first: int = 0) -> list[np.ndarray]:
+    """Aorta positions per configuration: every ``q_j`` from point ``first`` until the tip of a
     catheter of length ``L`` (following the centre line) reaches its end, within half a spacing.
 
     Returns a list of (J_c,) int arrays.
     """
     s = arc_length(centerline)
     h = np.median(np.diff(s))
-    return [np.nonzero(s + L <= s[-1] + 0.5 * h)[0] for L in np.asarray(lengths, float)]
+    return [np.nonzero((s + L <= s[-1] + 0.5 * h) & (np.arange(len(s)) >= first))[0]
+            for L in np.asarray(lengths, float)]
 
 
 def geometric_starts(centerline: np.ndarray, batch, c: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["bbox_diagonal", "face_geometry", "signed_volume"]
+__all__ = ["bbox_diagonal", "face_geometry", "point_triangle_distance", "signed_volume"]
 
 
 def bbox_diagonal(vertices: np.ndarray) -> float:
@@ -54,3 +54,60 @@ def signed_volume(v: np.ndarray, f: np.ndarray) -> float:
     """
     t = v[f] - v.mean(axis=0)
     return float(np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])).sum() / 6.0)
+
+
+def point_triangle_distance(points: np.ndarray, triangles: np.ndarray, chunk: int = 2_000_000) -> np.ndarray:
+    """Distance from each point to the nearest of a set of triangles (brute force).
+
+    Meant for small triangle sets (the end caps of a vessel, a few thousand faces at most):
+    every point is tested against every triangle, in chunks of about ``chunk`` pairs.
+
+    Parameters
+    ----------
+    points : (n, 3) float64, mm
+    triangles : (k, 3, 3) float64, mm
+        Corner coordinates of each triangle.
+
+    Returns
+    -------
+    (n,) float64, mm (inf if there are no triangles)
+    """
+    p = np.asarray(points, np.float64).reshape(-1, 3)
+    t = np.asarray(triangles, np.float64).reshape(-1, 3, 3)
+    if len(t) == 0:
+        return np.full(len(p), np.inf)
+    out = np.empty(len(p))
+    step = max(1, chunk // len(t))
+    for lo in range(0, len(p), step):
+        q = p[lo:lo + step, None, :]  # (m, 1, 3) against (k, 3)
+        d = q - _closest_on_triangles(q, t[:, 0], t[:, 1], t[:, 2])
+        out[lo:lo + step] = np.sqrt(np.min(np.einsum("mkx,mkx->mk", d, d), axis=1))
+    return out
+
+
+def _closest_on_triangles(p, a, b, c):
+    """Closest point of triangles (a, b, c) (k, 3) to points p (m, 1, 3): (m, k, 3), by the
+    Voronoi regions of the corners, edges and face (Ericson, Real-Time Collision Detection 5.1.5);
+    degenerate triangles fall back to their edges."""
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = np.sum(ab * ap, -1), np.sum(ac * ap, -1)
+    bp, cp = p - b, p - c
+    d3, d4 = np.sum(ab * bp, -1), np.sum(ac * bp, -1)
+    d5, d6 = np.sum(ab * cp, -1), np.sum(ac * cp, -1)
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+    tiny = 1e-300
+    # the face region (the general case), then the edges and corners override it where they hold
+    den = va + vb + vc
+    den = np.where(np.abs(den) < tiny, tiny, den)
+    res = a + (vb / den)[..., None] * ab + (vc / den)[..., None] * ac
+    t_ab = d1 / np.where(np.abs(d1 - d3) < tiny, tiny, d1 - d3)
+    res = np.where(((vc <= 0) & (d1 >= 0) & (d3 <= 0))[..., None], a + t_ab[..., None] * ab, res)
+    t_ac = d2 / np.where(np.abs(d2 - d6) < tiny, tiny, d2 - d6)
+    res = np.where(((vb <= 0) & (d2 >= 0) & (d6 <= 0))[..., None], a + t_ac[..., None] * ac, res)
+    e = (d4 - d3) + (d5 - d6)
+    t_bc = (d4 - d3) / np.where(np.abs(e) < tiny, tiny, e)
+    res = np.where(((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0))[..., None], b + t_bc[..., None] * (c - b), res)
+    res = np.where(((d1 <= 0) & (d2 <= 0))[..., None], a + 0 * p, res)
+    res = np.where(((d3 >= 0) & (d4 <= d3))[..., None], b + 0 * p, res)
+    res = np.where(((d6 >= 0) & (d5 <= d6))[..., None], c + 0 * p, res)
+    return res

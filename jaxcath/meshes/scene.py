@@ -3,16 +3,33 @@
 One :class:`AortaScene` answers the geometric questions every stage asks of the wall: inside
 or outside (ray casting, a majority vote over 3 rays), the distance to the nearest triangle,
 the largest inscribed radius around centre-line points, and eq. (10)'s per-vertex penetration.
+
+The surface is closed, but not all of it is wall: the faces that close the vessel's ends (the
+repair's caps, the cut faces of a closed segmentation) only bound the modelled piece of the
+vessel. An outside point whose nearest triangle is such an end face has left through an end:
+it is counted as *past an end*, never as penetration.
 Repair, centre-line extraction, SynthAorta, anatomy loading and the penetration stage use it.
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from ..errors import JaxcathError
 
-__all__ = ["AortaScene", "check_watertight"]
+__all__ = ["AortaScene", "Penetration", "check_watertight"]
+
+
+class Penetration(NamedTuple):
+    """Eq. (10) per posed mesh: ``d_p`` (B,) mm^2 (NaN for a mesh with a non-finite vertex),
+    ``n_out`` (B,) vertices outside the wall, ``n_past`` (B,) vertices past a vessel end
+    (outside the surface, nearest an end face: not penetration, not in ``d_p``)."""
+
+    d_p: np.ndarray
+    n_out: np.ndarray
+    n_past: np.ndarray
 
 
 class AortaScene:
@@ -23,9 +40,11 @@ class AortaScene:
     vertices : (V, 3) float, mm
     faces : (F, 3) int
         A closed (watertight) surface: inside/outside is undefined otherwise.
+    end_faces : (k,) int, optional
+        The faces that close the vessel's ends (not wall); none by default.
     """
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, end_faces: np.ndarray | None = None):
         import open3d as o3d
         from scipy.spatial import cKDTree
 
@@ -37,6 +56,17 @@ class AortaScene:
         self.scene = o3d.t.geometry.RaycastingScene()
         self.scene.add_triangles(mesh)
         self.tree = cKDTree(self.vertices)
+        self.is_end = np.zeros(len(faces), bool)
+        if end_faces is not None:
+            self.is_end[np.asarray(end_faces, np.int64)] = True
+
+    def past_end(self, points: np.ndarray) -> np.ndarray:
+        """(n,) bool: of points (n, 3) mm known to be outside, those whose nearest triangle is
+        an end face (they left the vessel through an end, not through its wall)."""
+        if len(points) == 0 or not self.is_end.any():
+            return np.zeros(len(points), bool)
+        pts = self._o3d.core.Tensor(np.ascontiguousarray(points, np.float32))
+        return self.is_end[self.scene.compute_closest_points(pts)["primitive_ids"].numpy().astype(np.int64)]
 
     def outside(self, points: np.ndarray, nsamples: int = 3) -> np.ndarray:
         """(n,) bool: points (n, 3) mm outside the surface (ray-casting parity).
@@ -75,8 +105,8 @@ class AortaScene:
 
     def contacts(self, vertices: np.ndarray, mask: np.ndarray, inside: np.ndarray | None = None,
                  distance: str = "vertex") -> tuple[np.ndarray, np.ndarray]:
-        """Which vertices of a batch of posed meshes are outside, and the wall point each is
-        measured to.
+        """Which vertices of a batch of posed meshes are outside the wall, and the wall point
+        each is measured to (vertices past an end are not outside the wall).
 
         Parameters
         ----------
@@ -102,20 +132,21 @@ class AortaScene:
             sel &= ~inside.reshape(-1)
         out = np.zeros(len(flat), bool)
         out[sel] = self.outside(flat[sel])
+        i = np.flatnonzero(out)
+        out[i[self.past_end(flat[i])]] = False
         wall = np.where(finite[:, None], flat, 0.0)
         wall[out] = self.nearest_wall_point(flat[out], distance)
         return out.reshape(B, V), wall.reshape(B, V, 3)
 
     def penetration(self, vertices: np.ndarray, mask: np.ndarray,
-                    inside: np.ndarray | None = None, distance: str = "vertex") -> tuple[np.ndarray, np.ndarray]:
+                    inside: np.ndarray | None = None, distance: str = "vertex") -> Penetration:
         """Eq. (10) for a batch of posed meshes (arguments as :meth:`contacts`).
 
         Returns
         -------
-        d_p : (B,) float, mm^2
-            NaN for a mesh with a non-finite vertex.
-        n_out : (B,) int
-            Number of vertices outside.
+        Penetration
+            ``d_p`` (B,) mm^2 (NaN for a mesh with a non-finite vertex), ``n_out`` (B,) the
+            vertices outside the wall, ``n_past`` (B,) those past an end (not in ``d_p``).
         """
         # only the candidates and the outside vertices are touched: a batch holds millions of
         # vertices, and full-size temporaries cost more than the ray casting itself
@@ -127,19 +158,23 @@ class AortaScene:
         if inside is not None:
             sel &= ~inside.reshape(-1)
         cand = np.flatnonzero(sel)
-        d_p, n_out = self.penetration_of(flat[cand], cand // V, B, distance)
-        d_p[~(finite | ~real).reshape(B, V).all(axis=1)] = np.nan
-        return d_p, n_out
+        res = self.penetration_of(flat[cand], cand // V, B, distance)
+        res.d_p[~(finite | ~real).reshape(B, V).all(axis=1)] = np.nan
+        return res
 
     def penetration_of(self, points: np.ndarray, rows: np.ndarray, B: int,
-                       distance: str = "vertex") -> tuple[np.ndarray, np.ndarray]:
+                       distance: str = "vertex") -> Penetration:
         """Eq. (10) from candidate vertices alone: points (n, 3) mm, each of mesh ``rows`` (n,)
-        of B; every other vertex is known to be inside. Returns d_p (B,) mm^2 and n_out (B,)."""
+        of B; every other vertex is known to be inside. Returns d_p (B,) mm^2, n_out (B,) the
+        vertices outside the wall and n_past (B,) those past an end (left out of d_p)."""
         out = self.outside(points) if len(points) else np.zeros(0, bool)
         pts = np.asarray(points[out], np.float64)
-        d2 = np.sum((pts - self.nearest_wall_point(pts, distance)) ** 2, axis=1)
         row = np.asarray(rows)[out]
-        return np.bincount(row, weights=d2, minlength=B).astype(np.float64), np.bincount(row, minlength=B)
+        past = self.past_end(pts)
+        pts, row_wall = pts[~past], row[~past]
+        d2 = np.sum((pts - self.nearest_wall_point(pts, distance)) ** 2, axis=1)
+        return Penetration(np.bincount(row_wall, weights=d2, minlength=B).astype(np.float64),
+                           np.bincount(row_wall, minlength=B), np.bincount(row[past], minlength=B))
 
 
 def check_watertight(vertices: np.ndarray, faces: np.ndarray, name: str) -> None:

@@ -87,7 +87,6 @@ def _token(cfg, folder: Path) -> str:
 def _context(cfg, aorta, folder: Path):
     """This worker's plan, scene and store for the sweep of ``cfg`` on ``aorta`` into ``folder``
     (call with :data:`_LOCK` held)."""
-    from ..meshes.scene import AortaScene
     from ..study.sweep import plan_sweep
     from .staging import RESUME_DIR
     from .store import open_store, sweep_fingerprint
@@ -103,7 +102,7 @@ def _context(cfg, aorta, folder: Path):
         plan.solver.compile()
         sink = open_store(folder, cfg)(aorta, list(plan.problems.batch.names), plan.J, cfg.design.max_actuators,
                                        cfg.output.block_configs)
-        _CONTEXT[key] = (plan, AortaScene(aorta.vertices, aorta.faces), sink)
+        _CONTEXT[key] = (plan, aorta.scene(), sink)
     return _CONTEXT[key]
 
 

@@ -65,8 +65,11 @@ def load_run(folder: str | Path):
     flat = concat_blocks([from_grids(grids, slice(0, len(batch.names)))], batch.actuator_length.shape[1])
     mesh = trimesh.load(folder / "aorta.ply", process=False, force="mesh")
     centerline = np.loadtxt(folder / "aorta_centerline.csv", delimiter=",", skiprows=1, ndmin=2)
+    face_data = mesh.metadata.get("_ply_raw", {}).get("face", {}).get("data")
+    ends = (np.flatnonzero(face_data["vessel_end"]) if face_data is not None and "vessel_end" in face_data.dtype.names
+            else None)
     aorta = Aorta(np.asarray(mesh.vertices), np.asarray(mesh.faces), centerline, manifest.get("aorta", folder.name),
-                  source=manifest.get("aorta_source", ""), notes=tuple(manifest.get("aorta_notes", ())))
+                  source=manifest.get("aorta_source", ""), notes=tuple(manifest.get("aorta_notes", ())), end_faces=ends)
     counts = manifest.get("lane_status_counts", {})
     by_code = {code: counts.get(status_key(n), 0) for code, n in STATUS_NAMES.items()}
     return result_from_blocks(cfg, batch, aorta, flat, by_code, timings_s=dict(manifest.get("timings_s", {})),

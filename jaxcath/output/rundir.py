@@ -150,7 +150,11 @@ def write_contents(result, tmp: Path, run_id: str, figures: bool, command: str =
         save_npz(tmp / "trajectories.npz", trajectory_arrays(result))
     np.savetxt(tmp / "aorta_centerline.csv", result.aorta.centerline, delimiter=",", header="x,y,z",
                comments="", fmt="%.6f")
-    trimesh.Trimesh(result.aorta.vertices, result.aorta.faces, process=False).export(tmp / "aorta.ply")
+    surface = trimesh.Trimesh(result.aorta.vertices, result.aorta.faces, process=False)
+    if result.aorta.end_faces is not None:  # which faces close the vessel's ends (not wall), for load_run
+        surface.face_attributes["vessel_end"] = np.isin(np.arange(len(surface.faces)),
+                                                        result.aorta.end_faces).astype(np.uint8)
+    surface.export(tmp / "aorta.ply")
     t_vtk = time.perf_counter()
     write_vtk_files(result, tmp)  # aorta.vtp, centerline.vtp, catheters/ (ParaView, 3D Slicer)
     t_vtk = time.perf_counter() - t_vtk

@@ -57,7 +57,8 @@ def sweep_fingerprint(cfg, aorta) -> str:
     from ..config import to_toml
 
     h = hashlib.sha256(to_toml(dataclasses.replace(cfg, output=type(cfg.output)())).encode())
-    for a in (aorta.vertices, aorta.faces, aorta.centerline):
+    ends = () if aorta.end_faces is None else (aorta.end_faces,)  # which faces are wall decides eq. (10)
+    for a in (aorta.vertices, aorta.faces, aorta.centerline, *ends):
         a = np.ascontiguousarray(a)
         h.update(str((a.dtype, a.shape)).encode() + a.tobytes())
     return h.hexdigest()

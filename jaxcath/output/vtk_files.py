@@ -49,8 +49,8 @@ def contact_map(scene: AortaScene, vertices: np.ndarray, mask: np.ndarray,
                 inside: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Where a batch of posed catheter meshes touches the wall, per aorta-mesh vertex.
 
-    A catheter vertex outside the aorta is assigned to its nearest aorta-mesh vertex (eq. 10's
-    correspondence, ``distance="vertex"``).
+    A catheter vertex outside the aorta wall is assigned to its nearest aorta-mesh vertex (eq.
+    10's correspondence, ``distance="vertex"``); a vertex past a vessel end touches no wall.
 
     Parameters
     ----------
@@ -86,6 +86,8 @@ def contacts_of(scene: AortaScene, points: np.ndarray, rows: np.ndarray) -> tupl
     A = len(scene.vertices)
     count, depth = np.zeros(A, np.int64), np.zeros(A)
     out = scene.outside(points) if len(points) else np.zeros(0, bool)
+    i = np.flatnonzero(out)
+    out[i[scene.past_end(points[i])]] = False  # past a vessel end: not wall contact
     if not out.any():
         return count, depth
     d, near = scene.tree.query(np.asarray(points[out], np.float64), workers=-1)
@@ -104,7 +106,7 @@ def posed_contact_map(result, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     posed as :func:`jaxcath.study.penetration.penetrate` poses them: fixed-size chunks of
     ``penetration.chunk_vertices // V`` meshes (padded with the first), one compiled program."""
     cfg, batch, aorta = result.cfg, result.batch, result.aorta
-    scene = AortaScene(aorta.vertices, aorta.faces)
+    scene = aorta.scene()
     A = len(scene.vertices)
     count, depth = np.zeros(A, np.int64), np.zeros(A)
     if len(idx) == 0:
@@ -191,7 +193,7 @@ def _write_centerline(result, path: Path) -> Path:
     a = result.aorta
     cl = np.asarray(a.centerline, np.float64)
     radius = (np.asarray(a.radius, np.float64) if a.radius is not None
-              else AortaScene(a.vertices, a.faces).inscribed_radius(cl))
+              else a.scene().inscribed_radius(cl))
     t, n = centerline_frame(cl)
     write_vtp(path, cl, lines=[np.arange(len(cl))] if len(cl) > 1 else None,
               point_data={"MaximumInscribedSphereRadius": radius, "Abscissas": arc_length(cl),

@@ -42,6 +42,7 @@ GRID_FIELDS = {
     "objective_solver": ("float64", np.nan, ""),
     "penetration": ("float64", np.nan, ""),
     "n_outside": ("int64", 0, ""),
+    "n_past_end": ("int64", 0, ""),
     "quaternion": ("float64", np.nan, "4"),
     "radius": ("float64", np.nan, "K"),
     "eta": ("float64", np.nan, "K"),
@@ -60,7 +61,8 @@ class BlockResult(NamedTuple):
     """Flat per-problem results of consecutive configurations, configuration-major (float64 and
     int64, as stored). c, j : (N,) configuration and position index; q : (N, 4); w : (N, K, 2)
     1/mm; objective, solver_objective, constraint : (N,); status, start_kind : (N,);
-    penetration : (N,) mm^2; n_outside : (N,)."""
+    penetration : (N,) mm^2; n_outside : (N,) catheter vertices outside the wall; n_past_end :
+    (N,) vertices past a vessel end (not penetration)."""
 
     c: np.ndarray
     j: np.ndarray
@@ -73,6 +75,7 @@ class BlockResult(NamedTuple):
     start_kind: np.ndarray
     penetration: np.ndarray
     n_outside: np.ndarray
+    n_past_end: np.ndarray
 
 
 def block_ranges(n_configs: int, block_configs: int) -> list[slice]:
@@ -98,13 +101,14 @@ def solve_block(cfg: SweepConfig, problems: Problems, solver, scene, rows: slice
                          n_rings=pads["R"])
     t2 = time.perf_counter()
     cl = problems.centerlines[0]
-    pen, n_out = penetrate(cfg, scene, meshes, problems.batch, sub.c, cl[sub.j], best, problems.dtype, cl,
+    pen, n_out, n_past = penetrate(cfg, scene, meshes, problems.batch, sub.c, cl[sub.j], best, problems.dtype, cl,
                            mesh_index=sub.c - rows.start)
     t3 = time.perf_counter()
     f8 = lambda a: np.asarray(a, np.float64)
     i8 = lambda a: np.asarray(a, np.int64)
     blk = BlockResult(i8(sub.c), i8(sub.j), f8(best.q), f8(best.w), f8(best.objective), f8(best.solver_objective),
-                      f8(best.constraint), i8(best.status), i8(fits.start_kind), f8(pen), i8(n_out))
+                      f8(best.constraint), i8(best.status), i8(fits.start_kind), f8(pen), i8(n_out),
+                      i8(n_past))
     counts = {str(k): int(np.sum(fits.lane_status == k)) for k in STATUS_NAMES}
     record = {"lanes": int(len(fits.lane_status)), "lane_status_counts": counts, "problems": int(sub.n),
               "timings_s": {"fit": round(t1 - t0, 4), "meshes": round(t2 - t1, 4), "penetration": round(t3 - t2, 4)}}
@@ -134,7 +138,8 @@ def to_grids(blk: BlockResult, batch, centerline: np.ndarray, rows: slice, J: in
     s = arc_length(np.asarray(centerline, float))
     values = {"position_index": blk.j, "position_mm": s[blk.j], "valid": np.ones(len(local), bool),
               "objective": blk.objective, "objective_solver": blk.solver_objective, "penetration": blk.penetration,
-              "n_outside": blk.n_outside, "quaternion": blk.q, "radius": np.where(mask, radius, np.nan),
+              "n_outside": blk.n_outside, "n_past_end": blk.n_past_end, "quaternion": blk.q,
+              "radius": np.where(mask, radius, np.nan),
               "eta": paper_eta(blk.w, mask), "bending_vector": blk.w, "status": blk.status,
               "start_kind": blk.start_kind, "constraint": blk.constraint}
     out = {}
@@ -152,7 +157,8 @@ def from_grids(grids: dict[str, np.ndarray], rows: slice) -> BlockResult:
     g = lambda name: np.asarray(grids[name])[v]
     return BlockResult(c, g("position_index"), g("quaternion"), g("bending_vector"), g("objective"),
                        g("objective_solver"), g("constraint"), g("status"), g("start_kind"), g("penetration"),
-                       g("n_outside"))
+                       g("n_outside"),
+                       g("n_past_end") if "n_past_end" in grids else np.zeros(int(v.sum()), np.int64))  # older stores
 
 
 def concat_blocks(blocks: list[BlockResult], K: int) -> BlockResult:
@@ -160,7 +166,8 @@ def concat_blocks(blocks: list[BlockResult], K: int) -> BlockResult:
     if not blocks:
         z = np.zeros(0)
         return BlockResult(z.astype(np.int64), z.astype(np.int64), np.zeros((0, 4)), np.zeros((0, K, 2)), z, z, z,
-                           z.astype(np.int64), z.astype(np.int64), z, z.astype(np.int64))
+                           z.astype(np.int64), z.astype(np.int64), z, z.astype(np.int64),
+                           z.astype(np.int64))
     return BlockResult(*(np.concatenate(x) for x in zip(*blocks)))
 
 

@@ -19,7 +19,7 @@ import numpy as np
 from ..catheter.design import DesignBatch
 from ..catheter.mesh import MeshBatch, pose_mesh
 from ..fit.objective import pairwise_sq
-from ..meshes.scene import AortaScene
+from ..meshes.scene import AortaScene, Penetration
 
 __all__ = ["pose_and_screen", "pose_and_candidates", "posed_candidates", "penetrate"]
 
@@ -98,7 +98,8 @@ def penetrate(cfg, scene: AortaScene, meshes: MeshBatch, batch: DesignBatch, c, 
 
     ``c`` (N,) configurations, ``origin`` (N, 3) mm proximal ends, ``best`` anything with ``q``
     (N, 4) and ``w`` (N, K, 2) (a :class:`~jaxcath.fit.solution.LaneResult`); returns the
-    penetration (N,) mm^2 and the vertices outside (N,). ``mesh_index`` (N,) are the problems'
+    :class:`~jaxcath.meshes.scene.Penetration`: the penetration (N,) mm^2, the vertices outside
+    the wall (N,) and those past a vessel end (N,). ``mesh_index`` (N,) are the problems'
     rows of ``meshes`` where those hold only some configurations (default ``c``).
 
     Vertices that a conservative screen proves inside skip the ray casting; the result is the
@@ -106,9 +107,10 @@ def penetrate(cfg, scene: AortaScene, meshes: MeshBatch, batch: DesignBatch, c, 
     N = len(c)
     pen = np.zeros(N)
     n_out = np.zeros(N, np.int64)
+    n_past = np.zeros(N, np.int64)
     for idx, pts, rows, bad in posed_candidates(cfg, scene, meshes, batch, c, origin, best.q, best.w, dtype,
                                                 centerline, mesh_index):
-        p, k = scene.penetration_of(pts, rows, len(idx), cfg.penetration.distance)
-        p[bad] = np.nan
-        pen[idx], n_out[idx] = p, k
-    return pen, n_out
+        r = scene.penetration_of(pts, rows, len(idx), cfg.penetration.distance)
+        r.d_p[bad] = np.nan
+        pen[idx], n_out[idx], n_past[idx] = r
+    return Penetration(pen, n_out, n_past)

@@ -43,7 +43,6 @@ from ..catheter.mesh import pose_mesh
 from ..catheter.params import DesignParams, design_parameters, design_rows
 from ..fit.implicit import implicit_solution
 from ..fit.problem import Problem, gather_problem, make_sweep_data, window_size
-from ..meshes.scene import AortaScene
 from .score import normalisers
 from .sweep import SweepResult
 
@@ -177,7 +176,7 @@ def problem_jacobians(result: SweepResult, dp: DesignParams, chunk: int, idx: np
     dt = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
     T = window_size(result.batch.length.max(), cl)
     data = make_sweep_data(result.batch, cl, T, dt)
-    scene = AortaScene(result.aorta.vertices, result.aorta.faces)
+    scene = result.aorta.scene()
     centre = jnp.asarray(scale_centre(cl), dt)
     anatomy0 = jnp.asarray([cfg.aorta.scale, cfg.aorta.radius_scale], dt)
     p_all = np.concatenate([dp.value, np.tile([cfg.aorta.scale, cfg.aorta.radius_scale], (len(dp.value), 1))], 1)

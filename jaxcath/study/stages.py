@@ -34,7 +34,7 @@ from ..fit.initial import START_KINDS, geometric_starts, neighbour_starts, posit
 from ..fit.problem import SweepData, centerline_offsets, make_sweep_data, window_size
 from ..fit.runner import LaneSolver
 from ..fit.solution import FitOptions, LaneResult, usable
-from ..meshes.scene import AortaScene, check_watertight
+from ..meshes.scene import Penetration, check_watertight
 from ..polyline import arc_length
 from .penetration import penetrate
 from .score import Scores, failed_problems, score_configurations
@@ -136,7 +136,7 @@ def build_problems(cfg: SweepConfig, aortas: list[Aorta], configs: list[Configur
     p_of, c, j, short = [], [], [], []
     for p, (a, cl) in enumerate(zip(aortas, cls)):
         check_watertight(a.vertices, a.faces, a.name)
-        pos = positions(cl, batch.length)
+        pos = positions(cl, batch.length, first_position(a, cfg.components))
         too_short = sum(len(x) for x in pos) == 0
         short.append(f"its centre line ({arc_length(cl)[-1]:.0f} mm) is shorter than every catheter "
                      f"({batch.length.min():.0f} mm or more): no positions, no scores" if too_short else "")
@@ -153,6 +153,17 @@ def build_problems(cfg: SweepConfig, aortas: list[Aorta], configs: list[Configur
     jg = (centerline_offsets(cls, T)[p_of] + j).astype(np.int32)
     classes, config_class = size_classes(cfg, batch, cls, T, length) if n_configs is not None else ((), None)
     return Problems(configs, batch, cls, p_of, c, j, jg, data, T, dtype, tuple(short), classes, config_class)
+
+
+def first_position(aorta: Aorta, components) -> int:
+    """Index of the first centre-line point where a catheter's proximal end lies wholly inside
+    the vessel: at least the largest component radius (``components``, a ComponentsConfig)
+    from every end face, so no part of the proximal end disk can poke through the access cap.
+    The design space's radius, not a subset's, so every subset gets the same positions."""
+    r = 0.5 * max(components.force.diameter_mm, components.ivus.diameter_mm, components.valve.diameter_mm,
+                  components.spacer.diameter_mm, components.actuator_diameter_mm)
+    ok = np.flatnonzero(aorta.end_clearance() >= r)
+    return int(ok[0]) if len(ok) else len(aorta.centerline)
 
 
 def auto_size_classes(cfg: SweepConfig, patients: int = 1) -> int:
@@ -337,12 +348,13 @@ def pose_centerlines(problems: Problems, best: LaneResult) -> np.ndarray:
 
 
 def penetrate_patient(cfg: SweepConfig, problems: Problems, meshes: MeshBatch, aorta: Aorta, p: int,
-                      best: LaneResult) -> tuple[np.ndarray, np.ndarray]:
+                      best: LaneResult) -> Penetration:
     """Stage 6, for patient ``p`` (``best`` holds that patient's problems): eq. (10) per problem
-    on its surface. Returns the penetration (N_p,) mm^2 and the vertices outside (N_p,)."""
+    on its wall. Returns the penetration (N_p,) mm^2, the vertices outside the wall (N_p,) and
+    those past a vessel end (N_p,)."""
     m = problems.patient == p
     cl = problems.centerlines[p]
-    return penetrate(cfg, AortaScene(aorta.vertices, aorta.faces), meshes, problems.batch, problems.c[m],
+    return penetrate(cfg, aorta.scene(), meshes, problems.batch, problems.c[m],
                      cl[problems.j[m]], best, problems.dtype, cl)
 
 

@@ -25,7 +25,6 @@ from ..catheter.mesh import MeshBatch, pack_meshes
 from ..config import SweepConfig
 from ..fit.runner import LaneSolver
 from ..fit.solution import STATUS_NAMES
-from ..meshes.scene import AortaScene
 from .blocks import (
     block_ranges,
     catheter_points,
@@ -62,7 +61,8 @@ class SweepResult:
     configuration index, ``j`` (N,) aorta position index, ``q`` (N, 4), ``w`` (N, K, 2) 1/mm,
     ``objective`` (N,) eq. (4) point-to-point as written, mm^2, ``solver_objective`` (N,) what
     the solver minimised and ranked its starts by, mm^2, ``constraint`` (N,), ``status`` (N,),
-    ``start_kind`` (N,), ``penetration`` (N,) mm^2, ``n_outside`` (N,). Per configuration:
+    ``start_kind`` (N,), ``penetration`` (N,) mm^2, ``n_outside`` (N,) catheter vertices outside
+    the wall, ``n_past_end`` (N,) vertices past a vessel end (not penetration). Per configuration:
     ``scores``. Per lane: ``lane_status``. ``points`` (N, P, 3) mm, the catheters' centre lines,
     only where a stage kept them; :meth:`catheter_points` recomputes them otherwise.
     ``blocks`` and ``resumed_blocks``: how many blocks the sweep had, and how many a resumed
@@ -84,6 +84,7 @@ class SweepResult:
     start_kind: np.ndarray
     penetration: np.ndarray
     n_outside: np.ndarray
+    n_past_end: np.ndarray
     scores: Scores
     lane_status: np.ndarray
     timings_s: dict = field(default_factory=dict)
@@ -233,7 +234,7 @@ def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None, log=None, store=None
             timings["compile"] = plan.solver.compile()
     batch, K, ranges = problems.batch, cfg.design.max_actuators, plan.ranges
     sink = store(aorta, list(batch.names), plan.J, K, cfg.output.block_configs) if store is not None else None
-    scene = AortaScene(aorta.vertices, aorta.faces) if remote is None else None
+    scene = aorta.scene() if remote is None else None
     n_lanes = problems.n * (len(cfg.fit.start_kinds) + 2 * cfg.fit.neighbour_passes)
     bar = _progress(n_lanes, "fit", cfg.output.progress)
     parts, records, resumed = [], [], 0
@@ -292,7 +293,7 @@ def result_from_blocks(cfg: SweepConfig, batch: DesignBatch, aorta: Aorta, flat,
         cfg=cfg, batch=batch, meshes=None, aorta=aorta, c=flat.c, j=flat.j, q=flat.q, w=flat.w,
         objective=flat.objective, solver_objective=flat.solver_objective, constraint=flat.constraint,
         status=flat.status, start_kind=flat.start_kind, penetration=flat.penetration, n_outside=flat.n_outside,
-        scores=scores, lane_status=lane_status, **extra)
+        n_past_end=flat.n_past_end, scores=scores, lane_status=lane_status, **extra)
 
 
 def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0, log=None) -> list[SweepResult]:
@@ -345,7 +346,7 @@ def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0, log=N
         t_p = time.perf_counter()
         m = problems.patient == p
         best = type(fits.best)(*(x[m] for x in fits.best))
-        pen, n_out = penetrate_patient(cfg, problems, meshes, a, p, best)
+        pen, n_out, n_past = penetrate_patient(cfg, problems, meshes, a, p, best)
         tp = dict(timings, penetration=time.perf_counter() - t_p)
         t0 = time.perf_counter()
         scores = score_patient(cfg, problems, p, best, pen)
@@ -357,6 +358,7 @@ def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0, log=N
         results.append(SweepResult(
             cfg=cfg, batch=problems.batch, meshes=meshes, aorta=a, c=problems.c[m], j=problems.j[m], q=best.q,
             w=best.w, objective=best.objective, solver_objective=best.solver_objective, constraint=best.constraint,
-            status=best.status, start_kind=fits.start_kind[m], penetration=pen, n_outside=n_out, scores=scores,
+            status=best.status, start_kind=fits.start_kind[m], penetration=pen, n_outside=n_out,
+            n_past_end=n_past, scores=scores,
             lane_status=fits.lane_status[lanes_p], timings_s=tp, n_lanes=int(lanes_p.sum()), points=points[m]))
     return results
