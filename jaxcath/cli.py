@@ -385,6 +385,8 @@ def build_parser() -> argparse.ArgumentParser:
                                 "steerable catheters, batched in JAX.")
     import jaxcath  # the package's one version (jaxcath.__version__)
 
+    from .meshes.io import UNIT_MM
+
     p.add_argument("--version", action="version", version=f"jaxcath {jaxcath.__version__}")
     sub = p.add_subparsers(dest="command", required=True)
     sw = sub.add_parser("sweep", help="run the design study and write a run folder under outputs/")
@@ -420,7 +422,8 @@ def build_parser() -> argparse.ArgumentParser:
     cl.add_argument("mesh", help="mesh file (STL, OBJ, PLY, OFF, GLB, VTP, VTK) or synthaorta:PATH#N")
     cl.add_argument("--start", nargs=3, metavar=("X", "Y", "Z"), help="seed near the access end (mm)")
     cl.add_argument("--end", nargs=3, metavar=("X", "Y", "Z"), help="seed near the valve (mm)")
-    cl.add_argument("--units", choices=("auto", "mm", "m"), default="auto", help="mesh units (default: auto)")
+    cl.add_argument("--units", choices=("auto", *UNIT_MM), default="auto",
+                    help="mesh units (default: auto, which decides between mm and m from the size)")
     cl.add_argument("--spacing", type=float, default=3.97, help="point spacing in mm (default 3.97)")
     cl.add_argument("-o", "--output", help="output CSV (header x,y,z, mm); default <mesh>_centerline.csv here")
     cl.set_defaults(func=_cmd_centerline)

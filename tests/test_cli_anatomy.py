@@ -246,6 +246,53 @@ def test_centre_line_takes_the_mesh_units(tmp_path):
     assert "metres" in " ".join(a.notes)
 
 
+def _tube_obj(path: Path, per_mm: float) -> Path:
+    """The 300-mm tube of :func:`_tube_stl` in another unit (``per_mm`` units per mm), as an
+    OBJ of float64 coordinates."""
+    import trimesh
+
+    m = trimesh.creation.cylinder(radius=12.0, height=300.0, sections=48)
+    lines = ["v {:.17g} {:.17g} {:.17g}".format(*p) for p in m.vertices * per_mm]
+    path.write_text("\n".join(lines + ["f {} {} {}".format(*(t + 1)) for t in m.faces]) + "\n")
+    return path
+
+
+def test_a_mesh_in_cm_or_inches_loads_equal_to_mm(tmp_path, no_compile):
+    """Issue 22, finding 8: aorta.units=cm|in and centerline --units cm|in scale the mesh (and
+    its centre line) to mm; auto, which decides between mm and m, names them in one line."""
+    import typing
+
+    from jaxcath.anatomy.load import load_anatomy
+    from jaxcath.config import AortaConfig, load_config
+    from jaxcath.meshes.io import UNIT_MM
+
+    assert typing.get_args(typing.get_type_hints(AortaConfig)["units"]) == ("auto", *UNIT_MM)  # one table
+    seeds = ["aorta.start=0,0,-140", "aorta.end=0,0,140"]
+    ref = load_anatomy(load_config(None, [f"aorta.mesh={_tube_obj(tmp_path / 'mm.obj', 1.0)}", *seeds]).aorta)
+    for unit, per_mm in (("cm", 0.1), ("in", 1 / 25.4)):
+        mesh = _tube_obj(tmp_path / f"{unit}.obj", per_mm)
+        a = load_anatomy(load_config(None, [f"aorta.mesh={mesh}", f"aorta.units={unit}", *seeds]).aorta)
+        np.testing.assert_allclose(a.vertices, ref.vertices, atol=1e-9)
+        np.testing.assert_array_equal(a.faces, ref.faces)
+        # the same line, up to which of the symmetric tube's tied voxel paths 1e-15 mm picks
+        np.testing.assert_allclose(a.centerline, ref.centerline, atol=0.2)
+        assert f"units given as {unit}" in a.notes[0]
+        # the centre line given in the file's units is scaled like the mesh
+        cl = tmp_path / f"cl_{unit}.csv"
+        np.savetxt(cl, ref.centerline * per_mm, delimiter=",", header="x,y,z", comments="")
+        b = load_anatomy(load_config(None, [f"aorta.mesh={mesh}", f"aorta.units={unit}",
+                                            f"aorta.centerline={cl}"]).aorta)
+        np.testing.assert_allclose(b.centerline, ref.centerline, atol=1e-6)
+        for u, m in ((unit, mesh), ("mm", tmp_path / "mm.obj")):
+            rc, stdout, err = _run(["centerline", str(m), "--units", u, "--start", "0", "0", "-140", "--end", "0",
+                                    "0", "140", "-o", str(tmp_path / f"{u}_cl.csv")])
+            assert rc == 0, err
+        np.testing.assert_allclose(_read_cl(tmp_path / f"{unit}_cl.csv"), _read_cl(tmp_path / "mm_cl.csv"), atol=0.2)
+        rc, _, err = _run(["sweep", f"aorta.mesh={mesh}", *seeds, f"output.root={tmp_path / 'o'}"])
+        assert rc == 2 and err.count("\n") == 1 and "pass aorta.units=cm|in" in err and f"{unit}.obj" in err, err
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
 def test_reversed_centre_line_is_turned_around(tmp_path):
     """A centre line given from the root (as VMTK writes it) is reversed, with a note."""
     if not SYNTH.is_dir():

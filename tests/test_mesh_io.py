@@ -358,19 +358,35 @@ def test_units_explicit_wins_but_is_size_checked(tube):
         detect_units(v / 1000, units="mm", name="a.stl")  # 0.1 mm
 
 
-@pytest.mark.parametrize("factor,word", [(1e-5, "too small"), (100.0, "too large"),
-                                         (0.1, "too large to be an aorta in m and too small in mm")])
-def test_units_auto_rejects_sizes(tube, factor, word):
+@pytest.mark.parametrize("factor,word,options", [
+    (1e-5, "too small", "aorta.units=mm|cm|m|in"), (100.0, "too large", "aorta.units=mm|cm|m|in"),
+    (0.1, "too large to be an aorta in m and too small in mm", "aorta.units=cm|in")])
+def test_units_auto_rejects_sizes(tube, factor, word, options):
     v, _ = tube
     with pytest.raises(JaxcathError) as ei:
         detect_units(v * factor, name="x.ply")
     msg = str(ei.value)
-    assert word in msg and "aorta.units=mm|m" in msg and msg.startswith("x.ply: ") and "\n" not in msg
+    assert word in msg and options in msg and msg.startswith("x.ply: ") and "\n" not in msg
+
+
+@pytest.mark.parametrize("unit, per_mm", [("cm", 0.1), ("in", 1 / 25.4), ("m", 1e-3), ("mm", 1.0)])
+def test_units_cm_and_inches_given(tube, unit, per_mm):
+    """Issue 22, finding 8: a mesh in cm or inches loads when its unit is given; auto, which
+    decides between mm and m only, names cm and in for the tube's 10-cm / 4-inch size."""
+    v, _ = tube
+    scale, key, msg = detect_units(v * per_mm, units=unit, name="t.obj")
+    assert key == unit and msg.startswith("t.obj: ") and f"units given as {unit}" in msg
+    np.testing.assert_allclose(v * per_mm * scale, v, rtol=1e-12, atol=1e-12)
+    if unit in ("cm", "in"):
+        with pytest.raises(JaxcathError, match=r"in cm it would be .* pass aorta.units=cm\|in"):
+            detect_units(v * per_mm, name="t.obj")
+    with pytest.raises(JaxcathError, match=f"with aorta.units={unit} the bounding-box diagonal is"):
+        detect_units(v * per_mm * 1e-3, units=unit)
 
 
 def test_units_unknown_string(tube):
-    with pytest.raises(JaxcathError, match="unknown units 'cm'; use aorta.units=auto, mm or m"):
-        detect_units(tube[0], units="cm")
+    with pytest.raises(JaxcathError, match="unknown units 'ft'; use aorta.units=auto, mm, cm, m or in"):
+        detect_units(tube[0], units="ft")
 
 
 # --------------------------------------------------------------------------------------------

@@ -132,7 +132,7 @@ def _load(acfg: AortaConfig, mesh: str | None) -> Aorta:
         from ..meshes.io import read_centerline
 
         raw = read_centerline(acfg.centerline)
-        cl = raw * (surf.scale if acfg.units == "auto" else {"mm": 1.0, "m": 1000.0}[acfg.units])
+        cl = raw * surf.scale  # the mesh's units, as decided or given (meshes.io.UNIT_MM)
         if arc_length(cl)[-1] < 10.0:
             raise JaxcathError(f"{Path(acfg.centerline).name}: the centre line is {arc_length(cl)[-1]:.2g} mm long; "
                                "give at least a few cm of the aorta's centre line")

@@ -98,7 +98,8 @@ class AortaConfig:
     dataset folder). ``centerline`` is an optional centre-line file (CSV with an ``x,y,z``
     header, NPY, or a VTP/VTK polyline) ordered from the access side to the valve; empty means
     extract it from the mesh (or take the SynthAorta skeleton). ``units`` (``auto``, ``mm``,
-    ``m``) applies to the mesh and the centre line; ``auto`` decides from the anatomy's size.
+    ``cm``, ``m``, ``in``) applies to the mesh and the centre line; ``auto`` decides between mm
+    and m from the anatomy's size (:func:`jaxcath.meshes.io.detect_units`).
     ``start`` / ``end`` are optional ``"x,y,z"`` seed points (mm) for the extraction.
     Relative paths are relative to the working directory.
 
@@ -115,7 +116,7 @@ class AortaConfig:
 
     mesh: str = "builtin"
     centerline: str = ""
-    units: Literal["auto", "mm", "m"] = "auto"
+    units: Literal["auto", "mm", "cm", "m", "in"] = "auto"  # meshes.io.UNIT_MM, and auto
     start: str = ""
     end: str = ""
     seed: int = 0

@@ -12,7 +12,8 @@ Surface formats, chosen by extension (case-insensitive):
   numpy, ``xml.etree``, ``base64`` and ``zlib``.
 
 Polygons with more than three corners are fan-triangulated. :func:`read_mesh` returns the
-coordinates in the file's own units; :func:`detect_units` decides whether they are mm or m.
+coordinates in the file's own units; :func:`detect_units` decides whether they are mm or m, or
+takes the unit given (mm, cm, m or in: :data:`UNIT_MM`, the one table of units).
 The VTK writers :func:`write_vtp` and :func:`write_vtk` are re-exported here.
 
 Every problem is raised as a :class:`~jaxcath.errors.JaxcathError` whose message is one line
@@ -36,7 +37,7 @@ from .vtk_legacy import parse_vtk, write_vtk
 from .vtk_xml import parse_vtp, write_vtp
 
 __all__ = [
-    "MESH_EXTENSIONS", "CENTERLINE_EXTENSIONS", "read_mesh", "read_centerline", "detect_units",
+    "MESH_EXTENSIONS", "CENTERLINE_EXTENSIONS", "UNIT_MM", "read_mesh", "read_centerline", "detect_units",
     "write_vtp", "write_vtk",
 ]
 
@@ -47,7 +48,11 @@ CENTERLINE_EXTENSIONS = (".csv", ".npy", ".vtp", ".vtk")
 # diagonal of 50-1000 mm; the same range in metres is 0.05-1 m. The two ranges do not overlap,
 # which is what makes the automatic choice safe.
 _AORTA_MM = (50.0, 1000.0)
-_UNIT_SCALE = {"mm": 1.0, "m": 1000.0}
+#: Millimetres per unit, for every unit ``aorta.units`` and ``centerline --units`` take (and
+#: ``auto``, which decides between mm and m).
+UNIT_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
+_UNIT_WORDS = {"mm": "millimetres", "cm": "centimetres, scaled x10 to mm", "m": "metres, scaled x1000 to mm",
+               "in": "inches, scaled x25.4 to mm"}
 
 
 # --------------------------------------------------------------------------------------------
@@ -353,31 +358,33 @@ def read_centerline(path) -> np.ndarray:
 
 
 def detect_units(vertices, units: str = "auto", name: str = "mesh") -> tuple[float, str, str]:
-    """Decide whether coordinates are in mm or m.
+    """Decide whether coordinates are in mm or m, or take the unit given.
 
     Parameters
     ----------
     vertices : (V, 3) float, file units
-    units : {"auto", "mm", "m"}
+    units : {"auto", "mm", "cm", "m", "in"}
         ``"auto"`` looks at the bounding-box diagonal d: 0.05 <= d <= 1 is metres and
         50 <= d <= 1000 is millimetres (an aorta segment is 50-1000 mm); anything else is an
-        error. An explicit unit wins, but the converted size must still be 50-1000 mm.
+        error, which names ``cm`` and ``in`` when d lies between the two ranges (1-50, where an
+        aorta in cm or inches lies). An explicit unit (:data:`UNIT_MM`) wins, but the converted
+        size must still be 50-1000 mm.
     name : str
         File name for the messages.
 
     Returns
     -------
     scale : float
-        Multiply the coordinates by this to get mm (1 or 1000).
-    unit : {"mm", "m"}
+        Multiply the coordinates by this to get mm (1, 10, 1000 or 25.4).
+    unit : {"mm", "cm", "m", "in"}
     message : str
         One line saying what was decided, e.g. ``"low_tort.stl: extent 0.16 m (bounding-box
         diagonal) -> taken as metres, scaled x1000 to mm"``.
     """
     key = str(units).strip().lower()
-    if key not in ("auto", "mm", "m"):
+    if key != "auto" and key not in UNIT_MM:
         raise JaxcathError(f"{name}: unknown units '{one_line(units, 30)}'; use aorta.units=auto, "
-                           "mm or m")
+                           "mm, cm, m or in")
     d = bbox_diagonal(np.asarray(vertices, np.float64).reshape(-1, 3))
     lo, hi = _AORTA_MM
     if key == "auto":
@@ -391,17 +398,18 @@ def detect_units(vertices, units: str = "auto", name: str = "mesh") -> tuple[flo
             why = f"too small to be an aorta in either mm or m (under {lo / 1000:g})"
         elif d > hi:
             why = f"too large to be an aorta in either mm or m (over {hi:g})"
-        else:
-            why = (f"too large to be an aorta in m and too small in mm (between {hi / 1000:g} and "
-                   f"{lo:g})")
+        else:  # where an aorta in cm or inches lies
+            raise JaxcathError(f"{name}: bounding-box diagonal {d:.3g} (file units) is too large to be an aorta "
+                               f"in m and too small in mm (between {hi / 1000:g} and {lo:g}); in cm it would be "
+                               f"{d * UNIT_MM['cm']:.3g} mm, in inches {d * UNIT_MM['in']:.3g} mm: pass "
+                               "aorta.units=cm|in, or check the file's scale")
         raise JaxcathError(f"{name}: bounding-box diagonal {d:.3g} (file units) is {why}; check "
-                           "the file's scale or pass aorta.units=mm|m")
-    scale = _UNIT_SCALE[key]
+                           "the file's scale or pass aorta.units=mm|cm|m|in")
+    scale = UNIT_MM[key]
     dmm = d * scale
     if not lo <= dmm <= hi:
         size = "too small" if dmm < lo else "too large"
         raise JaxcathError(f"{name}: with aorta.units={key} the bounding-box diagonal is {dmm:.3g} mm, "
                            f"{size} for an aorta ({lo:g}-{hi:g} mm); check the units or the file")
-    word = "metres, scaled x1000 to mm" if key == "m" else "millimetres"
     return scale, key, (f"{name}: extent {dmm:.3g} mm (bounding-box diagonal), units given as "
-                        f"{key} -> taken as {word}")
+                        f"{key} -> taken as {_UNIT_WORDS[key]}")

@@ -273,7 +273,7 @@ def load_mesh(path, units: str = "auto"):
     ----------
     path : str or Path
         Any format :func:`jaxcath.meshes.io.read_mesh` reads.
-    units : {"auto", "mm", "m"}
+    units : {"auto", "mm", "cm", "m", "in"}
         See :func:`jaxcath.meshes.io.detect_units`.
 
     Returns
