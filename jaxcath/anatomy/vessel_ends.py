@@ -108,6 +108,8 @@ def _patch_as_end(v, f, n, area, cen, pairs, ids, min_disc, min_radius_mm):
     if radius < min_radius_mm:
         return None
     normal = (n[ids] * a[:, None]).sum(axis=0)
+    if np.linalg.norm(normal) < 0.5 * tot:  # the normals mostly cancel: a curved or closed patch, not a flat face
+        return None
     normal /= np.linalg.norm(normal)
     centre = (cen[ids] * a[:, None]).sum(axis=0) / tot
     pv = np.unique(f[ids])
