@@ -66,6 +66,8 @@ def _load(args: argparse.Namespace):
     if args.config is not None and not Path(args.config).exists() and not args.config.endswith(".toml"):
         raise JaxcathError(f"'{args.config}' is neither a config file nor a key=value override")
     cfg = load_config(args.config, args.overrides)
+    if cfg.score.note:  # eq. (11) kept as written; recorded in manifest.json and report.html too
+        print(f"note: {cfg.score.note}")
     if cfg.fit.dtype == "float64":  # the application may set JAX's global state; the library never does
         import jax
 

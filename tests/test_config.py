@@ -59,3 +59,50 @@ def test_patient_config_file_sets_the_anatomy_keys():
     cfg = load_config(Path(__file__).resolve().parents[1] / "configs" / "cathsim.toml")
     assert cfg.aorta.mesh.endswith("cathsim/low_tort.stl") and cfg.aorta.units == "auto"
     assert cfg.design == load_config().design  # everything else is the default study
+
+
+# ------------------------------------------------------------------ issue 22, finding 9
+
+@pytest.mark.parametrize("text, fragment", [
+    ("[design]\n\nmax_actuators = 1" + "0" * 5000 + "\n", "line 3: an integer of 5001 digits"),
+    ("[score]\nalpha = 1" + "0" * 400 + "\n", "score.alpha must be finite"),
+    ("[design]\nmax_actuators = 1" + "0" * 30 + "\n", "design.max_actuators"),
+])
+def test_huge_integers_are_one_short_line(tmp_path, text, fragment):
+    path = tmp_path / "huge.toml"
+    path.write_text(text)
+    with pytest.raises(JaxcathError) as err:
+        load_config(path)
+    msg = str(err.value)
+    assert fragment in msg and "huge.toml" in msg and "\n" not in msg and len(msg) < 300, msg
+
+
+@pytest.mark.parametrize("override", ["design.max_actuators=1" + "0" * 5000, "score.alpha=1" + "0" * 400,
+                                      "fit.iterations=-" + "9" * 40])
+def test_huge_numbers_as_overrides_are_one_short_line(override):
+    with pytest.raises(JaxcathError) as err:
+        load_config(None, [override])
+    msg = str(err.value)
+    assert override.split("=")[0] in msg and "\n" not in msg and len(msg) < 300, msg
+
+
+def test_a_utf8_bom_is_accepted(tmp_path):
+    path = tmp_path / "bom.toml"
+    path.write_bytes(b"\xef\xbb\xbf[design]\r\nmax_actuators = 1\r\n")
+    assert load_config(path) == load_config(None, ["design.max_actuators=1"])
+
+
+def test_score_weights_not_summing_to_one_are_noted_not_normalised(capsys, tmp_path):
+    """alpha + beta != 1 keeps eq. (11) as written (no normalisation) and says so."""
+    assert load_config().score.note == ""
+    cfg = load_config(None, ["score.alpha=0.7", "score.beta=0.5"])
+    assert (cfg.score.alpha, cfg.score.beta) == (0.7, 0.5)
+    assert "score.alpha + score.beta = 1.2, not 1" in cfg.score.note and "not normalised" in cfg.score.note
+    assert cfg.score.record() == {"alpha": 0.7, "beta": 0.5, "sum": 1.2, "note": cfg.score.note}
+    from jaxcath import cli
+
+    # the note is printed once, before anything is run (here the sweep stops at its missing mesh)
+    rc = cli.main(["sweep", "score.alpha=0.7", "score.beta=0.5", f"aorta.mesh={tmp_path / 'none.stl'}",
+                   f"output.root={tmp_path / 'o'}"])
+    out, err = capsys.readouterr()
+    assert rc == 2 and out.count("score.alpha + score.beta = 1.2") == 1, (out, err)

@@ -88,6 +88,23 @@ def test_run_folder_has_a_self_contained_report(small_run):
     assert REPORT_NAME in manifest["files"] and manifest["timings_s"]["report"] > 0
 
 
+def test_score_weights_not_summing_to_one_are_noted_in_the_manifest_and_the_report(small_run, tmp_path):
+    """Issue 22, finding 9: eq. (11) is kept as written; alpha + beta != 1 is a note."""
+    import dataclasses
+
+    from jaxcath.output.rundir import write_run
+
+    r = small_run.result
+    ok = json.loads((small_run.folder / "manifest.json").read_text())
+    assert ok["score"] == {"alpha": 0.7, "beta": 0.3, "sum": 1.0}
+    cfg = dataclasses.replace(r.cfg, score=dataclasses.replace(r.cfg.score, alpha=0.7, beta=0.5))
+    folder = write_run(dataclasses.replace(r, cfg=cfg), tmp_path, "w", figures=True)
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["score"]["sum"] == 1.2 and "not normalised" in manifest["score"]["note"]
+    assert cfg.score.note in (folder / REPORT_NAME).read_text(encoding="utf-8")
+    assert "not normalised" not in (small_run.folder / REPORT_NAME).read_text(encoding="utf-8")
+
+
 def test_report_table_is_in_plain_units(small_run):
     r = small_run.result
     s, C = r.scores, len(r.batch.names)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import re
 import tomllib
 import typing
 from pathlib import Path
@@ -31,50 +32,65 @@ def _nearest(key: str, options: typing.Iterable[str]) -> str:
     return f" (did you mean '{match[0]}'?)" if match else ""
 
 
+def _show(value: object) -> str:
+    """``repr(value)``, shortened to a readable length (a 5000-digit number stays one short line)."""
+    text = repr(value)
+    return text if len(text) <= 40 else f"{text[:24]}... ({len(text)} characters)"
+
+
+#: Integers beyond int64 are no count, seed or size a study can take.
+_INT_LIMIT = 2**63
+
+
 def _coerce(key: str, value: object, typ: object) -> object:
     """Check/convert one leaf value against its annotated type."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) >= _INT_LIMIT:
+        what = "be finite" if typ is float else "be an integer below 2**63"
+        raise JaxcathError(f"{key} must {what}, got an integer of {len(str(abs(value)))} digits")
     if typing.get_origin(typ) is typing.Literal:
         choices = typing.get_args(typ)
         if not isinstance(value, str) or value not in choices:
-            raise JaxcathError(f"{key} must be one of {', '.join(choices)}; got {value!r}")
+            raise JaxcathError(f"{key} must be one of {', '.join(choices)}; got {_show(value)}")
         return value
     if typ is bool:
         if isinstance(value, bool):
             return value
         if isinstance(value, str) and value.lower() in ("true", "false", "1", "0", "yes", "no"):
             return value.lower() in ("true", "1", "yes")
-        raise JaxcathError(f"{key} expects true or false, got {value!r}")
+        raise JaxcathError(f"{key} expects true or false, got {_show(value)}")
     if typ is int:
         if isinstance(value, bool):
-            raise JaxcathError(f"{key} expects an integer, got {value!r}")
+            raise JaxcathError(f"{key} expects an integer, got {_show(value)}")
         if isinstance(value, int):
             return value
         if isinstance(value, float) and value.is_integer():
             return int(value)
         if isinstance(value, str):
             try:
-                return int(value)
-            except ValueError:
+                out = int(value)
+            except ValueError:  # also past Python's 4300 digits
                 pass
-        raise JaxcathError(f"{key} expects an integer, got {value!r}")
+            else:
+                return _coerce(key, out, typ)
+        raise JaxcathError(f"{key} expects an integer, got {_show(value)}")
     if typ is float:
         if isinstance(value, bool):
-            raise JaxcathError(f"{key} expects a number, got {value!r}")
+            raise JaxcathError(f"{key} expects a number, got {_show(value)}")
         if isinstance(value, (int, float)):
             out = float(value)
         elif isinstance(value, str):
             try:
                 out = float(value)
-            except ValueError:
-                raise JaxcathError(f"{key} expects a number, got {value!r}") from None
+            except (ValueError, OverflowError):
+                raise JaxcathError(f"{key} expects a number, got {_show(value)}") from None
         else:
-            raise JaxcathError(f"{key} expects a number, got {value!r}")
+            raise JaxcathError(f"{key} expects a number, got {_show(value)}")
         if not math.isfinite(out):
-            raise JaxcathError(f"{key} must be finite, got {value!r}")
+            raise JaxcathError(f"{key} must be finite, got {_show(value)}")
         return out
     if typ is str:
         if isinstance(value, (dict, list)):
-            raise JaxcathError(f"{key} expects a string, got {value!r}")
+            raise JaxcathError(f"{key} expects a string, got {_show(value)}")
         return str(value)
     raise TypeError(f"unsupported config type {typ!r} for {key}")  # a bug, not user input
 
@@ -155,9 +171,16 @@ def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] 
         if not path.is_file():
             raise JaxcathError(f"config file '{path}' not found")
         try:
-            data = tomllib.loads(path.read_text())
+            text = path.read_text(encoding="utf-8-sig")  # a byte-order mark (Windows editors) is not TOML's
+            data = tomllib.loads(text)
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             raise JaxcathError(f"config file '{path}' is not valid TOML: {exc}") from None
+        except ValueError:  # an integer past Python's 4300-digit limit
+            m = re.search(r"\d[\d_]{4299,}", text)
+            where = f"line {text.count(chr(10), 0, m.start()) + 1}: " if m else ""
+            digits = len(re.sub(r"\D", "", m.group())) if m else 4301
+            raise JaxcathError(f"config file '{path}': {where}an integer of {digits} digits; no config value "
+                               "takes a number that large") from None
         try:
             cfg = _build(SweepConfig, data, "")
         except JaxcathError as exc:

@@ -260,10 +260,27 @@ class PenetrationConfig:
 
 @dataclass(frozen=True)
 class ScoreConfig:
-    """Eq. (11) weights."""
+    """Eq. (11) weights. Weights that do not sum to 1 are used as the paper writes eq. (11),
+    not normalised (the ranking is the same, the scores run from 0 to alpha + beta); the run
+    prints :attr:`note` and records it (``manifest.json``'s ``score``, ``report.html``)."""
 
     alpha: float = 0.7
     beta: float = 0.3
+
+    @property
+    def note(self) -> str:
+        """One line when alpha + beta != 1, else empty."""
+        total = self.alpha + self.beta
+        if abs(total - 1.0) <= 1e-9:
+            return ""
+        return (f"score.alpha + score.beta = {total:g}, not 1: eq. (11) is used as written, not normalised, so "
+                f"the scores run from 0 to {total:g} (the ranking is that of alpha={self.alpha / total:.3g}, "
+                f"beta={self.beta / total:.3g})")
+
+    def record(self) -> dict:
+        """The weights, their sum and :attr:`note` (when there is one), for a run's manifest."""
+        out = {"alpha": self.alpha, "beta": self.beta, "sum": round(self.alpha + self.beta, 12)}
+        return {**out, "note": self.note} if self.note else out
 
     def _check(self, key: str) -> None:
         _nonnegative(f"{key}.alpha", self.alpha)

@@ -369,7 +369,9 @@ def write_report(result, folder: str | Path, timings: dict | None = None) -> Pat
         parts.append('<p class="warn">No configuration is ranked: no chart, no 3-D view.</p>')
     notes = list(a.notes) or ["no conversion or repair (the anatomy was used as it is)"]
     times = dict(result.timings_s if timings is None else timings)
-    parts += ["<h2>Notes</h2>", "<h3>Anatomy: units, repairs, centre line</h3>",
+    parts += ["<h2>Notes</h2>"] + ([f'<h3>Score weights</h3><p class="warn">{_esc(cfg.score.note)}</p>']
+                                   if cfg.score.note else [])
+    parts += ["<h3>Anatomy: units, repairs, centre line</h3>",
               "<ul>" + "".join(f"<li>{_esc(n)}</li>" for n in notes) + "</ul>",
               "<h3>Solver status</h3>", _status_table(result),
               "<h3>Timings</h3>", _table(["stage", "seconds"], [[k, _num(v, ".3f")] for k, v in times.items()],

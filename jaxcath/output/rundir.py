@@ -193,6 +193,7 @@ def write_contents(result, tmp: Path, run_id: str, figures: bool, command: str =
         "lane_status_counts": {status_key(n): int(np.sum(result.lane_status == k)) for k, n in STATUS_NAMES.items()},
         "configurations_unranked": int(np.sum(s.problems_failed > 0)),
         "trust": trust_note(result),
+        "score": result.cfg.score.record(),  # eq. (11)'s weights; a note when they do not sum to 1
         "timings_s": {k: round(float(v), 4) for k, v in timings.items()},
         "versions": versions(),
         "platform": platform_info(result.cfg),
