@@ -160,3 +160,21 @@ def test_sweep_on_a_tube_from_its_cap(tmp_path):
     assert np.all(run.n_past_end >= 0)
     man = json.loads((root / "t" / "manifest.json").read_text())
     assert man["status_counts"]["non_finite"] == 0
+
+
+def test_sdf_surrogate_past_an_end_is_not_penetration(tube):
+    """The differentiable surrogate (optimize's) agrees: no penalty just past a cap, the same
+    penalty through the side wall."""
+    import jax.numpy as jnp
+
+    from jaxcath.study.sdf import build_sdf, sample_sdf
+
+    m, _, ends = tube
+    plain = build_sdf(m.vertices, m.faces, spacing_mm=1.0, band_mm=4.0)
+    capped = build_sdf(m.vertices, m.faces, spacing_mm=1.0, band_mm=4.0, end_faces=ends)
+    past = np.array([[1.0, 2.0, 101.5], [0.0, -3.0, -102.0]])
+    wall = np.array([[11.5, 0.0, 20.0], [0.0, -12.0, -40.0]])
+    s = lambda g, p: np.asarray(sample_sdf(jnp.asarray(g.values), g.origin, g.spacing, jnp.asarray(p)))
+    assert np.all(s(plain, past) > 1.0) and np.all(s(capped, past) < 0.0)
+    np.testing.assert_allclose(s(capped, wall), s(plain, wall))
+    np.testing.assert_allclose(s(capped, wall), [1.5, 2.0], atol=0.3)

@@ -222,7 +222,7 @@ def optimize_lengths(cfg: SweepConfig, aortas: list[Aorta], starts: dict[str, li
     for i, xs in enumerate(v for vs in starts.values() for v in vs):
         x[i, :n_act[i]] = project_lengths(tops[i], xs, cfg)
     start_names = np.array([design_named(t, x[i, :n_act[i]], cfg).name for i, t in enumerate(tops)])
-    sdfs = [build_sdf(a.vertices, a.faces) for a in aortas]
+    sdfs = [build_sdf(a.vertices, a.faces, end_faces=a.end_faces) for a in aortas]
     # every step the same shapes (the design space's longest member, at the surrogate's mesh)
     pads = design_space_pads(cfg, cfg.optimize.mesh_resolution_mm)
     pads["T"] = window_size(float(pads["L"]), [a.centerline for a in aortas])

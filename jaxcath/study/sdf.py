@@ -55,7 +55,7 @@ class SdfGrid(NamedTuple):
 
 
 def build_sdf(vertices: np.ndarray, faces: np.ndarray, spacing_mm: float = 1.0, band_mm: float = 6.0,
-              margin_mm: float | None = None) -> SdfGrid:
+              margin_mm: float | None = None, end_faces: np.ndarray | None = None) -> SdfGrid:
     """Narrow-band signed distance to a closed triangle surface, on a regular grid (host).
 
     1. Inside/outside of every voxel centre by ray casting (:meth:`AortaScene.outside`: Open3D
@@ -69,6 +69,10 @@ def build_sdf(vertices: np.ndarray, faces: np.ndarray, spacing_mm: float = 1.0, 
        ``compute_distance``), signed by step 1; the others ``e`` (signed), clipped to at least
        ``band_mm`` in magnitude, so the field keeps growing away from the wall. (The exact
        distance is at most ``e``, so the field is monotone across the band's edge.)
+    4. Past a vessel end (``end_faces``): an outside voxel of the band whose nearest triangle is
+       an end face gets the negated distance, as if inside, since caps are not walls (eq. 10
+       counts no penetration there either). Beyond the band the field stays positive: a
+       catheter more than ``band_mm`` past an end is still penalised.
 
     Parameters
     ----------
@@ -79,6 +83,8 @@ def build_sdf(vertices: np.ndarray, faces: np.ndarray, spacing_mm: float = 1.0, 
         Voxel edge length.
     band_mm : float, mm
         Half-width of the band around the wall with exact distances.
+    end_faces : (k,) int, optional
+        Faces that close the vessel's ends (:attr:`jaxcath.anatomy.aorta.Aorta.end_faces`).
     margin_mm : float, mm, optional
         How far the grid extends past the surface's bounding box on every side (at least 0);
         default ``band_mm + 2 * spacing_mm``. Points beyond the grid are clamped to its edge when
@@ -120,6 +126,15 @@ def build_sdf(vertices: np.ndarray, faces: np.ndarray, spacing_mm: float = 1.0, 
     pts = o3d.core.Tensor(np.ascontiguousarray(centres[near]))
     values[near] = scene.scene.compute_distance(pts).numpy()
     values[inside] *= -1.0
+    if end_faces is not None and len(end_faces):
+        out = near & ~inside
+        is_end = np.zeros(len(f), bool)
+        is_end[np.asarray(end_faces, np.int64)] = True
+        ids = scene.scene.compute_closest_points(o3d.core.Tensor(np.ascontiguousarray(centres[out])))
+        past = is_end[ids["primitive_ids"].numpy().astype(np.int64)]
+        vals = values[out]
+        vals[past] *= -1.0
+        values[out] = vals
     return SdfGrid(origin=lo, spacing=float(spacing_mm), values=values, band_mm=float(band_mm))
 
 
