@@ -296,7 +296,7 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
 
 def _cmd_cohort(args: argparse.Namespace) -> int:
     from .output.cohort import run_cohort_folder
-    from .study.cohort import cohort_table, expand_patients
+    from .study.cohort import cohort_table, expand_patients, failed_warning, solved
 
     cfg = _load(args)
     _check_patients(args.patients)
@@ -311,6 +311,7 @@ def _cmd_cohort(args: argparse.Namespace) -> int:
         results = run_cohort_folder(cfg, specs, claimed, cluster=args.cluster or "", command=args.command_line)
         folder = claimed.commit()
     t = cohort_table(results)
+    warn, results = failed_warning(results), solved(results)  # cohort.on_error=skip: the others were solved
     print(f"cohort folder: {folder}")
     print(f"{len(results)} patients, {sum(r.n_problems for r in results)} problems, "
           f"{sum(r.n_lanes for r in results)} lanes; fit {sum(r.timings_s.get('fit', 0) for r in results):.1f} s, "
@@ -324,7 +325,10 @@ def _cmd_cohort(args: argparse.Namespace) -> int:
               f"{t.worst[t.pick]:.4f})")
     else:
         print("no configuration fits every patient")
-    return _trust(results)
+    trust = _trust(results)
+    if warn:
+        print(f"jaxcath: warning: {warn}; exit status {EXIT_UNTRUSTED}", file=sys.stderr)
+    return EXIT_UNTRUSTED if warn else trust
 
 
 def _cmd_centerline(args: argparse.Namespace) -> int:

@@ -192,3 +192,70 @@ def test_a_cohort_of_only_short_patients_is_one_line(small_run):
 
     with pytest.raises(JaxcathError, match="shorter than every catheter"):
         run_study(load_config(None, list(SMALL_OVERRIDES)), [_short_aorta(), _short_aorta()])
+
+
+def _truncated_stl(path):
+    """A binary STL cut off mid-triangle (a download or copy that stopped)."""
+    import trimesh
+
+    data = trimesh.creation.cylinder(radius=12.0, height=200.0, sections=32).export(file_type="stl")
+    path.write_bytes(data[: 84 + 50 * 40 + 17])
+    return path
+
+
+ONE_CONFIG = [*SMALL_OVERRIDES, "design.only=vmif-10"]
+
+
+def test_a_patient_that_cannot_be_loaded_is_reported_and_the_cohort_goes_on(tmp_path, small_run):
+    """Issue 22, finding 6: every mesh is loaded before anything is solved; the bad one gets
+    empty scores and its reason, the patients after it are solved, exit status 3."""
+    bad = _truncated_stl(tmp_path / "bad.stl")
+    root = tmp_path / "out"
+    out, err = io.StringIO(), io.StringIO()
+    with redirect_stdout(out), redirect_stderr(err):
+        rc = cli.main(["cohort", *ONE_CONFIG, f"output.root={root}", "output.run_id=c", "output.figures=false",
+                       "--patients", "builtin:0", str(bad), "builtin:1"])
+    stdout, stderr = out.getvalue(), err.getvalue()
+    assert rc == 3, stderr
+    assert stderr.count("\n") == 1 and "bad.stl" in stderr and "truncated binary STL" in stderr, stderr
+    # the first pass loads every patient before the first is solved
+    assert stdout.index("cannot be loaded") < stdout.index("2 of 3 patients loaded") < stdout.index("patient 1 of 3")
+    folder = root / "c"
+    assert sorted(p.name for p in folder.iterdir()) == ["builtin-0", "builtin-1", "cohort.csv", "cohort.json"]
+    rows = list(csv.DictReader(open(folder / "cohort.csv")))
+    assert len(rows) == 1 and rows[0]["score_bad"] == "" and rows[0]["rank_bad"] == ""
+    assert rows[0]["score_builtin-1"] != "" and rows[0]["pick"] == "1"
+    summary = json.loads((folder / "cohort.json").read_text())
+    failed = summary["patients"][1]
+    assert failed["name"] == "bad" and failed["left_out"] and "truncated binary STL" in failed["error"]
+    assert summary["patients_failed"] == 1 and any(n.startswith("bad: could not be loaded") for n in summary["notes"])
+    # issue 27: each patient's loading time is recorded (it was 0.0)
+    for p in ("builtin-0", "builtin-1"):
+        assert json.loads((folder / p / "manifest.json").read_text())["timings_s"]["aorta"] > 0
+    assert summary["timings_s"]["aorta"] > 0
+
+
+def test_cohort_on_error_stop_ends_before_anything_is_solved(tmp_path, monkeypatch, capsys):
+    import jaxcath.study.sweep as sweep_mod
+    from jaxcath.config import load_config
+    from jaxcath.study.cohort import run_cohort
+
+    def never(*a, **k):
+        raise AssertionError("a patient was solved")
+
+    monkeypatch.setattr(sweep_mod, "run_sweep", never)
+    bad = _truncated_stl(tmp_path / "bad.stl")
+    root = tmp_path / "out"
+    rc = cli.main(["cohort", *ONE_CONFIG, "cohort.on_error=stop", f"output.root={root}", "--patients", "builtin:0",
+                   str(bad), "builtin:1"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1, err
+    assert "cohort patient 2 of 3 (" in err and "bad.stl: truncated binary STL" in err and "nothing was solved" in err
+    assert not root.exists() or not any(root.iterdir())
+    # every patient unreadable: one line, whatever cohort.on_error says
+    rc = cli.main(["cohort", *ONE_CONFIG, f"output.root={root}", "--patients", str(bad), str(bad)])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "no patient of the cohort could be loaded" in err, err
+    # the library's in-memory cohort loads every patient first too
+    with pytest.raises(JaxcathError, match="cohort patient 2 of 2 .*truncated binary STL"):
+        run_cohort(load_config(None, [*ONE_CONFIG, "cohort.on_error=stop"]), ["builtin:0", str(bad)])

@@ -11,6 +11,7 @@ from .loading import load_config, parse_overrides, to_toml
 from .schema import (
                      RUN_ID_MAX,
                      AortaConfig,
+                     CohortConfig,
                      ComponentConfig,
                      ComponentsConfig,
                      DesignConfig,
@@ -26,6 +27,6 @@ from .schema import (
                      seed_point,
 )
 
-__all__ = ["load_config", "parse_overrides", "to_toml", "RUN_ID_MAX", "AortaConfig", "ComponentConfig",
+__all__ = ["load_config", "parse_overrides", "to_toml", "RUN_ID_MAX", "AortaConfig", "CohortConfig", "ComponentConfig",
            "ComponentsConfig", "DesignConfig", "FitConfig", "LimitsConfig", "OptimizeConfig", "OutputConfig",
            "PenetrationConfig", "ScoreConfig", "SensitivityConfig", "SweepConfig", "check_run_id", "seed_point"]

@@ -327,6 +327,20 @@ class LimitsConfig:
 
 
 @dataclass(frozen=True)
+class CohortConfig:
+    """``jaxcath cohort``: every patient's anatomy is loaded (units, repair, centre line) before
+    any is solved. ``on_error``: ``skip`` leaves a patient that cannot be loaded out (empty
+    scores and the reason in ``cohort.json``, exit status 3) and solves the others; ``stop``
+    ends the cohort there, on one line naming the patient's file and the reason (exit status 2),
+    before anything is solved."""
+
+    on_error: Literal["skip", "stop"] = "skip"
+
+    def _check(self, key: str) -> None:
+        pass
+
+
+@dataclass(frozen=True)
 class SensitivityConfig:
     """``jaxcath sensitivity``: gradients of d_p, theta and eq. (11)'s score with respect to
     the design and anatomy parameters, by implicit differentiation through the fit.
@@ -383,6 +397,7 @@ class SweepConfig:
     score: ScoreConfig = field(default_factory=ScoreConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
+    cohort: CohortConfig = field(default_factory=CohortConfig)
     sensitivity: SensitivityConfig = field(default_factory=SensitivityConfig)
     optimize: OptimizeConfig = field(default_factory=OptimizeConfig)
 

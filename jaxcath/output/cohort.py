@@ -1,7 +1,10 @@
 """Cohort folders: each patient's run folder plus the cohort table, its summary and its figure.
 
 ``outputs/<run-id>/`` is claimed, staged and renamed like a run folder (:mod:`.staging`), so it
-appears whole or not at all.
+appears whole or not at all. A first pass loads every patient's anatomy (:func:`check_patient`,
+here or as Dask tasks) before any is solved; each loaded anatomy waits in the cohort's resume
+state for its solve, and a patient that cannot be loaded is reported
+(:class:`~jaxcath.study.cohort.FailedPatient`) or, with ``cohort.on_error=stop``, ends the cohort.
 """
 
 from __future__ import annotations
@@ -14,11 +17,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..study.cohort import CohortTable, cohort_table, distinct_names
+from ..study.cohort import CohortTable, FailedPatient, cohort_table, distinct_names, solved
 from .cluster import client_for, worker_setup
 from .staging import RESUME_DIR
 
-__all__ = ["write_cohort", "write_cohort_files", "plot_cohort", "run_patient", "run_cohort_folder"]
+__all__ = ["write_cohort", "write_cohort_files", "plot_cohort", "run_patient", "check_patient", "run_cohort_folder"]
 
 
 def write_cohort(results, root: str | Path = "outputs", run_id: str = "", figures: bool = True,
@@ -50,7 +53,7 @@ def _best_name(r) -> str | None:
 def _write_cohort_contents(results, tmp: Path, run_id: str, figures: bool) -> None:
     from .rundir import write_run
 
-    for r, name in zip(results, folder_names([r.aorta.name for r in results])):
+    for r, name in zip(solved(results), folder_names([r.aorta.name for r in solved(results)])):
         write_run(r, tmp, name, figures=figures)
     write_cohort_files(results, tmp, run_id, figures)
 
@@ -62,22 +65,30 @@ def write_cohort_files(results, tmp: Path, run_id: str, figures: bool, timings: 
     from .rundir import trust_note
 
     t = cohort_table(results)
-    _write_table(t, results, tmp / "cohort.csv")
+    _write_table(t, solved(results), tmp / "cohort.csv")
     pick = t.pick
+    ok = solved(results)
+    failed = [r for r in results if isinstance(r, FailedPatient)]
     summary = {
         "run_id": run_id,
-        "patients": [{"name": r.aorta.name, "source": r.aorta.source, "problems": int(r.n_problems),
+        "patients": [{"name": r.name, "source": r.source, "problems": 0, "centerline_length_mm": None, "best": None,
+                      "left_out": True, "error": r.reason} if isinstance(r, FailedPatient) else
+                     {"name": r.aorta.name, "source": r.aorta.source, "problems": int(r.n_problems),
                       "centerline_length_mm": round(float(r.aorta.centerline_length_mm), 1),
                       "best": _best_name(r), "left_out": bool(out)} for r, out in zip(results, t.left_out)],
+        "patients_failed": len(failed),
         "pick": None if pick < 0 else {"name": t.names[pick], "worst_score": float(t.worst[pick]),
                                        "mean_score": float(t.mean[pick])},
         "pick_rule": "lowest worst-case eq. (11) score over the patients, ties by the mean",
         "configurations_complete": int(t.complete.sum()),
-        "notes": [f"{r.aorta.name}: {note}" for r in results if (note := trust_note(r))]
+        "notes": [f"{r.aorta.name}: {note}" for r in ok if (note := trust_note(r))]
+        + [f"{r.name}: could not be loaded, left out of the mean, the worst case and the pick: {r.reason}"
+           for r in failed]
         + [f"{r.aorta.name}: {r.aorta.notes[-1]}; left out of the mean, the worst case and the pick"
-           for r, out in zip(results, t.left_out) if out],
+           for r, out in zip(results, t.left_out) if out and not isinstance(r, FailedPatient)]
+        + _score_note(ok),
         "timings_s": {k: round(float(v), 3) for k, v in (timings if timings is not None else {
-            k: sum(float(r.timings_s.get(k, 0.0)) for r in results) for k in ("aorta", "compile", "fit")}).items()},
+            k: sum(float(r.timings_s.get(k, 0.0)) for r in ok) for k in ("aorta", "compile", "fit")}).items()},
         **(extra or {}),
     }
     (tmp / "cohort.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -86,6 +97,12 @@ def write_cohort_files(results, tmp: Path, run_id: str, figures: bool, timings: 
 
         plot_cohort(t, tmp / "cohort.png")
         write_cohort_report(results, t, tmp)  # cohort_report.html, self-contained
+
+
+def _score_note(results) -> list[str]:
+    """The score weights' note (:attr:`~jaxcath.config.ScoreConfig.note`), once, if any."""
+    score = getattr(getattr(results[0], "cfg", None), "score", None) if results else None
+    return [score.note] if score is not None and score.note else []
 
 
 def _write_table(t: CohortTable, results, path: Path) -> None:
@@ -150,14 +167,51 @@ class PatientRun(NamedTuple):
     final: Path
 
 
-def solve_patient(cfg, spec: str, name: str, root: str | Path, worker: bool = False) -> PatientRun | None:
+def anatomy_file(resume: Path, name: str) -> Path:
+    """Where the first pass keeps patient ``name``'s loaded anatomy until it is solved."""
+    return Path(resume) / f"anatomy-{name}.pickle"
+
+
+def check_patient(cfg, spec: str, name: str, keep: str, worker: bool = False) -> tuple[float, str]:
+    """The first pass for one patient: its anatomy loaded (units, repair, centre line) and kept
+    in the file ``keep`` for its solve. Returns the seconds it took and ``""``, or the one-line
+    reason it could not be loaded (returned, not raised: a Dask task does not retry a bad
+    mesh). ``worker``: as :func:`solve_patient`'s."""
+    import os
+    import pickle
+    import time
+
+    from ..study.cohort import load_failure, load_patient
+
+    if worker:
+        worker_setup(cfg)
+    t0 = time.perf_counter()
+    try:
+        aorta, _ = load_patient(cfg, spec, name, progress=False)
+    except Exception as exc:  # noqa: BLE001 - one patient's mesh must not end the others' study
+        return time.perf_counter() - t0, load_failure(exc)
+    tmp = Path(f"{keep}.part")
+    with open(tmp, "wb") as fh:
+        pickle.dump(aorta, fh, protocol=pickle.HIGHEST_PROTOCOL)
+    os.replace(tmp, keep)
+    return time.perf_counter() - t0, ""
+
+
+def solve_patient(cfg, spec: str, name: str, root: str | Path, worker: bool = False, anatomy: str = "",
+                  load_s: float = 0.0) -> PatientRun | None:
     """Patient ``spec``'s sweep, streamed block by block into ``root/.tmp-<name>``
     (:mod:`.store`, resumable); ``None`` when its folder ``root/<name>`` is complete already.
 
     ``worker``: this is a fresh process (a Dask worker): set up XLA's flags, the compile cache
-    and, for ``fit.dtype=float64``, JAX's 64-bit mode first, as the CLI does.
+    and, for ``fit.dtype=float64``, JAX's 64-bit mode first, as the CLI does. ``anatomy``: the
+    file :func:`check_patient` kept the loaded anatomy in (read, and removed once solved; loaded
+    again when it is gone, as after a Dask retry), and ``load_s`` the seconds that loading took:
+    the patient's ``timings_s["aorta"]``.
     """
-    from ..study.cohort import load_patient
+    import pickle
+    import time
+
+    from ..study.cohort import load_patient, patient_config
     from ..study.sweep import run_sweep
     from .store import open_store
 
@@ -169,10 +223,22 @@ def solve_patient(cfg, spec: str, name: str, root: str | Path, worker: bool = Fa
         return None
     stage = root / f".tmp-{name}"
     stage.mkdir(exist_ok=True)
-    aorta, pcfg = load_patient(cfg, spec, name)
+    kept = Path(anatomy) if anatomy else None
+    if kept is not None and kept.is_file():
+        with open(kept, "rb") as fh:
+            aorta = pickle.load(fh)  # written by check_patient into this cohort's own resume state
+        pcfg = patient_config(cfg, aorta)
+    else:
+        t0 = time.perf_counter()
+        aorta, pcfg = load_patient(cfg, spec, name)
+        load_s = time.perf_counter() - t0
     # a partial folder of another fingerprint restarts: the cohort's own state matched already
-    return PatientRun(name, run_sweep(pcfg, aorta, store=open_store(stage, pcfg, restart=True), allow_short=True),
-                      stage, final)
+    result = run_sweep(pcfg, aorta, store=open_store(stage, pcfg, restart=True), allow_short=True)
+    result.timings_s["aorta"] = load_s  # loading, repair and centre line (issue 27: it was 0 for every patient)
+    result.timings_s["total"] = result.timings_s.get("total", 0.0) + load_s
+    if kept is not None:
+        kept.unlink(missing_ok=True)
+    return PatientRun(name, result, stage, final)
 
 
 def finish_patient(run: PatientRun | None, figures: bool = True, command: str = "", patients: int = 1) -> None:
@@ -192,11 +258,11 @@ def finish_patient(run: PatientRun | None, figures: bool = True, command: str = 
 
 
 def run_patient(cfg, spec: str, name: str, root: str | Path, figures: bool = True, worker: bool = False,
-                command: str = "", patients: int = 1) -> str:
+                command: str = "", patients: int = 1, anatomy: str = "", load_s: float = 0.0) -> str:
     """Patient ``spec``'s complete run folder ``root/<name>``: :func:`solve_patient` then
     :func:`finish_patient`. A patient whose folder is complete already is left alone, so a task
     run twice (a Dask retry) writes nothing twice. Returns ``name``."""
-    finish_patient(solve_patient(cfg, spec, name, root, worker), figures, command, patients)
+    finish_patient(solve_patient(cfg, spec, name, root, worker, anatomy, load_s), figures, command, patients)
     return name
 
 
@@ -245,7 +311,57 @@ def _check_files(specs: list[str]) -> None:
             raise JaxcathError(f"--patients: {spec}: no such file; check the path (nothing was computed)")
 
 
-def _serial_patients(cfg, specs, names, todo, stage: Path, state, log, command: str) -> None:
+def _first_pass(cfg, specs, names, todo, resume: Path, log, client=None, token: str = "") -> tuple[dict, dict]:
+    """Every patient of ``todo`` loaded before any is solved (:func:`check_patient`, here or as
+    Dask tasks on ``client``), under a progress bar of its own; each loaded anatomy is kept in
+    ``resume`` (:func:`anatomy_file`) for its solve. Returns index -> loading seconds for the
+    patients loaded and index -> reason for the others (``cohort.on_error=skip``); with
+    ``cohort.on_error=stop`` the first that cannot be loaded raises its one line."""
+    import time
+
+    from ..study.cohort import all_failed, stop_line
+    from ..study.sweep import _progress
+
+    t0 = time.perf_counter()
+    bar = _progress(len(todo), "cohort: loading every patient (units, repair, centre line)", cfg.output.progress,
+                    unit="patient")
+    loads, failed = {}, {}
+
+    def done(i: int, seconds: float, reason: str) -> None:
+        if bar is not None:
+            bar.update(1)
+        if not reason:
+            loads[i] = seconds
+            return
+        if cfg.cohort.on_error == "stop":
+            raise stop_line(cfg, i, len(specs), specs[i], reason)
+        failed[i] = reason
+        log(f"cohort: patient {i + 1} of {len(specs)} ({names[i]}) cannot be loaded, left out: {reason}")
+
+    try:
+        if client is None:
+            for i in todo:
+                done(i, *check_patient(cfg, specs[i], names[i], str(anatomy_file(resume, names[i]))))
+        else:
+            from distributed import as_completed
+
+            futs = {client.submit(check_patient, cfg, specs[i], names[i], str(anatomy_file(resume, names[i])), True,
+                                  key=f"jaxcath-load-{i}-{token}", pure=False): i for i in todo}
+            for fut in as_completed(futs):
+                done(futs[fut], *fut.result())
+    finally:
+        if bar is not None:
+            bar.close()
+    if len(failed) == len(specs):
+        raise all_failed(failed)
+    if todo:
+        log(f"cohort: {len(loads)} of {len(todo)} patients loaded in {time.perf_counter() - t0:.1f} s"
+            + (f"; {len(failed)} cannot be (left out, exit status 3)" if failed else ""))
+    return loads, failed
+
+
+def _serial_patients(cfg, specs, names, todo, stage: Path, state, log, command: str, keep: dict | None = None,
+                     loads: dict | None = None) -> None:
     """The patients one after the other in this process, each written (figures, VTK files,
     report) in a background thread while the next one is solved: the writing is mostly
     single-threaded Python, the fit and eq. (10) keep the cores busy meanwhile. At most one
@@ -262,7 +378,8 @@ def _serial_patients(cfg, specs, names, todo, stage: Path, state, log, command: 
     with ThreadPoolExecutor(1, thread_name_prefix="jaxcath-write") as pool:
         for i in todo:
             log(f"cohort: patient {i + 1} of {len(specs)}: {names[i]}")
-            run = solve_patient(cfg, specs[i], names[i], stage)
+            run = solve_patient(cfg, specs[i], names[i], stage, anatomy=(keep or {}).get(i, ""),
+                                load_s=(loads or {}).get(i, 0.0))
             if pending is not None:
                 pending.result()
             pending = pool.submit(finish, run, i)
@@ -275,8 +392,11 @@ def run_cohort_folder(cfg, specs: list[str], folder, cluster: str = "", log=prin
     each patient's run folder (:func:`run_patient`) serially or as Dask tasks (``cluster``),
     each recorded in the cohort's resume state as it finishes, then the cohort's own files from
     the patients' folders as written (:func:`~jaxcath.output.load.load_run`), so a serial, a
-    distributed and a resumed cohort write the same ``cohort.csv``. Returns the patients'
-    results; the caller commits the folder."""
+    distributed and a resumed cohort write the same ``cohort.csv``. Every patient is loaded
+    first (:func:`_first_pass`); one that cannot be is a
+    :class:`~jaxcath.study.cohort.FailedPatient` in the results (``cohort.on_error=skip``) or
+    ends the cohort before anything is solved (``stop``). Returns the patients' results; the
+    caller commits the folder."""
     import hashlib
     import time
 
@@ -292,7 +412,8 @@ def run_cohort_folder(cfg, specs: list[str], folder, cluster: str = "", log=prin
     clean = type(cfg.output)()
     import dataclasses
 
-    fp = hashlib.sha256(to_toml(dataclasses.replace(cfg, output=clean)).encode()).hexdigest()
+    # the cohort table (what to do with a patient that cannot be loaded) decides no result
+    fp = hashlib.sha256(to_toml(dataclasses.replace(cfg, output=clean, cohort=type(cfg.cohort)())).encode()).hexdigest()
     # resolved after the fingerprint and recorded per patient: a rerun with patients added or
     # removed keeps those it has, unless the resolved size classes changed (they are redone)
     cfg = cohort_config(cfg, len(specs))
@@ -307,31 +428,41 @@ def run_cohort_folder(cfg, specs: list[str], folder, cluster: str = "", log=prin
     if resumed:
         log(f"cohort: {resumed} of {len(specs)} patients finished before, resumed")
     t0 = time.perf_counter()
+    client = local = None
     if cluster and todo:
         client, local = client_for(cluster)
-        try:
+    try:
+        where = stage.resolve()  # a worker elsewhere resolves a relative path against its own directory
+        token = hashlib.sha256(f"{fp}\0{where}".encode()).hexdigest()[:16]  # this cohort's tasks only
+        if client is not None:
             log(f"cohort: {len(todo)} patients as tasks on {cluster} ({len(client.scheduler_info()['workers'])} "
                 "workers)")
+        resume = where / RESUME_DIR
+        resume.mkdir(exist_ok=True)
+        loads, failed = _first_pass(cfg, specs, names, todo, resume, log, client, token)
+        run = [i for i in todo if i not in failed]
+        keep = {i: str(anatomy_file(resume, names[i])) for i in run}
+        if client is not None and run:
             from distributed import as_completed
 
-            where = stage.resolve()  # a worker elsewhere resolves a relative path against its own directory
-            token = hashlib.sha256(f"{fp}\0{where}".encode()).hexdigest()[:16]  # this cohort's tasks only
             futs = {client.submit(run_patient, cfg, specs[i], names[i], str(where), cfg.output.figures, True, command,
-                                  len(specs), key=f"jaxcath-patient-{i}-{token}", retries=2, pure=False): i
-                    for i in todo}
+                                  len(specs), keep[i], loads[i], key=f"jaxcath-patient-{i}-{token}", retries=2,
+                                  pure=False): i for i in run}
             for fut in as_completed(futs):
-                fut.result()  # a task's error (a bad mesh) is raised here, as in the serial run
+                fut.result()  # a task's error is raised here, as in the serial run
                 i = futs[fut]
                 state.mark(f"patient-{names[i]}", _record(names[i], specs[i], cfg))
-        finally:
+        else:
+            _serial_patients(cfg, specs, names, run, stage, state, log, command, keep, loads)
+    finally:
+        if client is not None:
             client.close()
             if local is not None:
                 local.close()
-    else:
-        _serial_patients(cfg, specs, names, todo, stage, state, log, command)
-    results = [load_run(stage / n) for n in names]
+    results = [FailedPatient(n, sp, failed[i]) if i in failed else load_run(stage / n)
+               for i, (n, sp) in enumerate(zip(names, specs))]
     check_left_out(results, log)
-    timings = {k: sum(float(r.timings_s.get(k, 0.0)) for r in results) for k in ("aorta", "compile", "fit")}
+    timings = {k: sum(float(r.timings_s.get(k, 0.0)) for r in solved(results)) for k in ("aorta", "compile", "fit")}
     timings["patients_wall"] = time.perf_counter() - t0
     write_cohort_files(results, stage, folder.run_id, cfg.output.figures, timings,
                        extra={"cluster": cluster or "serial", "patients_resumed": resumed})

@@ -427,10 +427,11 @@ def write_cohort_report(results, table, folder: str | Path) -> Path:
         The report: the pick, the top configurations by worst case with each patient's score,
         the patients and their notes; one self-contained HTML file.
     """
+    from ..study.cohort import FailedPatient, solved
     from .rundir import trust_note
 
     t = table
-    P, cfgs = len(t.patients), results[0].batch.configurations
+    P, cfgs = len(t.patients), solved(results)[0].batch.configurations
     parts = [f"<h1>Cohort of {P} patients: catheter design report</h1>",
              f'<p class="sub">{len(t.names):,} configurations, {int(np.sum(t.complete)):,} that every patient can '
              "take; the pick is the lowest worst-case eq. (11) score over the patients (ties: the lowest mean)</p>"]
@@ -452,6 +453,9 @@ def write_cohort_report(results, table, folder: str | Path) -> Path:
         parts += ["<h2>Scores per patient</h2>", _figure_html(_cohort_figure(t), "cohort-chart")]
     prow = []
     for r, out in zip(results, t.left_out):
+        if isinstance(r, FailedPatient):
+            prow.append([r.name, r.source, "0", "\u2013", "\u2013", "left out: could not be loaded"])
+            continue
         ranked = np.nonzero(r.scores.ranked)[0]
         best = str(r.batch.names[ranked[np.argmin(r.scores.rank[ranked])]]) if len(ranked) else "\u2013"
         prow.append([r.aorta.name, r.aorta.source, f"{r.n_problems:,}", f"{r.aorta.centerline_length_mm:.1f}", best,
@@ -459,6 +463,10 @@ def write_cohort_report(results, table, folder: str | Path) -> Path:
     parts += ["<h2>Patients</h2>", _table(["patient", "source", "problems", "centre line (mm)", "best", "note"], prow,
                                           "patients"), "<h2>Notes per patient</h2>"]
     for r, out in zip(results, t.left_out):
+        if isinstance(r, FailedPatient):
+            parts.append(f"<h3>{_esc(r.name)}</h3><ul><li>could not be loaded, left out of the mean, the worst case "
+                         f"and the pick: {_esc(r.reason)}</li></ul>")
+            continue
         lines = list(r.aorta.notes) + ([trust_note(r)] if trust_note(r) else [])
         lines += ["left out of the mean, the worst case and the pick (no positions)"] if out else []
         parts.append(f"<h3>{_esc(r.aorta.name)}</h3><ul>" + "".join(f"<li>{_esc(x)}</li>" for x in lines or

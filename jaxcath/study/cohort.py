@@ -12,6 +12,11 @@ every patient can take (a score in each), ties broken by the mean: one catheter 
 acceptable for everybody rather than the best on average. Eq. (11) normalises ``d_p`` and
 ``theta`` by their maxima over configurations within each patient, so a score is relative to
 that patient's configurations; the table also keeps each patient's rank.
+
+Every patient's anatomy is loaded (units, repair, centre line) before any is solved: a patient
+whose mesh cannot be loaded is a :class:`FailedPatient` (empty scores, the reason in the
+notes) and the others are solved (``cohort.on_error=skip``), or the cohort stops there, before
+anything is solved (``cohort.on_error=stop``).
 """
 
 from __future__ import annotations
@@ -28,8 +33,9 @@ from ..config import SweepConfig
 from ..errors import JaxcathError
 from ..meshes.io import MESH_EXTENSIONS as MESH_SUFFIXES
 
-__all__ = ["CohortTable", "expand_patients", "distinct_names", "patient_names", "run_cohort", "cohort_table",
-           "load_patient", "check_cohort_config", "cohort_config", "check_left_out"]
+__all__ = ["CohortTable", "FailedPatient", "expand_patients", "distinct_names", "patient_names", "run_cohort",
+           "cohort_table", "load_patient", "patient_config", "load_failure", "check_cohort_config", "cohort_config",
+           "check_left_out", "solved", "failed_warning"]
 
 #: File names a patient's run folder may not take (they are the cohort's own files).
 RESERVED = {"cohort.csv", "cohort.json", "cohort.png", "cohort_report.html"}
@@ -102,14 +108,73 @@ def cohort_config(cfg: SweepConfig, n_patients: int) -> SweepConfig:
     return dataclasses.replace(cfg, fit=dataclasses.replace(cfg.fit, size_classes=auto_size_classes(cfg, n_patients)))
 
 
-def load_patient(cfg: SweepConfig, spec: str, name: str):
+@dataclass(frozen=True)
+class FailedPatient:
+    """A cohort patient whose anatomy could not be loaded: ``reason`` is the one-line error
+    (it names the file). It stands in the cohort's list of results where that patient's
+    :class:`~jaxcath.study.sweep.SweepResult` would be: a column of empty scores, left out of
+    the mean, the worst case and the pick, like a patient without positions."""
+
+    name: str
+    source: str
+    reason: str
+
+
+def solved(results) -> list:
+    """The patients of ``results`` that were solved (not :class:`FailedPatient`)."""
+    return [r for r in results if not isinstance(r, FailedPatient)]
+
+
+def patient_config(cfg: SweepConfig, aorta) -> SweepConfig:
+    """The configuration that reruns patient ``aorta`` alone (``aorta.mesh`` names it; the
+    ``cohort`` table, which decides nothing about one patient's results, at its defaults)."""
+    return dataclasses.replace(cfg, aorta=dataclasses.replace(cfg.aorta, mesh=aorta.source),
+                               cohort=type(cfg.cohort)())
+
+
+def load_patient(cfg: SweepConfig, spec: str, name: str, progress: bool | None = None):
     """Patient ``spec``'s anatomy named ``name``, and the configuration that reruns that
-    patient alone (``aorta.mesh`` names it)."""
+    patient alone (:func:`patient_config`). ``progress``: a one-step bar (default
+    ``output.progress``)."""
     from .sweep import stage_progress
 
-    with stage_progress(f"{name}: loading the anatomy (units, repair, centre line)", cfg.output.progress):
+    with stage_progress(f"{name}: loading the anatomy (units, repair, centre line)",
+                        cfg.output.progress if progress is None else progress):
         a = dataclasses.replace(load_anatomy(cfg.aorta, mesh=spec), name=name)
-    return a, dataclasses.replace(cfg, aorta=dataclasses.replace(cfg.aorta, mesh=a.source))
+    return a, patient_config(cfg, a)
+
+
+def load_failure(exc: Exception) -> str:
+    """The one-line reason a patient's anatomy could not be loaded: a
+    :class:`~jaxcath.errors.JaxcathError`'s message, or an unexpected error named as such."""
+    from ..errors import one_line
+
+    if isinstance(exc, JaxcathError):
+        return str(exc)
+    return f"unexpected {type(exc).__name__} while loading it ({one_line(exc, 160)}); please report it"
+
+
+def stop_line(cfg: SweepConfig, i: int, n: int, spec: str, reason: str) -> JaxcathError:
+    """The error that ends a cohort at patient ``i`` (of ``n``) with ``cohort.on_error=stop``."""
+    return JaxcathError(f"cohort patient {i + 1} of {n} ({spec}): {reason}; nothing was solved (cohort.on_error="
+                        f"{cfg.cohort.on_error}; with skip the other patients are solved and this one is reported)")
+
+
+def failed_warning(results) -> str:
+    """One line naming the patients of ``results`` that could not be loaded (empty if none)."""
+    failed = [r for r in results if isinstance(r, FailedPatient)]
+    if not failed:
+        return ""
+    more = f" (and {len(failed) - 1} more)" if len(failed) > 1 else ""
+    return (f"{len(failed)} of {len(results)} patients could not be loaded and have no scores (cohort.json says "
+            f"why): {failed[0].name}: {failed[0].reason}{more}")
+
+
+def all_failed(failed: dict) -> JaxcathError:
+    """The error when no patient of a cohort could be loaded (``failed``: index -> reason)."""
+    first = failed[min(failed)]
+    return JaxcathError(f"no patient of the cohort could be loaded: {first}" + (
+        f" (and {len(failed) - 1} more patients)" if len(failed) > 1 else ""))
 
 
 def run_cohort(cfg: SweepConfig, specs: list[str], log=print):
@@ -125,11 +190,28 @@ def run_cohort(cfg: SweepConfig, specs: list[str], log=print):
 
     check_cohort_config(cfg, len(specs))
     cfg = cohort_config(cfg, len(specs))
+    loaded: list = []
+    for i, (spec, name) in enumerate(zip(specs, patient_names(specs))):  # every anatomy before any solve
+        try:
+            loaded.append(load_patient(cfg, spec, name))
+        except Exception as exc:  # noqa: BLE001 - one patient's mesh must not end the others' study
+            if cfg.cohort.on_error == "stop" and isinstance(exc, JaxcathError):
+                raise stop_line(cfg, i, len(specs), spec, str(exc)) from None
+            if cfg.cohort.on_error == "stop":
+                raise
+            loaded.append(FailedPatient(name, spec, load_failure(exc)))
+            log(f"  {name}: not loaded, left out of the cohort: {loaded[-1].reason}")
+    failed = {i: p.reason for i, p in enumerate(loaded) if isinstance(p, FailedPatient)}
+    if len(failed) == len(specs):
+        raise all_failed(failed)
     results = []
-    for spec, name in zip(specs, patient_names(specs)):
-        a, pcfg = load_patient(cfg, spec, name)
+    for p in loaded:
+        if isinstance(p, FailedPatient):
+            results.append(p)
+            continue
+        a, pcfg = p
         for line in a.notes:
-            log(f"  {name}: {line}")
+            log(f"  {a.name}: {line}")
         results.append(run_sweep(pcfg, a, allow_short=len(specs) > 1))
     check_left_out(results, log)
     return results
@@ -137,11 +219,13 @@ def run_cohort(cfg: SweepConfig, specs: list[str], log=print):
 
 def check_left_out(results, log=print) -> None:
     """One ``log`` line per patient without positions (left out of the pick), and one error
-    line when that is every patient."""
+    line when that is every solved patient (:class:`FailedPatient` entries are reported where
+    they fail)."""
+    results = solved(results)
     for r in results:
         if r.n_problems == 0:
             log(f"  {r.aorta.name}: {r.aorta.notes[-1]}; left out of the cohort's pick")
-    if all(r.n_problems == 0 for r in results):
+    if results and all(r.n_problems == 0 for r in results):
         raise JaxcathError(f"aorta '{results[0].aorta.name}': {results[0].aorta.notes[-1].split(': no positions')[0]}"
                            " (and so is every other patient's)")
 
@@ -155,8 +239,9 @@ class CohortTable:
     mean, worst : (C,); complete : (C,) bool, a score for every patient who has one at all;
     order : (C,) configuration indices best first (worst case, then mean); pick : int, the
     first of ``order``, -1 if no configuration is complete; left_out : (P,) bool, patients
-    whose centre line is shorter than every catheter (no positions, so no scores): they are
-    reported, and left out of the mean, the worst case and the pick.
+    whose centre line is shorter than every catheter (no positions, so no scores) or that could
+    not be loaded (``failed``): they are reported, and left out of the mean, the worst case and
+    the pick; failed : (P,) bool, patients that could not be loaded (:class:`FailedPatient`).
     """
 
     names: np.ndarray
@@ -169,14 +254,18 @@ class CohortTable:
     order: np.ndarray
     pick: int
     left_out: np.ndarray
+    failed: np.ndarray | None = None
 
 
 def cohort_table(results) -> CohortTable:
     """The :class:`CohortTable` of a cohort's results (one :class:`~jaxcath.study.sweep.SweepResult`
-    per patient, the same configurations in each)."""
-    score = np.stack([r.scores.score for r in results], axis=1)
-    rank = np.stack([r.scores.rank for r in results], axis=1)
-    left_out = np.array([int(np.sum(r.scores.positions)) == 0 for r in results])
+    per patient, the same configurations in each, or a :class:`FailedPatient`)."""
+    ref = solved(results)[0]
+    failed = np.array([isinstance(r, FailedPatient) for r in results])
+    C = len(ref.scores.score)
+    score = np.stack([np.full(C, np.nan) if f else r.scores.score for r, f in zip(results, failed)], axis=1)
+    rank = np.stack([np.zeros(C, int) if f else r.scores.rank for r, f in zip(results, failed)], axis=1)
+    left_out = np.array([f or int(np.sum(r.scores.positions)) == 0 for r, f in zip(results, failed)])
     used = score[:, ~left_out]
     complete = np.all(np.isfinite(used), axis=1) & (used.shape[1] > 0)
     with np.errstate(invalid="ignore"):
@@ -186,6 +275,7 @@ def cohort_table(results) -> CohortTable:
     key_m = np.where(complete, mean, np.inf)
     order = np.lexsort((key_m, key_w))
     pick = int(order[0]) if complete.any() else -1
-    return CohortTable(names=np.asarray(results[0].batch.names).astype(str), patients=[r.aorta.name for r in results],
+    return CohortTable(names=np.asarray(ref.batch.names).astype(str),
+                       patients=[r.name if f else r.aorta.name for r, f in zip(results, failed)],
                        score=score, rank=rank, mean=mean, worst=worst, complete=complete, order=order, pick=pick,
-                       left_out=left_out)
+                       left_out=left_out, failed=failed)
