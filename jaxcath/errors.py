@@ -8,11 +8,16 @@ such messages for the file readers (:mod:`jaxcath.meshes.io` and the VTK modules
 
 from __future__ import annotations
 
-__all__ = ["JaxcathError", "one_line", "parse_error"]
+__all__ = ["JaxcathError", "WriteError", "one_line", "parse_error"]
 
 
 class JaxcathError(Exception):
     """An error caused by the user's input, with a one-line message saying what to do."""
+
+
+class WriteError(JaxcathError):
+    """A run folder that cannot be written (a full disk, a quota, a lost permission): its line
+    also says what was kept for resuming (:func:`jaxcath.output.staging.write_error`)."""
 
 
 def one_line(text: object, limit: int = 160) -> str:

@@ -332,3 +332,121 @@ def test_a_dask_worker_that_cannot_see_the_run_folder_says_so(tmp_path):
     with pytest.raises(JaxcathError, match="not visible from this Dask worker"):
         solve_block_task(load_config(None, list(BASE)), builtin_aorta(), str(tmp_path / "elsewhere"), 0)
     assert not (tmp_path / "elsewhere").exists()
+
+
+def test_a_damaged_finished_block_is_solved_again(uninterrupted):
+    """Issue 22, findings 1-2: SIGKILL after two blocks, then one finished block's chunk deleted
+    and another's truncated to 0 bytes (what a power cut can leave: the marker was fsynced, the
+    chunks were not). The same command checks every finished block against its marker's
+    checksums, says which it solves again, and ends byte-identical to the uninterrupted run
+    (it used to read Zarr's fill values back as results, or stop on a zstd traceback for good)."""
+    root, want = uninterrupted
+    _kill_when(root, "damaged", lambda s: (s / ".resume" / "block-1.json").exists())
+    store = root / ".tmp-damaged" / "results.zarr"
+    (store / "valid" / "c" / "0" / "0").unlink()
+    (store / "penetration" / "c" / "1" / "0").write_bytes(b"")
+    p = _run(root, "damaged")
+    assert p.returncode == 0, p.stderr
+    assert _results(root / "damaged") == want
+    line = [ln for ln in p.stdout.splitlines() if ln.startswith("resume:")]
+    assert len(line) == 1 and "blocks 0, 1" in line[0] and "valid/c/0/0 is missing" in line[0], p.stdout
+    m = json.loads((root / "damaged" / "manifest.json").read_text())
+    assert m["blocks_recomputed"] == [0, 1] and m["blocks_resumed"] <= 2
+
+
+def _toy_store(folder: Path, blocks: int = 3):
+    """A store of ``blocks`` one-configuration blocks written with made-up values (no solving)."""
+    from jaxcath.output.store import ResultStore
+    from jaxcath.study.blocks import GRID_FIELDS, trailing_shape
+
+    store = ResultStore(folder, "fp", [f"c{k}" for k in range(blocks)], 3, 2, 1)
+    rng = np.random.default_rng(0)
+    for k in range(blocks):
+        grids = {n: (rng.random((1, 3) + trailing_shape(kind, 2)) * 9).astype(dtype)
+                 for n, (dtype, _fill, kind) in GRID_FIELDS.items()}
+        grids["n_outside"][:] = 0  # all fill values: Zarr writes no chunk file, recorded as None
+        store.write_block(k, grids, {"lanes": 1})
+    return store
+
+
+def test_every_finished_block_is_checked_against_its_checksums(tmp_path):
+    """Each way a finished block's data can differ from what its marker recorded is found, that
+    block alone loses its marker (so it is solved again), and the store's metadata is rewritten."""
+    from jaxcath.output.store import ResultStore
+
+    _toy_store(tmp_path, 6)
+    z = tmp_path / "results.zarr"
+    marker = json.loads((tmp_path / ".resume" / "block-0.json").read_text())
+    assert marker["chunks"]["n_outside/c/0/0"] is None and len(marker["chunks"]["valid/c/0/0"]) == 64
+    (z / "valid" / "c" / "0" / "0").unlink()  # missing
+    (z / "penetration" / "c" / "1" / "0").write_bytes(b"")  # empty
+    f = z / "quaternion" / "c" / "2" / "0" / "0"
+    data = bytearray(f.read_bytes())
+    data[-1] ^= 1
+    f.write_bytes(bytes(data))  # changed bytes, same size (may not even decode)
+    (z / "n_outside" / "c" / "3").mkdir(parents=True)
+    (z / "n_outside" / "c" / "3" / "0").write_bytes(b"\0" * 8)  # a chunk that was all fill values
+    old = tmp_path / ".resume" / "block-4.json"
+    old.write_text(json.dumps({k: v for k, v in json.loads(old.read_text()).items() if k != "chunks"}))
+    (z / "penetration" / "zarr.json").write_text("{}")  # damaged metadata: rewritten, not trusted
+    store = ResultStore(tmp_path, "fp", [f"c{k}" for k in range(6)], 3, 2, 1)
+    bad = store.verify_finished()
+    assert sorted(bad) == [0, 1, 2, 3, 4], bad
+    assert "valid/c/0/0 is missing" in bad[0] and "is empty" in bad[1] and "changed" in bad[2]
+    assert "appeared" in bad[3] and "no checksums" in bad[4]
+    assert [store.done(k) is None for k in range(6)] == [True] * 5 + [False]
+    assert np.isfinite(store.read_block(5)["penetration"]).all()  # metadata repaired, block 5 kept
+
+
+def test_a_full_disk_while_a_block_is_written(tmp_path, monkeypatch):
+    """ENOSPC while a block's marker is written: one line (a WriteError), no temporary file, the
+    block not marked, the finished one kept."""
+    import errno
+
+    from jaxcath.errors import WriteError
+
+    store = _toy_store(tmp_path, 1)
+    grids = store.read_block(0)
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(os, "fsync", full)
+    store.n_blocks = 2  # pretend a second block follows
+    store.rows = lambda k: slice(0, 1)
+    with pytest.raises(WriteError, match="no space left on device") as exc:
+        store.write_block(1, grids, {"lanes": 1})
+    assert "\n" not in str(exc.value) and "finished blocks are kept" in str(exc.value)
+    assert store.done(1) is None and store.done(0) is not None
+    assert not [p for p in tmp_path.rglob("*") if p.name.endswith((".part", ".partial"))]
+
+
+def test_a_full_small_disk_is_one_line_and_the_same_command_resumes(uninterrupted, tmp_path):
+    """Issue 22, finding 4 on a real file system: output.root on a 3 MB tmpfs. The four blocks
+    fit, the folder (a 3.5 MB aorta.ply) does not: one line naming the folder and the space the
+    run needs, exit status 2, nothing half-written left, the blocks kept; with the space grown,
+    the same command finishes it, byte-identical to the uninterrupted run."""
+    import shutil
+
+    root, want = uninterrupted
+    mnt = tmp_path / "disk"
+    mnt.mkdir()
+    mount = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mnt)], capture_output=True,
+                           text=True) if shutil.which("mount") else None
+    if mount is None or mount.returncode != 0:
+        pytest.skip("cannot mount a tmpfs here (needs root and mount); "
+                    "test_robustness.py::test_a_full_disk_while_writing_is_one_line_and_resumes injects ENOSPC")
+    try:
+        p = _run(mnt, "d", "output.figures=false")
+        lines = [ln for ln in p.stderr.splitlines() if ln.startswith("jaxcath:")]
+        assert p.returncode == 2 and len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
+        assert all(w in lines[0] for w in ("no space left on device", f"{mnt}/.tmp-d", " MB", "run_id=d resumes"))
+        staging = mnt / ".tmp-d"
+        assert sorted(os.listdir(staging)) == [".resume", "results.zarr"]
+        assert not [f for f in staging.rglob("*") if f.name.endswith((".part", ".partial"))]
+        subprocess.run(["mount", "-o", "remount,size=64m", str(mnt)], check=True)
+        p = _run(mnt, "d", "output.figures=false")
+        assert p.returncode == 0, p.stderr
+        assert "resumed: 4 of 4 blocks" in p.stdout and _results(mnt / "d") == want
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], capture_output=True)

@@ -38,7 +38,7 @@ import time
 from pathlib import Path
 
 from ..config import check_run_id
-from ..errors import JaxcathError
+from ..errors import JaxcathError, WriteError
 
 try:  # POSIX; elsewhere the claim is the exclusive mkdir alone
     import fcntl
@@ -46,7 +46,7 @@ except ImportError:  # pragma: no cover
     fcntl = None
 
 __all__ = ["RunFolder", "claim_run_folder", "has_finished_blocks", "check_run_id", "new_run_id", "remove_stale",
-           "STAGING_PREFIX", "RESUME_DIR"]
+           "STAGING_PREFIX", "RESUME_DIR", "WRITE_ERRNOS", "write_error"]
 
 #: Staging folders are ``root/.tmp-<run-id>``.
 STAGING_PREFIX = ".tmp-"
@@ -56,6 +56,9 @@ RESUME_DIR = ".resume"
 #: creator takes the lock right after ``mkdir``, and a cleaner must not race it in between.
 STALE_AFTER_S = 10.0
 _OWNER = ".owner"
+#: OSError numbers that mean a run folder's file system will not take its files (full, over
+#: quota, permission lost, read-only): the user's to fix, one line (:func:`write_error`).
+WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EPERM, errno.EROFS})
 #: open() flags for a staging folder's lock: the folder itself, never through a symbolic link.
 _DIR_FLAGS = os.O_RDONLY | getattr(os, "O_DIRECTORY", 0) | getattr(os, "O_NOFOLLOW", 0)
 
@@ -240,6 +243,37 @@ def has_finished_blocks(staging: Path) -> bool:
                                                       for p in res.iterdir())
     except OSError:
         return False
+
+
+def write_error(exc: BaseException, folder: Path, need_bytes: float | None = None) -> WriteError | None:
+    """The one-line error for ``exc``, an OSError of :data:`WRITE_ERRNOS` met writing into
+    ``folder`` (a staging folder, or a folder inside one), else None (not the user's to fix).
+
+    It names the staging folder, the space the run needs (``need_bytes``, an estimate:
+    :func:`~jaxcath.study.estimate.estimate_run_folder`) and what is free there, and says
+    whether the finished blocks are kept for the same command to resume them: as
+    :meth:`RunFolder.discard` decides, from the outermost staging folder (a cohort's)."""
+    code = getattr(exc, "errno", None)
+    if not isinstance(exc, OSError) or code not in WRITE_ERRNOS:
+        return None
+    folder = Path(folder)
+    top = next((p for p in reversed([folder, *folder.parents]) if p.name.startswith(STAGING_PREFIX)), folder)
+    try:
+        free = f", {_megabytes(shutil.disk_usage(top if top.is_dir() else top.parent).free)} free"
+    except OSError:
+        free = ""
+    need = f"; the run needs about {_megabytes(need_bytes)} there{free}" if need_bytes else free.replace(",", ";", 1)
+    fix = "free some space" if code in (errno.ENOSPC, errno.EDQUOT) else "make it writable again"
+    if has_finished_blocks(top):
+        then = (f"its finished blocks are kept, so then the same command with output.run_id="
+                f"{top.name.removeprefix(STAGING_PREFIX)} resumes it")
+    else:
+        then = "nothing was kept; then run the command again (or choose another output.root)"
+    return WriteError(f"output.root: cannot write {top} ({os.strerror(code).lower()}){need}; {fix}: {then}")
+
+
+def _megabytes(n: float) -> str:
+    return f"{n / 1e9:.1f} GB" if n >= 1e9 else f"{n / 1e6:.1f} MB"
 
 
 def _take_over(root: Path, name: str, staging: Path, made: tuple[Path, ...]) -> RunFolder | None:

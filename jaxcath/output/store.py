@@ -15,38 +15,70 @@ where they are needed (:func:`jaxcath.study.blocks.catheter_points`).
 
 In-progress state (never in a finished folder): ``.resume/state.json`` (the configuration's
 fingerprint, the block plan) and ``.resume/block-<k>.json`` per finished block (its lane status
-counts and timings), each written atomically after that block's arrays.
+counts, timings and ``chunks``: the SHA-256 of each of its chunk files, None for a chunk of fill
+values alone, which Zarr does not write), each written atomically after that block's chunk
+files and their folders are fsynced. A marker is never trusted alone: a resumed run checks every
+finished block's chunk files against it (:meth:`ResultStore.verify_finished`) and solves a
+block that fails (a chunk missing, truncated, changed) again, and it rewrites the store's
+metadata (``zarr.json`` files) where they are not what this sweep writes.
+
+Writing the store or a marker into a full disk (or one that lost its permission) is one line
+(:func:`~jaxcath.output.staging.write_error`); no half-written file is left.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import itertools
 import json
 import os
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import JaxcathError
+from ..errors import JaxcathError, one_line
 from ..study.blocks import GRID_FIELDS, trailing_shape
-from .staging import RESUME_DIR
+from .staging import RESUME_DIR, write_error
 
-__all__ = ["LAYOUT", "RunState", "ResultStore", "RESUME_DIR", "STORE_NAME", "write_json_atomic", "tree_hash",
-           "read_store",
+__all__ = ["LAYOUT", "RunState", "ResultStore", "RESUME_DIR", "STORE_NAME", "write_json_atomic", "write_bytes_atomic",
+           "fsync_paths", "tree_hash", "read_store",
            "sweep_fingerprint", "open_store"]
 
 STORE_NAME = "results.zarr"
 LAYOUT = "jaxcath-results/1"
 
 def write_json_atomic(path: Path, obj) -> None:
-    """Write JSON to ``path`` through a temporary file and a rename: a reader (or a resumed run
-    after SIGKILL) sees the old file, the new one, or none, never half of one."""
+    """Write JSON to ``path`` atomically and durably (:func:`write_bytes_atomic`)."""
+    write_bytes_atomic(path, (json.dumps(obj, indent=1, sort_keys=True) + "\n").encode())
+
+
+def write_bytes_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file, fsynced, and a rename, then fsync the
+    folder: a reader (or a resumed run after SIGKILL or a power cut) sees the old file, the new
+    one, or none, never half of one; a failed write (a full disk) removes the temporary file."""
+    path = Path(path)
     tmp = path.with_name(path.name + ".part")
-    with open(tmp, "w") as fh:
-        fh.write(json.dumps(obj, indent=1, sort_keys=True) + "\n")
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    fsync_paths([path.parent])
+
+
+def fsync_paths(paths) -> None:
+    """fsync each file or folder of ``paths`` (a folder's fsync makes its new entries durable)."""
+    for p in paths:
+        fd = os.open(p, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
 
 def sweep_fingerprint(cfg, aorta) -> str:
@@ -68,9 +100,12 @@ def open_store(folder: Path, cfg, key: str = "output.run_id", restart: bool = Fa
     """The ``store`` argument of :func:`~jaxcath.study.sweep.run_sweep` for a run folder being
     written: it opens (or, resuming, reopens) ``folder/results.zarr``; ``restart``: a store of
     another sweep there starts afresh instead of being refused (:class:`RunState`)."""
+    from ..study.estimate import estimate_run_folder
+
     def make(aorta, names, J, K, block_configs):
         return ResultStore(folder, sweep_fingerprint(cfg, aorta), names, J, K, block_configs,
-                           attrs={"aorta": aorta.name}, key=key, restart=restart)
+                           attrs={"aorta": aorta.name}, key=key, restart=restart,
+                           need_bytes=estimate_run_folder(cfg, aorta))
     return make
 
 
@@ -132,6 +167,10 @@ class RunState:
         """Record unit ``k`` as finished (atomically)."""
         write_json_atomic(self.resume / f"block-{k}.json", record)
 
+    def unmark(self, k: int) -> None:
+        """Record unit ``k`` as not finished (its data failed their check: it is done again)."""
+        (self.resume / f"block-{k}.json").unlink(missing_ok=True)
+
     def finish(self) -> None:
         """Remove the resume state (the folder is about to be committed)."""
         import shutil
@@ -155,27 +194,71 @@ class ResultStore:
         Positions (padded), actuator slots, configurations per block.
     attrs : dict
         More group attributes (``aorta``).
+    need_bytes : float, optional
+        The run folder's estimated size, for the line a full disk gives.
     """
 
     def __init__(self, folder: Path, fingerprint: str, names, J: int, K: int, block_configs: int,
-                 attrs: dict | None = None, key: str = "output.run_id", restart: bool = False):
+                 attrs: dict | None = None, key: str = "output.run_id", restart: bool = False,
+                 need_bytes: float | None = None):
         import zarr
 
         self.folder = Path(folder)
         self.path = self.folder / STORE_NAME
         self.C, self.J, self.K, self.bc = len(names), int(J), int(K), int(block_configs)
         self.n_blocks = -(-self.C // self.bc)
+        self.need_bytes = need_bytes
         self.run_state = RunState(self.folder, {
             "fingerprint": fingerprint, "configurations": self.C, "positions": self.J, "actuators": self.K,
             "block_configs": self.bc, "blocks": self.n_blocks, "layout": LAYOUT}, key, restart=restart)
-        if self.run_state.new:  # a new store: arrays first, then the state that makes the folder resumable
-            g = zarr.open_group(self.path, mode="w", attributes={
-                "names": [str(n) for n in names], "block_configs": self.bc, "layout": LAYOUT, **(attrs or {})})
-            for name, (dtype, fill, kind) in GRID_FIELDS.items():
-                shape = (self.C, self.J) + trailing_shape(kind, self.K)
-                g.create_array(name, shape=shape, chunks=(self.bc,) + shape[1:], dtype=dtype, fill_value=fill)
-            self.run_state.start()
+        group_attrs = {"names": [str(n) for n in names], "block_configs": self.bc, "layout": LAYOUT, **(attrs or {})}
+        with self._writing():
+            if self.run_state.new:  # a new store: arrays first, then the state that makes the folder resumable
+                self._create(self.path, group_attrs)
+                fsync_paths([*self.path.rglob("*"), self.path])
+                self.run_state.start()
+                fsync_paths([self.folder])
+            else:
+                self._repair_metadata(group_attrs)
         self.group = zarr.open_group(self.path, mode="r+")
+
+    def _create(self, where, attrs: dict) -> None:
+        """The group and its empty arrays at ``where`` (a path, or a Zarr store)."""
+        import zarr
+
+        g = zarr.open_group(where, mode="w", attributes=attrs)
+        for name, (dtype, fill, kind) in GRID_FIELDS.items():
+            shape = (self.C, self.J) + trailing_shape(kind, self.K)
+            g.create_array(name, shape=shape, chunks=(self.bc,) + shape[1:], dtype=dtype, fill_value=fill)
+
+    def _repair_metadata(self, attrs: dict) -> None:
+        """A resumed store's ``zarr.json`` files (the group's, each array's) rewritten where they
+        are not the bytes this sweep writes (deleted, truncated, edited); the chunks are checked
+        block by block (:meth:`verify_finished`)."""
+        from zarr.storage import MemoryStore
+
+        want: dict = {}
+        self._create(MemoryStore(store_dict=want), attrs)
+        for key, buf in want.items():
+            path, data = self.path / key, buf.to_bytes()
+            try:
+                same = path.read_bytes() == data
+            except OSError:
+                same = False
+            if not same:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                write_bytes_atomic(path, data)
+
+    @contextlib.contextmanager
+    def _writing(self):
+        """A full disk (or a lost permission) while writing the store is one line."""
+        try:
+            yield
+        except OSError as exc:
+            err = write_error(exc, self.folder, self.need_bytes)
+            if err is None:
+                raise
+            raise err from None
 
     def rows(self, k: int) -> slice:
         """Configuration rows of block ``k``."""
@@ -185,12 +268,73 @@ class ResultStore:
         """Block ``k``'s record if it is complete, else None."""
         return self.run_state.done(k)
 
-    def write_block(self, k: int, grids: dict[str, np.ndarray], record: dict) -> None:
-        """Block ``k``'s arrays (rows :meth:`rows` ``(k)`` of each grid field), then its marker."""
+    def write_block(self, k: int, grids: dict[str, np.ndarray], record: dict) -> dict:
+        """Block ``k``'s arrays (rows :meth:`rows` ``(k)`` of each grid field), their chunk files
+        and folders fsynced, then its marker: ``record`` and the chunks' checksums
+        (:meth:`checksums`) as ``chunks``, which it returns."""
         sl = self.rows(k)
+        with self._writing():
+            for name in GRID_FIELDS:
+                self.group[name][sl] = grids[name]
+            sums = self.checksums(k)
+            files = [self.path / rel for rel, h in sums.items() if h is not None]
+            folders = {q for rel in sums for q in (self.path / rel).parents if q.is_relative_to(self.path)}
+            fsync_paths(files + sorted(q for q in folders if q.is_dir()))
+            record = {**record, "chunks": sums}
+            self.run_state.mark(k, record)
+        return record
+
+    def chunk_files(self, k: int) -> list[str]:
+        """Block ``k``'s chunk files, relative to the store: one per array (its rows, every
+        position), none where an array has no element."""
+        out = []
         for name in GRID_FIELDS:
-            self.group[name][sl] = grids[name]
-        self.run_state.mark(k, record)
+            arr = self.group[name]
+            for rest in itertools.product(*(range(n) for n in arr.cdata_shape[1:])):
+                out.append(f"{name}/{arr.metadata.encode_chunk_key((k, *rest))}")
+        return out
+
+    def checksums(self, k: int) -> dict[str, str | None]:
+        """SHA-256 of each of block ``k``'s chunk files (None: no file, a chunk of fill values)."""
+        from .rundir import sha256_file
+
+        return {rel: sha256_file(self.path / rel) if (self.path / rel).is_file() else None
+                for rel in self.chunk_files(k)}
+
+    def verify(self, k: int, record: dict) -> str:
+        """Why block ``k``'s chunk files are not those its marker ``record`` recorded, or ''."""
+        from .rundir import sha256_file
+
+        want = record.get("chunks")
+        if not isinstance(want, dict):
+            return "its marker records no checksums (an older jaxcath wrote it)"
+        files = self.chunk_files(k)
+        if sorted(want) != sorted(files):
+            return "its marker records other chunk files"
+        for rel in files:
+            path, what = self.path / rel, f"{STORE_NAME}/{rel}"
+            if want[rel] is None:
+                if os.path.lexists(path):
+                    return f"{what} appeared"
+            elif not path.is_file():
+                return f"{what} is missing"
+            elif path.stat().st_size == 0:
+                return f"{what} is empty"
+            elif sha256_file(path) != want[rel]:
+                return f"{what} changed"
+        return ""
+
+    def verify_finished(self) -> dict[int, str]:
+        """Check every finished block's chunk files against its marker (:meth:`verify`); a block
+        that fails loses its marker, so it is solved again, never read back. Returns
+        ``{block: why}`` of those."""
+        bad = {}
+        for k in range(self.n_blocks):
+            record = self.done(k)
+            if record is not None and (why := self.verify(k, record)):
+                bad[k] = why
+                self.run_state.unmark(k)
+        return bad
 
     def read_block(self, k: int) -> dict[str, np.ndarray]:
         sl = self.rows(k)
@@ -207,6 +351,7 @@ def read_store(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
 
     try:
         g = zarr.open_group(Path(path), mode="r")
-    except Exception as exc:  # zarr raises several types for a missing or damaged store
-        raise JaxcathError(f"{path}: not a readable Zarr store ({exc}); the run folder is damaged") from None
-    return dict(g.attrs), {name: np.asarray(g[name][...]) for name in GRID_FIELDS if name in g}
+        return dict(g.attrs), {name: np.asarray(g[name][...]) for name in GRID_FIELDS if name in g}
+    except Exception as exc:  # zarr (and its codecs) raise several types for a missing or damaged store
+        raise JaxcathError(f"{path}: not a readable Zarr store ({one_line(exc)}); the run folder is "
+                           "damaged") from None

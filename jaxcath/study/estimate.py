@@ -13,6 +13,12 @@ topology), a part per problem (its solution, kept as flat arrays) and, for a run
 default sweep is estimated at 1.74 GiB and peaked at 1.68 GiB; ``design.max_actuators=3
 design.length_step_mm=5`` (6,447 configurations, 355,109 problems) at 2.4 GiB and peaked at
 2.31 GiB (before streaming, every result was held: 1,001 configurations took 3.07 GiB).
+
+:func:`estimate_run_folder` estimates the bytes a run folder takes on disk (for the one line a
+full disk gives): ``results.zarr`` and ``trajectories.npz`` per problem, the aorta's PLY and
+VTP surfaces per vertex and face, the best configurations' catheter files, the figures and
+``report.html``. It errs high: the four-configuration test sweep is estimated at 21 MB and
+takes 14 MB.
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ from ..errors import JaxcathError
 from ..fit.initial import positions
 
 __all__ = ["StudySize", "keeps_points", "design_lengths", "count_configurations", "estimate_study", "check_budget",
-           "machine_memory_gib"]
+           "machine_memory_gib", "estimate_run_folder"]
 
 #: Memory model (GiB): fixed + per configuration + per problem.
 MEM_FIXED_GIB = 1.5
@@ -43,6 +49,17 @@ POINTS_MAX_PROBLEMS = 50_000
 FIT_S_PER_PROBLEM_CORE = 1.2e-3
 PENETRATION_S_PER_PROBLEM = 0.25e-3
 COMPILE_S = 20.0
+#: Disk model (bytes): per problem in results.zarr and, with points, in trajectories.npz; per
+#: aorta vertex and face (aorta.ply and aorta.vtp); per centre-line point of each of the
+#: ``output.top`` catheter series; the PNG figures and report.html (4.8 MB of it plotly.js); a
+#: margin. Measured on the built-in aorta (94,079 vertices): 1.9 kB and 0.8 kB per problem,
+#: 6.9 MB of surfaces, 6.1 MB of figures.
+DISK_STORE_PER_PROBLEM = 2000
+DISK_POINTS_PER_PROBLEM = 1500
+DISK_PER_VERTEX, DISK_PER_FACE = 24, 26
+DISK_CATHETER_PER_POINT = 3000
+DISK_FIGURES = 7.0e6
+DISK_MARGIN = 1.25
 
 
 class StudySize(NamedTuple):
@@ -181,3 +198,16 @@ def check_budget(cfg, size: StudySize) -> None:
             f"design: this study has {size.configurations:,} configurations and {size.problems:,} problems and would "
             f"need about {size.memory_gib:,.1f} GiB, more than the {limit:.1f} GiB allowed ({why}); coarsen "
             "design.length_step_mm, lower design.max_actuators or pick configurations with design.only=...")
+
+
+def estimate_run_folder(cfg, aorta, size: StudySize | None = None) -> float:
+    """Estimated bytes of the run folder of ``cfg``'s sweep on ``aorta`` (an
+    :class:`~jaxcath.anatomy.aorta.Aorta`; ``size``: its :func:`estimate_study`, computed when
+    not given), errs high (the module docstring)."""
+    size = size if size is not None else estimate_study(cfg, [aorta.centerline])
+    n = size.problems * (DISK_STORE_PER_PROBLEM
+                         + keeps_points(cfg.output.trajectories, size.problems) * DISK_POINTS_PER_PROBLEM)
+    n += DISK_PER_VERTEX * len(aorta.vertices) + DISK_PER_FACE * len(aorta.faces)
+    n += cfg.output.top * len(aorta.centerline) * DISK_CATHETER_PER_POINT
+    n += DISK_FIGURES * bool(cfg.output.figures)
+    return DISK_MARGIN * n

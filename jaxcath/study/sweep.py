@@ -23,6 +23,7 @@ from ..anatomy.load import load_anatomy
 from ..catheter.design import DesignBatch
 from ..catheter.mesh import MeshBatch, pack_meshes
 from ..config import SweepConfig
+from ..errors import JaxcathError
 from ..fit.runner import LaneSolver
 from ..fit.solution import STATUS_NAMES
 from .blocks import (
@@ -66,7 +67,8 @@ class SweepResult:
     ``scores``. Per lane: ``lane_status``. ``points`` (N, P, 3) mm, the catheters' centre lines,
     only where a stage kept them; :meth:`catheter_points` recomputes them otherwise.
     ``blocks`` and ``resumed_blocks``: how many blocks the sweep had, and how many a resumed
-    run read back from its store instead of solving.
+    run read back from its store instead of solving; ``recomputed_blocks``: the finished blocks
+    (indices) a resumed run solved again because their chunk files failed their checksums.
     """
 
     cfg: SweepConfig
@@ -92,6 +94,7 @@ class SweepResult:
     points: np.ndarray | None = None
     blocks: int = 1
     resumed_blocks: int = 0
+    recomputed_blocks: tuple = ()
 
     @property
     def n_problems(self) -> int:
@@ -185,7 +188,7 @@ def solve_stored_block(cfg: SweepConfig, plan: SweepPlan, scene, aorta: Aorta, k
     blk, record = solve_block(cfg, plan.problems, plan.solver, scene, rows, plan.pads, progress)
     grids = to_grids(blk, plan.problems.batch, aorta.centerline, rows, plan.J)
     if sink is not None:
-        sink.write_block(k, grids, record)
+        record = sink.write_block(k, grids, record)  # with its chunks' checksums
     return grids, record
 
 
@@ -234,6 +237,10 @@ def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None, log=None, store=None
             timings["compile"] = plan.solver.compile()
     batch, K, ranges = problems.batch, cfg.design.max_actuators, plan.ranges
     sink = store(aorta, list(batch.names), plan.J, K, cfg.output.block_configs) if store is not None else None
+    # a finished block is trusted only if its chunk files are those its marker recorded
+    damaged = sink.verify_finished() if sink is not None and problems.n else {}
+    if damaged and log is not None:
+        log(_damaged_note(damaged, len(ranges)))
     scene = aorta.scene() if remote is None else None
     n_lanes = problems.n * (len(cfg.fit.start_kinds) + 2 * cfg.fit.neighbour_passes)
     bar = _progress(n_lanes, "fit", cfg.output.progress)
@@ -252,6 +259,9 @@ def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None, log=None, store=None
             if problems.n == 0:  # a short patient: nothing to solve, nothing to store
                 grids, record = to_grids(concat_blocks([], K), batch, aorta.centerline, rows, plan.J), {"lanes": 0}
             elif k in elsewhere:  # read back; its marker may not be visible here yet, the task's record is
+                if why := sink.verify(k, elsewhere[k]):
+                    raise JaxcathError(f"block {k}, as a Dask worker wrote it, fails its checksums ({why}); run the "
+                                       "same command again: it solves that block again")
                 grids, record = sink.read_block(k), elsewhere[k]
                 for name, v in record["timings_s"].items():
                     timings[name] += v
@@ -274,10 +284,18 @@ def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None, log=None, store=None
     counts = {k: sum(r.get("lane_status_counts", {}).get(str(k), 0) for r in records) for k in STATUS_NAMES}
     result = result_from_blocks(cfg, batch, aorta, concat_blocks(parts, K), counts, timings_s=timings,
                                 n_lanes=int(sum(r["lanes"] for r in records)), blocks=len(ranges),
-                                resumed_blocks=resumed)
+                                resumed_blocks=resumed, recomputed_blocks=tuple(sorted(damaged)))
     timings["score"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
     return result
+
+
+def _damaged_note(damaged: dict[int, str], n_blocks: int) -> str:
+    """One line naming the finished blocks whose chunk files failed their checksums."""
+    ks = sorted(damaged)
+    which = ", ".join(str(k) for k in ks[:10]) + (", ..." if len(ks) > 10 else "")
+    return (f"resume: {len(ks)} of {n_blocks} finished blocks fail their checksums and are solved again, not read "
+            f"back: block{'s' if len(ks) > 1 else ''} {which} (block {ks[0]}: {damaged[ks[0]]})")
 
 
 def result_from_blocks(cfg: SweepConfig, batch: DesignBatch, aorta: Aorta, flat, lane_counts: dict,
