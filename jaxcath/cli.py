@@ -5,7 +5,9 @@ Exit status:
 
 * 0: done; the run folder is complete and every configuration's fits were sound.
 * 2: a user error (a typo in a key, a value out of range, a bad file, a run id in use, a study
-  too large for the memory limit): one ``jaxcath: error: ...`` line, no traceback, no run folder.
+  too large for the memory limit, a full disk or a lost permission while writing): one
+  ``jaxcath: error: ...`` line, no traceback, no run folder (a staging folder with finished
+  blocks is kept for the same command to resume, and the line says so).
 * 3: the run folder is complete, but some configurations have non-finite or infeasible fits;
   they are not ranked (``scores.csv``'s ``note`` column says which), so check them before
   trusting the ranking.
@@ -23,7 +25,7 @@ import sys
 import threading
 from pathlib import Path
 
-from .errors import JaxcathError
+from .errors import JaxcathError, WriteError
 
 #: Exit status of a complete run whose ranking leaves out configurations with failed fits.
 EXIT_UNTRUSTED = 3
@@ -164,11 +166,24 @@ def _cluster_blocks(spec: str, cfg, aorta, staging):
 @contextlib.contextmanager
 def _keep_note(folder):
     """On the way out of an interrupted or failed run: one line saying where its finished
-    blocks are kept and how to resume them."""
+    blocks are kept and how to resume them; a full disk (or a lost permission) is one error line
+    that says so itself (:func:`~jaxcath.output.staging.write_error`)."""
+    from .output.staging import write_error
+
+    note = True
     try:
         yield
+    except WriteError:
+        note = False
+        raise
+    except OSError as exc:
+        err = write_error(exc, folder.staging)
+        if err is None:
+            raise
+        note = False
+        raise err from None
     finally:
-        if folder.kept:
+        if folder.kept and note:
             print(f"jaxcath: the finished blocks are kept in {folder.staging}; the same command with "
                   f"output.run_id={folder.run_id} resumes it", file=sys.stderr)
 
@@ -460,6 +475,14 @@ def main(argv: list[str] | None = None) -> int:
             return args.func(args)
     except JaxcathError as exc:
         print(f"jaxcath: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a full disk or a lost permission outside a run folder's own writers
+        from .output.staging import write_error
+
+        err = write_error(exc, Path(exc.filename).parent if exc.filename else Path.cwd())
+        if err is None:
+            raise
+        print(f"jaxcath: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("jaxcath: interrupted (SIGINT); no run folder was written", file=sys.stderr)

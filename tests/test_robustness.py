@@ -497,6 +497,77 @@ def test_export_of_an_untouched_run_still_works(small_run, tmp_path):
     assert rc == 0, err and (tmp_path / "c.stl").is_file()
 
 
+def _scale_penetration(run: Path) -> None:
+    """The largest penetration of results.zarr tripled: its configuration's d_p, and every score
+    normalised by it, change."""
+    import zarr
+
+    a = zarr.open_group(run / "results.zarr", mode="r+")["penetration"]
+    p = a[...]
+    p[np.unravel_index(np.nanargmax(p), p.shape)] *= 3
+    a[...] = p
+
+
+LOAD_TAMPERING = {
+    "penetration scaled": (_scale_penetration, "results.zarr"),
+    "alpha edited": (lambda run: (run / "config.toml").write_text(
+        (run / "config.toml").read_text().replace("alpha = 0.7", "alpha = 0.2")), "config.toml"),
+}
+
+
+@pytest.mark.parametrize("kind", list(LOAD_TAMPERING))
+def test_load_run_refuses_a_tampered_folder(small_run, tmp_path, kind):
+    """Issue 22, finding 3: load_run checks manifest.json's checksums, so an edited store or
+    config.toml is one line naming the file, not silently other scores; verify=False reads it."""
+    from jaxcath.output.load import load_run
+
+    run = _copy_run(small_run, tmp_path)
+    tamper, name = LOAD_TAMPERING[kind]
+    tamper(run)
+    with pytest.raises(JaxcathError, match=f"{name} does not match the checksum") as exc:
+        load_run(run)
+    assert "\n" not in str(exc.value) and "verify=False" in str(exc.value)
+    edited, want = load_run(run, verify=False).scores, small_run.result.scores
+    assert not (np.array_equal(edited.d_p, want.d_p) and np.array_equal(edited.score, want.score))
+    np.testing.assert_array_equal(load_run(small_run.folder).scores.score, small_run.result.scores.score)
+
+
+def test_export_refuses_a_changed_store_beside_trajectories(small_run, tmp_path):
+    run = _copy_run(small_run, tmp_path)
+    assert (run / "trajectories.npz").is_file()
+    _scale_penetration(run)
+    rc, stdout, err = _export(run, tmp_path / "c.ply")
+    _one_line_error(rc, stdout, err, "results.zarr does not match the checksum")
+    assert not (tmp_path / "c.ply").exists()
+
+
+def test_a_full_disk_while_writing_is_one_line_and_resumes(small_run, tmp_path, monkeypatch):
+    """Issue 22, finding 4, where no small file system can be mounted: trajectories.npz's writer
+    fails half-way with ENOSPC. One line naming the folder and the space the run needs, exit
+    status 2, no half-written file in the staging folder, its finished block kept; then the same
+    command resumes it to the uninterrupted run's bytes."""
+    import errno
+
+    import jaxcath.output.rundir as rundir
+    from jaxcath.output.store import tree_hash
+
+    def full(path, arrays):
+        Path(path).write_bytes(b"PK\3\4 half a zip")
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+
+    args = ["sweep", *SMALL_OVERRIDES, f"output.root={tmp_path}", "output.run_id=full", "output.figures=false"]
+    monkeypatch.setattr(rundir, "save_npz", full)
+    rc, out, err = _run(args)
+    _one_line_error(rc, out, err, "no space left on device", " MB", ".tmp-full", "output.run_id=full resumes")
+    assert sorted(p.name for p in (tmp_path / ".tmp-full").iterdir()) == [".resume", "results.zarr"]
+    monkeypatch.undo()
+    rc, out, err = _run(args)
+    assert rc == 0, err
+    assert "resumed: 1 of 1 blocks" in out
+    assert (tmp_path / "full" / "scores.csv").read_bytes() == (small_run.folder / "scores.csv").read_bytes()
+    assert tree_hash(tmp_path / "full" / "results.zarr") == tree_hash(small_run.folder / "results.zarr")
+
+
 def test_toml_strings_escape_control_characters():
     import tomllib
     from dataclasses import replace

@@ -1,8 +1,9 @@
 """``jaxcath export``: the catheter mesh of one configuration at one position of a run.
 
 Export trusts nothing it reads. The run folder must be a finished one (not a staging folder
-left by an interrupted run), its ``config.toml`` and ``trajectories.npz`` must match the
-SHA-256 recorded in its ``manifest.json`` (an edited or damaged file is refused), the arrays
+left by an interrupted run), its ``config.toml``, ``results.zarr``, ``trajectories.npz``,
+``scores.csv`` and centre line must match the SHA-256 recorded in its ``manifest.json``
+(:func:`~jaxcath.output.rundir.verify_files`: an edited or damaged file is refused), the arrays
 must have the documented keys, types and shapes, and the pose must be finite. Every refusal
 is one line; nothing is written.
 """
@@ -24,10 +25,10 @@ __all__ = ["export_mesh", "verify_run"]
 #: The arrays export reads, their dtype kinds and dimensions (C, J, ...).
 _ARRAYS = {"names": ("U", 1), "position_index": ("i", 2), "valid": ("b", 2), "quaternion": ("f", 3),
            "bending_vector": ("f", 4), "points": ("f", 4)}
-#: Files whose checksum export needs: the config and the solutions (``trajectories.npz``, or
-#: ``results.zarr`` in a large run that has no npz).
-_CHECKED = ("config.toml", "trajectories.npz")
-_CHECKED_LARGE = ("config.toml", "results.zarr", "aorta_centerline.csv")
+#: Files a run folder must have for export: the config and the solutions (``trajectories.npz``,
+#: or ``results.zarr`` and the centre line in a large run that has no npz).
+_NEEDED = ("config.toml", "trajectories.npz")
+_NEEDED_LARGE = ("config.toml", "results.zarr", "aorta_centerline.csv")
 #: The file types ``jaxcath export`` writes (by suffix, case-insensitive).
 EXPORT_SUFFIXES = (".ply", ".stl", ".vtp", ".glb")
 
@@ -35,7 +36,7 @@ EXPORT_SUFFIXES = (".ply", ".stl", ".vtp", ".glb")
 def verify_run(run: Path) -> dict:
     """Check that ``run`` is a finished run folder whose files match its manifest; return the
     manifest. Raises a one-line :class:`JaxcathError` otherwise."""
-    from .rundir import sha256_file
+    from .rundir import verify_files
 
     run = Path(run)
     if not run.is_dir():
@@ -44,9 +45,9 @@ def verify_run(run: Path) -> dict:
         state = "is still being written by a live run" if is_live(run) else "was left by an interrupted run"
         raise JaxcathError(f"'{run}' is a staging folder that {state}, not a finished run folder; export "
                            "from the run folder itself")
-    checked = _CHECKED if (run / "trajectories.npz").is_file() or not (run / "results.zarr").is_dir() \
-        else _CHECKED_LARGE
-    missing = [f for f in ("manifest.json", *checked) if not (run / f).exists()]
+    needed = _NEEDED if (run / "trajectories.npz").is_file() or not (run / "results.zarr").is_dir() \
+        else _NEEDED_LARGE
+    missing = [f for f in ("manifest.json", *needed) if not (run / f).exists()]
     if missing:
         raise JaxcathError(f"'{run}' is not a run folder (no {missing[0]})")
     try:
@@ -54,17 +55,7 @@ def verify_run(run: Path) -> dict:
     except (OSError, ValueError) as exc:
         raise JaxcathError(f"{run / 'manifest.json'}: not valid JSON ({one_line(exc)}); the run folder is damaged, "
                            "re-run the sweep") from None
-    files = manifest.get("files") if isinstance(manifest, dict) else None
-    if not isinstance(files, dict):
-        raise JaxcathError(f"{run / 'manifest.json'} records no file checksums (a run folder from an older jaxcath, "
-                           "or an edited manifest); re-run the sweep to export from it")
-    from .store import tree_hash
-
-    for name in checked:
-        path = run / name
-        if files.get(name) != (tree_hash(path) if path.is_dir() else sha256_file(path)):
-            raise JaxcathError(f"{run / name} does not match the checksum in manifest.json (edited or damaged "
-                               "since the run); export needs the files as the run wrote them, re-run the sweep")
+    verify_files(run, manifest, "export needs the files as the run wrote them, re-run the sweep")
     return manifest
 
 

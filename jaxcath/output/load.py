@@ -4,7 +4,10 @@ The folder's ``config.toml`` gives the configurations and their padded designs, 
 the solutions, ``aorta.ply`` and ``aorta_centerline.csv`` the anatomy; the scores are
 recomputed from the stored penetrations and bending vectors by eq. (11), so they are the
 sweep's own to the last bit, and catheter points are recomputed on demand
-(:meth:`~jaxcath.study.sweep.SweepResult.catheter_points`).
+(:meth:`~jaxcath.study.sweep.SweepResult.catheter_points`). The files it reads must match the
+checksums in ``manifest.json`` first (:func:`~jaxcath.output.rundir.verify_files`): an edited
+``config.toml`` (another ``score.alpha``) or a changed ``results.zarr`` would change the scores
+and ranks silently.
 """
 
 from __future__ import annotations
@@ -17,20 +20,25 @@ import numpy as np
 from ..errors import JaxcathError
 from ..fit.solution import STATUS_NAMES
 from ..study.blocks import concat_blocks, from_grids
-from .rundir import status_key
+from .rundir import status_key, verify_files
 from .staging import STAGING_PREFIX
 from .store import STORE_NAME, read_store
 
 __all__ = ["load_run"]
 
 
-def load_run(folder: str | Path):
+def load_run(folder: str | Path, verify: bool = True):
     """A finished run folder as a :class:`~jaxcath.study.sweep.SweepResult`.
 
     Parameters
     ----------
     folder : str or Path
         ``outputs/<run-id>`` (or a cohort's ``<patient>`` folder).
+    verify : bool
+        Check ``config.toml``, ``results.zarr``, ``trajectories.npz``, ``scores.csv`` and
+        ``aorta_centerline.csv`` against ``manifest.json``'s checksums and refuse a mismatch in
+        one line (:class:`JaxcathError` naming the file); False reads a folder edited on purpose
+        as it is.
 
     Returns
     -------
@@ -56,6 +64,8 @@ def load_run(folder: str | Path):
         manifest = json.loads((folder / "manifest.json").read_text())
     except ValueError as exc:
         raise JaxcathError(f"{folder / 'manifest.json'}: not valid JSON ({exc}); the folder is damaged") from None
+    if verify:
+        verify_files(folder, manifest, "re-run the sweep, or read it as it is with load_run(folder, verify=False)")
     cfg = load_config(folder / "config.toml", [])
     _configs, batch, _space = sweep_designs(cfg)
     attrs, grids = read_store(folder / STORE_NAME)

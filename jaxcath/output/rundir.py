@@ -2,18 +2,22 @@
 
 A run folder is complete or absent (:mod:`jaxcath.output.staging`): if anything fails while writing,
 the staging folder is removed and nothing appears under ``outputs/``. ``manifest.json`` holds
-the SHA-256 of every other file, so a reader (``jaxcath export``) can tell an edited or
-damaged file. See ``outputs/README.md`` for the contract.
+the SHA-256 of every other file, so a reader (``jaxcath export``, ``load_run``) can tell an
+edited or damaged file (:func:`verify_files`). A full disk (or a lost permission) while writing
+is one line, and a failed :func:`write_contents` removes what it wrote, so a staging folder kept
+for resuming holds no half-written file. See ``outputs/README.md`` for the contract.
 """
 
 from __future__ import annotations
 
 import csv
 import datetime as _dt
+import functools
 import hashlib
 import json
 import os
 import platform
+import shutil
 import time
 from importlib import metadata
 from pathlib import Path
@@ -22,11 +26,12 @@ import numpy as np
 
 from ..catheter.design import Configuration
 from ..config import to_toml
+from ..errors import JaxcathError
 from ..fit.runner import default_workers
 from ..fit.solution import STATUS_NAMES
 from ..study.blocks import GRID_FIELDS, BlockResult, grid_slots, positions_padded, to_grids
 from ..study.estimate import keeps_points
-from .staging import RunFolder, claim_run_folder
+from .staging import RunFolder, claim_run_folder, write_error
 from .store import STORE_NAME, ResultStore, sweep_fingerprint, tree_hash
 from .vtk_files import write_vtk_files
 
@@ -134,9 +139,40 @@ def write_run(result, root: str | Path = "outputs", run_id: str = "", figures: b
         as the CLI does, so a clash is found before computing. It is committed here.
     """
     folder = folder if folder is not None else claim_run_folder(root, run_id)
-    return folder.fill(lambda staging, name: write_contents(result, staging, name, figures, command))
+    try:
+        return folder.fill(lambda staging, name: write_contents(result, staging, name, figures, command))
+    except OSError as exc:  # a full disk, a lost permission: one line (the folder is discarded or kept)
+        from ..study.estimate import estimate_run_folder
+
+        err = write_error(exc, folder.staging, estimate_run_folder(result.cfg, result.aorta))
+        if err is None:
+            raise
+        raise err from None
 
 
+def _removed_on_failure(write):
+    """Decorator of :func:`write_contents`: if it fails (a full disk, an interruption), every file
+    of the run folder in ``tmp`` is removed again (not the hidden staging state, nor a
+    ``results.zarr`` that was there before: a streamed sweep's finished blocks), so a staging
+    folder kept for resuming holds no half-written file."""
+    @functools.wraps(write)
+    def wrapped(result, tmp: Path, *args, **kwargs):
+        keep = STORE_NAME if (Path(tmp) / STORE_NAME).exists() else None
+        try:
+            return write(result, tmp, *args, **kwargs)
+        except BaseException:
+            for p in Path(tmp).iterdir():
+                if p.name.startswith(".") or p.name == keep:
+                    continue
+                if p.is_dir() and not p.is_symlink():
+                    shutil.rmtree(p, ignore_errors=True)
+                else:
+                    p.unlink(missing_ok=True)
+            raise
+    return wrapped
+
+
+@_removed_on_failure
 def write_contents(result, tmp: Path, run_id: str, figures: bool, command: str = "", patients: int = 1) -> None:
     """Everything of a run folder into ``tmp`` (not committed: :func:`write_run` does that);
     ``patients``: the size of the cohort this folder is one patient of (:func:`keeps_trajectories`)."""
@@ -189,6 +225,7 @@ def write_contents(result, tmp: Path, run_id: str, figures: bool, command: str =
         "lanes": int(result.n_lanes),
         "blocks": int(result.blocks),
         "blocks_resumed": int(result.resumed_blocks),
+        "blocks_recomputed": [int(k) for k in result.recomputed_blocks],
         "status_counts": {status_key(n): int(np.sum(result.status == k)) for k, n in STATUS_NAMES.items()},
         "lane_status_counts": {status_key(n): int(np.sum(result.lane_status == k)) for k, n in STATUS_NAMES.items()},
         "configurations_unranked": int(np.sum(s.problems_failed > 0)),
@@ -245,6 +282,29 @@ def file_hashes(folder: Path) -> dict[str, str]:
         elif f.name.endswith(".zarr") and f.is_dir():  # a chunked store: one hash over its files
             out[f.name] = tree_hash(f)
     return out
+
+
+#: The files a reader of a run folder checks against ``manifest.json`` (those the folder has).
+VERIFIED_FILES = ("config.toml", STORE_NAME, "trajectories.npz", "scores.csv", "aorta_centerline.csv")
+
+
+def verify_files(folder: Path, manifest, action: str, names=VERIFIED_FILES) -> None:
+    """Check that each of ``names`` in ``folder`` (those present) has the SHA-256 (a store: its
+    :func:`~jaxcath.output.store.tree_hash`, over every chunk) that ``manifest`` (the folder's
+    parsed ``manifest.json``) records; raise a one-line :class:`JaxcathError` naming the first
+    that does not, ending in ``action`` (what to do). Each file is hashed once."""
+    folder = Path(folder)
+    files = manifest.get("files") if isinstance(manifest, dict) else None
+    if not isinstance(files, dict):
+        raise JaxcathError(f"{folder / 'manifest.json'} records no file checksums (a run folder from an older "
+                           f"jaxcath, or an edited manifest); {action}")
+    for name in names:
+        path = folder / name
+        if not path.exists():
+            continue
+        if files.get(name) != (tree_hash(path) if path.is_dir() else sha256_file(path)):
+            raise JaxcathError(f"{path} does not match the checksum in manifest.json (edited or damaged since the "
+                               f"run); {action}")
 
 
 def fmt_number(x) -> str:
