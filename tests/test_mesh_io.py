@@ -234,13 +234,14 @@ f 10 11 12 9 # a quad written with plain indices
 
 def test_obj_blender_style_objects_groups_and_polygons(tmp_path):
     """Header comments, mtllib, two objects, vt/vn, v/vt/vn and v//vn corners, quads, a
-    backslash continuation and CRLF line ends: every object in one surface, quads fanned."""
+    backslash continuation, CRLF and CR line ends and a byte-order mark: every object in one
+    surface, quads fanned."""
     cube = [[0, 4, 6], [0, 6, 2], [3, 2, 6], [3, 6, 7], [7, 6, 4], [7, 4, 5], [5, 1, 3], [5, 3, 7],
             [1, 0, 2], [1, 2, 3], [5, 4, 0], [5, 0, 1]]
     want_f = cube + [[8, 9, 10], [8, 9, 11], [9, 10, 11], [9, 11, 8]]
-    for newline in ("\n", "\r\n"):
+    for newline, bom in (("\n", b""), ("\r\n", b"\xef\xbb\xbf"), ("\r", b"")):
         path = tmp_path / "blender.obj"
-        path.write_bytes(BLENDER_OBJ.replace("\n", newline).encode())
+        path.write_bytes(bom + BLENDER_OBJ.replace("\n", newline).encode())
         v, f = read_mesh(path)
         assert v.shape == (12, 3) and v.dtype == np.float64
         np.testing.assert_array_equal(v[8:], [[3, 0, 0], [4, 0, 0], [3, 1, 0], [3, 0, 1]])

@@ -6,9 +6,9 @@ faces whose corners are ``v``, ``v/vt``, ``v//vn`` or ``v/vt/vn`` with positive 
 negative (relative: ``-1`` is the last vertex defined so far) indices; a polygon of n > 3
 corners is fan-triangulated (``c0 ci ci+1``). Every object and group (``o``, ``g``) is merged
 into one surface, as OBJ indices are global to the file. Comments (``#`` to the end of the
-line), a backslash continuing a line, CRLF and CR line ends, and leading blanks are handled;
-``vt``, ``vn``, ``vp``, ``l``, ``p``, ``o``, ``g``, ``s``, ``usemtl``, ``mtllib`` and every other
-statement are ignored.
+line), a backslash continuing a line, CRLF and CR line ends, leading blanks and a UTF-8
+byte-order mark are handled; ``vt``, ``vn``, ``vp``, ``l``, ``p``, ``o``, ``g``, ``s``,
+``usemtl``, ``mtllib`` and every other statement are ignored.
 
 A malformed file is one line naming the file and the line: an index of 0 or out of range, a
 face of fewer than 3 corners, a non-numeric value, a vertex with fewer than 3 coordinates.
@@ -94,6 +94,8 @@ def parse_obj(data: bytes, name: str) -> tuple[np.ndarray, np.ndarray]:
     """
     if b"\0" in data:
         raise JaxcathError(f"{name}: is not a text OBJ file (it holds binary data); export the mesh as OBJ again")
+    if data.startswith(b"\xef\xbb\xbf"):  # a UTF-8 byte-order mark (some Windows exporters)
+        data = data[3:]
     if b"\n" not in data and b"\r" in data:  # classic Mac line ends
         data = data.replace(b"\r", b"\n")
     data, numbers = _join_continued(data)
