@@ -89,6 +89,10 @@ def _print_summary(result) -> None:
           f"total {result.timings_s['total']:.1f} s")
     counts = ", ".join(f"{int((result.status == k).sum())} {n}" for k, n in STATUS_NAMES.items())
     print(f"problem status: {counts}")
+    n_past = int((result.n_past_end > 0).sum())
+    if n_past:  # said, so a designer knows why these vertices are not in d_p
+        print(f"{n_past} problems have catheter vertices past a vessel end (a cap or cut "
+              "face, not wall): left out of eq. (10), counted in results.zarr's n_past_end")
     print(f"{'rank':>4}  {'name':<14} {'d_p':>9} {'theta':>7} {'score':>7}")
     for i in order[: min(10, len(order))]:
         print(f"{fmt_rank(i)}  {result.batch.names[i]:<14} {s.d_p[i]:9.3f} {s.theta[i]:7.3f} "
@@ -114,6 +118,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     import time
 
     from . import runtime
+    from .anatomy.load import load_estimate
     from .output.rundir import write_run
     from .output.staging import claim_run_folder
     from .output.store import open_store
@@ -128,6 +133,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         if folder.resumed:
             print(f"resuming run {folder.run_id} from its finished blocks")
         t0 = time.perf_counter()
+        if (line := load_estimate(cfg.aorta.mesh)) is not None:
+            print(line)  # a large mesh's wait announced before it starts
         aorta = load_aorta(cfg)
         for line in aorta.notes:
             print(f"aorta: {line}")
@@ -353,7 +360,7 @@ def _cmd_centerline(args: argparse.Namespace) -> int:
     import numpy as np
 
     from .anatomy.centerline import extract_centerline
-    from .anatomy.load import anatomy_name, load_surface
+    from .anatomy.load import anatomy_name, load_estimate, load_surface
     from .config import seed_point
     from .polyline import arc_length
 
@@ -368,6 +375,8 @@ def _cmd_centerline(args: argparse.Namespace) -> int:
         raise JaxcathError(f"-o {out}: the centre line is written as CSV; name a .csv file")
     if out.is_dir():
         raise JaxcathError(f"-o {out}: is a directory; name a .csv file")
+    if (line := load_estimate(args.mesh)) is not None:
+        print(line)
     surf = load_surface(args.mesh, args.units)
     for line in surf.notes:
         print(line)

@@ -229,6 +229,9 @@ def write_contents(result, tmp: Path, run_id: str, figures: bool, command: str =
         "status_counts": {status_key(n): int(np.sum(result.status == k)) for k, n in STATUS_NAMES.items()},
         "lane_status_counts": {status_key(n): int(np.sum(result.lane_status == k)) for k, n in STATUS_NAMES.items()},
         "configurations_unranked": int(np.sum(s.problems_failed > 0)),
+        # catheter vertices past a vessel end (a cap, a cut face): outside the modelled vessel,
+        # not penetration (left out of eq. 10)
+        "past_end": {"problems": int(np.sum(result.n_past_end > 0)), "vertices": int(np.sum(result.n_past_end))},
         "trust": trust_note(result),
         "score": result.cfg.score.record(),  # eq. (11)'s weights; a note when they do not sum to 1
         "timings_s": {k: round(float(v), 4) for k, v in timings.items()},
