@@ -83,6 +83,19 @@ def test_pick_is_the_best_worst_case_not_the_best_mean():
     assert not t.complete[3] and list(t.order[:3]) == [2, 1, 0]
 
 
+def test_a_failed_patient_is_a_column_of_empty_scores_left_out_of_the_pick():
+    from jaxcath.study.cohort import FailedPatient, failed_warning
+
+    res = [_fake("p1", [0.5, 0.05, 0.4, 0.0]), FailedPatient("p2", "p2.stl", "p2.stl: truncated binary STL"),
+           _fake("p3", [0.6, 0.55, 0.35, np.nan])]
+    t = cohort_table(res)
+    assert t.patients == ["p1", "p2", "p3"] and list(t.failed) == [False, True, False]
+    assert list(t.left_out) == [False, True, False] and np.isnan(t.score[:, 1]).all()
+    assert t.names[t.pick] == "c"  # as without p2 (test_pick_is_the_best_worst_case_not_the_best_mean)
+    assert "1 of 3 patients could not be loaded" in failed_warning(res) and "p2.stl: truncated" in failed_warning(res)
+    assert failed_warning(res[:1]) == ""
+
+
 def test_expand_patients(tmp_path):
     for n in ("b.stl", "a.vtp", "notes.txt"):
         (tmp_path / n).write_text("x")
