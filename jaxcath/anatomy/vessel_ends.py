@@ -91,9 +91,17 @@ def find_vessel_ends(vertices, faces, *, angle_deg: float = 12.0, min_disc: floa
     ends = []
     order = np.argsort(label, kind="stable")
     first = np.concatenate([[0], np.cumsum(counts)])
+    # each patch's rim edges (face pairs across two patches), grouped by patch once: testing a
+    # patch then costs its own size, not a pass over every edge of the mesh per patch
+    lab = label[pairs]
+    cross = np.flatnonzero(lab[:, 0] != lab[:, 1])
+    side = np.concatenate([lab[cross, 0], lab[cross, 1]])
+    by_patch = np.concatenate([cross, cross])[np.argsort(side, kind="stable")]
+    rim_first = np.concatenate([[0], np.cumsum(np.bincount(side, minlength=ncomp))])
     for c in np.flatnonzero(keep):
         ids = order[first[c]:first[c + 1]]
-        end = _patch_as_end(v, f, n, area, cen, pairs, ids, min_disc, min_radius_mm)
+        rim_pairs = pairs[by_patch[rim_first[c]:rim_first[c + 1]]]
+        end = _patch_as_end(v, f, n, area, cen, rim_pairs, ids, min_disc, min_radius_mm)
         if end is not None:
             ends.append(end)
     return sorted(ends, key=lambda e: -e.radius)
@@ -101,7 +109,8 @@ def find_vessel_ends(vertices, faces, *, angle_deg: float = 12.0, min_disc: floa
 
 def _patch_as_end(v, f, n, area, cen, pairs, ids, min_disc, min_radius_mm):
     """A :class:`VesselEnd` from the planar patch of faces ``ids`` if it passes the end tests,
-    else None."""
+    else None. ``pairs`` (k, 2) are the adjacent face pairs with one face in the patch (its rim
+    edges; any superset of them works)."""
     a = area[ids]
     tot = float(a.sum())
     radius = np.sqrt(tot / np.pi)
@@ -116,9 +125,7 @@ def _patch_as_end(v, f, n, area, cen, pairs, ids, min_disc, min_radius_mm):
     if np.abs((v[pv] - centre) @ normal).max() > 0.02 * radius:
         return None  # curved (a slowly turning wall region), not a flat cut
     # rim: edges of the patch with a face outside it on the other side
-    member = np.zeros(len(f), bool)
-    member[ids] = True
-    inside = member[pairs]
+    inside = np.isin(pairs, ids)
     rim = inside[:, 0] ^ inside[:, 1]
     rim_pairs = pairs[rim]
     outer = np.where(inside[rim, 0], rim_pairs[:, 1], rim_pairs[:, 0])

@@ -166,7 +166,7 @@ def cap_loops(v: np.ndarray, f: np.ndarray, name: str):
     n_v, n_f = len(v), len(f)
     # Existing edges: an ear-clipping diagonal must not be one of them (it would get a third
     # face), whereas fan edges all end at a new vertex.
-    known = np.unique(edge_keys(f, len(v)))
+    known = None  # sorted, made when the first ear clipping needs it (a fan needs none)
     for loop in loops:
         # The cap runs each boundary edge the other way, so it walks the loop reversed.
         ring = np.array(loop[::-1], np.int64)
@@ -183,8 +183,10 @@ def cap_loops(v: np.ndarray, f: np.ndarray, name: str):
                 q = q * np.array([1.0, -1.0])  # mirror so the outline is counter-clockwise
             fan_ok = np.all(_cross2(q, np.roll(q, -1, axis=0)) > 0)
             ears = None if fan_ok or len(ring) > 1000 else _ear_clip(q)
-            if ears is not None and _has_known_edge(ring[np.array(ears)], known, len(v)):
-                ears = None
+            if ears is not None:
+                known = _sorted_keys(f, len(v)) if known is None else known
+                if _has_known_edge(ring[np.array(ears)], known, len(v)):
+                    ears = None
             if ears is not None:
                 tri, cidx = ring[np.array(ears)], -1
             else:
@@ -198,6 +200,13 @@ def cap_loops(v: np.ndarray, f: np.ndarray, name: str):
         caps.append((n_f, n_f + len(tri), cidx, len(ring)))
         n_f += len(tri)
     return np.concatenate(new_v), np.concatenate(new_f).astype(np.int64), caps
+
+
+def _sorted_keys(f: np.ndarray, n_vertices: int) -> np.ndarray:
+    """The distinct edge keys of faces (F, 3), sorted (np.sort, then dropping repeats: numpy's
+    hash-based ``np.unique`` took seconds on the 6 M keys of a 2 M-face surface)."""
+    k = np.sort(edge_keys(f, n_vertices))
+    return k[np.r_[True, k[1:] != k[:-1]]] if len(k) else k
 
 
 def _has_known_edge(tri: np.ndarray, known: np.ndarray, n_vertices: int) -> bool:

@@ -19,7 +19,7 @@ from .geometry import face_geometry
 
 __all__ = [
     "EdgeTable", "edge_table", "edge_keys", "euler_characteristic", "merge_vertices",
-    "drop_degenerate", "drop_duplicates", "drop_unreferenced", "keep_largest",
+    "drop_degenerate", "drop_duplicates", "drop_unreferenced", "keep_largest", "large_pieces",
     "resolve_nonmanifold", "orient", "check_closed",
 ]
 
@@ -78,7 +78,9 @@ class EdgeTable:
         grouping faces.
         """
         h = np.arange(len(self.eid))
-        srt = np.lexsort((h // 3, h % 3, self.eid))
+        n_f = max(len(h) // 3, 1)
+        # one int64 key for (edge, slot, face): a single argsort instead of a three-key lexsort
+        srt = np.argsort(self.eid * (3 * n_f) + (h % 3) * n_f + h // 3)
         i = np.flatnonzero(self.eid[srt[1:]] == self.eid[srt[:-1]])
         return np.stack([srt[i] // 3, srt[i + 1] // 3], axis=1)
 
@@ -96,22 +98,61 @@ def edge_table(faces: np.ndarray, n_vertices: int) -> EdgeTable:
     """Edge table of faces (F, 3) int64 over ``n_vertices`` vertices."""
     a = faces.ravel()
     b = faces[:, [1, 2, 0]].ravel()
-    _, eid, count = np.unique(edge_keys(faces, n_vertices), return_inverse=True,
-                              return_counts=True)
-    eid = eid.ravel()
-    order = np.argsort(eid, kind="stable")
-    start = np.concatenate([[0], np.cumsum(count)[:-1]])
+    keys = edge_keys(faces, n_vertices)
+    # one stable sort gives the order, the edge ids and the counts (np.unique would sort again)
+    order = np.argsort(keys, kind="stable")
+    ks = keys[order]
+    new = np.ones(len(ks), bool)
+    new[1:] = ks[1:] != ks[:-1]
+    start = np.flatnonzero(new)
+    count = np.diff(np.append(start, len(ks)))
+    eid = np.empty(len(ks), np.int64)
+    eid[order] = np.cumsum(new) - 1
     return EdgeTable(eid, count, a < b, order, start)
 
 
 def euler_characteristic(f: np.ndarray, n_vertices: int) -> int:
     """V - E + F of the surface (F, 3), counting only the vertices its faces use."""
-    return len(np.unique(f)) - len(edge_table(f, n_vertices).count) + len(f)
+    keys = np.sort(edge_keys(f, n_vertices))
+    n_edges = int(np.count_nonzero(keys[1:] != keys[:-1])) + (len(keys) > 0)
+    n_used = int(np.count_nonzero(np.bincount(f.ravel(), minlength=n_vertices)))
+    return n_used - n_edges + len(f)
 
 
 # --------------------------------------------------------------------------------------------
 # clean-up (repair steps 1-5)
 # --------------------------------------------------------------------------------------------
+
+def _row_groups(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Groups of equal rows of x (n, 3) int64: the lowest row index of each group (G,), and each
+    row's group (n,), groups in no particular order.
+
+    Rows are sorted by a 64-bit hash (one integer sort, several times faster than ``np.unique``
+    over 24-byte rows, which dominated the repair of a 2 M-face STL); a hash shared by two
+    different rows, checked for, falls back to ``np.unique``.
+    """
+    x = np.ascontiguousarray(x, np.int64).reshape(-1, 3)
+    h = np.zeros(len(x), np.uint64)
+    for k in range(3):  # splitmix64's finaliser over the columns: float32 data leaves 29 zero bits
+        h = h ^ x[:, k].view(np.uint64)
+        h = (h ^ (h >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        h = (h ^ (h >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        h = h ^ (h >> np.uint64(31))
+    order = np.argsort(h, kind="stable")
+    hs = h[order]
+    new = np.ones(len(x), bool)
+    new[1:] = hs[1:] != hs[:-1]
+    gid = np.cumsum(new) - 1
+    lead = order[new]  # stable sort: the first row of each group
+    xo = x[order]
+    if np.any((xo[1:] != xo[:-1]).any(axis=1) & ~new[1:]):  # a hash collision: the exact method
+        _, lead, inv = np.unique(x.view(np.dtype((np.void, 24))).ravel(), return_index=True,
+                                 return_inverse=True)
+        return lead, inv.ravel()
+    inv = np.empty(len(x), np.int64)
+    inv[order] = gid
+    return lead, inv
+
 
 def merge_vertices(v: np.ndarray, f: np.ndarray, tol: float):
     """Merge vertices closer than ``tol`` (mm); the rest keep their order.
@@ -138,9 +179,7 @@ def merge_vertices(v: np.ndarray, f: np.ndarray, tol: float):
     # Exact duplicates first (cheap, and most STL soups have only those); + 0.0 makes -0.0
     # and 0.0 the same bytes.
     vc = np.ascontiguousarray(np.asarray(v, np.float64) + 0.0)
-    _, first, inv = np.unique(vc.view(np.dtype((np.void, 24))).ravel(), return_index=True,
-                              return_inverse=True)
-    inv = inv.ravel()
+    first, inv = _row_groups(vc.view(np.int64))
     u = vc[first]
     label = np.arange(len(u))
     if tol > 0 and len(u) > 1:
@@ -174,8 +213,7 @@ def drop_duplicates(f: np.ndarray):
 
     Returns the kept faces (F', 3) int64 (in order) and the number dropped.
     """
-    s = np.ascontiguousarray(np.sort(f, axis=1))
-    _, first = np.unique(s.view(np.dtype((np.void, 24))).ravel(), return_index=True)
+    first, _ = _row_groups(np.sort(f, axis=1))
     keep = np.sort(first)
     return f[keep], len(f) - len(keep)
 
@@ -213,6 +251,16 @@ def keep_largest(f: np.ndarray, n_vertices: int):
     sizes = np.bincount(lab)
     n_pieces = int((sizes > 0).sum())
     return f[lab == np.argmax(sizes)], n_pieces - 1
+
+
+def large_pieces(f: np.ndarray, n_vertices: int, share: float = 0.5) -> list[np.ndarray]:
+    """Faces (indices into f (F, 3)) of every vertex-connected piece with at least ``share`` of
+    the largest piece's faces, the one :func:`keep_largest` keeps first, then by size."""
+    lab = _face_components(f, n_vertices)
+    sizes = np.bincount(lab)
+    big = int(np.argmax(sizes))
+    rest = [int(c) for c in np.argsort(-sizes, kind="stable") if c != big and sizes[c] >= share * sizes[big]]
+    return [np.flatnonzero(lab == c) for c in [big, *rest]]
 
 
 def resolve_nonmanifold(f: np.ndarray, n_vertices: int):
