@@ -297,3 +297,66 @@ def test_cathsim_phantom_loads_closed():
     inside = np.array([c.centre - 2.0 * c.normal for c in rep.caps])
     assert not scene.outside(inside).any()
     assert scene.outside(np.array([[1000.0, 1000.0, 1000.0]])).all()
+
+
+def test_equal_disconnected_pieces_warned_and_kept_one_named(tube):
+    """Two equal tubes: one is dropped, not as a 'small' piece; a warning names the kept one."""
+    v, f = tube
+    both_v, both_f = np.vstack([v, v + [40.0, 0.0, 0.0]]), np.vstack([f, f + len(v)])
+    v2, f2, rep = repair_mesh(both_v, both_f, "two.stl")
+    assert abs(v2[:, 0].mean()) < 1.0  # the first in the file is kept
+    assert "small" not in rep.summary() and "removed 1 large disconnected piece" in rep.summary()
+    (line,) = rep.warnings("two.stl")
+    assert line.startswith("warning: two.stl: 2 disconnected pieces of equal size")
+    assert "kept the first in the file, around (-0.0, -0.0, 60.0) mm" in line and "(40.0, -0.0, 60.0)" in line
+    # a speck is still just small, and no warning
+    speck = np.vstack([v, v[:3] * 0.01 + [0.0, 50.0, 0.0]]), np.vstack([f, [[len(v), len(v) + 1, len(v) + 2]]])
+    _, _, rep = repair_mesh(*speck, "speck.stl")
+    assert "removed 1 small disconnected pieces" in rep.summary() and rep.warnings("speck.stl") == ()
+
+
+def test_self_intersecting_tube_warned(tube):
+    """A U-tube whose legs (10 mm radius, axes 12 mm apart) pass through each other is one
+    connected, closable surface: accepted, with one warning line; a clean tube gets none."""
+    from shapes import _ring_strip, _sweep_rings
+
+    r, half, leg, sections = 10.0, 6.0, 80.0, 48
+    z = np.linspace(0.0, leg, 41)
+    a = np.linspace(np.pi, 0.0, 12)[1:-1]
+    path = np.vstack([np.column_stack([-half + 0 * z, 0 * z, z]),
+                      np.column_stack([half * np.cos(a), 0 * a, leg + half * np.sin(a)]),
+                      np.column_stack([half + 0 * z, 0 * z, z[::-1]])])
+    n_in = np.vstack([np.tile([1.0, 0, 0], (len(z), 1)), -np.column_stack([np.cos(a), 0 * a, np.sin(a)]),
+                      np.tile([-1.0, 0, 0], (len(z), 1))])
+    v = _sweep_rings(path, n_in, r, sections)
+    _, _, rep = repair_mesh(v, _ring_strip(len(path), sections), "crossed.stl")
+    warn = [w for w in rep.warnings("crossed.stl") if "intersects itself" in w]
+    assert len(warn) == 1 and rep.crossing_edges > 10
+    assert warn[0].startswith("warning: crossed.stl: the surface intersects itself (")
+    _, _, clean = repair_mesh(*tube, "tube.stl")
+    assert clean.crossing_edges == 0 and clean.warnings("tube.stl") == ()
+
+
+def test_repair_warnings_are_anatomy_notes(tmp_path, tube):
+    """The warning is one line of the anatomy's notes (printed, and the manifest's aorta_notes)."""
+    from jaxcath.anatomy.load import load_surface
+
+    v, f = tube
+    path = tmp_path / "two.stl"
+    trimesh.Trimesh(np.vstack([v, v + [40.0, 0.0, 0.0]]), np.vstack([f, f + len(v)]), process=False).export(path)
+    notes = load_surface(str(path), "mm").notes
+    assert sum(n.startswith("warning: two.stl: 2 disconnected pieces of equal size") for n in notes) == 1
+
+
+def test_load_estimate_announces_large_stl_only(tmp_path, tube, monkeypatch):
+    """A binary STL's face count comes from its header; small meshes get no line."""
+    from jaxcath.anatomy import load
+
+    path = tmp_path / "t.stl"
+    trimesh.Trimesh(*tube, process=False).export(path)
+    assert load.load_estimate(str(path)) is None and load.load_estimate("builtin") is None
+    monkeypatch.setattr(load, "_ANNOUNCE_S", 0.0)
+    n = len(tube[1])
+    secs = load.LOAD_S_FIXED + load.LOAD_S_PER_FACE * n
+    expected = f"loading t.stl: {n:,} faces, about {secs:.0f} s (reading, repair, centre line)"
+    assert load.load_estimate(str(path)) == expected

@@ -24,8 +24,15 @@ from .builtin import builtin_aorta
 from .transform import transform_anatomy
 from .vessel_ends import end_faces
 
-__all__ = ["Surface", "load_surface", "load_anatomy", "orient_centerline", "anatomy_name",
+__all__ = ["Surface", "load_surface", "load_estimate", "load_anatomy", "orient_centerline", "anatomy_name",
            "check_centerline_inside", "spline_through"]
+
+#: Seconds to load a mesh file (read, repair, vessel ends, centre line, scene): fixed + per face,
+#: a linear fit to benchmarks/mesh_loading.py on 2 cores (0.2 M faces 8.8 s, 2 M faces 45 s).
+LOAD_S_FIXED = 5.0
+LOAD_S_PER_FACE = 20e-6
+#: Meshes estimated to load faster than this get no announcement.
+_ANNOUNCE_S = 10.0
 
 #: Centre-line points at each end that may lie on or just outside the wall (they touch the caps);
 #: every other point must be inside the lumen.
@@ -77,7 +84,30 @@ def load_surface(spec: str, units: str = "auto") -> Surface:
 
     vertices, faces, report, units_msg, scale = load_mesh_scaled(spec, units)
     return Surface(vertices, faces, Path(spec).stem, tuple(report.caps), scale, None,
-                   (units_msg, f"{Path(spec).name}: {report.summary()}"))
+                   (units_msg, f"{Path(spec).name}: {report.summary()}", *report.warnings(Path(spec).name)))
+
+
+def load_estimate(spec: str) -> str | None:
+    """One line announcing a large mesh file before it is loaded, e.g. ``"loading big.stl:
+    2,000,000 faces, about 45 s (reading, repair, centre line)"``, from its face count (a binary
+    STL's header; an ASCII STL's size at ~250 bytes a face) and :data:`LOAD_S_PER_FACE`; None
+    for other formats, a missing file, or an estimate under 10 s."""
+    path = Path(spec)
+    if path.suffix.lower() != ".stl" or not path.is_file():
+        return None
+    size = path.stat().st_size
+    with open(path, "rb") as fh:
+        head = fh.read(84)
+    count = int.from_bytes(head[80:84], "little") if len(head) == 84 else 0
+    if size == 84 + 50 * count and count:
+        what = f"{count:,} faces"
+    else:
+        count = size // 250
+        what = f"about {count:,} faces (ASCII)"
+    secs = LOAD_S_FIXED + LOAD_S_PER_FACE * count
+    if secs < _ANNOUNCE_S:
+        return None
+    return f"loading {path.name}: {what}, about {secs:.0f} s (reading, repair, centre line)"
 
 
 def check_spacing(centerline: np.ndarray, spacing_mm: float, name: str) -> None:

@@ -43,6 +43,7 @@ import numpy as np
 from ..errors import JaxcathError
 from .caps import Cap, cap_records, close_surface
 from .geometry import bbox_diagonal
+from .intersect import self_intersections
 from .io import detect_units, read_mesh
 from .nonmanifold import split_nonmanifold
 from .thick_wall import lumen_of_wall
@@ -52,6 +53,7 @@ from .topology import (
     drop_duplicates,
     drop_unreferenced,
     keep_largest,
+    large_pieces,
     merge_vertices,
     orient,
     resolve_nonmanifold,
@@ -99,6 +101,12 @@ class RepairReport:
     wall_faces_removed : int
         Outer-wall and rim faces dropped when a thick-walled vessel model was reduced to its
         lumen (0 if the input was already a lumen surface).
+    kept_piece, large_pieces_removed : tuple
+        When a dropped piece had at least half the faces of the one kept: (faces, centre (3,)
+        mm) of the kept piece, and one such pair per large dropped piece (else () and ()).
+    crossing_edges, edges_tested : int
+        Edges of the repaired surface (caps left out) found passing through another of its
+        faces (:func:`jaxcath.meshes.intersect.self_intersections`), and how many were tested.
     """
 
     merged_vertices: int = 0
@@ -112,6 +120,36 @@ class RepairReport:
     nonmanifold_faces_removed: int = 0
     wall_faces_removed: int = 0
     nonmanifold_edges_split: int = 0
+    kept_piece: tuple = ()
+    large_pieces_removed: tuple = ()
+    crossing_edges: int = 0
+    edges_tested: int = 0
+    edges_total: int = 0
+    crossing_at: tuple = ()
+
+    def warnings(self, name: str = "mesh") -> tuple[str, ...]:
+        """One line per thing the repair accepted but a user should check: a self-intersecting
+        surface, a dropped piece about as large as the one kept (named)."""
+        out = []
+        at = lambda c: ", ".join(f"{x:.1f}" for x in c)  # noqa: E731
+        if self.large_pieces_removed:
+            n0, c0 = self.kept_piece
+            sizes = [n for n, _ in self.large_pieces_removed]
+            if all(n == n0 for n in sizes):
+                what = (f"{len(sizes) + 1} disconnected pieces of equal size ({n0:,} faces each): kept the first "
+                        f"in the file, around ({at(c0)}) mm, dropped the other{'s' if len(sizes) > 1 else ''}")
+            else:
+                what = (f"kept the largest of the disconnected pieces ({n0:,} faces, around ({at(c0)}) mm), dropped "
+                        f"{len(sizes)} over half its size")
+            rest = "; ".join(f"{n:,} faces around ({at(c)}) mm" for n, c in self.large_pieces_removed)
+            out.append(f"warning: {name}: {what} ({rest}); if the vessel wanted is another piece, cut the mesh "
+                       "down to it")
+        if self.crossing_edges:
+            sample = "" if self.edges_tested >= self.edges_total else f" of {self.edges_tested:,} tested"
+            out.append(f"warning: {name}: the surface intersects itself ({self.crossing_edges:,} edges{sample} pass "
+                       f"through another face, e.g. at ({at(self.crossing_at)}) mm), so inside and outside are "
+                       "ambiguous there; repair the segmentation in a mesh editor")
+        return tuple(out)
 
     def summary(self) -> str:
         """One line, e.g. ``"merged 12 duplicate vertices, dropped 3 degenerate faces, capped 5
@@ -128,8 +166,12 @@ class RepairReport:
             parts.append(f"split {self.nonmanifold_edges_split} non-manifold edges")
         if self.nonmanifold_faces_removed:
             parts.append(f"dropped {self.nonmanifold_faces_removed} faces at non-manifold edges")
-        if self.small_components_removed:
-            parts.append(f"removed {self.small_components_removed} small disconnected pieces")
+        n_small = self.small_components_removed - len(self.large_pieces_removed)
+        if n_small:
+            parts.append(f"removed {n_small} small disconnected pieces")
+        if self.large_pieces_removed:
+            k = len(self.large_pieces_removed)
+            parts.append(f"removed {k} large disconnected piece{'s' if k > 1 else ''} (see the warning)")
         if self.unreferenced_vertices:
             parts.append(f"removed {self.unreferenced_vertices} unreferenced vertices")
         if self.wall_faces_removed:
@@ -222,8 +264,6 @@ def repair_mesh(vertices, faces, name: str = "mesh"):
     JaxcathError
         The surface cannot be closed (non-manifold or open edges remain, non-orientable).
     """
-    from .scene import check_watertight
-
     v = np.asarray(vertices, np.float64).reshape(-1, 3)
     f = np.asarray(faces, np.int64).reshape(-1, 3)
     diag = bbox_diagonal(v)
@@ -236,7 +276,14 @@ def repair_mesh(vertices, faces, name: str = "mesh"):
                            "the mesh again")
     v, f, n_split = split_nonmanifold(v, f)
     f, n_nm = resolve_nonmanifold(f, len(v))
+    f_all = f
     f, n_small = keep_largest(f, len(v))
+    kept = large = ()
+    if n_small:
+        piece = lambda ids: (len(ids), v[np.unique(f_all[ids])].mean(axis=0))  # noqa: E731
+        big = large_pieces(f_all, len(v))
+        if len(big) > 1:
+            kept, large = piece(big[0]), tuple(piece(ids) for ids in big[1:])
     v, f, _ = drop_unreferenced(v, f)
     f, flip = orient(f, len(v), name)
     n_in = len(f)
@@ -253,8 +300,8 @@ def repair_mesh(vertices, faces, name: str = "mesh"):
         n_in = len(f)
         v_c, f_c, caps, again = close_surface(v, f, name)
         flip = flip ^ again
-    check_closed(v_c, f_c, name)
-    check_watertight(v_c, f_c, name)
+    check_closed(v_c, f_c, name)  # two faces on every edge: what check_watertight asks, and more
+    n_cross, n_tested, n_edges, where = self_intersections(v_c, f_c[:n_in])  # caps left out
     n_flip = int(flip.sum())
     whole = n_flip > n_in / 2  # most faces reversed: the surface as a whole faced inward
     report = RepairReport(
@@ -262,7 +309,9 @@ def repair_mesh(vertices, faces, name: str = "mesh"):
         flipped_faces=n_in - n_flip if whole else n_flip, inverted=bool(whole),
         unreferenced_vertices=n_unref, small_components_removed=n_small,
         caps=cap_records(v_c, f_c, caps), nonmanifold_faces_removed=n_nm,
-        wall_faces_removed=n_wall, nonmanifold_edges_split=n_split)
+        wall_faces_removed=n_wall, nonmanifold_edges_split=n_split, kept_piece=kept,
+        large_pieces_removed=large, crossing_edges=n_cross, edges_tested=n_tested, edges_total=n_edges,
+        crossing_at=() if where is None else tuple(float(x) for x in where))
     return v_c, f_c, report
 
 
@@ -302,6 +351,8 @@ def load_mesh_scaled(path, units: str = "auto"):
     v, f = read_mesh(path)
     validate_mesh(v, f, name)
     # size the anatomy by the vertices faces use: a stray unreferenced vertex must not decide
-    scale, _, message = detect_units(v[np.unique(f)], units, name)
+    used = np.zeros(len(v), bool)
+    used[f] = True  # the vertices faces use, in order (np.unique(f) sorts 3F indices)
+    scale, _, message = detect_units(v[used], units, name)
     v, f, report = repair_mesh(v * scale, f, name)
     return v, f, report, message, scale
