@@ -315,7 +315,7 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
 
 def _cmd_cohort(args: argparse.Namespace) -> int:
     from .output.cohort import run_cohort_folder
-    from .study.cohort import cohort_table, expand_patients, failed_warning, solved
+    from .study.cohort import cohort_summary, cohort_table, expand_patients, failed_warning, solved
 
     cfg = _load(args)
     _check_patients(args.patients)
@@ -332,18 +332,7 @@ def _cmd_cohort(args: argparse.Namespace) -> int:
     t = cohort_table(results)
     warn, results = failed_warning(results), solved(results)  # cohort.on_error=skip: the others were solved
     print(f"cohort folder: {folder}")
-    print(f"{len(results)} patients, {sum(r.n_problems for r in results)} problems, "
-          f"{sum(r.n_lanes for r in results)} lanes; fit {sum(r.timings_s.get('fit', 0) for r in results):.1f} s, "
-          f"compile {sum(r.timings_s.get('compile', 0) for r in results):.1f} s (summed over patients)")
-    print(f"{'':>4}  {'name':<14} " + " ".join(f"{p[:12]:>12}" for p in t.patients) + f" {'mean':>7} {'worst':>7}")
-    for n, i in enumerate(t.order[:10], start=1):
-        print(f"{n:>4}  {t.names[i]:<14} " + " ".join(f"{v:12.4f}" for v in t.score[i])
-              + f" {t.mean[i]:7.4f} {t.worst[i]:7.4f}")
-    if t.pick >= 0:
-        print(f"pick for the whole cohort: {t.names[t.pick]} (best worst-case score, "
-              f"{t.worst[t.pick]:.4f})")
-    else:
-        print("no configuration fits every patient")
+    print("\n".join(cohort_summary(t, results)))
     trust = _trust(results)
     if warn:
         print(f"jaxcath: warning: {warn}; exit status {EXIT_UNTRUSTED}", file=sys.stderr)

@@ -35,7 +35,7 @@ from ..meshes.io import MESH_EXTENSIONS as MESH_SUFFIXES
 
 __all__ = ["CohortTable", "FailedPatient", "expand_patients", "distinct_names", "patient_names", "run_cohort",
            "cohort_table", "load_patient", "patient_config", "load_failure", "check_cohort_config", "cohort_config",
-           "check_left_out", "solved", "failed_warning"]
+           "check_left_out", "solved", "failed_warning", "cohort_summary"]
 
 #: File names a patient's run folder may not take (they are the cohort's own files).
 RESERVED = {"cohort.csv", "cohort.json", "cohort.png", "cohort_report.html"}
@@ -168,6 +168,21 @@ def failed_warning(results) -> str:
     more = f" (and {len(failed) - 1} more)" if len(failed) > 1 else ""
     return (f"{len(failed)} of {len(results)} patients could not be loaded and have no scores (cohort.json says "
             f"why): {failed[0].name}: {failed[0].reason}{more}")
+
+
+def cohort_summary(t: CohortTable, results) -> list[str]:
+    """What ``jaxcath cohort`` prints at the end: the size and times, the top 10 by worst case
+    with each patient's score, and the pick (``results``: the solved patients)."""
+    lines = [f"{len(results)} patients, {sum(r.n_problems for r in results)} problems, "
+             f"{sum(r.n_lanes for r in results)} lanes; fit {sum(r.timings_s.get('fit', 0) for r in results):.1f} s, "
+             f"compile {sum(r.timings_s.get('compile', 0) for r in results):.1f} s (summed over patients)",
+             f"{'':>4}  {'name':<14} " + " ".join(f"{p[:12]:>12}" for p in t.patients) + f" {'mean':>7} {'worst':>7}"]
+    for n, i in enumerate(t.order[:10], start=1):
+        lines.append(f"{n:>4}  {t.names[i]:<14} " + " ".join(f"{v:12.4f}" for v in t.score[i])
+                     + f" {t.mean[i]:7.4f} {t.worst[i]:7.4f}")
+    lines.append(f"pick for the whole cohort: {t.names[t.pick]} (best worst-case score, {t.worst[t.pick]:.4f})"
+                 if t.pick >= 0 else "no configuration fits every patient")
+    return lines
 
 
 def all_failed(failed: dict) -> JaxcathError:
