@@ -118,6 +118,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     import time
 
     from . import runtime
+    from .anatomy.load import load_estimate
     from .output.rundir import write_run
     from .output.staging import claim_run_folder
     from .output.store import open_store
@@ -132,6 +133,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         if folder.resumed:
             print(f"resuming run {folder.run_id} from its finished blocks")
         t0 = time.perf_counter()
+        if (line := load_estimate(cfg.aorta.mesh)) is not None:
+            print(line)  # a large mesh's wait announced before it starts
         aorta = load_aorta(cfg)
         for line in aorta.notes:
             print(f"aorta: {line}")
@@ -346,7 +349,7 @@ def _cmd_centerline(args: argparse.Namespace) -> int:
     import numpy as np
 
     from .anatomy.centerline import extract_centerline
-    from .anatomy.load import anatomy_name, load_surface
+    from .anatomy.load import anatomy_name, load_estimate, load_surface
     from .config import seed_point
     from .polyline import arc_length
 
@@ -361,6 +364,8 @@ def _cmd_centerline(args: argparse.Namespace) -> int:
         raise JaxcathError(f"-o {out}: the centre line is written as CSV; name a .csv file")
     if out.is_dir():
         raise JaxcathError(f"-o {out}: is a directory; name a .csv file")
+    if (line := load_estimate(args.mesh)) is not None:
+        print(line)
     surf = load_surface(args.mesh, args.units)
     for line in surf.notes:
         print(line)
