@@ -57,16 +57,32 @@ class AortaScene:
         self.scene.add_triangles(mesh)
         self.tree = cKDTree(self.vertices)
         self.is_end = np.zeros(len(faces), bool)
-        if end_faces is not None:
+        self._end_centre, self._end_radius = np.zeros((0, 3)), np.zeros(0)
+        if end_faces is not None and len(end_faces):
             self.is_end[np.asarray(end_faces, np.int64)] = True
+            self._end_centre, self._end_radius = _bounding_spheres(self.vertices, np.asarray(faces)[self.is_end])
 
-    def past_end(self, points: np.ndarray) -> np.ndarray:
+    def past_end(self, points: np.ndarray, to_vertex: np.ndarray | None = None) -> np.ndarray:
         """(n,) bool: of points (n, 3) mm known to be outside, those whose nearest triangle is
-        an end face (they left the vessel through an end, not through its wall)."""
-        if len(points) == 0 or not self.is_end.any():
-            return np.zeros(len(points), bool)
-        pts = self._o3d.core.Tensor(np.ascontiguousarray(points, np.float32))
-        return self.is_end[self.scene.compute_closest_points(pts)["primitive_ids"].numpy().astype(np.int64)]
+        an end face (they left the vessel through an end, not through its wall).
+        ``to_vertex`` (n,) mm: each point's distance to its nearest mesh vertex, if known."""
+        past = np.zeros(len(points), bool)
+        if len(points) == 0 or not len(self._end_radius):
+            return past
+        points = np.asarray(points, np.float64)
+        # only points that may be nearer an end face than anything else need the closest-
+        # triangle query: an end is at least (distance to its bounding sphere) away, and the
+        # surface at most as far as the nearest mesh vertex
+        if to_vertex is None:
+            to_vertex, _ = self.tree.query(points, workers=-1)
+        to_end = np.full(len(points), np.inf)
+        for c, r in zip(self._end_centre, self._end_radius):  # a few vessel ends
+            to_end = np.minimum(to_end, np.linalg.norm(points - c, axis=1) - r)
+        near = np.flatnonzero(to_end <= to_vertex + 1e-6)
+        if len(near):
+            pts = self._o3d.core.Tensor(np.ascontiguousarray(points[near], np.float32))
+            past[near] = self.is_end[self.scene.compute_closest_points(pts)["primitive_ids"].numpy().astype(np.int64)]
+        return past
 
     def outside(self, points: np.ndarray, nsamples: int = 3) -> np.ndarray:
         """(n,) bool: points (n, 3) mm outside the surface (ray-casting parity).
@@ -170,11 +186,31 @@ class AortaScene:
         out = self.outside(points) if len(points) else np.zeros(0, bool)
         pts = np.asarray(points[out], np.float64)
         row = np.asarray(rows)[out]
-        past = self.past_end(pts)
+        to_vertex, near = self.tree.query(pts, workers=-1) if len(pts) else (np.zeros(0), np.zeros(0, np.int64))
+        past = self.past_end(pts, to_vertex)
         pts, row_wall = pts[~past], row[~past]
-        d2 = np.sum((pts - self.nearest_wall_point(pts, distance)) ** 2, axis=1)
+        wall = self.vertices[near[~past]] if distance == "vertex" else self.nearest_wall_point(pts, distance)
+        d2 = np.sum((pts - wall) ** 2, axis=1)
         return Penetration(np.bincount(row_wall, weights=d2, minlength=B).astype(np.float64),
                            np.bincount(row_wall, minlength=B), np.bincount(row[past], minlength=B))
+
+
+def _bounding_spheres(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centre (g, 3) mm and radius (g,) mm of a ball around each connected group of faces
+    (k, 3) (faces sharing a vertex): one per vessel end."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    ids, inverse = np.unique(faces.ravel(), return_inverse=True)
+    k = len(faces)
+    inc = coo_matrix((np.ones(3 * k), (np.repeat(np.arange(k), 3), inverse)), shape=(k, len(ids))).tocsr()
+    n, label = connected_components(inc @ inc.T, directed=False)
+    centre, radius = np.zeros((n, 3)), np.zeros(n)
+    for g in range(n):
+        v = vertices[np.unique(faces[label == g])]
+        centre[g] = v.mean(axis=0)
+        radius[g] = np.linalg.norm(v - centre[g], axis=1).max()
+    return centre, radius
 
 
 def check_watertight(vertices: np.ndarray, faces: np.ndarray, name: str) -> None:
