@@ -450,3 +450,19 @@ def test_a_full_small_disk_is_one_line_and_the_same_command_resumes(uninterrupte
         assert "resumed: 4 of 4 blocks" in p.stdout and _results(mnt / "d") == want
     finally:
         subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
+
+
+def test_a_resume_on_a_changed_anatomy_says_the_anatomy_changed(tmp_path):
+    """Issue 22, finding 9: the same command on a changed mesh cannot resume, so the refusal
+    must not advise rerunning it; it names the anatomy (and a changed configuration as such)."""
+    from jaxcath.errors import JaxcathError
+    from jaxcath.output.store import ResultStore
+
+    names = ["vmif-10", "vmif-20"]
+    ResultStore(tmp_path, "fingerprint-1", names, 3, 1, 1, anatomy="mesh-1")
+    with pytest.raises(JaxcathError, match="another anatomy") as e:
+        ResultStore(tmp_path, "fingerprint-2", names, 3, 1, 1, anatomy="mesh-2")
+    assert "same command" not in str(e.value) and "\n" not in str(e.value)
+    with pytest.raises(JaxcathError, match="different configuration; rerun it with the command and configuration"):
+        ResultStore(tmp_path, "fingerprint-3", names, 3, 1, 1, anatomy="mesh-1")
+    ResultStore(tmp_path, "fingerprint-1", names, 3, 1, 1, anatomy="mesh-1")  # the same run resumes

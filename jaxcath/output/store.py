@@ -43,7 +43,7 @@ from .staging import RESUME_DIR, write_error
 
 __all__ = ["LAYOUT", "RunState", "ResultStore", "RESUME_DIR", "STORE_NAME", "write_json_atomic", "write_bytes_atomic",
            "fsync_paths", "tree_hash", "read_store",
-           "sweep_fingerprint", "open_store"]
+           "sweep_fingerprint", "anatomy_fingerprint", "open_store"]
 
 STORE_NAME = "results.zarr"
 LAYOUT = "jaxcath-results/1"
@@ -89,11 +89,23 @@ def sweep_fingerprint(cfg, aorta) -> str:
     from ..config import to_toml
 
     h = hashlib.sha256(to_toml(dataclasses.replace(cfg, output=type(cfg.output)())).encode())
+    _hash_anatomy(h, aorta)
+    return h.hexdigest()
+
+
+def anatomy_fingerprint(aorta) -> str:
+    """SHA-256 of the anatomy's arrays alone (part of :func:`sweep_fingerprint`): a resume
+    state records it so a refused resume can say that the anatomy, not the configuration,
+    changed."""
+    return _hash_anatomy(hashlib.sha256(), aorta).hexdigest()
+
+
+def _hash_anatomy(h, aorta):
     ends = () if aorta.end_faces is None else (aorta.end_faces,)  # which faces are wall decides eq. (10)
     for a in (aorta.vertices, aorta.faces, aorta.centerline, *ends):
         a = np.ascontiguousarray(a)
         h.update(str((a.dtype, a.shape)).encode() + a.tobytes())
-    return h.hexdigest()
+    return h
 
 
 def open_store(folder: Path, cfg, key: str = "output.run_id", restart: bool = False):
@@ -104,7 +116,7 @@ def open_store(folder: Path, cfg, key: str = "output.run_id", restart: bool = Fa
 
     def make(aorta, names, J, K, block_configs):
         return ResultStore(folder, sweep_fingerprint(cfg, aorta), names, J, K, block_configs,
-                           attrs={"aorta": aorta.name}, key=key, restart=restart,
+                           attrs={"aorta": aorta.name}, key=key, restart=restart, anatomy=anatomy_fingerprint(aorta),
                            need_bytes=estimate_run_folder(cfg, aorta))
     return make
 
@@ -140,8 +152,16 @@ class RunState:
             shutil.rmtree(self.resume)
             old = None
         if old is not None and old != state:
-            raise JaxcathError(f"{key}: '{self.folder.name.removeprefix('.tmp-')}' holds an interrupted run of a "
-                               f"different {what}; rerun it with the same command to resume it, or choose another "
+            run = self.folder.name.removeprefix('.tmp-')
+            if "anatomy" in state and old.get("anatomy") not in (None, state["anatomy"]):
+                # the same command on a changed mesh: rerunning it cannot help
+                raise JaxcathError(f"{key}: '{run}' holds an interrupted run on another anatomy (the mesh, its "
+                                   "units, its centre line or its repair changed since it started); restore them to "
+                                   "resume it, or choose another run id to start afresh")
+            if "anatomy" in state and old.get("anatomy") == state["anatomy"]:
+                what = "configuration"  # the anatomy is the same: it is the configuration that changed
+            raise JaxcathError(f"{key}: '{run}' holds an interrupted run of a different {what}; rerun it with "
+                               "the command and configuration it was started with to resume it, or choose another "
                                "run id")
         self.new = old is None
         self.state = state
@@ -200,7 +220,7 @@ class ResultStore:
 
     def __init__(self, folder: Path, fingerprint: str, names, J: int, K: int, block_configs: int,
                  attrs: dict | None = None, key: str = "output.run_id", restart: bool = False,
-                 need_bytes: float | None = None):
+                 need_bytes: float | None = None, anatomy: str | None = None):
         import zarr
 
         self.folder = Path(folder)
@@ -210,7 +230,8 @@ class ResultStore:
         self.need_bytes = need_bytes
         self.run_state = RunState(self.folder, {
             "fingerprint": fingerprint, "configurations": self.C, "positions": self.J, "actuators": self.K,
-            "block_configs": self.bc, "blocks": self.n_blocks, "layout": LAYOUT}, key, restart=restart)
+            "block_configs": self.bc, "blocks": self.n_blocks, "layout": LAYOUT,
+            **({"anatomy": anatomy} if anatomy else {})}, key, restart=restart)
         group_attrs = {"names": [str(n) for n in names], "block_configs": self.bc, "layout": LAYOUT, **(attrs or {})}
         with self._writing():
             if self.run_state.new:  # a new store: arrays first, then the state that makes the folder resumable
