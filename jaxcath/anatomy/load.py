@@ -158,6 +158,7 @@ def _load(acfg: AortaConfig, mesh: str | None) -> Aorta:
     scene = AortaScene(surf.vertices, surf.faces)  # one ray-casting scene for both checks below
     notes = list(surf.notes)
     start, end = seed_point("aorta.start", acfg.start), seed_point("aorta.end", acfg.end)
+    ends = None  # the vessel ends, where the centre-line search has found them already
     if acfg.centerline:
         from ..meshes.io import read_centerline
 
@@ -177,14 +178,14 @@ def _load(acfg: AortaConfig, mesh: str | None) -> Aorta:
 
         res = extract_centerline(surf.vertices, surf.faces, start=start, end=end, spacing_mm=acfg.spacing_mm,
                                  name=surf.name, caps=surf.caps)
-        cl = res.points
+        cl, ends = res.points, res.ends
         notes.append(f"centre line extracted: {res.message}")
     cl = resample_polyline(cl, acfg.spacing_mm)
     check_spacing(cl, acfg.spacing_mm, surf.name)
     n_out = check_centerline_inside(scene, cl, Path(acfg.centerline).name or surf.name)
     notes.append(f"centre line {arc_length(cl)[-1]:.0f} mm, {len(cl)} points at {acfg.spacing_mm} mm"
                  + (f", {n_out} end points on or outside the wall" if n_out else ", all inside the lumen"))
-    ends = end_faces(surf.vertices, surf.faces, surf.caps)
+    ends = end_faces(surf.vertices, surf.faces, surf.caps, ends)
     return Aorta(surf.vertices, surf.faces, cl, surf.name, source=spec, notes=tuple(notes), end_faces=ends)
 
 

@@ -226,10 +226,11 @@ def candidate_ends(v, f, caps=None) -> list[VesselEnd]:
     return sorted(capped + flat, key=lambda e: -e.radius)
 
 
-def end_faces(v, f, caps=None) -> np.ndarray:
+def end_faces(v, f, caps=None, ends=None) -> np.ndarray:
     """(k,) int64, sorted: the triangles of every vessel end of a closed lumen surface
-    (:func:`candidate_ends`): the faces that close the vessel, not its wall."""
-    ends = candidate_ends(v, f, caps)
+    (:func:`candidate_ends`, unless ``ends`` gives them): the faces that close the vessel, not
+    its wall."""
+    ends = candidate_ends(v, f, caps) if ends is None else ends
     ids = [np.asarray(e.face_ids, np.int64) for e in ends]
     return np.unique(np.concatenate(ids)) if ids else np.zeros(0, np.int64)
 
