@@ -1,5 +1,7 @@
 #!/usr/bin/env bash
-# The test suite: set up .venv/ if needed, run the linter (ruff), then pytest. Extra arguments go to pytest.
+# The test suite: set up .venv/ if needed, run the linter (ruff), then pytest. Extra arguments go to pytest
+# in one process instead of the two groups below, e.g. `bash scripts/test.sh -m "not slow"`: the fast
+# subset (docs/testing.md; the `slow` marker is registered in pyproject.toml).
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/setup.sh"
 # Headless Chromium for the report's browser test (Debian's chromium; optional: without it that

@@ -85,3 +85,12 @@ def small_run(tmp_path_factory) -> SmallRun:
     assert rc == 0, err.getvalue()
     assert len(results) == 1
     return SmallRun(root, root / "small", overrides, results[0], rc, out.getvalue(), err.getvalue(), wall)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Every test that uses :func:`small_run` (directly or through another fixture) is ``slow``:
+    the shared sweep compiles the solver (10-20 s), so ``-m "not slow"`` never starts it. The
+    other slow tests carry ``@pytest.mark.slow`` (or a module's ``pytestmark``) themselves."""
+    for item in items:
+        if "small_run" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.slow)

@@ -74,6 +74,7 @@ def test_no_module_over_500_lines(path):
     assert len(path.read_text().splitlines()) <= 500
 
 
+@pytest.mark.slow
 def test_importing_every_module_changes_no_global_state():
     """MPLBACKEND=svg stays svg, x64 stays off, XLA_FLAGS and the compile cache stay unset."""
     code = """

@@ -2,6 +2,7 @@
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 import trimesh
 
 from jaxcath.catheter.design import enumerate_configurations, pack_designs
@@ -9,6 +10,7 @@ from jaxcath.catheter.mesh import mesh_template, pose_mesh, pose_vertices
 from jaxcath.config import ComponentsConfig, DesignConfig
 
 
+@pytest.mark.slow
 def test_components_closed_outward_and_ring_posing_matches():
     c = next(x for x in enumerate_configurations(ComponentsConfig(), DesignConfig()) if x.name == "mvmif-40-10")
     b = pack_designs([c], DesignConfig(), n_actuators=2)

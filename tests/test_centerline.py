@@ -292,6 +292,7 @@ def test_valve_rule_votes():
 
 # --------------------------------------------------------------------------- SynthAorta
 @pytest.mark.parametrize("case", [1, 2, 3])
+@pytest.mark.slow
 def test_synthaorta_vs_skeleton(case):
     if not (SYNTH / "SynthAortaDataset").is_dir():
         pytest.skip(f"SynthAorta data not found at {SYNTH}")
@@ -314,6 +315,7 @@ def test_synthaorta_vs_skeleton(case):
 
 
 # --------------------------------------------------------------------------- CathSim phantom
+@pytest.mark.slow
 def test_cathsim_phantom_with_repair_caps():
     """CT-like phantom (metres, open ends, thick wall) closed by jaxcath.meshes.repair, caps passed in."""
     stl = DATA / "cathsim" / "low_tort.stl"
@@ -332,6 +334,7 @@ def test_cathsim_phantom_with_repair_caps():
     assert np.all(res.radius > 8.0)  # lumen radius 11-17 mm along the main path, ends included
 
 
+@pytest.mark.slow
 def test_builtin_aorta_matches_its_generating_centre_line():
     """The built-in aorta (445 mm, abdominal -> valve, 94k vertices) is built around a known
     centre line; extraction from its surface alone finds it, in the right order."""

@@ -125,6 +125,7 @@ def test_config_file_not_utf8(capsys, tmp_path, no_compile):
     ("fit.iteraions=3", "fit.iterations"),
     ("design.only=nosuch-10", "design.only"),
 ])
+@pytest.mark.slow
 def test_console_script_one_line_no_traceback(tmp_path, override, fragment):
     """The installed ``jaxcath`` script, in a fresh interpreter."""
     assert JAXCATH.is_file()

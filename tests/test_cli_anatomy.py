@@ -5,30 +5,20 @@ anatomies runs in one solve."""
 from __future__ import annotations
 
 import csv
-import io
 import json
-from contextlib import redirect_stderr, redirect_stdout
 from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import SMALL_OVERRIDES
+from helpers import run_cli
 from malformed_corpus import write_corpus
-
-from jaxcath import cli
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 CATHSIM = DATA / "cathsim" / "low_tort.stl"
 SYNTH = DATA / "synthaorta" / "SynthAortaDataset"
 needs_data = pytest.mark.skipif(not (CATHSIM.is_file() and SYNTH.is_dir()),
                                 reason="../shared/data (CathSim phantom, SynthAorta) is not beside the repository")
-
-
-def _run(argv):
-    out, err = io.StringIO(), io.StringIO()
-    with redirect_stdout(out), redirect_stderr(err):
-        rc = cli.main(argv)
-    return rc, out.getvalue(), err.getvalue()
 
 
 def _tube_stl(path: Path) -> Path:
@@ -46,7 +36,7 @@ def test_every_malformed_file_is_one_line_and_no_run_folder(tmp_path, no_compile
     for path, expected, loader in corpus:
         key = "aorta.mesh" if loader == "mesh" else "aorta.centerline"
         extra = [] if loader == "mesh" else [f"aorta.mesh={good_mesh}"]
-        rc, out, err = _run(["sweep", f"{key}={path}", *extra, f"output.root={root}"])
+        rc, out, err = run_cli(["sweep", f"{key}={path}", *extra, f"output.root={root}"])
         assert rc == 2, (path, out, err)
         assert err.count("\n") == 1 and err.startswith("jaxcath: error: "), (path, err)
         assert path.name in err and expected in err, (path, expected, err)
@@ -59,16 +49,16 @@ def test_centerline_outside_the_mesh_is_rejected(tmp_path, no_compile):
     far = tmp_path / "far.csv"
     np.savetxt(far, np.column_stack([np.full(20, 100.0), np.zeros(20), np.linspace(-100, 100, 20)]),
                delimiter=",", header="x,y,z", comments="")
-    rc, _, err = _run(["sweep", f"aorta.mesh={mesh}", f"aorta.centerline={far}", f"output.root={tmp_path / 'o'}"])
+    rc, _, err = run_cli(["sweep", f"aorta.mesh={mesh}", f"aorta.centerline={far}", f"output.root={tmp_path / 'o'}"])
     assert rc == 2 and "far.csv" in err and "outside" in err and err.count("\n") == 1, err
     assert not (tmp_path / "o").exists()
 
 
 def test_centerline_command_errors(tmp_path):
     mesh = _tube_stl(tmp_path / "tube.stl")
-    rc, _, err = _run(["centerline", str(mesh), "-o", str(tmp_path / "out.txt")])
+    rc, _, err = run_cli(["centerline", str(mesh), "-o", str(tmp_path / "out.txt")])
     assert rc == 2 and ".csv" in err and err.count("\n") == 1
-    rc, _, err = _run(["centerline", str(tmp_path / "nope.stl"), "-o", str(tmp_path / "c.csv")])
+    rc, _, err = run_cli(["centerline", str(tmp_path / "nope.stl"), "-o", str(tmp_path / "c.csv")])
     assert rc == 2 and "nope.stl" in err and err.count("\n") == 1
     assert not (tmp_path / "c.csv").exists()
 
@@ -76,8 +66,8 @@ def test_centerline_command_errors(tmp_path):
 def test_centerline_command_on_a_tube_with_seeds(tmp_path):
     mesh = _tube_stl(tmp_path / "tube.stl")
     out = tmp_path / "cl.csv"
-    rc, stdout, err = _run(["centerline", str(mesh), "--start", "0", "0", "-140", "--end", "0", "0", "140",
-                            "-o", str(out)])
+    rc, stdout, err = run_cli(["centerline", str(mesh), "--start", "0", "0", "-140", "--end", "0", "0", "140",
+                               "-o", str(out)])
     assert rc == 0, err
     with open(out) as fh:
         assert fh.readline().strip() == "x,y,z"
@@ -99,6 +89,7 @@ def _mean_dist(a, b):
 
 
 @needs_data
+@pytest.mark.slow
 def test_every_format_of_the_real_phantom_gives_the_same_centre_line(tmp_path):
     """The CathSim phantom (metres, open, branched, thick-walled) written as every supported format."""
     import trimesh
@@ -120,7 +111,7 @@ def test_every_format_of_the_real_phantom_gives_the_same_centre_line(tmp_path):
     lines = {}
     for kind, path in files.items():
         out = tmp_path / f"cl-{kind}.csv"
-        rc, stdout, err = _run(["centerline", str(path), "-o", str(out)])
+        rc, stdout, err = run_cli(["centerline", str(path), "-o", str(out)])
         assert rc == 0, (kind, err)
         assert "metres" in stdout, (kind, stdout)
         lines[kind] = _read_cl(out)
@@ -132,9 +123,10 @@ def test_every_format_of_the_real_phantom_gives_the_same_centre_line(tmp_path):
 
 
 @needs_data
+@pytest.mark.slow
 def test_centerline_command_on_synthaorta(tmp_path):
     out = tmp_path / "s1.csv"
-    rc, stdout, err = _run(["centerline", f"synthaorta:{SYNTH}#1", "-o", str(out)])
+    rc, stdout, err = run_cli(["centerline", f"synthaorta:{SYNTH}#1", "-o", str(out)])
     assert rc == 0, err
     from jaxcath.anatomy.synthaorta import read_synthaorta
 
@@ -145,11 +137,12 @@ def test_centerline_command_on_synthaorta(tmp_path):
 
 
 @needs_data
+@pytest.mark.slow
 def test_cohort_of_real_anatomies(tmp_path):
     """A SynthAorta case and the CathSim phantom (loaded, repaired, centre line extracted) in one solve."""
     root = tmp_path / "outputs"
-    rc, stdout, err = _run(["cohort", *SMALL_OVERRIDES, f"output.root={root}", "output.run_id=real",
-                            "output.figures=false", "--patients", f"synthaorta:{SYNTH}#1", str(CATHSIM)])
+    rc, stdout, err = run_cli(["cohort", *SMALL_OVERRIDES, f"output.root={root}", "output.run_id=real",
+                               "output.figures=false", "--patients", f"synthaorta:{SYNTH}#1", str(CATHSIM)])
     assert rc == 0, err
     folder = root / "real"
     summary = json.loads((folder / "cohort.json").read_text())
@@ -168,6 +161,7 @@ def test_cohort_of_real_anatomies(tmp_path):
 
 
 @needs_data
+@pytest.mark.slow
 def test_damaged_phantom_is_repaired_to_the_same_centre_line(tmp_path):
     """Flipped, duplicated and degenerate faces and a loose fragment added to the real phantom."""
     import trimesh
@@ -188,7 +182,7 @@ def test_damaged_phantom_is_repaired_to_the_same_centre_line(tmp_path):
     lines = {}
     for name, path in (("clean", CATHSIM), ("damaged", damaged)):
         out = tmp_path / f"{name}.csv"
-        rc, stdout, err = _run(["centerline", str(path), "-o", str(out)])
+        rc, stdout, err = run_cli(["centerline", str(path), "-o", str(out)])
         assert rc == 0, err
         lines[name] = _read_cl(out)
         if name == "damaged":
@@ -197,6 +191,7 @@ def test_damaged_phantom_is_repaired_to_the_same_centre_line(tmp_path):
 
 
 @needs_data
+@pytest.mark.slow
 def test_synthaorta_with_its_ends_cut_open_is_capped(tmp_path):
     """Remove the flat end faces of a SynthAorta surface (a segmentation open at the vessel ends):
     repair caps them again and the extracted centre line still follows the skeleton."""
@@ -217,7 +212,7 @@ def test_synthaorta_with_its_ends_cut_open_is_capped(tmp_path):
     opened = tmp_path / "opened.stl"
     trimesh.Trimesh(sa.vertices, sa.faces[keep], process=False).export(opened)
     out = tmp_path / "cl.csv"
-    rc, stdout, err = _run(["centerline", str(opened), "-o", str(out)])
+    rc, stdout, err = run_cli(["centerline", str(opened), "-o", str(out)])
     assert rc == 0, err
     assert "capped 5 open ends" in stdout, stdout
     p = _read_cl(out)
@@ -284,11 +279,11 @@ def test_a_mesh_in_cm_or_inches_loads_equal_to_mm(tmp_path, no_compile):
                                             f"aorta.centerline={cl}"]).aorta)
         np.testing.assert_allclose(b.centerline, ref.centerline, atol=1e-6)
         for u, m in ((unit, mesh), ("mm", tmp_path / "mm.obj")):
-            rc, stdout, err = _run(["centerline", str(m), "--units", u, "--start", "0", "0", "-140", "--end", "0",
-                                    "0", "140", "-o", str(tmp_path / f"{u}_cl.csv")])
+            rc, stdout, err = run_cli(["centerline", str(m), "--units", u, "--start", "0", "0", "-140", "--end", "0",
+                                       "0", "140", "-o", str(tmp_path / f"{u}_cl.csv")])
             assert rc == 0, err
         np.testing.assert_allclose(_read_cl(tmp_path / f"{unit}_cl.csv"), _read_cl(tmp_path / "mm_cl.csv"), atol=0.2)
-        rc, _, err = _run(["sweep", f"aorta.mesh={mesh}", *seeds, f"output.root={tmp_path / 'o'}"])
+        rc, _, err = run_cli(["sweep", f"aorta.mesh={mesh}", *seeds, f"output.root={tmp_path / 'o'}"])
         assert rc == 2 and err.count("\n") == 1 and "pass aorta.units=cm|in" in err and f"{unit}.obj" in err, err
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
 
@@ -327,7 +322,7 @@ def _write_bad(tmp_path, kind):
 def test_more_bad_centre_lines(tmp_path, no_compile, kind, fragment):
     mesh = _tube_stl(tmp_path / "tube.stl")
     bad = _write_bad(tmp_path, kind)
-    rc, _, err = _run(["sweep", f"aorta.mesh={mesh}", f"aorta.centerline={bad}", f"output.root={tmp_path / 'o'}"])
+    rc, _, err = run_cli(["sweep", f"aorta.mesh={mesh}", f"aorta.centerline={bad}", f"output.root={tmp_path / 'o'}"])
     assert rc == 2 and err.count("\n") == 1 and bad.name in err and fragment in err, err
     assert not (tmp_path / "o").exists()
 
@@ -335,30 +330,32 @@ def test_more_bad_centre_lines(tmp_path, no_compile, kind, fragment):
 def test_synthaorta_in_metres_is_rejected_as_too_large(tmp_path, no_compile):
     if not SYNTH.is_dir():
         pytest.skip("SynthAorta data not found")
-    rc, _, err = _run(["sweep", f"aorta.mesh=synthaorta:{SYNTH}#1", "aorta.units=m", f"output.root={tmp_path / 'o'}"])
+    rc, _, err = run_cli(["sweep", f"aorta.mesh=synthaorta:{SYNTH}#1", "aorta.units=m",
+                          f"output.root={tmp_path / 'o'}"])
     assert rc == 2 and err.count("\n") == 1 and "too large" in err, err
 
 
 def test_centerline_command_output_checks(tmp_path, monkeypatch):
     mesh = _tube_stl(tmp_path / "tube.stl")
     (tmp_path / "dir.csv").mkdir()
-    rc, _, err = _run(["centerline", str(mesh), "-o", str(tmp_path / "dir.csv")])
+    rc, _, err = run_cli(["centerline", str(mesh), "-o", str(tmp_path / "dir.csv")])
     assert rc == 2 and "directory" in err and err.count("\n") == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["dir.csv", "tube.stl"]  # no temporary left
-    rc, _, err = _run(["centerline", str(mesh), "--start", "0", "0", "-140"])
+    rc, _, err = run_cli(["centerline", str(mesh), "--start", "0", "0", "-140"])
     assert rc == 2 and "go together" in err
     monkeypatch.chdir(tmp_path)
-    rc, stdout, err = _run(["centerline", str(mesh), "--start", "0", "0", "-140", "--end", "0", "0", "140"])
+    rc, stdout, err = run_cli(["centerline", str(mesh), "--start", "0", "0", "-140", "--end", "0", "0", "140"])
     assert rc == 0, err
     assert (tmp_path / "tube_centerline.csv").is_file()
 
 
+@pytest.mark.slow
 def test_sweep_on_a_seeded_tube_mesh(tmp_path):
     """aorta.start/end seed the extraction inside a sweep; the run folder records it."""
     mesh = _tube_stl(tmp_path / "tube.stl")
     root = tmp_path / "outputs"
-    rc, stdout, err = _run(["sweep", *SMALL_OVERRIDES, f"aorta.mesh={mesh}", "aorta.start=0,0,140",
-                            "aorta.end=0,0,-140", f"output.root={root}", "output.run_id=t", "output.figures=false"])
+    rc, stdout, err = run_cli(["sweep", *SMALL_OVERRIDES, f"aorta.mesh={mesh}", "aorta.start=0,0,140",
+                               "aorta.end=0,0,-140", f"output.root={root}", "output.run_id=t", "output.figures=false"])
     assert rc == 0, err
     cl = np.loadtxt(root / "t" / "aorta_centerline.csv", delimiter=",", skiprows=1)
     assert cl[0, 2] > 130 and cl[-1, 2] < -130  # from the start seed to the end seed

@@ -10,18 +10,16 @@ turn by at most 20 degrees between consecutive 4 mm segments, with seeds on or o
 
 from __future__ import annotations
 
-import io
 import json
-from contextlib import redirect_stderr, redirect_stdout
 from pathlib import Path
 
 import numpy as np
 import pytest
 import trimesh
 from conftest import SMALL_OVERRIDES
+from helpers import run_cli
 from shapes import branched_wall
 
-from jaxcath import cli
 from jaxcath.anatomy.centerline import extract_centerline, find_vessel_ends
 from jaxcath.anatomy.load import spline_through
 from jaxcath.errors import JaxcathError
@@ -33,13 +31,6 @@ DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 SYNTH = DATA / "synthaorta"
 needs_synth = pytest.mark.skipif(not (SYNTH / "SynthAortaDataset").is_dir(),
                                  reason=f"SynthAorta data not found at {SYNTH}")
-
-
-def _run(argv):
-    out, err = io.StringIO(), io.StringIO()
-    with redirect_stdout(out), redirect_stderr(err):
-        rc = cli.main(argv)
-    return rc, out.getvalue(), err.getvalue()
 
 
 # --------------------------------------------------------------------------- cap patterns
@@ -137,6 +128,7 @@ def test_a_closed_surface_without_flat_ends_names_seed_points():
     assert abs(a[2] - b[2]) > 120.0 and np.hypot(*a[:2]) < 6 and np.hypot(*b[:2]) < 6  # voxel points near the tips
 
 
+@pytest.mark.slow
 def test_a_run_folders_own_aorta_ply(tmp_path):
     """jaxcath's own closed aorta.ply (the built-in aorta, flat-ended) reads back automatically."""
     from jaxcath.anatomy.builtin import builtin_aorta
@@ -145,7 +137,7 @@ def test_a_run_folders_own_aorta_ply(tmp_path):
     ply = tmp_path / "aorta.ply"
     trimesh.Trimesh(a.vertices, a.faces, process=False).export(ply)
     out = tmp_path / "cl.csv"
-    rc, stdout, err = _run(["centerline", str(ply), "-o", str(out)])
+    rc, stdout, err = run_cli(["centerline", str(ply), "-o", str(out)])
     assert rc == 0, err
     p = np.loadtxt(out, delimiter=",", skiprows=1)
     assert distance_to_polyline(p, a.centerline).mean() < 1.0
@@ -171,6 +163,7 @@ def _off_axis(sk, end: int, mm: float) -> np.ndarray:
 
 @needs_synth
 @pytest.mark.parametrize("case", [1, 2, 3])
+@pytest.mark.slow
 def test_synthaorta_as_closed_stl(tmp_path, case):
     stl, sk = _synth_stl(tmp_path, case)
     v, f, rep, _ = load_mesh(stl)
@@ -190,13 +183,14 @@ def test_synthaorta_as_closed_stl(tmp_path, case):
 
 
 # --------------------------------------------------------------------------- a branched phantom, swept
+@pytest.mark.slow
 def test_branched_thick_walled_phantom_sweeps(tmp_path):
     (v, f), _, _ = branched_wall()
     stl = tmp_path / "branched.stl"
     trimesh.Trimesh(v, f, process=False).export(stl)
     root = tmp_path / "outputs"
-    rc, stdout, err = _run(["sweep", *SMALL_OVERRIDES, f"aorta.mesh={stl}", f"output.root={root}",
-                            "output.run_id=b", "output.figures=false"])
+    rc, stdout, err = run_cli(["sweep", *SMALL_OVERRIDES, f"aorta.mesh={stl}", f"output.root={root}",
+                               "output.run_id=b", "output.figures=false"])
     assert rc in (0, 3), err
     man = json.loads((root / "b" / "manifest.json").read_text())
     notes = " ".join(man["aorta_notes"])

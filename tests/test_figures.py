@@ -206,6 +206,7 @@ def test_plot_profiles_all_zero_and_nan(tmp_path):
         figures.plot_profiles(pos, pen[:1], ben, ["a", "b"], tmp_path / "bad.png")
 
 
+@pytest.mark.slow
 def test_all_three_fast(tmp_path):
     """The full set for 110 configurations renders well under 10 s."""
     c = 110

@@ -48,6 +48,7 @@ def setup():
     return batch, ci, q_true, w_true, cl, T
 
 
+@pytest.mark.slow
 def test_recovers_a_known_shape(setup):
     batch, ci, q_true, w_true, cl, T = setup
     data = make_sweep_data(batch, cl, T, jnp.float64)
@@ -76,6 +77,7 @@ def _lanes(setup, n_per=6):
     return c, j, q0[:, 0], w0[:, 0]
 
 
+@pytest.mark.slow
 def test_constraints_hold_and_status_reported(setup):
     batch, ci, q_true, w_true, cl, T = setup
     data = make_sweep_data(batch, cl, T, jnp.float64)
@@ -105,6 +107,7 @@ def test_neighbour_starts_are_neighbours():
     np.testing.assert_array_equal(qn[:, 1, 0], [1, 2, 2, 4, 4])  # next (self at the end)
 
 
+@pytest.mark.slow
 def test_jit_equals_eager_and_vmap_equals_loop(setup):
     batch, ci, q_true, w_true, cl, T = setup
     data = make_sweep_data(batch, cl, T, jnp.float64)
@@ -125,6 +128,7 @@ def test_jit_equals_eager_and_vmap_equals_loop(setup):
     np.testing.assert_allclose(eager.w, batched.w[0], rtol=1e-7, atol=1e-10)
 
 
+@pytest.mark.slow
 def test_no_recompile_for_a_second_configuration_batch(setup):
     batch, ci, q_true, w_true, cl, T = setup
     others = [c for c in enumerate_configurations(ComponentsConfig(), DESIGN)
@@ -142,6 +146,7 @@ def test_no_recompile_for_a_second_configuration_batch(setup):
     assert np.all(np.isfinite(r.objective))
 
 
+@pytest.mark.slow
 def test_gradients_of_the_objective_match_finite_differences(setup):
     batch, ci, q_true, w_true, cl, T = setup
     data = make_sweep_data(batch, cl, T, jnp.float64)
@@ -169,6 +174,7 @@ def test_gradients_of_the_objective_match_finite_differences(setup):
 
 
 @pytest.mark.parametrize("segment", [True, False])
+@pytest.mark.slow
 def test_chain_rule_jacobian_equals_jacfwd(setup, segment):
     """residuals_and_jacobian (what the solver uses) against jacfwd through the retraction,
     with the eq. (6) penalty active."""

@@ -20,6 +20,8 @@ from jaxcath.fit.problem import gather_problem, make_sweep_data, window_size
 from jaxcath.fit.reference import problem_points, solve_problem
 from jaxcath.fit.solution import FitOptions
 
+pytestmark = pytest.mark.slow  # compiles the solver and its implicit derivative in float64
+
 OPTS = FitOptions(polish_iterations=0)
 DESIGN = DesignConfig()
 NAMES = ("mvmif-40-10", "vmif-20")

@@ -62,6 +62,7 @@ def test_straight_limit():
     np.testing.assert_allclose(R1, R0, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_gradients_finite_at_zero_curvature_and_match_fd():
     def f(w):
         p, R = arc_transform(jnp.array(40.0), w)
@@ -106,6 +107,7 @@ def test_chain_frames_orthonormal_and_continuous():
         np.testing.assert_allclose(Rs[i + 1], Rs[i] @ dR, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_chain_points_numpy_twin():
     """chain_points against a brute-force numpy walk along the parts."""
     rng = np.random.default_rng(1)

@@ -76,6 +76,7 @@ def env():
                 w_rand=w_rand, q_fit=q_fit, w_fit=w_fit, q_starts=q0, w_starts=w0)
 
 
+@pytest.mark.slow
 def test_gather_lanes_equals_to_lanes_of_gather_problem(env):
     """fit.gather_lanes (what the sweep runs) is to_lanes(vmap(gather_problem)), jitted and
     eager, including windows that reach the padded end of the centre line: integer and mask
@@ -144,6 +145,7 @@ def _ref_jacobian(pbs, q, w):
 # ----------------------------------------------------------------------------- 1. the chain
 
 
+@pytest.mark.slow
 def test_points_equal_vmapped_chain_points(env):
     """lane_chain.points equals vmap(kinematics.chain_points) lane by lane (random q, w)."""
     pbs, lanes = env["pbs"], env["lanes"]
@@ -202,6 +204,7 @@ def test_arc_derivatives_finite_and_equal_at_zero_curvature(w):
 # ----------------------------------------------------------------------------- 2. Jacobian
 
 
+@pytest.mark.slow
 def test_points_and_jacobian_equal_jacfwd(env):
     """lane_chain.points_and_jacobian: same points as points, Jacobian (3+2K, 3, P, B) equal
     to jacfwd of chain_points through quat_retract at d = 0 (random non-zero q, w)."""
@@ -215,6 +218,7 @@ def test_points_and_jacobian_equal_jacfwd(env):
         np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_points_and_jacobian_match_finite_differences(env):
     """The lane Jacobian against central finite differences (h = 1e-6) of lane_chain.points
     through the retraction, every lane at once (each lane its own problem)."""
@@ -237,6 +241,7 @@ def test_points_and_jacobian_match_finite_differences(env):
 
 
 @pytest.mark.parametrize("size", [1e-9, 0.0], ids=["tiny", "straight"])
+@pytest.mark.slow
 def test_points_and_jacobian_finite_on_a_straight_lane(env, size):
     """Lanes with |w| = 1e-9 or w = 0 (straight, as the chord start) get a finite Jacobian
     equal to jacfwd of the reference chain."""
@@ -326,6 +331,7 @@ def _ref_ne_j(pbs, q, w, corr, lam, rho, segment):
 
 
 @pytest.mark.parametrize("segment", [True, False])
+@pytest.mark.slow
 def test_normal_equations_and_cost_equal_reference(env, corr, segment):
     """lane_solver.normal_equations gives J^T J, J^T r, r.r of fit.residuals_and_jacobian and
     lane_solver.cost gives sum(r**2) of fit.problem_residuals, with lam = 0 and with the eq. (6)
@@ -399,6 +405,7 @@ def _assert_results_equal(got, ref, lanes_idx):
                                       np.asarray(getattr(ref, name))[lanes_idx], err_msg=name)
 
 
+@pytest.mark.slow
 def test_solve_lanes_equals_solve_problem_point_residuals(env, solvers):
     """jit(solve_lanes) equals solve_problem per lane (objective, q, w, status, ...) with
     segment=False, one iteration in one round; a NaN start gives NON_FINITE on its lane only."""
@@ -417,6 +424,7 @@ def test_solve_lanes_equals_solve_problem_point_residuals(env, solvers):
     _assert_results_equal(got_n, want_n, others)
 
 
+@pytest.mark.slow
 def test_solve_lanes_equals_solve_problem_from_straight_starts(env, solvers):
     """jit(solve_lanes) equals solve_problem per lane from the chord start (w0 = 0, straight),
     the start kind 2 that every sweep uses."""

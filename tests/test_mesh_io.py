@@ -282,6 +282,7 @@ def test_obj_malformed_statement_names_the_line(tmp_path, faces, fragment):
     assert msg.startswith("bad.obj: ") and fragment in msg and "\n" not in msg, msg
 
 
+@pytest.mark.slow
 def test_obj_of_two_million_faces_loads_in_seconds(tmp_path):
     """The reader is linear and vectorised (another module repairs 2 M-face meshes)."""
     import time

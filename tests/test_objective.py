@@ -2,6 +2,7 @@
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jaxcath.fit.objective import correspondences, curve_residuals, point_to_point_objective
 
@@ -42,6 +43,7 @@ def test_point_to_point_matches_numpy_with_masks():
     np.testing.assert_allclose(got, _brute_eq4(p[pm], q[qm]), rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_segment_residuals_match_brute_force():
     rng = np.random.default_rng(1)
     p, q = _curves(rng)

@@ -58,6 +58,7 @@ def optimize_run(tmp_path_factory):
     return proc.returncode, root / "opt"
 
 
+@pytest.mark.slow
 def test_optimize_folder(optimize_run):
     rc, run = optimize_run
     assert rc == 0

@@ -9,17 +9,15 @@ starts at the access cap.
 
 from __future__ import annotations
 
-import io
 import json
-from contextlib import redirect_stderr, redirect_stdout
 
 import numpy as np
 import pytest
 import trimesh
 from conftest import SMALL_OVERRIDES
+from helpers import run_cli
 from test_penetration import R, brute_force, fine_tube
 
-from jaxcath import cli
 from jaxcath.anatomy.aorta import Aorta
 from jaxcath.anatomy.builtin import builtin_aorta
 from jaxcath.config import ComponentsConfig, load_config
@@ -108,6 +106,7 @@ def test_first_position_clears_the_access_cap(tube):
     assert first_position(builtin_aorta(), ComponentsConfig()) == 0  # its tube goes on 5 mm past the line
 
 
+@pytest.mark.slow
 def test_loaded_surfaces_know_their_ends(tmp_path):
     """An open tube gets caps, and they are its ends; a closed one keeps its flat cut faces as
     ends; the built-in aorta's end disks; a run folder's aorta.ply keeps them (load_run)."""
@@ -129,13 +128,7 @@ def test_loaded_surfaces_know_their_ends(tmp_path):
     assert len(b.end_faces) > 0 and np.all(b.end_faces >= len(b.faces) - len(b.end_faces))
 
 
-def _run(argv):
-    out, err = io.StringIO(), io.StringIO()
-    with redirect_stdout(out), redirect_stderr(err):
-        rc = cli.main(argv)
-    return rc, out.getvalue(), err.getvalue()
-
-
+@pytest.mark.slow
 def test_sweep_on_a_tube_from_its_cap(tmp_path):
     """A sweep on an open tube whose centre line starts at the cap the repair added: no
     configuration has outside vertices at its first position, none pokes past the access cap,
@@ -146,8 +139,8 @@ def test_sweep_on_a_tube_from_its_cap(tmp_path):
     stl = tmp_path / "open.stl"
     trimesh.Trimesh(m.vertices, m.faces[: len(m.faces) - 2 * 128], process=False).export(stl)
     root = tmp_path / "outputs"
-    rc, _, err = _run(["sweep", *SMALL_OVERRIDES, f"aorta.mesh={stl}", "aorta.units=mm", f"output.root={root}",
-                       "output.run_id=t", "output.figures=false"])
+    rc, _, err = run_cli(["sweep", *SMALL_OVERRIDES, f"aorta.mesh={stl}", "aorta.units=mm", f"output.root={root}",
+                          "output.run_id=t", "output.figures=false"])
     assert rc in (0, 3), err
     run = load_run(root / "t")
     assert run.aorta.end_faces is not None and len(run.aorta.end_faces) > 0

@@ -209,6 +209,7 @@ def test_check_watertight_rejects_open_tube():
 # ----------------------------------------------------------------------------- (d) SDF surrogate
 
 
+@pytest.mark.slow
 def test_sdf_surrogate_approaches_eq10():
     """The signed-distance surrogate (jaxcath.study.sdf, tested on its own in test_sdf.py)
     against eq. (10) on a fine tube, whose vertices are dense enough that the nearest vertex
@@ -256,6 +257,7 @@ def straight_catheter():
     return np.column_stack([v[:, 1], v[:, 2], v[:, 0] - L / 2])
 
 
+@pytest.mark.slow
 def test_catheter_mesh_penetration_grows_with_shift(fine, straight_catheter):
     mesh, scene = fine
     shifts = [0.0, 6.5, 7.3, 7.6, 8.3, 8.7, 9.7]  # no vertex within 0.01 mm of the wall

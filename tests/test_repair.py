@@ -258,6 +258,7 @@ def test_load_mesh_units_and_formats(tmp_path, tube):
         load_mesh(tmp_path / "tube_m.stl", units="mm")
 
 
+@pytest.mark.slow
 def test_load_mesh_100k_vertices(tmp_path):
     """An STL soup of a 100k-vertex open tube: merged, capped and checked."""
     v, f = _tube(radius=R, length=300.0, rings=400, sections=250)

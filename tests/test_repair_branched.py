@@ -44,6 +44,7 @@ def phantom():
     return v, f, volume, tip
 
 
+@pytest.mark.slow
 def test_branched_thick_walled_phantom(phantom):
     v, f, volume, tip = phantom
     rv, rf, rep = repair_mesh(v, f, "phantom.stl")
@@ -56,6 +57,7 @@ def test_branched_thick_walled_phantom(phantom):
     assert scene.outside(np.array([[0, 11.0, 50.0], [0, 0, 165.0]])).all()  # in the wall, beyond the end
 
 
+@pytest.mark.slow
 def test_phantom_with_stubs_and_a_fin(phantom):
     """Connector stubs glued onto both main rims and a fin at the branch junction put a third face on
     hundreds of edges; they are cut loose and dropped, and the lumen is the same."""

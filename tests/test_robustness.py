@@ -10,7 +10,6 @@ from outside), a real SIGKILL.
 from __future__ import annotations
 
 import csv
-import io
 import json
 import os
 import shutil
@@ -19,12 +18,12 @@ import subprocess
 import sys
 import textwrap
 import time
-from contextlib import redirect_stderr, redirect_stdout
 from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import SMALL_OVERRIDES
+from helpers import run_cli
 
 from jaxcath import cli
 from jaxcath.errors import JaxcathError
@@ -32,13 +31,6 @@ from jaxcath.output.staging import STAGING_PREFIX, claim_run_folder, new_run_id
 
 JAXCATH = Path(sys.executable).parent / "jaxcath"
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _run(argv):
-    out, err = io.StringIO(), io.StringIO()
-    with redirect_stdout(out), redirect_stderr(err):
-        rc = cli.main(argv)
-    return rc, out.getvalue(), err.getvalue()
 
 
 def _one_line_error(rc, out, err, *fragments):
@@ -87,7 +79,7 @@ def test_symlink_in_place_of_the_run_folder(tmp_path, no_compile):
     root = tmp_path / "out"
     root.mkdir()
     (root / "x").symlink_to(tmp_path / "elsewhere")
-    rc, out, err = _run(["sweep", f"output.root={root}", "output.run_id=x"])
+    rc, out, err = run_cli(["sweep", f"output.root={root}", "output.run_id=x"])
     _one_line_error(rc, out, err, "output.run_id", "symbolic link")
     assert sorted(p.name for p in root.iterdir()) == ["x"] and not (tmp_path / "elsewhere").exists()
 
@@ -96,6 +88,7 @@ def _sweep_cmd(root: Path, *extra: str) -> list[str]:
     return [str(JAXCATH), "sweep", *SMALL_OVERRIDES, f"output.root={root}", "output.figures=false", *extra]
 
 
+@pytest.mark.slow
 def test_concurrent_runs_with_one_explicit_id(tmp_path):
     """Two real processes ask for the same run id: one wins, the other stops at once with one
     line (before computing), and the folder holds the winner's own config and scores."""
@@ -114,6 +107,7 @@ def test_concurrent_runs_with_one_explicit_id(tmp_path):
     assert sorted(p.name for p in root.iterdir()) == ["same"]
 
 
+@pytest.mark.slow
 def test_concurrent_runs_with_default_ids(tmp_path):
     """Two processes with the default id: two folders, each summary names its own."""
     root = tmp_path / "out"
@@ -165,7 +159,7 @@ def test_sigterm_at_each_stage_leaves_nothing(small_run, tmp_path, monkeypatch, 
     module, attr = _stages()[stage]
     _self_signal(monkeypatch, module, attr)
     root = tmp_path / "out"
-    rc, out, err = _run(["sweep", *SMALL_OVERRIDES, f"output.root={root}", "output.run_id=t"])
+    rc, out, err = run_cli(["sweep", *SMALL_OVERRIDES, f"output.root={root}", "output.run_id=t"])
     assert rc == 143, err
     assert err.strip().splitlines()[-1] == "jaxcath: terminated (SIGTERM); no run folder was written"
     assert "Traceback" not in err
@@ -174,7 +168,7 @@ def test_sigterm_at_each_stage_leaves_nothing(small_run, tmp_path, monkeypatch, 
         assert (root / f"{STAGING_PREFIX}t" / ".resume" / "block-0.json").is_file()
         assert "output.run_id=t resumes it" in err
         monkeypatch.undo()
-        rc, out, err = _run(["sweep", *SMALL_OVERRIDES, f"output.root={root}", "output.run_id=t"])
+        rc, out, err = run_cli(["sweep", *SMALL_OVERRIDES, f"output.root={root}", "output.run_id=t"])
         assert rc == 0 and "resumed: 1 of 1 blocks" in out, err
         assert [p.name for p in root.iterdir()] == ["t"]
     else:
@@ -187,11 +181,12 @@ def test_sighup_is_handled_like_sigterm(small_run, tmp_path, monkeypatch):
 
     _self_signal(monkeypatch, jaxcath.fit.LaneSolver, "solve", signal.SIGHUP)
     root = tmp_path / "out"
-    rc, out, err = _run(["sweep", *SMALL_OVERRIDES, f"output.root={root}"])
+    rc, out, err = run_cli(["sweep", *SMALL_OVERRIDES, f"output.root={root}"])
     assert rc == 129 and "terminated (SIGHUP)" in err
     _nothing_under(root)
 
 
+@pytest.mark.slow
 def test_sigterm_from_outside(tmp_path):
     """A real SIGTERM from another process while the sweep runs: exit 143, one line, nothing left."""
     root = tmp_path / "out"
@@ -212,6 +207,7 @@ def test_sigterm_from_outside(tmp_path):
         _nothing_under(root)
 
 
+@pytest.mark.slow
 def test_sigkill_leftover_is_cleaned_by_the_next_run_and_refused_by_export(tmp_path, capsys):
     root = tmp_path / "out"
     code = textwrap.dedent(f"""
@@ -237,6 +233,7 @@ def test_sigkill_leftover_is_cleaned_by_the_next_run_and_refused_by_export(tmp_p
     assert list(root.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_a_live_claim_is_never_taken_as_stale(tmp_path):
     code = textwrap.dedent(f"""
         import sys, time
@@ -279,7 +276,7 @@ def test_failed_fits_are_marked_not_ranked(small_run, tmp_path, monkeypatch):
 
     monkeypatch.setattr(jaxcath.fit.LaneSolver, "solve", solve)
     root = tmp_path / "out"
-    rc, out, err = _run(["sweep", *SMALL_OVERRIDES, f"output.root={root}", "output.run_id=f"])
+    rc, out, err = run_cli(["sweep", *SMALL_OVERRIDES, f"output.root={root}", "output.run_id=f"])
     assert rc == 3, err
     assert err.count("\n") == 1 and err.startswith("jaxcath: warning: 1 of 3 configurations (mmvif-40-10)")
     rows = list(csv.DictReader(open(root / "f" / "scores.csv")))
@@ -338,14 +335,14 @@ BAD_VALUES = [
 @pytest.mark.parametrize("override,fragments", BAD_VALUES, ids=[o[:40] for o, _ in BAD_VALUES])
 def test_bad_value_is_one_line_before_any_work(tmp_path, no_compile, override, fragments):
     root = tmp_path / "out"
-    rc, out, err = _run(["sweep", f"output.root={root}", override] if not override.startswith("output.root=")
-                        else ["sweep", override])
+    rc, out, err = run_cli(["sweep", f"output.root={root}", override] if not override.startswith("output.root=")
+                           else ["sweep", override])
     _one_line_error(rc, out, err, *fragments)
     _nothing_under(root)
 
 
 def test_unwritable_output_root_fails_before_the_sweep(tmp_path, no_compile):
-    rc, out, err = _run(["sweep", "output.root=/dev/null/x"])
+    rc, out, err = run_cli(["sweep", "output.root=/dev/null/x"])
     _one_line_error(rc, out, err, "output.root", "/dev/null/x")
 
 
@@ -354,8 +351,8 @@ def test_spacing_against_the_centre_line_length(tmp_path, no_compile):
 
     mesh = tmp_path / "tube.stl"
     trimesh.creation.cylinder(radius=12.0, height=120.0, sections=48).export(mesh)
-    rc, out, err = _run(["sweep", f"aorta.mesh={mesh}", "aorta.start=0,0,-55", "aorta.end=0,0,55",
-                         "aorta.spacing_mm=40", f"output.root={tmp_path / 'out'}"])
+    rc, out, err = run_cli(["sweep", f"aorta.mesh={mesh}", "aorta.start=0,0,-55", "aorta.end=0,0,55",
+                            "aorta.spacing_mm=40", f"output.root={tmp_path / 'out'}"])
     _one_line_error(rc, out, err, "aorta.spacing_mm=40", "at least 5")
     _nothing_under(tmp_path / "out")
 
@@ -363,11 +360,11 @@ def test_spacing_against_the_centre_line_length(tmp_path, no_compile):
 def test_a_sweep_too_large_for_memory_is_refused_at_once(tmp_path, no_compile):
     root = tmp_path / "out"
     t0 = time.perf_counter()
-    rc, out, err = _run(["sweep", "design.length_step_mm=0.01", f"output.root={root}"])
+    rc, out, err = run_cli(["sweep", "design.length_step_mm=0.01", f"output.root={root}"])
     assert time.perf_counter() - t0 < 60  # refused from counts, without enumerating 64 million names
     _one_line_error(rc, out, err, "configurations", "GiB", "design.length_step_mm", "limits.memory_gib")
     _nothing_under(root)
-    rc, out, err = _run(["sweep", "limits.memory_gib=0.5", f"output.root={root}"])
+    rc, out, err = run_cli(["sweep", "limits.memory_gib=0.5", f"output.root={root}"])
     _one_line_error(rc, out, err, "limits.memory_gib", "0.5 GiB")
 
 
@@ -432,7 +429,7 @@ def _resign(run: Path) -> None:
 
 
 def _export(run: Path, out: Path, name="mvmif-20-10", position=0):
-    return _run(["export", str(run), "--name", name, "--position", str(position), "-o", str(out)])
+    return run_cli(["export", str(run), "--name", name, "--position", str(position), "-o", str(out)])
 
 
 def _arrays(run: Path) -> dict:
@@ -557,11 +554,11 @@ def test_a_full_disk_while_writing_is_one_line_and_resumes(small_run, tmp_path, 
 
     args = ["sweep", *SMALL_OVERRIDES, f"output.root={tmp_path}", "output.run_id=full", "output.figures=false"]
     monkeypatch.setattr(rundir, "save_npz", full)
-    rc, out, err = _run(args)
+    rc, out, err = run_cli(args)
     _one_line_error(rc, out, err, "no space left on device", " MB", ".tmp-full", "output.run_id=full resumes")
     assert sorted(p.name for p in (tmp_path / ".tmp-full").iterdir()) == [".resume", "results.zarr"]
     monkeypatch.undo()
-    rc, out, err = _run(args)
+    rc, out, err = run_cli(args)
     assert rc == 0, err
     assert "resumed: 1 of 1 blocks" in out
     assert (tmp_path / "full" / "scores.csv").read_bytes() == (small_run.folder / "scores.csv").read_bytes()
@@ -614,6 +611,7 @@ def _entries(folder: Path) -> list[Path]:
 
 
 @pytest.mark.parametrize("mode", ["jax-alone", "repair"])
+@pytest.mark.slow
 def test_a_corrupted_cache_entry(tmp_path, mode):
     """JAX alone warns and recompiles around a truncated entry on every run, forever; with
     jaxcath's repair the next run rewrites it and the run after that loads it cleanly."""
@@ -666,6 +664,7 @@ _DEVICES_CHILD = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 def test_results_do_not_depend_on_the_device_count(tmp_path):
     """1, 2 and 4 host devices (and 1, 2, 3 solver threads) give bitwise the same fits."""
     runs = [(1, 1), (2, 2), (4, 3)]

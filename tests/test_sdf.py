@@ -204,6 +204,7 @@ def test_trilinear_equals_numpy_twin(shape):
     np.testing.assert_allclose(sample(grid, nodes[1:2]), grid.values[3, 4, 5], rtol=0, atol=1e-10)
 
 
+@pytest.mark.slow
 def test_dtype_follows_points(shape):
     _, _, _, grid, _ = shape
     p = np.array([[0.3, -0.2, 1.0], [2.0, 1.0, -3.0]])
@@ -216,6 +217,7 @@ def test_dtype_follows_points(shape):
     assert pen.dtype == jnp.float32 and pen.shape == ()
 
 
+@pytest.mark.slow
 def test_jit_equals_eager(shape):
     _, _, _, grid, _ = shape
     rng = np.random.default_rng(3)
@@ -231,6 +233,7 @@ def test_jit_equals_eager(shape):
         np.testing.assert_allclose(np.asarray(jitted), np.asarray(eager), rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_vmap_equals_loop(shape):
     _, _, _, grid, _ = shape
     rng = np.random.default_rng(4)
@@ -251,6 +254,7 @@ def test_vmap_equals_loop(shape):
 # ----------------------------------------------------------------------------- eq. (10) surrogate
 
 
+@pytest.mark.slow
 def test_penetration_zero_inside_and_closed_form_outside(shape):
     name, _, sd, grid, tess = shape
     rng = np.random.default_rng(5)

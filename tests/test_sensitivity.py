@@ -36,6 +36,8 @@ from jaxcath.polyline import arc_length
 from jaxcath.study.sensitivity import sensitivities
 from jaxcath.study.sweep import load_aorta, run_sweep
 
+pytestmark = pytest.mark.slow  # float64 sweeps, a gradient program compiled for about a minute
+
 # vmif-20: one actuator (the second slot absent), touches no wall (d_p = 0); mmvif-30-40: two
 # actuators, in contact (d_p ~ 109 mm). Converged fits (the finite differences need them), the
 # gradient config (segment distance, no point-to-point polish), float64.

@@ -6,6 +6,7 @@ configuration the same bits in any sweep, and agree with the one-program solve."
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from conftest import SMALL_OVERRIDES
 
 from jaxcath.anatomy.builtin import builtin_aorta
@@ -16,6 +17,7 @@ from jaxcath.study.stages import build_problems
 BASE = [o for o in SMALL_OVERRIDES if not o.startswith("design.only=")]
 
 
+@pytest.mark.slow
 def test_classes_hold_their_configurations_and_ignore_the_subset():
     """Three actuators at 5 mm steps (6,447 configurations): auto gives 3 classes, every
     configuration's samples and window fit its class, the last class is the full padding, and

@@ -5,6 +5,7 @@ from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jaxcath.catheter.design import enumerate_configurations, pack_designs
 from jaxcath.catheter.kinematics import chain_points, quat_exp
@@ -16,6 +17,7 @@ ref = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(ref)
 
 
+@pytest.mark.slow
 def test_paper_convention_twin_matches_package_kinematics():
     configs = [c for c in enumerate_configurations(ComponentsConfig(), DesignConfig())
                if c.name in ("mvmif-40-10", "mmvif-30-70", "vmif-20")]

@@ -21,6 +21,8 @@ from conftest import SMALL_OVERRIDES
 from jaxcath import cli
 from jaxcath.output.store import tree_hash
 
+pytestmark = pytest.mark.slow  # sweeps in child processes killed and resumed, Dask clusters
+
 ROOT = Path(__file__).resolve().parents[1]
 #: Four configurations in blocks of one: four blocks, so a kill can land between any two.
 NAMES = "vmif-20,mmvif-40-10,mvmif-20-10,vmif-10"
