@@ -84,6 +84,14 @@ class AortaScene:
             past[near] = self.is_end[self.scene.compute_closest_points(pts)["primitive_ids"].numpy().astype(np.int64)]
         return past
 
+    def outside_wall(self, points: np.ndarray) -> np.ndarray:
+        """(n,) bool: points (n, 3) mm outside the surface through its wall (:meth:`outside`,
+        less those :meth:`past_end`)."""
+        out = self.outside(points) if len(points) else np.zeros(0, bool)
+        i = np.flatnonzero(out)
+        out[i[self.past_end(points[i])]] = False
+        return out
+
     def outside(self, points: np.ndarray, nsamples: int = 3) -> np.ndarray:
         """(n,) bool: points (n, 3) mm outside the surface (ray-casting parity).
 
@@ -147,9 +155,7 @@ class AortaScene:
         if inside is not None:
             sel &= ~inside.reshape(-1)
         out = np.zeros(len(flat), bool)
-        out[sel] = self.outside(flat[sel])
-        i = np.flatnonzero(out)
-        out[i[self.past_end(flat[i])]] = False
+        out[sel] = self.outside_wall(flat[sel])
         wall = np.where(finite[:, None], flat, 0.0)
         wall[out] = self.nearest_wall_point(flat[out], distance)
         return out.reshape(B, V), wall.reshape(B, V, 3)

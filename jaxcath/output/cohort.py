@@ -20,6 +20,7 @@ import numpy as np
 from ..study.cohort import CohortTable, FailedPatient, cohort_table, distinct_names, solved
 from .cluster import client_for, worker_setup
 from .staging import RESUME_DIR
+from .store import write_bytes_atomic
 
 __all__ = ["write_cohort", "write_cohort_files", "plot_cohort", "run_patient", "check_patient", "run_cohort_folder"]
 
@@ -177,7 +178,6 @@ def check_patient(cfg, spec: str, name: str, keep: str, worker: bool = False) ->
     in the file ``keep`` for its solve. Returns the seconds it took and ``""``, or the one-line
     reason it could not be loaded (returned, not raised: a Dask task does not retry a bad
     mesh). ``worker``: as :func:`solve_patient`'s."""
-    import os
     import pickle
     import time
 
@@ -190,10 +190,7 @@ def check_patient(cfg, spec: str, name: str, keep: str, worker: bool = False) ->
         aorta, _ = load_patient(cfg, spec, name, progress=False)
     except Exception as exc:  # noqa: BLE001 - one patient's mesh must not end the others' study
         return time.perf_counter() - t0, load_failure(exc)
-    tmp = Path(f"{keep}.part")
-    with open(tmp, "wb") as fh:
-        pickle.dump(aorta, fh, protocol=pickle.HIGHEST_PROTOCOL)
-    os.replace(tmp, keep)
+    write_bytes_atomic(Path(keep), pickle.dumps(aorta, protocol=pickle.HIGHEST_PROTOCOL))
     return time.perf_counter() - t0, ""
 
 

@@ -85,9 +85,7 @@ def contacts_of(scene: AortaScene, points: np.ndarray, rows: np.ndarray) -> tupl
     ``rows`` (m,); every other vertex is known to be inside."""
     A = len(scene.vertices)
     count, depth = np.zeros(A, np.int64), np.zeros(A)
-    out = scene.outside(points) if len(points) else np.zeros(0, bool)
-    i = np.flatnonzero(out)
-    out[i[scene.past_end(points[i])]] = False  # past a vessel end: not wall contact
+    out = scene.outside_wall(points)  # past a vessel end: not wall contact
     if not out.any():
         return count, depth
     d, near = scene.tree.query(np.asarray(points[out], np.float64), workers=-1)

@@ -110,7 +110,7 @@ def build_sdf(vertices: np.ndarray, faces: np.ndarray, spacing_mm: float = 1.0, 
         axis = (lo[k] + spacing_mm * np.arange(shape[k])).astype(np.float32)
         centres[..., k] = axis.reshape([-1 if a == k else 1 for a in range(3)])
 
-    scene = AortaScene(v, f)
+    scene = AortaScene(v, f, end_faces)
     inside = inside_voxels(scene, centres, v, f, lo, spacing_mm)
     # distance (in voxels) to the nearest voxel centre on the other side of the wall; each
     # transform is 0 on the voxels it does not measure. The inside one only needs the inside
@@ -126,12 +126,9 @@ def build_sdf(vertices: np.ndarray, faces: np.ndarray, spacing_mm: float = 1.0, 
     pts = o3d.core.Tensor(np.ascontiguousarray(centres[near]))
     values[near] = scene.scene.compute_distance(pts).numpy()
     values[inside] *= -1.0
-    if end_faces is not None and len(end_faces):
-        out = near & ~inside
-        is_end = np.zeros(len(f), bool)
-        is_end[np.asarray(end_faces, np.int64)] = True
-        ids = scene.scene.compute_closest_points(o3d.core.Tensor(np.ascontiguousarray(centres[out])))
-        past = is_end[ids["primitive_ids"].numpy().astype(np.int64)]
+    out = near & ~inside
+    past = scene.past_end(centres[out].astype(np.float64))  # all False without end faces
+    if past.any():
         vals = values[out]
         vals[past] *= -1.0
         values[out] = vals
