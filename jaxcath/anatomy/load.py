@@ -185,8 +185,8 @@ def _load(acfg: AortaConfig, mesh: str | None) -> Aorta:
     n_out = check_centerline_inside(scene, cl, Path(acfg.centerline).name or surf.name)
     notes.append(f"centre line {arc_length(cl)[-1]:.0f} mm, {len(cl)} points at {acfg.spacing_mm} mm"
                  + (f", {n_out} end points on or outside the wall" if n_out else ", all inside the lumen"))
-    ends = end_faces(surf.vertices, surf.faces, surf.caps, ends)
-    return Aorta(surf.vertices, surf.faces, cl, surf.name, source=spec, notes=tuple(notes), end_faces=ends)
+    return Aorta(surf.vertices, surf.faces, cl, surf.name, source=spec, notes=tuple(notes),
+                 end_faces=end_faces(surf.vertices, surf.faces, surf.caps, ends))
 
 
 def orient_centerline(scene, centerline: np.ndarray) -> tuple[np.ndarray, str]:
