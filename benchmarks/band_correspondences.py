@@ -7,6 +7,7 @@ band of candidates around the arc-length-matched index (+-10 aorta points, +-20 
 prints the time of each kernel and whether the banded argmins equal the full ones on this
 (gently curved) test case. The band is not used by the solver: see benchmarks/README.md.
 """
+
 import os
 import time
 
@@ -30,6 +31,7 @@ ps = jnp.asarray(np.repeat(p[None], B, 0) + rng.normal(0, 0.5, (B, P, 3)), jnp.f
 
 full = jax.jit(jax.vmap(lambda p, q: correspondences(p, jnp.asarray(pm), q, jnp.asarray(qm), True)))
 
+
 def banded(p, q):
     # catheter point i: aorta candidates around i*2.15/3.97; aorta point t: catheter around t*3.97/2.15
     c1 = jnp.clip(jnp.round(jnp.arange(P) * 2.15 / 3.97).astype(jnp.int32) - L, 0, T - 2 * L - 1)
@@ -41,6 +43,7 @@ def banded(p, q):
     d2 = jnp.sum((q[:, None, :] - p[idx2]) ** 2, -1)
     a_q = jnp.take_along_axis(idx2, jnp.argmin(d2, 1)[:, None], 1)[:, 0]
     return a_p, a_q
+
 
 band = jax.jit(jax.vmap(banded))
 dense_only = jax.jit(jax.vmap(lambda p, q: (jnp.argmin(pairwise_sq(p, q), 1), jnp.argmin(pairwise_sq(p, q), 0))))

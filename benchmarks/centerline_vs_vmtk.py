@@ -58,8 +58,9 @@ WORKER = ROOT / "benchmarks" / "vmtk_worker.py"
 # --------------------------------------------------------------------------- VMTK's environment
 def _version_ok(python: str) -> bool:
     try:
-        out = subprocess.run([python, "-c", "import sys; print(sys.version_info >= (3, 12))"],
-                             capture_output=True, text=True, timeout=30)
+        out = subprocess.run(
+            [python, "-c", "import sys; print(sys.version_info >= (3, 12))"], capture_output=True, text=True, timeout=30
+        )
     except (OSError, subprocess.TimeoutExpired):
         return False
     return out.returncode == 0 and out.stdout.strip() == "True"
@@ -86,8 +87,12 @@ def vmtk_python() -> tuple[str | None, str]:
     print(f"creating {VENV.relative_to(ROOT)} with {base} and installing vmtk (once; a few minutes)")
     try:
         subprocess.run([base, "-m", "venv", str(VENV)], check=True, capture_output=True, timeout=300)
-        subprocess.run([str(venv_py), "-m", "pip", "install", "-q", "vmtk>=1.5,<1.6"], check=True,
-                       capture_output=True, timeout=1800)
+        subprocess.run(
+            [str(venv_py), "-m", "pip", "install", "-q", "vmtk>=1.5,<1.6"],
+            check=True,
+            capture_output=True,
+            timeout=1800,
+        )
     except (subprocess.CalledProcessError, subprocess.TimeoutExpired) as exc:
         tail = getattr(exc, "stderr", b"") or b""
         return None, f"could not install vmtk with {base}: {tail.decode(errors='replace').strip()[-300:]}"
@@ -100,8 +105,12 @@ def run_vmtk(python: str, surface: Path, start, end, out: Path, cap: bool) -> tu
     """VMTK's centre line (n, 3) mm source -> target and its computation time (s); ``cap``: close
     the open ends with ``vmtksurfacecapper`` first."""
     fmt = lambda p: " ".join(f"{x:.6f}" for x in p)  # noqa: E731
-    r = subprocess.run([python, str(WORKER), str(surface), fmt(start), fmt(end), str(out)] + ["--cap"] * cap,
-                       capture_output=True, text=True, timeout=1800)
+    r = subprocess.run(
+        [python, str(WORKER), str(surface), fmt(start), fmt(end), str(out)] + ["--cap"] * cap,
+        capture_output=True,
+        text=True,
+        timeout=1800,
+    )
     if r.returncode != 0:
         raise RuntimeError(f"vmtkcenterlines failed on {surface.name}: {r.stderr.strip()[-400:]}")
     z = np.load(out)
@@ -116,18 +125,25 @@ def compare(line: np.ndarray, vmtk: np.ndarray) -> dict:
     # the span both cover: jaxcath's points between the projections of VMTK's two end points
     ends = [int(np.argmin(np.linalg.norm(dense - p, axis=1))) for p in (vmtk[0], vmtk[-1])]
     a, b = min(ends), max(ends)
-    common = distance_to_polyline(dense[a:b + 1], vmtk)
-    return {"mean": float(common.mean()), "max": float(common.max()),
-            "vmtk_max": float(distance_to_polyline(vmtk, dense).max()),
-            "over_access": float(s[a]), "over_valve": float(s[-1] - s[b])}
+    common = distance_to_polyline(dense[a : b + 1], vmtk)
+    return {
+        "mean": float(common.mean()),
+        "max": float(common.max()),
+        "vmtk_max": float(distance_to_polyline(vmtk, dense).max()),
+        "over_access": float(s[a]),
+        "over_valve": float(s[-1] - s[b]),
+    }
 
 
 def describe(line: np.ndarray, scene: AortaScene, skeleton: np.ndarray | None) -> dict:
     d = distance_to_polyline(line, skeleton) if skeleton is not None else None
-    return {"length": float(arc_length(line)[-1]), "turn": float(turn_angles(line).max()),
-            "inside": float(1.0 - scene.outside(resample_polyline(line, 1.0)).mean()),
-            "sk_mean": float(d.mean()) if d is not None else float("nan"),
-            "sk_max": float(d.max()) if d is not None else float("nan")}
+    return {
+        "length": float(arc_length(line)[-1]),
+        "turn": float(turn_angles(line).max()),
+        "inside": float(1.0 - scene.outside(resample_polyline(line, 1.0)).mean()),
+        "sk_mean": float(d.mean()) if d is not None else float("nan"),
+        "sk_max": float(d.max()) if d is not None else float("nan"),
+    }
 
 
 # --------------------------------------------------------------------------- cases
@@ -190,8 +206,10 @@ def main() -> int:
 
 
 def _print(rows) -> None:
-    head = ("| surface | line | to VMTK mean / max, mm | VMTK's points max, mm | past VMTK's ends, mm | "
-            "to skeleton mean / max, mm | length, mm | largest turn | inside | time, s |")
+    head = (
+        "| surface | line | to VMTK mean / max, mm | VMTK's points max, mm | past VMTK's ends, mm | "
+        "to skeleton mean / max, mm | length, mm | largest turn | inside | time, s |"
+    )
     print(head)
     print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for label, how, t, cmp, d in rows:
@@ -199,8 +217,10 @@ def _print(rows) -> None:
         vmx = "" if cmp is None else f"{cmp['vmtk_max']:.2f}"
         over = "" if cmp is None else f"{cmp['over_access']:.1f} / {cmp['over_valve']:.1f}"
         sk = "-" if np.isnan(d["sk_mean"]) else f"{d['sk_mean']:.2f} / {d['sk_max']:.2f}"
-        print(f"| {label} | {how} | {vm} | {vmx} | {over} | {sk} | {d['length']:.0f} | {d['turn']:.0f} deg | "
-              f"{100 * d['inside']:.0f}% | {t:.2f} |")
+        print(
+            f"| {label} | {how} | {vm} | {vmx} | {over} | {sk} | {d['length']:.0f} | {d['turn']:.0f} deg | "
+            f"{100 * d['inside']:.0f}% | {t:.2f} |"
+        )
 
 
 if __name__ == "__main__":

@@ -57,8 +57,9 @@ def main(argv):
     )
     from jaxcath.study.sweep import load_aorta
 
-    cfg = load_config(os.path.join(os.path.dirname(__file__), "..", "configs", "default.toml"),
-                      ["output.progress=false"])
+    cfg = load_config(
+        os.path.join(os.path.dirname(__file__), "..", "configs", "default.toml"), ["output.progress=false"]
+    )
     aorta = load_aorta(cfg)
     problems = build_problems(cfg, [aorta])  # the sweep's own stage: every problem of the study
     rng = np.random.default_rng(args.seed)
@@ -99,9 +100,16 @@ def main(argv):
             fits = neighbour_pass(mode_cfg, sub_s, solver, solve_starts(mode_cfg, sub_s, solver), guesses=(qn, wn))
             fit_runs.append(time.perf_counter() - t0)
         fit_s = float(np.median(fit_runs))
-        results[mode] = dict(compile=compile_s, fit=fit_s, fit_range=(min(fit_runs), max(fit_runs)),
-                             F=fits.best.objective, status=fits.best.status, starts_q=starts_q, starts_w=starts_w,
-                             kind=fits.start_kind)
+        results[mode] = dict(
+            compile=compile_s,
+            fit=fit_s,
+            fit_range=(min(fit_runs), max(fit_runs)),
+            F=fits.best.objective,
+            status=fits.best.status,
+            starts_q=starts_q,
+            starts_w=starts_w,
+            kind=fits.start_kind,
+        )
     batch, cl = problems.batch, aorta.centerline
 
     # SLSQP, one problem and one start at a time, from the same starts
@@ -123,23 +131,31 @@ def main(argv):
         F_ref[n] = best
     slsqp_s = time.perf_counter() - t0
 
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores; jax {jax.__version__} "
-          f"({jax.default_backend()}, {default_workers()} solver threads)")
-    print(f"sample: {N} problems over {len(set(sc.tolist()))} configurations, {sq.shape[1]} starts each "
-          f"(seed {args.seed}); SLSQP maxiter {args.maxiter}, {np.mean(nit):.1f} iterations on average, "
-          f"{viol} infeasible SLSQP results discarded")
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} cores; jax {jax.__version__} "
+        f"({jax.default_backend()}, {default_workers()} solver threads)"
+    )
+    print(
+        f"sample: {N} problems over {len(set(sc.tolist()))} configurations, {sq.shape[1]} starts each "
+        f"(seed {args.seed}); SLSQP maxiter {args.maxiter}, {np.mean(nit):.1f} iterations on average, "
+        f"{viol} infeasible SLSQP results discarded"
+    )
     ms_ref = 1e3 * slsqp_s / N
     print(f"SLSQP (numpy, one at a time): {ms_ref:9.2f} ms/problem ({slsqp_s:.1f} s)")
     for mode, r in results.items():
         ms = 1e3 * r["fit"] / N
         ratio = r["F"] / np.maximum(F_ref, 1e-12)
         lo, hi = (1e3 * t / N for t in r["fit_range"])
-        print(f"JAX batched, distance={mode:<7}: {ms:9.3f} ms/problem (median of {args.repeats}; {lo:.3f}-{hi:.3f}), "
-              f"throughput {ms_ref / ms:7.0f}x SLSQP; compile {r['compile']:.1f} s (separate)")
-        print(f"   F_jax/F_slsqp (eq. 4 point-to-point): median {np.median(ratio):.5f}, p95 "
-              f"{np.percentile(ratio, 95):.4f}, worse by >1%: {np.mean(ratio > 1.01):.1%}, "
-              f"no worse: {np.mean(ratio <= 1):.0%}, "
-              f"better by >1%: {np.mean(ratio < 0.99):.1%}")
+        print(
+            f"JAX batched, distance={mode:<7}: {ms:9.3f} ms/problem (median of {args.repeats}; {lo:.3f}-{hi:.3f}), "
+            f"throughput {ms_ref / ms:7.0f}x SLSQP; compile {r['compile']:.1f} s (separate)"
+        )
+        print(
+            f"   F_jax/F_slsqp (eq. 4 point-to-point): median {np.median(ratio):.5f}, p95 "
+            f"{np.percentile(ratio, 95):.4f}, worse by >1%: {np.mean(ratio > 1.01):.1%}, "
+            f"no worse: {np.mean(ratio <= 1):.0%}, "
+            f"better by >1%: {np.mean(ratio < 0.99):.1%}"
+        )
     if args.no_sweep:
         return 0
 
@@ -148,9 +164,11 @@ def main(argv):
     from jaxcath.fit.solution import STATUS_NAMES
 
     r = run_sweep(cfg)
-    print(f"full default sweep: {r.n_problems} problems, {r.n_lanes} lanes, fit {r.timings_s['fit']:.1f} s "
-          f"= {1e3 * r.timings_s['fit'] / r.n_problems:.3f} ms/problem "
-          f"({ms_ref / (1e3 * r.timings_s['fit'] / r.n_problems):.0f}x SLSQP's ms/problem above)")
+    print(
+        f"full default sweep: {r.n_problems} problems, {r.n_lanes} lanes, fit {r.timings_s['fit']:.1f} s "
+        f"= {1e3 * r.timings_s['fit'] / r.n_problems:.3f} ms/problem "
+        f"({ms_ref / (1e3 * r.timings_s['fit'] / r.n_problems):.0f}x SLSQP's ms/problem above)"
+    )
     for fam in (1, 2):
         m = r.batch.family[r.c] == fam
         st = ", ".join(f"{STATUS_NAMES[k]} {np.sum(r.status[m] == k)}" for k in STATUS_NAMES)

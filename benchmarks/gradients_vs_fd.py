@@ -63,15 +63,30 @@ CONFIGS = ("mvif-40", "mvif-20", "vmif-20", "mmvif-30-40", "mmvif-10-60", "mmvif
 QUICK_CONFIGS = ("mvif-40", "mmvif-30-40", "mvmif-90-20")
 
 #: Parameters tested: each configuration's own actuator lengths, then shared ones.
-PARAMETERS = ("actuator_1_length_mm", "actuator_2_length_mm", "components.force.length_mm",
-              "components.valve.length_mm", "components.valve.diameter_mm", "components.spacer.length_mm",
-              "design.delta_mm", "aorta.scale", "aorta.radius_scale")
+PARAMETERS = (
+    "actuator_1_length_mm",
+    "actuator_2_length_mm",
+    "components.force.length_mm",
+    "components.valve.length_mm",
+    "components.valve.diameter_mm",
+    "components.spacer.length_mm",
+    "design.delta_mm",
+    "aorta.scale",
+    "aorta.radius_scale",
+)
 
 #: The gradient config (as ``jaxcath sensitivity``), float64, eq. (10) to the wall's triangles; the
 #: actuator length range widened by half a millimetre so that 10 - h and 90 + h are valid names
 #: (the range only checks names and enumerates the grid; it does not enter the fit).
-BASE = ["output.progress=false", "fit.dtype=float64", "fit.distance=segment", "fit.polish_iterations=0",
-        "penetration.distance=surface", "design.length_min_mm=9.5", "design.length_max_mm=90.5"]
+BASE = [
+    "output.progress=false",
+    "fit.dtype=float64",
+    "fit.distance=segment",
+    "fit.polish_iterations=0",
+    "penetration.distance=surface",
+    "design.length_min_mm=9.5",
+    "design.length_max_mm=90.5",
+]
 CONVERGED = ["fit.iterations=20", "fit.outer_iterations=3", "fit.neighbour_iterations=8", "fit.neighbour_rounds=3"]
 
 #: One-sided differences that differ by more than this fraction of the larger are a kink or a jump.
@@ -145,10 +160,12 @@ def _pieces(views) -> dict:
             out[j] = dict(lost=True, changed=["position"], jump=False, a=np.nan, b=np.nan)
             continue
         a, b = vp.pen[j] - v0.pen[j], v0.pen[j] - vm.pen[j]
-        changed = [lab for lab, attr in (("window", "window"), ("status", "status"))
-                   if len({getattr(v, attr)[j] for v in views}) > 1]
-        out[j] = dict(lost=False, changed=changed, a=a, b=b,
-                      jump=_asymmetric(a, b, 1e-9 * (1.0 + abs(v0.pen[j]))))
+        changed = [
+            lab
+            for lab, attr in (("window", "window"), ("status", "status"))
+            if len({getattr(v, attr)[j] for v in views}) > 1
+        ]
+        out[j] = dict(lost=False, changed=changed, a=a, b=b, jump=_asymmetric(a, b, 1e-9 * (1.0 + abs(v0.pen[j]))))
     return out
 
 
@@ -182,8 +199,10 @@ def _reasons(views, out: str, h: float, fd: float, floor: float, pieces: dict) -
                 why.append(f"{lab} change at {len(bad)} problem(s) in contact ({show}{more})")
         unconv = [j for j, p in pieces.items() if not p["lost"] and any(v.status[j] != 0 for v in views)]
         if unconv:
-            why.append(f"{len(unconv)} problem(s) in contact not converged (iteration limit; j={unconv[:4]}"
-                       f"{'...' if len(unconv) > 4 else ''})")
+            why.append(
+                f"{len(unconv)} problem(s) in contact not converged (iteration limit; j={unconv[:4]}"
+                f"{'...' if len(unconv) > 4 else ''})"
+            )
         # a jump or kink of one problem's d_pj that alone moves the difference of d_p by more
         # than 1% (d d_p = sum_j d d_pj / (2 d_p))
         jumps = []
@@ -192,12 +211,21 @@ def _reasons(views, out: str, h: float, fd: float, floor: float, pieces: dict) -
             if effect > 0.01 * scale:
                 kinds = "/".join(START_KINDS[v.kind[j]] for v in views)
                 onset = " (contact onset)" if min(v.pen[j] for v in views) == 0 else ""
-                jumps.append((effect, f"j={j}: d_pj {vm.pen[j]:.5g}/{v0.pen[j]:.5g}/{vp.pen[j]:.5g}{onset}, "
-                                      f"start {kinds}, outside {vm.n_out[j]}/{v0.n_out[j]}/{vp.n_out[j]}"))
+                jumps.append(
+                    (
+                        effect,
+                        f"j={j}: d_pj {vm.pen[j]:.5g}/{v0.pen[j]:.5g}/{vp.pen[j]:.5g}{onset}, "
+                        f"start {kinds}, outside {vm.n_out[j]}/{v0.n_out[j]}/{vp.n_out[j]}",
+                    )
+                )
         if jumps:
             jumps.sort(reverse=True)
-            why.append(f"d_pj jumps or kinks at {len(jumps)} problem(s) (" + "; ".join(x for _, x in jumps[:2])
-                       + ("; ..." if len(jumps) > 2 else "") + ")")
+            why.append(
+                f"d_pj jumps or kinks at {len(jumps)} problem(s) ("
+                + "; ".join(x for _, x in jumps[:2])
+                + ("; ..." if len(jumps) > 2 else "")
+                + ")"
+            )
     else:
         c = _changes("theta maximiser (j, k)", [v.arg for v in views])
         if c:
@@ -206,8 +234,11 @@ def _reasons(views, out: str, h: float, fd: float, floor: float, pieces: dict) -
         for lab in ("window", "status"):
             bad = [j for j in rel if len({getattr(v, lab)[j] for v in views}) > 1]
             if bad:
-                why.append(f"{lab} change at the maximiser (j={bad[0]}: "
-                           + "/".join(str(getattr(v, lab)[bad[0]]) for v in views) + ")")
+                why.append(
+                    f"{lab} change at the maximiser (j={bad[0]}: "
+                    + "/".join(str(getattr(v, lab)[bad[0]]) for v in views)
+                    + ")"
+                )
         if any(v.status[v.arg[0]] != 0 for v in views):
             why.append("the maximiser's fit is not converged (iteration limit)")
     f = [getattr(v, out) for v in views]
@@ -248,14 +279,20 @@ def accuracy(args, overrides) -> int:
     dp = design_parameters(r0.batch, r0.meshes, r0.cfg.components, r0.cfg.design)
     _, pen_j, _, jpen, jbend = problem_jacobians(r0, dp, 64)  # per problem, for the pieces and explanations
     col = {p: i for i, p in enumerate(sens.parameters)}
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores; jax {jax.__version__} ({jax.default_backend()}, "
-          f"x64 {jax.config.jax_enable_x64})")
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} cores; jax {jax.__version__} ({jax.default_backend()}, "
+        f"x64 {jax.config.jax_enable_x64})"
+    )
     print(f"overrides: {' '.join(base)}")
-    print(f"base sweep: {len(names)} configurations ({', '.join(names)}), {r0.n_problems} problems; "
-          f"sweep {base_s:.1f} s (fit {r0.timings_s['fit']:.1f} s, compile {r0.timings_s['compile']:.1f} s), "
-          f"gradients {grad_s:.1f} s (mostly compiling); status: "
-          + ", ".join(f"{n} {int(np.sum(r0.status == k))}" for k, n in enumerate(("converged", "iteration limit",
-                                                                                  "non-finite", "infeasible"))))
+    print(
+        f"base sweep: {len(names)} configurations ({', '.join(names)}), {r0.n_problems} problems; "
+        f"sweep {base_s:.1f} s (fit {r0.timings_s['fit']:.1f} s, compile {r0.timings_s['compile']:.1f} s), "
+        f"gradients {grad_s:.1f} s (mostly compiling); status: "
+        + ", ".join(
+            f"{n} {int(np.sum(r0.status == k))}"
+            for k, n in enumerate(("converged", "iteration limit", "non-finite", "infeasible"))
+        )
+    )
     nb, nbi = _on_bound(r0)
     print(f"problems with an actuator on its curvature bound: {nb} ({nbi} of them at the iteration limit)")
     if not np.allclose(pen_j, r0.penetration, rtol=1e-6, atol=1e-6):
@@ -285,8 +322,9 @@ def accuracy(args, overrides) -> int:
                     c = confs[n]
                     L = list(c.actuator_lengths_mm)
                     L[k] = round(L[k] + sgn * args.h_mm, 10)
-                    new = configuration_from_name(f"{n.split('-')[0]}-" + "-".join(f"{x:g}" for x in L),
-                                                  probe.components, probe.design)
+                    new = configuration_from_name(
+                        f"{n.split('-')[0]}-" + "-".join(f"{x:g}" for x in L), probe.components, probe.design
+                    )
                     renamed[n], vals[n] = new.name, new.actuator_lengths_mm[k]
                 side[sgn] = (sweep([], [renamed[n] for n in only]), renamed, vals)
         else:
@@ -312,8 +350,20 @@ def accuracy(args, overrides) -> int:
             for out, grad in (("d_p", sens.grad_d_p), ("theta", sens.grad_theta)):
                 g = float(grad[c0, col[par]])
                 fd = (getattr(views[2], out) - getattr(views[0], out)) / width
-                rows.append(dict(config=n, par=par, out=out, g=g, fd=fd, h=0.5 * width, views=views, col=col[par],
-                                 pieces=pieces, c0=c0))
+                rows.append(
+                    dict(
+                        config=n,
+                        par=par,
+                        out=out,
+                        g=g,
+                        fd=fd,
+                        h=0.5 * width,
+                        views=views,
+                        col=col[par],
+                        pieces=pieces,
+                        c0=c0,
+                    )
+                )
     fd_s = time.perf_counter() - t_fd
 
     # the floor: 1e-3 of the median |fd| of the same output over the parameters of the same unit
@@ -331,11 +381,19 @@ def accuracy(args, overrides) -> int:
         row["why"] = [] if row["zero"] else _reasons(row["views"], row["out"], row["h"], row["fd"], fl, row["pieces"])
         row["rel_pieces"], row["excluded"] = np.nan, 0
         vm, v0, vp = row["views"]
-        if row["out"] == "d_p" and not row["zero"] and v0.d_p > 0 and vm.samples == v0.samples == vp.samples \
-                and vm.verts == v0.verts == vp.verts:
+        if (
+            row["out"] == "d_p"
+            and not row["zero"]
+            and v0.d_p > 0
+            and vm.samples == v0.samples == vp.samples
+            and vm.verts == v0.verts == vp.verts
+        ):
             # without the jumps: the problems with no jump, kink or structural change
-            keep = [j for j, p in row["pieces"].items() if not (p["lost"] or p["changed"] or p["jump"])
-                    and all(v.status[j] == 0 for v in row["views"])]
+            keep = [
+                j
+                for j, p in row["pieces"].items()
+                if not (p["lost"] or p["changed"] or p["jump"]) and all(v.status[j] == 0 for v in row["views"])
+            ]
             drop = [j for j in row["pieces"] if j not in keep]
             scale = 1.0 / (2 * v0.d_p)
             fd_k = sum((vp.pen[j] - vm.pen[j]) / (2 * row["h"]) for j in keep) * scale
@@ -347,11 +405,15 @@ def accuracy(args, overrides) -> int:
 
     pairs = sorted({(r_["config"], r_["par"]) for r_ in rows}, key=lambda x: (names.index(x[0]), params.index(x[1])))
     by = {(r_["config"], r_["par"], r_["out"]): r_ for r_ in rows}
-    print(f"\n{len(pairs)} (configuration, parameter) pairs, {sweeps} sweeps ({fd_s:.0f} s of re-sweeps); "
-          f"h = {args.h_mm:g} mm, {args.h_scale:g} for the scales")
+    print(
+        f"\n{len(pairs)} (configuration, parameter) pairs, {sweeps} sweeps ({fd_s:.0f} s of re-sweeps); "
+        f"h = {args.h_mm:g} mm, {args.h_scale:g} for the scales"
+    )
     short = lambda p: p.replace("components.", "").replace("_length_mm", ".L").replace("_mm", "")
-    head = (f"{'configuration':<13} {'parameter':<16} {'grad d_p':>10} {'fd d_p':>10} {'rel':>8} {'w/o jumps':>13}  "
-            f"{'grad theta':>11} {'fd theta':>11} {'rel':>8}  smooth?")
+    head = (
+        f"{'configuration':<13} {'parameter':<16} {'grad d_p':>10} {'fd d_p':>10} {'rel':>8} {'w/o jumps':>13}  "
+        f"{'grad theta':>11} {'fd theta':>11} {'rel':>8}  smooth?"
+    )
     print(head)
     print("-" * len(head))
     for n, par in pairs:
@@ -359,19 +421,26 @@ def accuracy(args, overrides) -> int:
         tag = lambda r_: "0" if r_["zero"] else ("ok" if not r_["why"] else "no")
         rel = lambda r_: f"{'-':>8}" if r_["zero"] else f"{r_['rel']:8.2%}"
         pc = f"{'-':>13}" if not np.isfinite(a["rel_pieces"]) else f"{a['rel_pieces']:8.2%} ({a['excluded']:>2})"
-        print(f"{n:<13} {short(par):<16} {_fmt(a['g'], 10)} {_fmt(a['fd'], 10)} {rel(a)} {pc}  "
-              f"{_fmt(b['g'])} {_fmt(b['fd'])} {rel(b)}  d_p {tag(a)}, theta {tag(b)}")
-    print("(rel: against the re-sweeps' central difference; w/o jumps: the same over the problems without a jump, "
-          "kink or\n structural change (how many left out); 0: gradient and difference both below the floor; "
-          "ok: smooth; no: see below)")
-    print("floors: " + ", ".join(f"{o} per {'mm' if u == 'mm' else 'unit scale'} {f:.3g}"
-                                 for (o, u), f in floors.items()))
+        print(
+            f"{n:<13} {short(par):<16} {_fmt(a['g'], 10)} {_fmt(a['fd'], 10)} {rel(a)} {pc}  "
+            f"{_fmt(b['g'])} {_fmt(b['fd'])} {rel(b)}  d_p {tag(a)}, theta {tag(b)}"
+        )
+    print(
+        "(rel: against the re-sweeps' central difference; w/o jumps: the same over the problems without a jump, "
+        "kink or\n structural change (how many left out); 0: gradient and difference both below the floor; "
+        "ok: smooth; no: see below)"
+    )
+    print(
+        "floors: " + ", ".join(f"{o} per {'mm' if u == 'mm' else 'unit scale'} {f:.3g}" for (o, u), f in floors.items())
+    )
 
     print("\nnot smooth:")
     for row in rows:
         if row["why"]:
-            print(f"  {row['config']:<13} {short(row['par']):<16} {row['out']:<5} rel {row['rel']:8.2%}: "
-                  + "; ".join(row["why"]))
+            print(
+                f"  {row['config']:<13} {short(row['par']):<16} {row['out']:<5} rel {row['rel']:8.2%}: "
+                + "; ".join(row["why"])
+            )
 
     print("\nerrors over 10%, the problem that contributes most (per-problem gradients from the gradient pass):")
     any_big = False
@@ -392,21 +461,27 @@ def accuracy(args, overrides) -> int:
             contrib.sort(reverse=True)
             tot = sum(x[0] for x in contrib)
             e, j, fdj, gj = contrib[0]
-            what = (f"d_pj {vm.pen[j]:.4g}/{v0.pen[j]:.4g}/{vp.pen[j]:.4g} mm^2, fd {fdj:.4g} vs grad {gj:.4g} "
-                    f"({e / max(tot, 1e-300):.0%} of the summed per-problem discrepancy)")
+            what = (
+                f"d_pj {vm.pen[j]:.4g}/{v0.pen[j]:.4g}/{vp.pen[j]:.4g} mm^2, fd {fdj:.4g} vs grad {gj:.4g} "
+                f"({e / max(tot, 1e-300):.0%} of the summed per-problem discrepancy)"
+            )
         else:
             j, k = v0.arg
             if j not in vm.bend or j not in vp.bend:
                 continue
             i = rowof[(v0.ci, j)]
             fdj = (vp.bend[j][k] - vm.bend[j][k]) / width
-            what = (f"maximiser actuator {k + 1}: L|w| {vm.bend[j][k]:.6g}/{v0.bend[j][k]:.6g}/{vp.bend[j][k]:.6g}, "
-                    f"fd {fdj:.4g} vs grad {jbend[i, k, row['col']]:.4g}")
+            what = (
+                f"maximiser actuator {k + 1}: L|w| {vm.bend[j][k]:.6g}/{v0.bend[j][k]:.6g}/{vp.bend[j][k]:.6g}, "
+                f"fd {fdj:.4g} vs grad {jbend[i, k, row['col']]:.4g}"
+            )
         any_big = True
         kinds = "/".join(START_KINDS[v.kind[j]] if j in v.kind else "-" for v in (vm, v0, vp))
-        print(f"  {row['config']:<13} {short(row['par']):<16} {row['out']:<5} rel {row['rel']:8.2%}: j={j}: {what}; "
-              f"start {kinds}; window {'/'.join(str(v.window.get(j, '-')) for v in (vm, v0, vp))}; outside vertices "
-              f"{'/'.join(str(v.n_out.get(j, '-')) for v in (vm, v0, vp))}")
+        print(
+            f"  {row['config']:<13} {short(row['par']):<16} {row['out']:<5} rel {row['rel']:8.2%}: j={j}: {what}; "
+            f"start {kinds}; window {'/'.join(str(v.window.get(j, '-')) for v in (vm, v0, vp))}; outside vertices "
+            f"{'/'.join(str(v.n_out.get(j, '-')) for v in (vm, v0, vp))}"
+        )
     if not any_big:
         print("  none")
 
@@ -416,29 +491,43 @@ def accuracy(args, overrides) -> int:
         smooth = [r_["rel"] for r_ in sel if not r_["zero"] and not r_["why"]]
         allnz = [r_["rel"] for r_ in sel if not r_["zero"]]
         n0 = sum(r_["zero"] for r_ in sel)
-        line = (f"  {out:<5}: {len(smooth)} smooth of {len(sel)} pairs ({n0} zero, {len(allnz) - len(smooth)} "
-                "not smooth)")
+        line = (
+            f"  {out:<5}: {len(smooth)} smooth of {len(sel)} pairs ({n0} zero, {len(allnz) - len(smooth)} not smooth)"
+        )
         if smooth:
             med, p95 = np.median(smooth), np.percentile(smooth, 95)
             ok = med <= 0.02 and p95 <= 0.10
-            line += (f": median {med:.3%}, p95 {p95:.3%}, max {max(smooth):.3%} -> goal (median <= 2%, p95 <= 10%) "
-                     f"{'met' if ok else 'NOT met'}")
+            line += (
+                f": median {med:.3%}, p95 {p95:.3%}, max {max(smooth):.3%} -> goal (median <= 2%, p95 <= 10%) "
+                f"{'met' if ok else 'NOT met'}"
+            )
         print(line)
         if allnz:
-            print(f"         all {len(allnz)} non-zero pairs, re-sweeps as they are: median {np.median(allnz):.3%}, "
-                  f"p95 {np.percentile(allnz, 95):.2%}, max {max(allnz):.2%}")
+            print(
+                f"         all {len(allnz)} non-zero pairs, re-sweeps as they are: median {np.median(allnz):.3%}, "
+                f"p95 {np.percentile(allnz, 95):.2%}, max {max(allnz):.2%}"
+            )
         pcs = [r_ for r_ in sel if np.isfinite(r_["rel_pieces"])]
         if pcs:
             e = [r_["rel_pieces"] for r_ in pcs]
             ex = sum(r_["excluded"] for r_ in pcs)
             share = np.median([r_["excluded_share"] for r_ in pcs])
-            print(f"         without the jumps, {len(pcs)} pairs: median {np.median(e):.3%}, p95 "
-                  f"{np.percentile(e, 95):.2%}, max {max(e):.2%} ({ex} problem-pairs left out, carrying a median "
-                  f"{share:.0%} of a pair's sum |grad d_pj|)")
-    both = [(n, p) for n, p in pairs if not by[(n, p, "d_p")]["why"] and not by[(n, p, "theta")]["why"]
-            and not (by[(n, p, "d_p")]["zero"] and by[(n, p, "theta")]["zero"])]
-    print(f"  pairs smooth in both outputs (and not both zero): {len(both)} of {len(pairs)}; theta ties (two "
-          f"different maximisers): {sens.theta_ties}")
+            print(
+                f"         without the jumps, {len(pcs)} pairs: median {np.median(e):.3%}, p95 "
+                f"{np.percentile(e, 95):.2%}, max {max(e):.2%} ({ex} problem-pairs left out, carrying a median "
+                f"{share:.0%} of a pair's sum |grad d_pj|)"
+            )
+    both = [
+        (n, p)
+        for n, p in pairs
+        if not by[(n, p, "d_p")]["why"]
+        and not by[(n, p, "theta")]["why"]
+        and not (by[(n, p, "d_p")]["zero"] and by[(n, p, "theta")]["zero"])
+    ]
+    print(
+        f"  pairs smooth in both outputs (and not both zero): {len(both)} of {len(pairs)}; theta ties (two "
+        f"different maximisers): {sens.theta_ties}"
+    )
     return 0
 
 
@@ -473,16 +562,25 @@ def cost(args, overrides) -> int:
     r = run_sweep(cfg)
     sweep_s = time.perf_counter() - t0
     fit, comp = r.timings_s["fit"], r.timings_s["compile"]
-    print(f"\ncost: the default study as `jaxcath sensitivity` sweeps it (fit.distance=segment "
-          f"fit.polish_iterations=0, fit.dtype={cfg.fit.dtype}, penetration.distance={cfg.penetration.distance}, "
-          f"x64 {jax.config.jax_enable_x64})")
-    print(f"  sweep: {r.batch.n_configs} configurations, {r.n_problems} problems, {r.n_lanes} lanes; fit {fit:.1f} s, "
-          f"compile {comp:.1f} s, penetration {r.timings_s['penetration']:.1f} s, total {sweep_s:.1f} s")
+    print(
+        f"\ncost: the default study as `jaxcath sensitivity` sweeps it (fit.distance=segment "
+        f"fit.polish_iterations=0, fit.dtype={cfg.fit.dtype}, penetration.distance={cfg.penetration.distance}, "
+        f"x64 {jax.config.jax_enable_x64})"
+    )
+    print(
+        f"  sweep: {r.batch.n_configs} configurations, {r.n_problems} problems, {r.n_lanes} lanes; fit {fit:.1f} s, "
+        f"compile {comp:.1f} s, penetration {r.timings_s['penetration']:.1f} s, total {sweep_s:.1f} s"
+    )
     nb, nbi = _on_bound(r)
-    print("  status: " + ", ".join(f"{n} {int(np.sum(r.status == k))}" for k, n in
-                                     enumerate(("converged", "iteration limit", "non-finite", "infeasible")))
-          + f"; problems with an actuator on its curvature bound: {nb} ({nbi} at the iteration limit); in contact: "
-          f"{int(np.sum(r.n_outside > 0))}")
+    print(
+        "  status: "
+        + ", ".join(
+            f"{n} {int(np.sum(r.status == k))}"
+            for k, n in enumerate(("converged", "iteration limit", "non-finite", "infeasible"))
+        )
+        + f"; problems with an actuator on its curvature bound: {nb} ({nbi} at the iteration limit); in contact: "
+        f"{int(np.sum(r.n_outside > 0))}"
+    )
     t0 = time.perf_counter()
     s1 = S.sensitivities(r)
     first = time.perf_counter() - t0
@@ -503,17 +601,23 @@ def cost(args, overrides) -> int:
         S.AortaScene, S.wall_feet, S._jacobians = saved
     same = np.allclose(np.nan_to_num(s1.grad_score), np.nan_to_num(s2.grad_score), rtol=1e-9, atol=1e-12)
     C, NPAR = s2.grad_d_p.shape
-    print(f"  gradients: {C} configurations x {NPAR} parameters; first call {first:.1f} s (compiles), second "
-          f"{second:.1f} s (same values: {same}); the second call:")
+    print(
+        f"  gradients: {C} configurations x {NPAR} parameters; first call {first:.1f} s (compiles), second "
+        f"{second:.1f} s (same values: {same}); the second call:"
+    )
     rest = second - sum(clock.t.values())
     for k, v in list(clock.t.items()) + [("the rest (gathers, posing, transfers, bookkeeping)", rest)]:
         print(f"    {k:<52} {v:7.2f} s  {v / second:5.1%}")
-    print(f"    (the contacts test every real mesh vertex of the {r.n_problems} problems, "
-          f"{int(r.meshes.mask[r.c].sum()):,} vertices, {int(r.n_outside.sum()):,} outside; the sweep's "
-          f"penetration stage screens most of them inside first)")
-    print(f"  ratio gradients / fit: {second / fit:.2f} warm, {first / fit:.2f} first call; "
-          f"(first call) / (fit + compile) {first / (fit + comp):.2f} -> goal (<= 2x the fit) "
-          f"{'met' if second <= 2 * fit else 'NOT met'}")
+    print(
+        f"    (the contacts test every real mesh vertex of the {r.n_problems} problems, "
+        f"{int(r.meshes.mask[r.c].sum()):,} vertices, {int(r.n_outside.sum()):,} outside; the sweep's "
+        f"penetration stage screens most of them inside first)"
+    )
+    print(
+        f"  ratio gradients / fit: {second / fit:.2f} warm, {first / fit:.2f} first call; "
+        f"(first call) / (fit + compile) {first / (fit + comp):.2f} -> goal (<= 2x the fit) "
+        f"{'met' if second <= 2 * fit else 'NOT met'}"
+    )
     # what-if: only the problems that can have a non-zero gradient. d_pj is 0 with a zero
     # derivative where no vertex is outside, and theta's derivative is its maximiser's: the same
     # per-problem pass over the problems in contact and the configurations' theta maximisers
@@ -534,8 +638,10 @@ def cost(args, overrides) -> int:
     t0 = time.perf_counter()
     problem_jacobians(sub, dp, 64)
     only = time.perf_counter() - t0
-    print(f"  what-if, the same per-problem pass over only the {int(np.sum(r.n_outside > 0))} problems in contact and "
-          f"the theta maximisers ({int(keep.sum())} of {r.n_problems}): {only:.1f} s (ratio {only / fit:.2f})")
+    print(
+        f"  what-if, the same per-problem pass over only the {int(np.sum(r.n_outside > 0))} problems in contact and "
+        f"the theta maximisers ({int(keep.sum())} of {r.n_problems}): {only:.1f} s (ratio {only / fit:.2f})"
+    )
     for chunk in args.chunks:
         t0 = time.perf_counter()
         S.sensitivities(r, chunk=chunk)
@@ -557,8 +663,12 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--default-iterations", action="store_true", help="the default fit iterations, not 20 x 3")
     ap.add_argument("--no-cost", action="store_true")
     ap.add_argument("--cost-only", action="store_true")
-    ap.add_argument("--chunks", type=lambda s: [int(x) for x in s.split(",") if x], default=[],
-                    help="also time sensitivities with these chunk sizes (each compiles anew)")
+    ap.add_argument(
+        "--chunks",
+        type=lambda s: [int(x) for x in s.split(",") if x],
+        default=[],
+        help="also time sensitivities with these chunk sizes (each compiles anew)",
+    )
     args, overrides = ap.parse_known_args(argv)
     import jax
 

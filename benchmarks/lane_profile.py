@@ -7,6 +7,7 @@ study (float32, one XLA:CPU device, no shard_map).
 
 One segment iteration is "normal equations" plus one "trial" (points, correspondences, cost).
 """
+
 import os
 import sys
 import time
@@ -80,16 +81,37 @@ def normal_v(pb, q, w, c1, c2):
 
 rows = [
     ("chain points", (V(pv), pbs, q0, w0), (lambda L, q, w: lc.points(q, L.origin, w, L.chain), L, qL, wL)),
-    ("points + correspondences", (V(lambda pb, q, w: problem_correspondences(pb, pv(pb, q, w), True)), pbs, q0, w0),
-     (lambda L, q, w: ls.correspondences(L, lc.points(q, L.origin, w, L.chain), True), L, qL, wL)),
-    ("trial: points + corr + cost",
-     (V(lambda pb, q, w: jnp.sum(problem_residuals(pb, q, w, problem_correspondences(pb, pv(pb, q, w), True), 0.0,
-                                                   rho, True)[0] ** 2)),
-      pbs, q0, w0),
-     (lambda L, q, w: ls.cost(L, q, w, ls.correspondences(L, lc.points(q, L.origin, w, L.chain), True), lam, rho, True),
-      L, qL, wL)),
-    ("normal equations (J^T J, J^T r)", (V(normal_v), pbs, q0, w0, *corr_v),
-     (lambda L, q, w, c: ls.normal_equations(L, q, w, c, lam, rho, True)[:2], L, qL, wL, corr_l)),
+    (
+        "points + correspondences",
+        (V(lambda pb, q, w: problem_correspondences(pb, pv(pb, q, w), True)), pbs, q0, w0),
+        (lambda L, q, w: ls.correspondences(L, lc.points(q, L.origin, w, L.chain), True), L, qL, wL),
+    ),
+    (
+        "trial: points + corr + cost",
+        (
+            V(
+                lambda pb, q, w: jnp.sum(
+                    problem_residuals(pb, q, w, problem_correspondences(pb, pv(pb, q, w), True), 0.0, rho, True)[0] ** 2
+                )
+            ),
+            pbs,
+            q0,
+            w0,
+        ),
+        (
+            lambda L, q, w: ls.cost(
+                L, q, w, ls.correspondences(L, lc.points(q, L.origin, w, L.chain), True), lam, rho, True
+            ),
+            L,
+            qL,
+            wL,
+        ),
+    ),
+    (
+        "normal equations (J^T J, J^T r)",
+        (V(normal_v), pbs, q0, w0, *corr_v),
+        (lambda L, q, w, c: ls.normal_equations(L, q, w, c, lam, rho, True)[:2], L, qL, wL, corr_l),
+    ),
 ]
 print(f"{B} lanes, one device; ms per call (best of 5 x 10)")
 print(f"{'kernel':34s} {'vmap':>9s} {'lane-minor':>11s} {'speed-up':>9s}")

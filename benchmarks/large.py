@@ -46,8 +46,10 @@ def stages(folder: Path) -> str:
     m = json.loads((folder / "manifest.json").read_text())
     t = m["timings_s"]
     keys = ("aorta", "problems", "compile", "fit", "meshes", "penetration", "score", "write", "figures")
-    return (f"{m['configurations']} configurations, {m['problems']} problems, {m['lanes']} lanes, {m['blocks']} "
-            "blocks; " + ", ".join(f"{k} {t[k]:.1f}" for k in keys if k in t) + " s")
+    return (
+        f"{m['configurations']} configurations, {m['problems']} problems, {m['lanes']} lanes, {m['blocks']} "
+        "blocks; " + ", ".join(f"{k} {t[k]:.1f}" for k in keys if k in t) + " s"
+    )
 
 
 def header() -> None:
@@ -66,28 +68,48 @@ def case_default(tmp: Path, extra: list[str]) -> None:
     print(f"default sweep, warm cache: {wall:.1f} s wall, peak {peak:.2f} GiB; {stages(tmp / 'warm')}")
     wall, peak, _ = run([*base, "design.only=mvmif-20-10", "output.run_id=one"])
     m = json.loads((tmp / "one" / "manifest.json").read_text())
-    print(f"one configuration after it: {wall:.1f} s wall, compile {m['timings_s']['compile']:.1f} s; "
-          f"{stages(tmp / 'one')}")
+    print(
+        f"one configuration after it: {wall:.1f} s wall, compile {m['timings_s']['compile']:.1f} s; "
+        f"{stages(tmp / 'one')}"
+    )
 
 
 def case_sweep3(tmp: Path, extra: list[str]) -> None:
-    args = ["sweep", "design.max_actuators=3", "design.length_step_mm=5", *extra, f"output.root={tmp}",
-            "output.run_id=s3", "output.progress=false"]
+    args = [
+        "sweep",
+        "design.max_actuators=3",
+        "design.length_step_mm=5",
+        *extra,
+        f"output.root={tmp}",
+        "output.run_id=s3",
+        "output.progress=false",
+    ]
     wall, peak, out = run(args)
     size = next((line for line in out.splitlines() if line.startswith("size:")), "")
-    print(f"{size}\nmax_actuators=3, 5 mm steps: {wall:.1f} s wall ({wall / 60:.1f} min), peak {peak:.2f} GiB; "
-          f"{stages(tmp / 's3')}")
+    print(
+        f"{size}\nmax_actuators=3, 5 mm steps: {wall:.1f} s wall ({wall / 60:.1f} min), peak {peak:.2f} GiB; "
+        f"{stages(tmp / 's3')}"
+    )
 
 
 def case_cohort(tmp: Path, n: int, cluster: str, extra: list[str]) -> None:
-    args = ["cohort", *extra, f"output.root={tmp}", "output.run_id=c", "output.progress=false",
-            "--patients", *[f"builtin:{i}" for i in range(n)]] + (["--cluster", cluster] if cluster else [])
+    args = [
+        "cohort",
+        *extra,
+        f"output.root={tmp}",
+        "output.run_id=c",
+        "output.progress=false",
+        "--patients",
+        *[f"builtin:{i}" for i in range(n)],
+    ] + (["--cluster", cluster] if cluster else [])
     wall, peak, _ = run(args)
     m = json.loads((tmp / "c" / "cohort.json").read_text())
     problems = sum(p["problems"] for p in m["patients"])
-    print(f"cohort of {n} built-in aortas ({cluster or 'serial'}): {wall:.1f} s wall ({wall / 60:.1f} min), peak "
-          f"{peak:.2f} GiB (the main process; Dask workers are separate processes), {problems} problems; "
-          f"timings summed over patients: {m['timings_s']}")
+    print(
+        f"cohort of {n} built-in aortas ({cluster or 'serial'}): {wall:.1f} s wall ({wall / 60:.1f} min), peak "
+        f"{peak:.2f} GiB (the main process; Dask workers are separate processes), {problems} problems; "
+        f"timings summed over patients: {m['timings_s']}"
+    )
 
 
 def main(argv: list[str]) -> int:

@@ -38,8 +38,20 @@ def aorta_tube(n_faces: int, noise_mm: float = 0.0, seed: int = 0) -> tuple[np.n
 
     n_around = int(round(np.sqrt(n_faces / 8)))  # rings about 4x as many as the points per ring
     n_along = int(round(n_faces / 2 / n_around)) + 1
-    ctrl = np.array([[0, 0, 0], [2, -3, 80], [0, -8, 160], [5, -10, 230], [20, -5, 275], [40, 5, 290],
-                     [60, 15, 278], [72, 20, 250], [75, 22, 215]], float)
+    ctrl = np.array(
+        [
+            [0, 0, 0],
+            [2, -3, 80],
+            [0, -8, 160],
+            [5, -10, 230],
+            [20, -5, 275],
+            [40, 5, 290],
+            [60, 15, 278],
+            [72, 20, 250],
+            [75, 22, 215],
+        ],
+        float,
+    )
     s = np.r_[0, np.cumsum(np.linalg.norm(np.diff(ctrl, axis=0), axis=1))]
     spline = CubicSpline(s, ctrl)
     t = np.linspace(0, s[-1], n_along)
@@ -57,15 +69,21 @@ def aorta_tube(n_faces: int, noise_mm: float = 0.0, seed: int = 0) -> tuple[np.n
     b = np.cross(d, r)
     rad = 10.0 + 4.0 * u**2
     th = 2 * np.pi * np.arange(n_around) / n_around
-    v = (p[:, None] + rad[:, None, None] * (np.cos(th)[None, :, None] * r[:, None]
-                                            + np.sin(th)[None, :, None] * b[:, None])).reshape(-1, 3)
+    v = (
+        p[:, None]
+        + rad[:, None, None] * (np.cos(th)[None, :, None] * r[:, None] + np.sin(th)[None, :, None] * b[:, None])
+    ).reshape(-1, 3)
     if noise_mm > 0:
         v = v + np.random.default_rng(seed).normal(0.0, noise_mm, v.shape)
     i = np.arange(n_along - 1)[:, None] * n_around
     j = np.arange(n_around)[None]
     a, bb = i + j, i + (j + 1) % n_around
-    f = np.concatenate([np.stack([a, bb, bb + n_around], -1).reshape(-1, 3),
-                        np.stack([a, bb + n_around, a + n_around], -1).reshape(-1, 3)])
+    f = np.concatenate(
+        [
+            np.stack([a, bb, bb + n_around], -1).reshape(-1, 3),
+            np.stack([a, bb + n_around, a + n_around], -1).reshape(-1, 3),
+        ]
+    )
     return v, f
 
 
@@ -116,9 +134,11 @@ def header() -> None:
     import open3d
     import scipy
 
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, {platform.processor() or platform.system()}; "
-          f"python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, "
-          f"open3d {open3d.__version__}; load average {os.getloadavg()[0]:.1f}")
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} cores, {platform.processor() or platform.system()}; "
+        f"python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, "
+        f"open3d {open3d.__version__}; load average {os.getloadavg()[0]:.1f}"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -140,8 +160,7 @@ def main(argv: list[str] | None = None) -> int:
         if not args.keep:
             path.unlink()
     names = list(next(iter(rows.values())))
-    print(f"{'stage':<12}" + "".join(f"{n / 1e6:>10.1f} M" for n in sizes)
-          + ("   ratio" if len(sizes) == 2 else ""))
+    print(f"{'stage':<12}" + "".join(f"{n / 1e6:>10.1f} M" for n in sizes) + ("   ratio" if len(sizes) == 2 else ""))
     for k in names:
         ratio = f"{rows[sizes[1]][k] / max(rows[sizes[0]][k], 1e-9):8.1f}" if len(sizes) == 2 else ""
         print(f"{k:<12}" + "".join(f"{rows[n][k]:10.1f} s" for n in sizes) + ratio)

@@ -61,10 +61,20 @@ def main(argv):
         idx = np.arange(s, min(s + B, N))
         pad = np.concatenate([idx, np.full(B - len(idx), idx[0])])
         cc = r.c[pad]
-        v, su = pose_and_screen(f(r.q[pad]), f(cl[r.j[pad]]), f(r.w[pad]), f(r.batch.part_length[cc]),
-                                 f(r.batch.part_actuator[cc], jnp.int32), f(m.ring_part[cc], jnp.int32),
-                                 f(m.ring_s[cc]), f(m.ring[cc], jnp.int32), f(m.radial[cc]), f(m.ring_radius[cc]),
-                                 f(cl), f(r_in))
+        v, su = pose_and_screen(
+            f(r.q[pad]),
+            f(cl[r.j[pad]]),
+            f(r.w[pad]),
+            f(r.batch.part_length[cc]),
+            f(r.batch.part_actuator[cc], jnp.int32),
+            f(m.ring_part[cc], jnp.int32),
+            f(m.ring_s[cc]),
+            f(m.ring[cc], jnp.int32),
+            f(m.radial[cc]),
+            f(m.ring_radius[cc]),
+            f(cl),
+            f(r_in),
+        )
         verts.append(np.asarray(v)[: len(idx)])
         sure.append(np.asarray(su)[: len(idx)])
     verts, sure = np.concatenate(verts), np.concatenate(sure)
@@ -95,7 +105,7 @@ def main(argv):
 
     sdf = np.asarray(sample(jnp.asarray(verts[:1], jnp.float32)))  # compile
     t0 = time.perf_counter()
-    sdf = np.concatenate([np.asarray(sample(jnp.asarray(verts[s:s + 512], jnp.float32))) for s in range(0, N, 512)])
+    sdf = np.concatenate([np.asarray(sample(jnp.asarray(verts[s : s + 512], jnp.float32))) for s in range(0, N, 512)])
     sdf_s = time.perf_counter() - t0
     hard = np.sum(np.where(mask, np.maximum(sdf, 0.0) ** 2, 0.0), axis=1)
     out_exact = np.zeros_like(mask)
@@ -109,24 +119,33 @@ def main(argv):
     pos = exact > 0
     per_cfg_exact = np.bincount(r.c, exact)
     per_cfg_hard = np.bincount(r.c, hard)
-    print(f"{len(names)} configurations, {N} problems, {n_vert:,} catheter-mesh vertices; "
-          f"{int(pos.sum())} problems with penetration")
+    print(
+        f"{len(names)} configurations, {N} problems, {n_vert:,} catheter-mesh vertices; "
+        f"{int(pos.sum())} problems with penetration"
+    )
     print(f"posing in JAX (with the screen): {pose_s:.2f} s")
     print(f"exact, every vertex ray-cast (3-ray vote): {exact_s:7.2f} s  ({n_vert / exact_s / 1e6:.2f} M vertices/s)")
-    print(f"   with 1 ray (Open3D default): {exact1_s:.2f} s; problems that differ: {int(np.sum(exact1 != exact))}, "
-          f"max |difference| {np.abs(exact1 - exact).max():.3g} mm^2")
-    print(f"exact + inside screen (default):   {screen_s:7.2f} s  ({exact_s / screen_s:.1f}x), "
-          f"{sure[mask].mean():.1%} of vertices screened, max |difference| {np.abs(screened - exact).max():.3g} mm^2")
-    print(f"SDF grid {args.grid_mm} mm: build {grid_s:.1f} s once per aorta, sampling {sdf_s:.2f} s "
-          f"({n_vert / sdf_s / 1e6:.1f} M vertices/s)")
-    print(f"   inside/outside agreement with ray casting: {agree:.4%}; median |sdf| error vs exact is not "
-          f"defined inside, so d_p agreement: per problem with penetration median rel. error "
-          f"{np.median(rel(hard[pos], exact[pos])):.1%}, per configuration sum_j d_pj median rel. error "
-          f"{np.median(rel(per_cfg_hard[per_cfg_exact > 0], per_cfg_exact[per_cfg_exact > 0])):.1%}")
+    print(
+        f"   with 1 ray (Open3D default): {exact1_s:.2f} s; problems that differ: {int(np.sum(exact1 != exact))}, "
+        f"max |difference| {np.abs(exact1 - exact).max():.3g} mm^2"
+    )
+    print(
+        f"exact + inside screen (default):   {screen_s:7.2f} s  ({exact_s / screen_s:.1f}x), "
+        f"{sure[mask].mean():.1%} of vertices screened, max |difference| {np.abs(screened - exact).max():.3g} mm^2"
+    )
+    print(
+        f"SDF grid {args.grid_mm} mm: build {grid_s:.1f} s once per aorta, sampling {sdf_s:.2f} s "
+        f"({n_vert / sdf_s / 1e6:.1f} M vertices/s)"
+    )
+    print(
+        f"   inside/outside agreement with ray casting: {agree:.4%}; median |sdf| error vs exact is not "
+        f"defined inside, so d_p agreement: per problem with penetration median rel. error "
+        f"{np.median(rel(hard[pos], exact[pos])):.1%}, per configuration sum_j d_pj median rel. error "
+        f"{np.median(rel(per_cfg_hard[per_cfg_exact > 0], per_cfg_exact[per_cfg_exact > 0])):.1%}"
+    )
     rank_e = np.argsort(np.argsort(per_cfg_exact))
     rank_h = np.argsort(np.argsort(per_cfg_hard))
-    print(f"   rank correlation of per-configuration penetration (Spearman): "
-          f"{np.corrcoef(rank_e, rank_h)[0, 1]:.3f}")
+    print(f"   rank correlation of per-configuration penetration (Spearman): {np.corrcoef(rank_e, rank_h)[0, 1]:.3f}")
     return 0
 
 

@@ -49,8 +49,9 @@ def main(argv: list[str]) -> int:
     from jaxcath.study.penetration import penetrate
     from jaxcath.study.sdf import build_sdf, sdf_penetration
 
-    cfg = load_config(os.path.join(os.path.dirname(__file__), "..", "configs", "default.toml"),
-                      ["output.progress=false"] + overrides)
+    cfg = load_config(
+        os.path.join(os.path.dirname(__file__), "..", "configs", "default.toml"), ["output.progress=false"] + overrides
+    )
     t0 = time.perf_counter()
     r = run_sweep(cfg)
     sweep_s = time.perf_counter() - t0
@@ -84,10 +85,21 @@ def main(argv: list[str]) -> int:
             idx = np.arange(start, min(start + B, N))
             pad = np.concatenate([idx, np.full(B - len(idx), idx[0])])
             cc = r.c[pad]
-            p = chunk_penetration(values, origin, spacing, arr(r.q[pad]), arr(cl[r.j[pad]]), arr(r.w[pad]),
-                                  arr(r.batch.part_length[cc]), arr(r.batch.part_actuator[cc], jnp.int32),
-                                  arr(m.ring_part[cc], jnp.int32), arr(m.ring_s[cc]), arr(m.ring[cc], jnp.int32),
-                                  arr(m.radial[cc]), jnp.asarray(m.mask[cc]))
+            p = chunk_penetration(
+                values,
+                origin,
+                spacing,
+                arr(r.q[pad]),
+                arr(cl[r.j[pad]]),
+                arr(r.w[pad]),
+                arr(r.batch.part_length[cc]),
+                arr(r.batch.part_actuator[cc], jnp.int32),
+                arr(m.ring_part[cc], jnp.int32),
+                arr(m.ring_s[cc]),
+                arr(m.ring[cc], jnp.int32),
+                arr(m.radial[cc]),
+                jnp.asarray(m.mask[cc]),
+            )
             out[idx] = np.asarray(p, np.float64)[: len(idx)]
         return out
 
@@ -101,8 +113,7 @@ def main(argv: list[str]) -> int:
     # the sweep's stage once more, in this warm process (the sweep's own timing may include
     # compiling its posing program)
     t0 = time.perf_counter()
-    pen_exact = penetrate(cfg, aorta.scene(), m, r.batch, r.c, cl[r.j],
-                          SimpleNamespace(q=r.q, w=r.w), dtype, cl).d_p
+    pen_exact = penetrate(cfg, aorta.scene(), m, r.batch, r.c, cl[r.j], SimpleNamespace(q=r.q, w=r.w), dtype, cl).d_p
     exact_warm_s = time.perf_counter() - t0
     assert np.array_equal(np.nan_to_num(pen_exact, nan=-1.0), np.nan_to_num(r.penetration, nan=-1.0))
 
@@ -123,26 +134,36 @@ def main(argv: list[str]) -> int:
 
     print(f"machine: {platform.machine()} {os.cpu_count()} cores; jax {jax.__version__} on {jax.default_backend()}")
     print(f"sweep: {C} configurations, {N} problems, {n_vert:,} catheter-mesh vertices; {sweep_s:.1f} s")
-    print(f"field: {grid.values.shape} voxels of {grid.spacing} mm, band {grid.band_mm} mm, "
-          f"{grid.values.nbytes / 2**20:.1f} MiB")
+    print(
+        f"field: {grid.values.shape} voxels of {grid.spacing} mm, band {grid.band_mm} mm, "
+        f"{grid.values.nbytes / 2**20:.1f} MiB"
+    )
     rows = [
         ("SDF build (s)", f"{np.median(builds):.2f} (median of {len(builds)}; {min(builds):.2f}-{max(builds):.2f})"),
         ("Spearman rho of d_p over configurations", f"{rho:.4f} ({int(ok.sum())} configurations; goal >= 0.95)"),
         (f"top {top} by d_p in common", f"{len(top_e & top_s)}"),
-        ("problems agreeing on touching (d_pj > 0)",
-         f"{agree:.2%} (eq. 10: {touch_e.sum()}, SDF: {touch_s.sum()}, both: {int(both.sum())} of {fin.sum()})"),
+        (
+            "problems agreeing on touching (d_pj > 0)",
+            f"{agree:.2%} (eq. 10: {touch_e.sum()}, SDF: {touch_s.sum()}, both: {int(both.sum())} of {fin.sum()})",
+        ),
         ("median d_pj ratio SDF / eq. 10 (both > 0)", f"{ratio:.3f}"),
         ("SDF pass: pose + sample (s)", f"{sdf_s:.2f} warm; first {first_s:.2f} (compiles); {B} problems a chunk"),
-        ("sweep penetration stage (s)",
-         f"{r.timings_s['penetration']:.2f} in the sweep; {exact_warm_s:.2f} rerun warm"),
+        (
+            "sweep penetration stage (s)",
+            f"{r.timings_s['penetration']:.2f} in the sweep; {exact_warm_s:.2f} rerun warm",
+        ),
     ]
     edges = [0.0, 1.0, 10.0, 100.0, 1e3, 1e4, np.inf]  # mm^2
     for lo, hi in zip(edges[:-1], edges[1:]):
         sel = both & (r.penetration >= lo) & (r.penetration < hi)
         if sel.any():
             q = np.percentile(pen_sdf[sel] / r.penetration[sel], [5, 50, 95])
-            rows.append((f"  ratio where eq. 10 d_pj in [{lo:g}, {hi:g}) mm^2",
-                         f"median {q[1]:.3f} (5-95%: {q[0]:.3f}-{q[2]:.3f}), {int(sel.sum())} problems"))
+            rows.append(
+                (
+                    f"  ratio where eq. 10 d_pj in [{lo:g}, {hi:g}) mm^2",
+                    f"median {q[1]:.3f} (5-95%: {q[0]:.3f}-{q[2]:.3f}), {int(sel.sum())} problems",
+                )
+            )
     w = max(len(k) for k, _ in rows)
     for k, v in rows:
         print(f"  {k:<{w}}  {v}")

@@ -60,9 +60,12 @@ def main(argv):
         out = subprocess.run([sys.executable, "-c", CHILD, str(n)], capture_output=True, text=True, check=True)
         rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
         r = rows[-1]
-        print(f"{r['problems']:>7} problems (spacing {r['spacing_mm']:.3f} mm, window {r['window']}): "
-              f"fit {r['fit_s']:7.2f} s = {1e3 * r['fit_s'] / r['problems']:.3f} ms/problem, "
-              f"compile {r['compile_s']:.1f} s, peak {r['peak_gib']:.2f} GiB, finite {r['finite']:.0%}", flush=True)
+        print(
+            f"{r['problems']:>7} problems (spacing {r['spacing_mm']:.3f} mm, window {r['window']}): "
+            f"fit {r['fit_s']:7.2f} s = {1e3 * r['fit_s'] / r['problems']:.3f} ms/problem, "
+            f"compile {r['compile_s']:.1f} s, peak {r['peak_gib']:.2f} GiB, finite {r['finite']:.0%}",
+            flush=True,
+        )
     if len(rows) > 1:
         a, z = rows[0], rows[-1]
         print(f"time ratio {z['fit_s'] / a['fit_s']:.1f} for {z['problems'] / a['problems']:.0f}x the problems")

@@ -27,11 +27,13 @@ R_MAX = 1e4  # mm: "straight" in the (R, eta) parameterisation
 def quat_matrix(z: np.ndarray) -> np.ndarray:
     """T(z) for a (near-)unit quaternion (scalar first), as the paper's eq. (5) assumes."""
     w, x, y, zz = z
-    return np.array([
-        [1 - 2 * (y * y + zz * zz), 2 * (x * y - w * zz), 2 * (x * zz + w * y)],
-        [2 * (x * y + w * zz), 1 - 2 * (x * x + zz * zz), 2 * (y * zz - w * x)],
-        [2 * (x * zz - w * y), 2 * (y * zz + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + zz * zz), 2 * (x * y - w * zz), 2 * (x * zz + w * y)],
+            [2 * (x * y + w * zz), 1 - 2 * (x * x + zz * zz), 2 * (y * zz - w * x)],
+            [2 * (x * zz - w * y), 2 * (y * zz + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def catheter_points(z, radii, etas, part_length, part_actuator, sample_part, sample_s, origin):
@@ -101,8 +103,16 @@ class Problem:
 
     def points(self, x: np.ndarray) -> np.ndarray:
         K = self.n_act
-        return catheter_points(x[:4], x[4:4 + 2 * K:2], x[5:5 + 2 * K:2], self.part_length,
-                               self.part_actuator, self.sample_part, self.sample_s, self.origin)
+        return catheter_points(
+            x[:4],
+            x[4 : 4 + 2 * K : 2],
+            x[5 : 5 + 2 * K : 2],
+            self.part_length,
+            self.part_actuator,
+            self.sample_part,
+            self.sample_s,
+            self.origin,
+        )
 
     def F(self, x: np.ndarray) -> float:
         return objective(self.points(x), self.window)
@@ -115,8 +125,9 @@ class Problem:
         bounds = [(-1, 1)] * 4
         for k in range(self.n_act):
             bounds += [(self.r_min[k], R_MAX), (-np.pi, np.pi)]
-        cons = [{"type": "eq", "fun": lambda x: np.dot(x[:4], x[:4]) - 1.0},
-                {"type": "ineq", "fun": lambda x: quat_matrix(x[:4])[:, 0] @ self.direction}]
-        res = minimize(self.F, x0, method="SLSQP", bounds=bounds, constraints=cons,
-                       options={"maxiter": maxiter})
+        cons = [
+            {"type": "eq", "fun": lambda x: np.dot(x[:4], x[:4]) - 1.0},
+            {"type": "ineq", "fun": lambda x: quat_matrix(x[:4])[:, 0] @ self.direction},
+        ]
+        res = minimize(self.F, x0, method="SLSQP", bounds=bounds, constraints=cons, options={"maxiter": maxiter})
         return res.x, float(res.fun), res

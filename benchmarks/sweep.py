@@ -33,8 +33,9 @@ def main(argv: list[str]) -> int:
 
     from jaxcath import load_config, run_sweep, write_run
 
-    cfg = load_config(os.path.join(os.path.dirname(__file__), "..", "configs", "default.toml"),
-                      ["output.progress=false"] + overrides)
+    cfg = load_config(
+        os.path.join(os.path.dirname(__file__), "..", "configs", "default.toml"), ["output.progress=false"] + overrides
+    )
     runs = 2 if warm else 1
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(runs):
@@ -44,17 +45,23 @@ def main(argv: list[str]) -> int:
             wall = time.perf_counter() - t0
     peak_gib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     t = dict(result.timings_s)
-    print(f"machine: {platform.machine()} {os.cpu_count()} cores, {platform.processor() or 'cpu'}; "
-          f"jax {jax.__version__} on {jax.default_backend()} ({default_workers()} solver threads)")
-    print(f"sweep: {result.batch.n_configs} configurations, {result.n_problems} problems, "
-          f"{result.n_lanes} lanes ({'warm cache' if warm else 'cold, no cache'})")
+    print(
+        f"machine: {platform.machine()} {os.cpu_count()} cores, {platform.processor() or 'cpu'}; "
+        f"jax {jax.__version__} on {jax.default_backend()} ({default_workers()} solver threads)"
+    )
+    print(
+        f"sweep: {result.batch.n_configs} configurations, {result.n_problems} problems, "
+        f"{result.n_lanes} lanes ({'warm cache' if warm else 'cold, no cache'})"
+    )
     for k in ("aorta", "compile", "fit", "centerlines", "meshes", "penetration", "score"):
         print(f"  {k:<12} {t.get(k, float('nan')):8.2f} s")
     print(f"  {'sweep total':<12} {t['total']:8.2f} s")
     print(f"  {'write+figs':<12} {wall - t['total']:8.2f} s")
     print(f"wall (sweep + write + figures): {wall:.2f} s; peak memory {peak_gib:.2f} GiB")
-    print(f"throughput: {result.n_problems / t['fit']:.0f} problems/s, {result.n_lanes / t['fit']:.0f} lanes/s "
-          f"in the fit; {result.n_problems / wall:.0f} problems/s end to end")
+    print(
+        f"throughput: {result.n_problems / t['fit']:.0f} problems/s, {result.n_lanes / t['fit']:.0f} lanes/s "
+        f"in the fit; {result.n_problems / wall:.0f} problems/s end to end"
+    )
     return 0
 
 

@@ -56,8 +56,9 @@ def plot_centerlines(vertices, faces, lines, path, title):
     fig, axes = plt.subplots(1, 3, figsize=(13, 4.8))
     for ax, (i, k, lab) in zip(axes, [(0, 2, "x-z"), (1, 2, "y-z"), (0, 1, "x-y")]):
         tri = v[f][:, :, [i, k]]
-        ax.add_collection(PolyCollection(tri, facecolor=(0.8, 0.5, 0.5, 0.05), edgecolor=(0.6, 0.3, 0.3, 0.06),
-                                         linewidths=0.2))
+        ax.add_collection(
+            PolyCollection(tri, facecolor=(0.8, 0.5, 0.5, 0.05), edgecolor=(0.6, 0.3, 0.3, 0.06), linewidths=0.2)
+        )
         for label, (pts, style) in lines.items():
             ax.plot(pts[:, i], pts[:, k], style, lw=1.6 if style.endswith("-") else 1.0, ms=2.5, label=label)
             ax.plot(pts[-1, i], pts[-1, k], "k*", ms=9)
@@ -99,8 +100,10 @@ def main(argv=None) -> int:
     figs.mkdir(parents=True, exist_ok=True)
 
     print("## Centre lines extracted from the mesh alone vs the SynthAorta skeleton\n")
-    print("| case | length | extracted -> skeleton mean / max | skeleton -> extracted mean / max | "
-          "end points off | largest turn | valve rule | time |")
+    print(
+        "| case | length | extracted -> skeleton mean / max | skeleton -> extracted mean / max | "
+        "end points off | largest turn | valve rule | time |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     import tempfile
 
@@ -122,23 +125,35 @@ def main(argv=None) -> int:
         ends = max(np.linalg.norm(res.points[0] - skel[0]), np.linalg.norm(res.points[-1] - skel[-1]))
         rule = res.message.split(": ", 2)[-1].split(" (")[0] if "side branch" in res.message else res.message
         length = np.linalg.norm(np.diff(res.points, axis=0), axis=1).sum()
-        print(f"| {sa.name} | {length:.0f} mm | {d1.mean():.2f} / {d1.max():.2f} mm | {d2.mean():.2f} / "
-              f"{d2.max():.2f} mm | {ends:.1f} mm | {turn_angles(res.points).max():.0f} deg | {rule} | {dt:.1f} s |")
-        plot_centerlines(sa.vertices, sa.faces, {"extracted centre line": (res.points, "r-"),
-                                                 "SynthAorta skeleton (main path)": (sa.main_path, "bo--")},
-                         figs / f"real_{sa.name}.png",
-                         f"{sa.name}: centre line from the mesh alone (red) against the dataset's skeleton (blue)")
+        print(
+            f"| {sa.name} | {length:.0f} mm | {d1.mean():.2f} / {d1.max():.2f} mm | {d2.mean():.2f} / "
+            f"{d2.max():.2f} mm | {ends:.1f} mm | {turn_angles(res.points).max():.0f} deg | {rule} | {dt:.1f} s |"
+        )
+        plot_centerlines(
+            sa.vertices,
+            sa.faces,
+            {"extracted centre line": (res.points, "r-"), "SynthAorta skeleton (main path)": (sa.main_path, "bo--")},
+            figs / f"real_{sa.name}.png",
+            f"{sa.name}: centre line from the mesh alone (red) against the dataset's skeleton (blue)",
+        )
 
     t0 = time.perf_counter()
     v, f, report, units = load_mesh(cathsim)
     res = extract_centerline(v, f, caps=report.caps, name="low_tort")
     dt = time.perf_counter() - t0
     print(f"\n## CathSim phantom ({dt:.1f} s load + repair + extraction)\n")
-    print(f"- {units}\n- {report.summary()}\n- {res.message}\n- largest turn between 4 mm segments: "
-          f"{turn_angles(res.points).max():.0f} deg")
+    print(
+        f"- {units}\n- {report.summary()}\n- {res.message}\n- largest turn between 4 mm segments: "
+        f"{turn_angles(res.points).max():.0f} deg"
+    )
     shutil.rmtree(tmp, ignore_errors=True)
-    plot_centerlines(v, f, {"extracted centre line": (res.points, "r-")}, figs / "real_low_tort.png",
-                     "CathSim low_tort phantom (repaired lumen, caps added): extracted centre line")
+    plot_centerlines(
+        v,
+        f,
+        {"extracted centre line": (res.points, "r-")},
+        figs / "real_low_tort.png",
+        "CathSim low_tort phantom (repaired lumen, caps added): extracted centre line",
+    )
 
     if args.no_study:
         return 0
@@ -157,25 +172,35 @@ def main(argv=None) -> int:
     t = cohort_table(results)
     r0 = results[0]
     print(f"\n## Design study on {len(results)} anatomies in one solve\n")
-    print(f"{sum(r.n_problems for r in results):,} problems, {sum(r.n_lanes for r in results):,} lanes: "
-          f"{t_study:.1f} s (loading {r0.timings_s['aorta']:.1f}, compile {r0.timings_s['compile']:.1f}, "
-          f"fit {r0.timings_s['fit']:.1f}); cohort folder {os.path.relpath(folder, ROOT)}\n")
+    print(
+        f"{sum(r.n_problems for r in results):,} problems, {sum(r.n_lanes for r in results):,} lanes: "
+        f"{t_study:.1f} s (loading {r0.timings_s['aorta']:.1f}, compile {r0.timings_s['compile']:.1f}, "
+        f"fit {r0.timings_s['fit']:.1f}); cohort folder {os.path.relpath(folder, ROOT)}\n"
+    )
     print("| rank | " + " | ".join(r.aorta.name for r in results) + " |")
     print("|---|" + "---|" * len(results))
     orders = [r.scores.order for r in results]
     for k in range(5):
-        print(f"| {k + 1} | " + " | ".join(f"{r.batch.names[o[k]]} ({r.scores.score[o[k]]:.3f})"
-                                         for r, o in zip(results, orders)) + " |")
+        print(
+            f"| {k + 1} | "
+            + " | ".join(f"{r.batch.names[o[k]]} ({r.scores.score[o[k]]:.3f})" for r, o in zip(results, orders))
+            + " |"
+        )
     print("\n| cohort rank | configuration | " + " | ".join(t.patients) + " | mean | worst |")
     print("|---|---|" + "---|" * (len(results) + 2))
     for n, i in enumerate(t.order[:10], start=1):
-        print(f"| {n} | {t.names[i]} | " + " | ".join(f"{s:.3f}" for s in t.score[i])
-              + f" | {t.mean[i]:.3f} | {t.worst[i]:.3f} |")
+        print(
+            f"| {n} | {t.names[i]} | "
+            + " | ".join(f"{s:.3f}" for s in t.score[i])
+            + f" | {t.mean[i]:.3f} | {t.worst[i]:.3f} |"
+        )
     print(f"\npick: {t.names[t.pick]}")
     for r in results:
         st = np.bincount(r.status, minlength=4)
-        print(f"{r.aorta.name}: {r.n_problems} problems, status {st.tolist()} (converged, iteration limit, "
-              f"non-finite, infeasible), centre line {r.aorta.centerline_length_mm:.0f} mm")
+        print(
+            f"{r.aorta.name}: {r.n_problems} problems, status {st.tolist()} (converged, iteration limit, "
+            f"non-finite, infeasible), centre line {r.aorta.centerline_length_mm:.0f} mm"
+        )
     return 0
 
 

@@ -83,20 +83,23 @@ def _print_summary(result) -> None:
     s = result.scores
     order = s.order
     fmt_rank = lambda i: f"{s.rank[i]:>4}" if s.ranked[i] else "   -"
-    print(f"{result.batch.n_configs} configurations, {result.n_problems} problems, "
-          f"{result.n_lanes} solver lanes; fit {result.timings_s['fit']:.1f} s "
-          f"(compile {result.timings_s['compile']:.1f} s), penetration {result.timings_s['penetration']:.1f} s, "
-          f"total {result.timings_s['total']:.1f} s")
+    print(
+        f"{result.batch.n_configs} configurations, {result.n_problems} problems, "
+        f"{result.n_lanes} solver lanes; fit {result.timings_s['fit']:.1f} s "
+        f"(compile {result.timings_s['compile']:.1f} s), penetration {result.timings_s['penetration']:.1f} s, "
+        f"total {result.timings_s['total']:.1f} s"
+    )
     counts = ", ".join(f"{int((result.status == k).sum())} {n}" for k, n in STATUS_NAMES.items())
     print(f"problem status: {counts}")
     n_past = int((result.n_past_end > 0).sum())
     if n_past:  # said, so a designer knows why these vertices are not in d_p
-        print(f"{n_past} problems have catheter vertices past a vessel end (a cap or cut "
-              "face, not wall): left out of eq. (10), counted in results.zarr's n_past_end")
+        print(
+            f"{n_past} problems have catheter vertices past a vessel end (a cap or cut "
+            "face, not wall): left out of eq. (10), counted in results.zarr's n_past_end"
+        )
     print(f"{'rank':>4}  {'name':<14} {'d_p':>9} {'theta':>7} {'score':>7}")
     for i in order[: min(10, len(order))]:
-        print(f"{fmt_rank(i)}  {result.batch.names[i]:<14} {s.d_p[i]:9.3f} {s.theta[i]:7.3f} "
-              f"{s.score[i]:7.4f}")
+        print(f"{fmt_rank(i)}  {result.batch.names[i]:<14} {s.d_p[i]:9.3f} {s.theta[i]:7.3f} {s.score[i]:7.4f}")
 
 
 def _trust(results) -> int:
@@ -108,8 +111,11 @@ def _trust(results) -> int:
     notes = [(n, t) for n, t in notes if t]
     if not notes:
         return 0
-    where = notes[0][1] if len(results) == 1 else f"{notes[0][0]}: {notes[0][1]}" + (
-        f" (and {len(notes) - 1} more patients)" if len(notes) > 1 else "")
+    where = (
+        notes[0][1]
+        if len(results) == 1
+        else f"{notes[0][0]}: {notes[0][1]}" + (f" (and {len(notes) - 1} more patients)" if len(notes) > 1 else "")
+    )
     print(f"jaxcath: warning: {where}; exit status {EXIT_UNTRUSTED}", file=sys.stderr)
     return EXIT_UNTRUSTED
 
@@ -191,16 +197,20 @@ def _keep_note(folder):
         raise err from None
     finally:
         if folder.kept and note:
-            print(f"jaxcath: the finished blocks are kept in {folder.staging}; the same command with "
-                  f"output.run_id={folder.run_id} resumes it", file=sys.stderr)
+            print(
+                f"jaxcath: the finished blocks are kept in {folder.staging}; the same command with "
+                f"output.run_id={folder.run_id} resumes it",
+                file=sys.stderr,
+            )
 
 
 def _check_patients(patients: list[str]) -> None:
     """``--patients`` takes every word after it: a ``key=value`` there was meant as an override."""
     bad = [p for p in patients if "=" in p and not Path(p).exists()]
     if bad:
-        raise JaxcathError(f"'{bad[0]}' after --patients looks like a key=value override; put overrides before "
-                           "--patients")
+        raise JaxcathError(
+            f"'{bad[0]}' after --patients looks like a key=value override; put overrides before --patients"
+        )
 
 
 def _gradient_config(cfg, notes: list[str], converge: bool = True):
@@ -217,13 +227,17 @@ def _gradient_config(cfg, notes: list[str], converge: bool = True):
 
     f = cfg.fit
     if f.distance != "segment" or f.polish_iterations:
-        notes.append("fit.distance=segment fit.polish_iterations=0: gradients are of the point-to-segment fit "
-                     "(the point-to-point polish is piecewise constant in the design)")
+        notes.append(
+            "fit.distance=segment fit.polish_iterations=0: gradients are of the point-to-segment fit "
+            "(the point-to-point polish is piecewise constant in the design)"
+        )
         f = dataclasses.replace(f, distance="segment", polish_iterations=0)
     it, outer, nb = max(f.iterations, 6), max(f.outer_iterations, 3), max(f.neighbour_iterations, 3)
     if converge and (it, outer, nb) != (f.iterations, f.outer_iterations, f.neighbour_iterations):
-        notes.append(f"fit.iterations={it} fit.outer_iterations={outer} fit.neighbour_iterations={nb}: the implicit "
-                     "derivative needs converged fits")
+        notes.append(
+            f"fit.iterations={it} fit.outer_iterations={outer} fit.neighbour_iterations={nb}: the implicit "
+            "derivative needs converged fits"
+        )
         f = dataclasses.replace(f, iterations=it, outer_iterations=outer, neighbour_iterations=nb)
     jax.config.update("jax_enable_x64", True)
     return dataclasses.replace(cfg, fit=f)
@@ -251,16 +265,20 @@ def _cmd_sensitivity(args: argparse.Namespace) -> int:
         sens = sensitivities(result)
         path = write_sensitivity(result, sens, folder, shlex.split(args.command_line), notes)
     print(f"run folder: {path}")
-    print(f"gradients of {len(sens.names)} configurations x {len(sens.parameters)} parameters in "
-          f"{sens.seconds:.1f} s (fit {result.timings_s['fit']:.1f} s); d_ref {sens.d_ref:.3f} mm, "
-          f"theta_ref {sens.theta_ref:.3f} rad")
+    print(
+        f"gradients of {len(sens.names)} configurations x {len(sens.parameters)} parameters in "
+        f"{sens.seconds:.1f} s (fit {result.timings_s['fit']:.1f} s); d_ref {sens.d_ref:.3f} mm, "
+        f"theta_ref {sens.theta_ref:.3f} rad"
+    )
     order = np.argsort(np.where(np.isfinite(sens.score), sens.score, np.inf), kind="stable")
     print(f"{'name':<16} {'score':>7}  largest elasticities of the score")
     for c in order[:10]:
         e = np.where(sens.present[c], np.nan_to_num(sens.elasticity_score[c]), 0.0)
         top = np.argsort(-np.abs(e))[:3]
-        print(f"{sens.names[c]:<16} {sens.score[c]:7.4f}  "
-              + ", ".join(f"{sens.parameters[k].replace('components.', '')} {e[k]:+.2f}" for k in top))
+        print(
+            f"{sens.names[c]:<16} {sens.score[c]:7.4f}  "
+            + ", ".join(f"{sens.parameters[k].replace('components.', '')} {e[k]:+.2f}" for k in top)
+        )
     return _trust([result])
 
 
@@ -283,8 +301,10 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
     with claim_run_folder(cfg.output.root, cfg.output.run_id, prefix="optimize-") as folder:
         if args.patients:
             specs = expand_patients(args.patients)
-            aortas = [dataclasses.replace(load_anatomy(cfg.aorta, mesh=s), name=n)
-                      for s, n in zip(specs, patient_names(specs))]
+            aortas = [
+                dataclasses.replace(load_anatomy(cfg.aorta, mesh=s), name=n)
+                for s, n in zip(specs, patient_names(specs))
+            ]
         else:
             aortas = [load_anatomy(cfg.aorta)]
         for a in aortas:
@@ -297,22 +317,37 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
         prov = provenance(aortas[0].source, cfg, args.command_line)
         for a in aortas[1:]:  # every patient's input files
             prov["inputs"].update(provenance(a.source)["inputs"])
-        extra = {"command": shlex.split(args.command_line), "provenance": prov, "patients": [a.name for a in aortas],
-                 "d_ref_mm": [r[0] for r in run.refs], "theta_ref_rad": [r[1] for r in run.refs],
-                 "alpha": cfg.score.alpha, "beta": cfg.score.beta, "aggregate": o.aggregate, "steps": o.steps,
-                 "learning_rate_mm": o.learning_rate, "starts": o.starts, "sharpness_per_mm": o.sharpness,
-                 "smooth_max_rad": o.smooth_max, "surrogate_mesh_resolution_mm": o.mesh_resolution_mm,
-                 "penetration_distance": cfg.penetration.distance, "notes": notes,
-                 "timings_s": {k: round(float(v), 3) for k, v in run.timings_s.items()}}
-        path = write_optimized(run.rows, run.grid[0], run.trace, run.grid_objective, run.final_objective, folder,
-                               extra)
+        extra = {
+            "command": shlex.split(args.command_line),
+            "provenance": prov,
+            "patients": [a.name for a in aortas],
+            "d_ref_mm": [r[0] for r in run.refs],
+            "theta_ref_rad": [r[1] for r in run.refs],
+            "alpha": cfg.score.alpha,
+            "beta": cfg.score.beta,
+            "aggregate": o.aggregate,
+            "steps": o.steps,
+            "learning_rate_mm": o.learning_rate,
+            "starts": o.starts,
+            "sharpness_per_mm": o.sharpness,
+            "smooth_max_rad": o.smooth_max,
+            "surrogate_mesh_resolution_mm": o.mesh_resolution_mm,
+            "penetration_distance": cfg.penetration.distance,
+            "notes": notes,
+            "timings_s": {k: round(float(v), 3) for k, v in run.timings_s.items()},
+        }
+        path = write_optimized(run.rows, run.grid[0], run.trace, run.grid_objective, run.final_objective, folder, extra)
     print(f"run folder: {path}")
     print(f"{'topology':<8} {'optimised':<18} {'objective':>9}   {'grid':<14} {'objective':>9}")
     for r in run.rows:
-        print(f"{r['topology']:<8} {r['name']:<18} {r['objective']:9.4f}   {r['grid_name']:<14} "
-              f"{r['grid_objective']:9.4f}  {r['note']}")
-    print(f"total {run.timings_s['total']:.1f} s (grid sweep {run.timings_s['grid_sweep']:.1f} s, optimisation "
-          f"{run.timings_s['optimize']:.1f} s, re-evaluation {run.timings_s['re_evaluate']:.1f} s)")
+        print(
+            f"{r['topology']:<8} {r['name']:<18} {r['objective']:9.4f}   {r['grid_name']:<14} "
+            f"{r['grid_objective']:9.4f}  {r['note']}"
+        )
+    print(
+        f"total {run.timings_s['total']:.1f} s (grid sweep {run.timings_s['grid_sweep']:.1f} s, optimisation "
+        f"{run.timings_s['optimize']:.1f} s, re-evaluation {run.timings_s['re_evaluate']:.1f} s)"
+    )
     return 0
 
 
@@ -369,8 +404,9 @@ def _cmd_centerline(args: argparse.Namespace) -> int:
     surf = load_surface(args.mesh, args.units)
     for line in surf.notes:
         print(line)
-    res = extract_centerline(surf.vertices, surf.faces, start=start, end=end, spacing_mm=args.spacing,
-                             name=surf.name, caps=surf.caps)
+    res = extract_centerline(
+        surf.vertices, surf.faces, start=start, end=end, spacing_mm=args.spacing, name=surf.name, caps=surf.caps
+    )
     print(res.message)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -384,8 +420,10 @@ def _cmd_centerline(args: argparse.Namespace) -> int:
             raise
     except OSError as exc:
         raise JaxcathError(f"-o {out}: cannot write: {exc.strerror}") from None
-    print(f"wrote {out}: {len(res.points)} points, {arc_length(res.points)[-1]:.1f} mm, inscribed radius "
-          f"{res.radius.min():.1f}-{res.radius.max():.1f} mm")
+    print(
+        f"wrote {out}: {len(res.points)} points, {arc_length(res.points)[-1]:.1f} mm, inscribed radius "
+        f"{res.radius.min():.1f}-{res.radius.max():.1f} mm"
+    )
     return 0
 
 
@@ -400,8 +438,9 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="jaxcath", description="Patient-specific design of multi-component "
-                                "steerable catheters, batched in JAX.")
+    p = argparse.ArgumentParser(
+        prog="jaxcath", description="Patient-specific design of multi-component steerable catheters, batched in JAX."
+    )
     import jaxcath  # the package's one version (jaxcath.__version__)
 
     from .meshes.io import UNIT_MM
@@ -411,38 +450,65 @@ def build_parser() -> argparse.ArgumentParser:
     sw = sub.add_parser("sweep", help="run the design study and write a run folder under outputs/")
     sw.add_argument("config", nargs="?", default=None, help="TOML config file (default: built-in defaults)")
     sw.add_argument("overrides", nargs="*", help="dotted key=value overrides, e.g. design.max_actuators=1")
-    sw.add_argument("--cluster", default="", metavar="local:N|tcp://HOST:PORT",
-                    help="solve the sweep's blocks (output.block_configs configurations each) as Dask tasks: local:N "
-                    "starts N worker processes here, tcp://HOST:PORT uses a running Dask scheduler (output.root "
-                    "must then be on a file system every worker sees)")
+    sw.add_argument(
+        "--cluster",
+        default="",
+        metavar="local:N|tcp://HOST:PORT",
+        help="solve the sweep's blocks (output.block_configs configurations each) as Dask tasks: local:N "
+        "starts N worker processes here, tcp://HOST:PORT uses a running Dask scheduler (output.root "
+        "must then be on a file system every worker sees)",
+    )
     sw.set_defaults(func=_cmd_sweep)
     co = sub.add_parser("cohort", help="run the design study over several patients, serially or on a Dask cluster")
     co.add_argument("config", nargs="?", default=None, help="TOML config file (default: built-in defaults)")
     co.add_argument("overrides", nargs="*", help="dotted key=value overrides")
-    co.add_argument("--patients", nargs="+", required=True, metavar="SPEC",
-                    help="mesh files, folders of meshes, synthaorta:PATH#N, or synthaorta:PATH (every case)")
-    co.add_argument("--cluster", default="", metavar="local:N|tcp://HOST:PORT",
-                    help="run the patients as Dask tasks: local:N starts N worker processes here, tcp://HOST:PORT "
-                    "uses a running Dask scheduler (output.root must then be on a file system every worker sees)")
+    co.add_argument(
+        "--patients",
+        nargs="+",
+        required=True,
+        metavar="SPEC",
+        help="mesh files, folders of meshes, synthaorta:PATH#N, or synthaorta:PATH (every case)",
+    )
+    co.add_argument(
+        "--cluster",
+        default="",
+        metavar="local:N|tcp://HOST:PORT",
+        help="run the patients as Dask tasks: local:N starts N worker processes here, tcp://HOST:PORT "
+        "uses a running Dask scheduler (output.root must then be on a file system every worker sees)",
+    )
     co.set_defaults(func=_cmd_cohort)
-    se = sub.add_parser("sensitivity", help="gradients of d_p, theta and the score with respect to the design "
-                        "and the anatomy, by implicit differentiation through the fit")
+    se = sub.add_parser(
+        "sensitivity",
+        help="gradients of d_p, theta and the score with respect to the design "
+        "and the anatomy, by implicit differentiation through the fit",
+    )
     se.add_argument("config", nargs="?", default=None, help="TOML config file (default: built-in defaults)")
     se.add_argument("overrides", nargs="*", help="dotted key=value overrides, e.g. design.only=mvmif-20-10")
     se.set_defaults(func=_cmd_sensitivity)
-    op = sub.add_parser("optimize", help="optimise actuator lengths continuously per topology (optax), "
-                        "re-evaluated exactly beside the best grid designs")
+    op = sub.add_parser(
+        "optimize",
+        help="optimise actuator lengths continuously per topology (optax), "
+        "re-evaluated exactly beside the best grid designs",
+    )
     op.add_argument("config", nargs="?", default=None, help="TOML config file (default: built-in defaults)")
     op.add_argument("overrides", nargs="*", help="dotted key=value overrides, e.g. optimize.steps=20")
-    op.add_argument("--patients", nargs="+", metavar="SPEC", help="optimise over these patients (as cohort's), "
-                    "their worst case or mean (optimize.aggregate)")
+    op.add_argument(
+        "--patients",
+        nargs="+",
+        metavar="SPEC",
+        help="optimise over these patients (as cohort's), their worst case or mean (optimize.aggregate)",
+    )
     op.set_defaults(func=_cmd_optimize)
     cl = sub.add_parser("centerline", help="extract a mesh's main-lumen centre line (access side -> valve)")
     cl.add_argument("mesh", help="mesh file (STL, OBJ, PLY, OFF, GLB, VTP, VTK) or synthaorta:PATH#N")
     cl.add_argument("--start", nargs=3, metavar=("X", "Y", "Z"), help="seed near the access end (mm)")
     cl.add_argument("--end", nargs=3, metavar=("X", "Y", "Z"), help="seed near the valve (mm)")
-    cl.add_argument("--units", choices=("auto", *UNIT_MM), default="auto",
-                    help="mesh units (default: auto, which decides between mm and m from the size)")
+    cl.add_argument(
+        "--units",
+        choices=("auto", *UNIT_MM),
+        default="auto",
+        help="mesh units (default: auto, which decides between mm and m from the size)",
+    )
     cl.add_argument("--spacing", type=float, default=3.97, help="point spacing in mm (default 3.97)")
     cl.add_argument("-o", "--output", help="output CSV (header x,y,z, mm); default <mesh>_centerline.csv here")
     cl.set_defaults(func=_cmd_centerline)
@@ -461,8 +527,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     args.command_line = shlex.join(["jaxcath", *argv])  # the manifest's provenance
-    if args.command in ("sweep", "cohort", "sensitivity", "optimize") and args.config is not None \
-            and "=" in args.config:
+    if (
+        args.command in ("sweep", "cohort", "sensitivity", "optimize")
+        and args.config is not None
+        and "=" in args.config
+    ):
         args.overrides = [args.config] + list(args.overrides)
         args.config = None
     from . import runtime

@@ -9,8 +9,14 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["arc_length", "interp_polyline", "resample_polyline", "turn_angles", "closest_on_polyline",
-           "distance_to_polyline"]
+__all__ = [
+    "arc_length",
+    "interp_polyline",
+    "resample_polyline",
+    "turn_angles",
+    "closest_on_polyline",
+    "distance_to_polyline",
+]
 
 
 def arc_length(points: np.ndarray) -> np.ndarray:
@@ -89,10 +95,10 @@ def closest_on_polyline(points, line, chunk: int = 4096) -> np.ndarray:
     dd = np.maximum(np.einsum("mk,mk->m", d, d), 1e-300)
     out = np.empty((len(a), 3))
     for s in range(0, len(a), chunk):  # (chunk, m) at a time: bounded memory for long lines
-        x = a[s:s + chunk, None] - p0[None]
+        x = a[s : s + chunk, None] - p0[None]
         t = np.clip(np.einsum("nmk,mk->nm", x, d) / dd, 0.0, 1.0)
         k = np.argmin(np.linalg.norm(x - t[..., None] * d[None], axis=2), axis=1)
-        out[s:s + chunk] = p0[k] + t[np.arange(len(k)), k, None] * d[k]
+        out[s : s + chunk] = p0[k] + t[np.arange(len(k)), k, None] * d[k]
     return out
 
 

@@ -47,10 +47,10 @@ def no_compile(monkeypatch):
 
 @dataclass
 class SmallRun:
-    root: Path          # output.root (contains only the run folder)
-    folder: Path        # root / "small"
-    overrides: list     # every override passed to the CLI (output.* included)
-    result: object      # the SweepResult the CLI wrote
+    root: Path  # output.root (contains only the run folder)
+    folder: Path  # root / "small"
+    overrides: list  # every override passed to the CLI (output.* included)
+    result: object  # the SweepResult the CLI wrote
     rc: int
     stdout: str
     stderr: str

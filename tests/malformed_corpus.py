@@ -33,8 +33,9 @@ def _tube(radius: float = 10.0, length: float = 100.0, rings: int = 11, sections
     """Open tube (no caps) along z: vertices (V, 3), faces (F, 3)."""
     z = np.linspace(0.0, length, rings)
     phi = 2 * np.pi * np.arange(sections) / sections
-    v = np.column_stack([np.tile(radius * np.cos(phi), rings), np.tile(radius * np.sin(phi), rings),
-                         np.repeat(z, sections)])
+    v = np.column_stack(
+        [np.tile(radius * np.cos(phi), rings), np.tile(radius * np.sin(phi), rings), np.repeat(z, sections)]
+    )
     ids = np.arange(rings * sections).reshape(rings, sections)
     a, b = ids[:-1], np.roll(ids[:-1], -1, axis=1)
     c, d = np.roll(ids[1:], -1, axis=1), ids[1:]
@@ -56,8 +57,14 @@ def _ascii_stl(vertices: np.ndarray, faces: np.ndarray) -> str:
 def _ascii_ply(vertices: np.ndarray, faces: np.ndarray | None) -> str:
     """ASCII PLY text; without faces it is a point cloud."""
     n_f = 0 if faces is None else len(faces)
-    head = ["ply", "format ascii 1.0", f"element vertex {len(vertices)}", "property float x",
-            "property float y", "property float z"]
+    head = [
+        "ply",
+        "format ascii 1.0",
+        f"element vertex {len(vertices)}",
+        "property float x",
+        "property float y",
+        "property float z",
+    ]
     if n_f:
         head += [f"element face {n_f}", "property list uchar int vertex_indices"]
     head.append("end_header")
@@ -144,12 +151,10 @@ def write_corpus(directory) -> list[tuple[Path, str, str]]:
     cube = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
     add("cube_1mm.stl", cube.export(file_type="stl"), "only 12 faces")
     sv, sf = _sphere(5e-4)
-    add("speck.stl", trimesh.Trimesh(sv, sf, process=False).export(file_type="stl"),
-        "too small to be an aorta")
+    add("speck.stl", trimesh.Trimesh(sv, sf, process=False).export(file_type="stl"), "too small to be an aorta")
     # Too large: a sphere 10 m across, written in mm.
     sv, sf = _sphere(5000.0)
-    add("huge_sphere.obj", trimesh.Trimesh(sv, sf, process=False).export(file_type="obj"),
-        "too large to be an aorta")
+    add("huge_sphere.obj", trimesh.Trimesh(sv, sf, process=False).export(file_type="obj"), "too large to be an aorta")
 
     # Wrong kind of path.
     add("aorta.xyz", "0 0 0\n1 0 0\n0 1 0\n", "unsupported mesh format '.xyz'")
@@ -179,9 +184,11 @@ def write_corpus(directory) -> list[tuple[Path, str, str]]:
     write_vtk(p, tube_v, tube_f, binary=True)
     p.write_bytes(p.read_bytes()[:600])
     out.append((p, "binary data truncated", "mesh"))
-    tets = ("# vtk DataFile Version 3.0\ntets\nASCII\nDATASET UNSTRUCTURED_GRID\n"
-            "POINTS 4 float\n0 0 0 100 0 0 0 100 0 0 0 100\nCELLS 1 5\n4 0 1 2 3\n"
-            "CELL_TYPES 1\n10\n")
+    tets = (
+        "# vtk DataFile Version 3.0\ntets\nASCII\nDATASET UNSTRUCTURED_GRID\n"
+        "POINTS 4 float\n0 0 0 100 0 0 0 100 0 0 0 100\nCELLS 1 5\n4 0 1 2 3\n"
+        "CELL_TYPES 1\n10\n"
+    )
     add("volume.vtk", tets, "no triangle or quad cells")
 
     # Centre lines.
@@ -193,8 +200,7 @@ def write_corpus(directory) -> list[tuple[Path, str, str]]:
     bad_line = line.copy()
     bad_line[4, 0] = np.nan
     add("nan_line.csv", "x,y,z\n" + csv_rows(bad_line), "NaN or infinite", "centerline")
-    add("text_value.csv", "x,y,z\n" + csv_rows(line[:6]) + "1.0,abc,2.0\n", "is not a number",
-        "centerline")
+    add("text_value.csv", "x,y,z\n" + csv_rows(line[:6]) + "1.0,abc,2.0\n", "is not a number", "centerline")
     p = d / "wrong_shape.npy"
     np.save(p, line[:, :2])
     out.append((p, "has shape (20, 2)", "centerline"))

@@ -82,8 +82,7 @@ def _seg_distance(x, a, b):
     return np.linalg.norm(x - (a + t[:, None] * d), axis=1)
 
 
-def branched_wall(r=10.0, rb=4.0, wall=2.0, length=160.0, z_branch=100.0, branch_deg=60.0,
-                  branch_len=45.0, h=0.8):
+def branched_wall(r=10.0, rb=4.0, wall=2.0, length=160.0, z_branch=100.0, branch_deg=60.0, branch_len=45.0, h=0.8):
     """A thick-walled main tube (open at z = 0 and z = ``length``) with a thick-walled side
     branch leaving at ``branch_deg`` to the main axis, its end cut square; all in mm.
 
@@ -109,8 +108,9 @@ def branched_wall(r=10.0, rb=4.0, wall=2.0, length=160.0, z_branch=100.0, branch
     d_br = _seg_distance(g, root, tip + 5.0 * u)  # the branch lumen runs out through its end
     cut_main = np.maximum(-g[:, 2], g[:, 2] - length)
     cut_br = (g - tip) @ u
-    outer = np.minimum(np.maximum(d_main - (r + wall), cut_main),
-                       np.maximum(_seg_distance(g, root, tip) - (rb + wall), cut_br))
+    outer = np.minimum(
+        np.maximum(d_main - (r + wall), cut_main), np.maximum(_seg_distance(g, root, tip) - (rb + wall), cut_br)
+    )
     lumen_open = np.minimum(d_main - r, d_br - rb)
     solid = np.maximum(outer, -lumen_open)  # the wall: inside the outer surface, outside the lumen
     wall_mesh = marching_tets(solid.reshape(n), lo, h)
@@ -145,8 +145,9 @@ def _sweep_rings(path, n_in, radius, sections):
     angle 0 along the in-plane normals ``n_in`` (n, 3), angle 90 deg along +y."""
     th = 2 * np.pi * np.arange(sections) / sections
     y = np.array([0.0, 1.0, 0.0])
-    return (path[:, None] + radius * (np.cos(th)[None, :, None] * n_in[:, None]
-                                      + np.sin(th)[None, :, None] * y)).reshape(-1, 3)
+    return (
+        path[:, None] + radius * (np.cos(th)[None, :, None] * n_in[:, None] + np.sin(th)[None, :, None] * y)
+    ).reshape(-1, 3)
 
 
 def _ring_strip(n: int, sections: int) -> np.ndarray:
@@ -175,11 +176,16 @@ def u_tube(radius=10.0, wall=None, leg=80.0, sections=48, step=2.0):
     nz = int(round(leg / step)) + 1
     z = np.linspace(0.0, leg, nz)
     a = np.linspace(np.pi, 0.0, int(np.ceil(np.pi * radius / step)) + 1)[1:-1]
-    path = np.vstack([np.column_stack([-radius + 0 * z, 0 * z, z]),
-                      np.column_stack([radius * np.cos(a), 0 * a, leg + radius * np.sin(a)]),
-                      np.column_stack([radius + 0 * z, 0 * z, z[::-1]])])
-    n_in = np.vstack([np.tile([1.0, 0, 0], (nz, 1)), -np.column_stack([np.cos(a), 0 * a, np.sin(a)]),
-                      np.tile([-1.0, 0, 0], (nz, 1))])  # toward the bend's centre
+    path = np.vstack(
+        [
+            np.column_stack([-radius + 0 * z, 0 * z, z]),
+            np.column_stack([radius * np.cos(a), 0 * a, leg + radius * np.sin(a)]),
+            np.column_stack([radius + 0 * z, 0 * z, z[::-1]]),
+        ]
+    )
+    n_in = np.vstack(
+        [np.tile([1.0, 0, 0], (nz, 1)), -np.column_stack([np.cos(a), 0 * a, np.sin(a)]), np.tile([-1.0, 0, 0], (nz, 1))]
+    )  # toward the bend's centre
     n = len(path)
     strip = _ring_strip(n, sections)
     ids = np.arange(n * sections).reshape(n, sections)
@@ -189,8 +195,10 @@ def u_tube(radius=10.0, wall=None, leg=80.0, sections=48, step=2.0):
     if wall is None:
         v = np.vstack([_sweep_rings(path, n_in, radius, sections), path[0], path[-1]])
         c0, c1 = len(v) - 2, len(v) - 1
-        caps = [np.stack([np.full(sections, c0), np.roll(ids[0], -1), ids[0]], 1),
-                np.stack([np.full(sections, c1), ids[-1], np.roll(ids[-1], -1)], 1)]
+        caps = [
+            np.stack([np.full(sections, c0), np.roll(ids[0], -1), ids[0]], 1),
+            np.stack([np.full(sections, c1), ids[-1], np.roll(ids[-1], -1)], 1),
+        ]
         return v, _outward(v, np.concatenate([strip] + caps)), volume
     v = np.vstack([_sweep_rings(path, n_in, radius, sections), _sweep_rings(path, n_in, r_lumen, sections)])
     faces = [strip, strip[:, ::-1] + n * sections]

@@ -96,9 +96,7 @@ def test_occupancy_inside_outside(aorta0):
     o3d = pytest.importorskip("open3d")
     a = aorta0
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(
-        o3d.core.Tensor(a.vertices.astype(np.float32)), o3d.core.Tensor(a.faces.astype(np.uint32))
-    )
+    scene.add_triangles(o3d.core.Tensor(a.vertices.astype(np.float32)), o3d.core.Tensor(a.faces.astype(np.uint32)))
 
     def occ(p):
         return scene.compute_occupancy(o3d.core.Tensor(p.reshape(-1, 3).astype(np.float32))).numpy()

@@ -15,8 +15,20 @@ ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "jaxcath"
 
 #: Rooms in dependency order: a module may import its own room and rooms of a lower rank.
-RANK = {"errors": 0, "polyline": 0, "runtime": 0, "config": 1, "meshes": 2, "catheter": 3, "anatomy": 3, "fit": 4,
-        "study": 5, "output": 6, "cli": 7, "__init__": 8}
+RANK = {
+    "errors": 0,
+    "polyline": 0,
+    "runtime": 0,
+    "config": 1,
+    "meshes": 2,
+    "catheter": 3,
+    "anatomy": 3,
+    "fit": 4,
+    "study": 5,
+    "output": 6,
+    "cli": 7,
+    "__init__": 8,
+}
 TOP_LEVEL = {"__init__.py", "cli.py", "errors.py", "polyline.py", "runtime.py", "py.typed"}
 ROOMS = {"config", "meshes", "anatomy", "catheter", "fit", "study", "output"}
 

@@ -19,10 +19,27 @@ def test_components_closed_outward_and_ring_posing_matches():
     q = q / jnp.linalg.norm(q)
     w = jnp.array([[0.03, 0.01], [-0.02, 0.05]])
     o = jnp.array([1.0, 2.0, 3.0])
-    per_vertex = pose_vertices(q[None], o[None], w[None], jnp.array(b.part_length[:1]), jnp.array(b.part_actuator[:1]),
-                               jnp.array(t.part[None]), jnp.array(t.s[None]), jnp.array(t.radial[None]))[0]
-    ring, _ = pose_mesh(q, o, w, jnp.array(b.part_length[0]), jnp.array(b.part_actuator[0]), jnp.array(t.ring_part),
-                        jnp.array(t.ring_s), jnp.array(t.ring), jnp.array(t.radial))
+    per_vertex = pose_vertices(
+        q[None],
+        o[None],
+        w[None],
+        jnp.array(b.part_length[:1]),
+        jnp.array(b.part_actuator[:1]),
+        jnp.array(t.part[None]),
+        jnp.array(t.s[None]),
+        jnp.array(t.radial[None]),
+    )[0]
+    ring, _ = pose_mesh(
+        q,
+        o,
+        w,
+        jnp.array(b.part_length[0]),
+        jnp.array(b.part_actuator[0]),
+        jnp.array(t.ring_part),
+        jnp.array(t.ring_s),
+        jnp.array(t.ring),
+        jnp.array(t.radial),
+    )
     np.testing.assert_allclose(ring, per_vertex, atol=1e-4)
     m = trimesh.Trimesh(np.asarray(ring, float), t.faces, process=False)
     assert m.is_watertight and m.is_winding_consistent

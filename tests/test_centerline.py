@@ -47,8 +47,9 @@ def tube(path, radius, n_theta: int = 48):
     r = np.broadcast_to(np.asarray(radius, float), (n,))
     u, w = _frames(path)
     th = np.linspace(0, 2 * np.pi, n_theta, endpoint=False)
-    rings = (path[:, None, :] + r[:, None, None] * (np.cos(th)[None, :, None] * u[:, None, :]
-                                                   + np.sin(th)[None, :, None] * w[:, None, :]))
+    rings = path[:, None, :] + r[:, None, None] * (
+        np.cos(th)[None, :, None] * u[:, None, :] + np.sin(th)[None, :, None] * w[:, None, :]
+    )
     v = np.vstack([rings.reshape(-1, 3), path[0], path[-1]])
     c0, c1 = n * n_theta, n * n_theta + 1
     f = []
@@ -87,8 +88,9 @@ def union(*meshes):
     acc = t(meshes[0])
     for m in meshes[1:]:
         acc = acc.boolean_union(t(m), tolerance=1e-6)
-    tm = trimesh.Trimesh(acc.vertex.positions.numpy().astype(float),
-                         acc.triangle.indices.numpy().astype(np.int64), process=True)
+    tm = trimesh.Trimesh(
+        acc.vertex.positions.numpy().astype(float), acc.triangle.indices.numpy().astype(np.int64), process=True
+    )
     assert tm.is_watertight and tm.volume > 0
     return np.asarray(tm.vertices), np.asarray(tm.faces, np.int64)
 
@@ -119,8 +121,7 @@ def centredness(mesh, res: CenterlineResult, skip_mm: float = 0.0) -> np.ndarray
     a, b = (x.ravel() for x in np.meshgrid(g, g, indexing="ij"))
     keep = a * a + b * b <= 1
     a, b = a[keep], b[keep]
-    cand = p[:, None] + res.radius[:, None, None] * (a[None, :, None] * u[:, None]
-                                                     + b[None, :, None] * w[:, None])
+    cand = p[:, None] + res.radius[:, None, None] * (a[None, :, None] * u[:, None] + b[None, :, None] * w[:, None])
     d = scene.inscribed_radius(cand.reshape(-1, 3)).reshape(len(p), -1)
     own = scene.inscribed_radius(p)
     s = arc_length(p)
@@ -133,8 +134,7 @@ def dist_to_polyline(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(n,) distance from points a (n, 3) to the polyline b (m, 3)."""
     p0, p1 = b[:-1], b[1:]
     d = p1 - p0
-    t = np.clip(np.einsum("nmk,mk->nm", a[:, None] - p0[None], d) / np.einsum("mk,mk->m", d, d),
-                0, 1)
+    t = np.clip(np.einsum("nmk,mk->nm", a[:, None] - p0[None], d) / np.einsum("mk,mk->m", d, d), 0, 1)
     q = p0[None] + t[..., None] * d[None]
     return np.linalg.norm(a[:, None] - q, axis=2).min(axis=1)
 
@@ -215,14 +215,14 @@ def test_branch_rule_flips_with_branch_position():
 
 def test_caps_given(cylinder):
     v, f = cylinder
-    caps = [SimpleNamespace(centre=np.array([0, 0, 200.0]), radius=10.0,
-                            normal=np.array([0, 0, 1.0])),
-            SimpleNamespace(centre=np.array([0, 0, 0.0]), radius=10.0)]  # no normal: estimated
+    caps = [
+        SimpleNamespace(centre=np.array([0, 0, 200.0]), radius=10.0, normal=np.array([0, 0, 1.0])),
+        SimpleNamespace(centre=np.array([0, 0, 0.0]), radius=10.0),
+    ]  # no normal: estimated
     res = extract_centerline(v, f, name="cyl", caps=caps)
     assert np.linalg.norm(res.points[:, :2], axis=1).max() < 0.5
     assert all(len(e.face_ids) == 64 for e in res.ends)  # the fan caps were found
-    assert np.allclose(res.ends[1].normal, [0, 0, -1]) or np.allclose(res.ends[0].normal,
-                                                                       [0, 0, -1])
+    assert np.allclose(res.ends[1].normal, [0, 0, -1]) or np.allclose(res.ends[0].normal, [0, 0, -1])
 
 
 def test_seeded(branched):

@@ -90,13 +90,17 @@ def test_missing_config_file(capsys, tmp_path, no_compile):
     _check_error(rc, out, err, root, str(missing), "not found")
 
 
-@pytest.mark.parametrize("text,fragments", [
-    ("[fit]\niteraions = 3\n", ["fit.iteraions", "fit.iterations"]),     # unknown key in a table
-    ("[fitt]\niterations = 3\n", ["fitt", "fit"]),                        # unknown table
-    ("[score]\nalpha = \"abc\"\n", ["score.alpha"]),                       # bad value in a file
-    ("fit = 3\n", ["fit", "table"]),                                      # a table given a value
-    ("[design]\nmax_actuators = 7\n", ["design.max_actuators"]),          # out of range
-], ids=["unknown-key", "unknown-table", "bad-value", "scalar-table", "range"])
+@pytest.mark.parametrize(
+    "text,fragments",
+    [
+        ("[fit]\niteraions = 3\n", ["fit.iteraions", "fit.iterations"]),  # unknown key in a table
+        ("[fitt]\niterations = 3\n", ["fitt", "fit"]),  # unknown table
+        ('[score]\nalpha = "abc"\n', ["score.alpha"]),  # bad value in a file
+        ("fit = 3\n", ["fit", "table"]),  # a table given a value
+        ("[design]\nmax_actuators = 7\n", ["design.max_actuators"]),  # out of range
+    ],
+    ids=["unknown-key", "unknown-table", "bad-value", "scalar-table", "range"],
+)
 def test_bad_config_file(capsys, tmp_path, no_compile, text, fragments):
     root = tmp_path / "out"
     path = tmp_path / "bad.toml"
@@ -121,18 +125,27 @@ def test_config_file_not_utf8(capsys, tmp_path, no_compile):
     _check_error(rc, out, err, root, str(path))
 
 
-@pytest.mark.parametrize("override,fragment", [
-    ("fit.iteraions=3", "fit.iterations"),
-    ("design.only=nosuch-10", "design.only"),
-])
+@pytest.mark.parametrize(
+    "override,fragment",
+    [
+        ("fit.iteraions=3", "fit.iterations"),
+        ("design.only=nosuch-10", "design.only"),
+    ],
+)
 @pytest.mark.slow
 def test_console_script_one_line_no_traceback(tmp_path, override, fragment):
     """The installed ``jaxcath`` script, in a fresh interpreter."""
     assert JAXCATH.is_file()
     root = tmp_path / "out"
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    p = subprocess.run([str(JAXCATH), "sweep", override, f"output.root={root}"], capture_output=True,
-                       text=True, timeout=120, env=env, cwd=tmp_path)
+    p = subprocess.run(
+        [str(JAXCATH), "sweep", override, f"output.root={root}"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+        cwd=tmp_path,
+    )
     _check_error(p.returncode, p.stdout, p.stderr, root, fragment)
     assert not (tmp_path / "outputs").exists()  # nor under the default root
 

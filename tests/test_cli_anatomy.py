@@ -17,8 +17,10 @@ from malformed_corpus import write_corpus
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 CATHSIM = DATA / "cathsim" / "low_tort.stl"
 SYNTH = DATA / "synthaorta" / "SynthAortaDataset"
-needs_data = pytest.mark.skipif(not (CATHSIM.is_file() and SYNTH.is_dir()),
-                                reason="../shared/data (CathSim phantom, SynthAorta) is not beside the repository")
+needs_data = pytest.mark.skipif(
+    not (CATHSIM.is_file() and SYNTH.is_dir()),
+    reason="../shared/data (CathSim phantom, SynthAorta) is not beside the repository",
+)
 
 
 def _tube_stl(path: Path) -> Path:
@@ -47,8 +49,13 @@ def test_every_malformed_file_is_one_line_and_no_run_folder(tmp_path, no_compile
 def test_centerline_outside_the_mesh_is_rejected(tmp_path, no_compile):
     mesh = _tube_stl(tmp_path / "tube.stl")
     far = tmp_path / "far.csv"
-    np.savetxt(far, np.column_stack([np.full(20, 100.0), np.zeros(20), np.linspace(-100, 100, 20)]),
-               delimiter=",", header="x,y,z", comments="")
+    np.savetxt(
+        far,
+        np.column_stack([np.full(20, 100.0), np.zeros(20), np.linspace(-100, 100, 20)]),
+        delimiter=",",
+        header="x,y,z",
+        comments="",
+    )
     rc, _, err = run_cli(["sweep", f"aorta.mesh={mesh}", f"aorta.centerline={far}", f"output.root={tmp_path / 'o'}"])
     assert rc == 2 and "far.csv" in err and "outside" in err and err.count("\n") == 1, err
     assert not (tmp_path / "o").exists()
@@ -66,8 +73,9 @@ def test_centerline_command_errors(tmp_path):
 def test_centerline_command_on_a_tube_with_seeds(tmp_path):
     mesh = _tube_stl(tmp_path / "tube.stl")
     out = tmp_path / "cl.csv"
-    rc, stdout, err = run_cli(["centerline", str(mesh), "--start", "0", "0", "-140", "--end", "0", "0", "140",
-                               "-o", str(out)])
+    rc, stdout, err = run_cli(
+        ["centerline", str(mesh), "--start", "0", "0", "-140", "--end", "0", "0", "140", "-o", str(out)]
+    )
     assert rc == 0, err
     with open(out) as fh:
         assert fh.readline().strip() == "x,y,z"
@@ -141,8 +149,18 @@ def test_centerline_command_on_synthaorta(tmp_path):
 def test_cohort_of_real_anatomies(tmp_path):
     """A SynthAorta case and the CathSim phantom (loaded, repaired, centre line extracted) in one solve."""
     root = tmp_path / "outputs"
-    rc, stdout, err = run_cli(["cohort", *SMALL_OVERRIDES, f"output.root={root}", "output.run_id=real",
-                               "output.figures=false", "--patients", f"synthaorta:{SYNTH}#1", str(CATHSIM)])
+    rc, stdout, err = run_cli(
+        [
+            "cohort",
+            *SMALL_OVERRIDES,
+            f"output.root={root}",
+            "output.run_id=real",
+            "output.figures=false",
+            "--patients",
+            f"synthaorta:{SYNTH}#1",
+            str(CATHSIM),
+        ]
+    )
     assert rc == 0, err
     folder = root / "real"
     summary = json.loads((folder / "cohort.json").read_text())
@@ -234,8 +252,13 @@ def test_centre_line_takes_the_mesh_units(tmp_path):
 
     mesh = _tube_in_metres(tmp_path / "tube_m.stl")
     cl = tmp_path / "cl_m.csv"
-    np.savetxt(cl, np.column_stack([np.zeros(30), np.zeros(30), np.linspace(-0.14, 0.14, 30)]),
-               delimiter=",", header="x,y,z", comments="")
+    np.savetxt(
+        cl,
+        np.column_stack([np.zeros(30), np.zeros(30), np.linspace(-0.14, 0.14, 30)]),
+        delimiter=",",
+        header="x,y,z",
+        comments="",
+    )
     a = load_anatomy(load_config(None, [f"aorta.mesh={mesh}", f"aorta.centerline={cl}"]).aorta)
     assert a.centerline_length_mm == pytest.approx(280.0, abs=1.0)
     assert "metres" in " ".join(a.notes)
@@ -275,12 +298,29 @@ def test_a_mesh_in_cm_or_inches_loads_equal_to_mm(tmp_path, no_compile):
         # the centre line given in the file's units is scaled like the mesh
         cl = tmp_path / f"cl_{unit}.csv"
         np.savetxt(cl, ref.centerline * per_mm, delimiter=",", header="x,y,z", comments="")
-        b = load_anatomy(load_config(None, [f"aorta.mesh={mesh}", f"aorta.units={unit}",
-                                            f"aorta.centerline={cl}"]).aorta)
+        b = load_anatomy(
+            load_config(None, [f"aorta.mesh={mesh}", f"aorta.units={unit}", f"aorta.centerline={cl}"]).aorta
+        )
         np.testing.assert_allclose(b.centerline, ref.centerline, atol=1e-6)
         for u, m in ((unit, mesh), ("mm", tmp_path / "mm.obj")):
-            rc, stdout, err = run_cli(["centerline", str(m), "--units", u, "--start", "0", "0", "-140", "--end", "0",
-                                       "0", "140", "-o", str(tmp_path / f"{u}_cl.csv")])
+            rc, stdout, err = run_cli(
+                [
+                    "centerline",
+                    str(m),
+                    "--units",
+                    u,
+                    "--start",
+                    "0",
+                    "0",
+                    "-140",
+                    "--end",
+                    "0",
+                    "0",
+                    "140",
+                    "-o",
+                    str(tmp_path / f"{u}_cl.csv"),
+                ]
+            )
             assert rc == 0, err
         np.testing.assert_allclose(_read_cl(tmp_path / f"{unit}_cl.csv"), _read_cl(tmp_path / "mm_cl.csv"), atol=0.2)
         rc, _, err = run_cli(["sweep", f"aorta.mesh={mesh}", *seeds, f"output.root={tmp_path / 'o'}"])
@@ -314,7 +354,7 @@ def _write_bad(tmp_path, kind):
         p.write_text("x,y,z\n" + "1,2,3\n" * 6)
     elif kind == "huge-field":
         p = tmp_path / "huge.csv"
-        p.write_text("x,y,z\n\"" + "1" * 200_000 + "\",2,3\n")
+        p.write_text('x,y,z\n"' + "1" * 200_000 + '",2,3\n')
     return p
 
 
@@ -330,8 +370,9 @@ def test_more_bad_centre_lines(tmp_path, no_compile, kind, fragment):
 def test_synthaorta_in_metres_is_rejected_as_too_large(tmp_path, no_compile):
     if not SYNTH.is_dir():
         pytest.skip("SynthAorta data not found")
-    rc, _, err = run_cli(["sweep", f"aorta.mesh=synthaorta:{SYNTH}#1", "aorta.units=m",
-                          f"output.root={tmp_path / 'o'}"])
+    rc, _, err = run_cli(
+        ["sweep", f"aorta.mesh=synthaorta:{SYNTH}#1", "aorta.units=m", f"output.root={tmp_path / 'o'}"]
+    )
     assert rc == 2 and err.count("\n") == 1 and "too large" in err, err
 
 
@@ -354,8 +395,18 @@ def test_sweep_on_a_seeded_tube_mesh(tmp_path):
     """aorta.start/end seed the extraction inside a sweep; the run folder records it."""
     mesh = _tube_stl(tmp_path / "tube.stl")
     root = tmp_path / "outputs"
-    rc, stdout, err = run_cli(["sweep", *SMALL_OVERRIDES, f"aorta.mesh={mesh}", "aorta.start=0,0,140",
-                               "aorta.end=0,0,-140", f"output.root={root}", "output.run_id=t", "output.figures=false"])
+    rc, stdout, err = run_cli(
+        [
+            "sweep",
+            *SMALL_OVERRIDES,
+            f"aorta.mesh={mesh}",
+            "aorta.start=0,0,140",
+            "aorta.end=0,0,-140",
+            f"output.root={root}",
+            "output.run_id=t",
+            "output.figures=false",
+        ]
+    )
     assert rc == 0, err
     cl = np.loadtxt(root / "t" / "aorta_centerline.csv", delimiter=",", skiprows=1)
     assert cl[0, 2] > 130 and cl[-1, 2] < -130  # from the start seed to the end seed

@@ -29,8 +29,9 @@ from jaxcath.polyline import arc_length, distance_to_polyline, turn_angles
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 SYNTH = DATA / "synthaorta"
-needs_synth = pytest.mark.skipif(not (SYNTH / "SynthAortaDataset").is_dir(),
-                                 reason=f"SynthAorta data not found at {SYNTH}")
+needs_synth = pytest.mark.skipif(
+    not (SYNTH / "SynthAortaDataset").is_dir(), reason=f"SynthAorta data not found at {SYNTH}"
+)
 
 
 # --------------------------------------------------------------------------- cap patterns
@@ -168,8 +169,11 @@ def test_synthaorta_as_closed_stl(tmp_path, case):
     stl, sk = _synth_stl(tmp_path, case)
     v, f, rep, _ = load_mesh(stl)
     scene = AortaScene(v, f)
-    seeds = {"automatic": {}, "seeds on the axis": dict(start=sk[0], end=sk[-1]),
-             "seeds 5 mm off the axis": dict(start=_off_axis(sk, 0, 5.0), end=_off_axis(sk, -1, 5.0))}
+    seeds = {
+        "automatic": {},
+        "seeds on the axis": dict(start=sk[0], end=sk[-1]),
+        "seeds 5 mm off the axis": dict(start=_off_axis(sk, 0, 5.0), end=_off_axis(sk, -1, 5.0)),
+    }
     for how, kw in seeds.items():
         res = extract_centerline(v, f, caps=rep.caps, name=stl.name, **kw)
         d = distance_to_polyline(res.points, sk)
@@ -189,8 +193,16 @@ def test_branched_thick_walled_phantom_sweeps(tmp_path):
     stl = tmp_path / "branched.stl"
     trimesh.Trimesh(v, f, process=False).export(stl)
     root = tmp_path / "outputs"
-    rc, stdout, err = run_cli(["sweep", *SMALL_OVERRIDES, f"aorta.mesh={stl}", f"output.root={root}",
-                               "output.run_id=b", "output.figures=false"])
+    rc, stdout, err = run_cli(
+        [
+            "sweep",
+            *SMALL_OVERRIDES,
+            f"aorta.mesh={stl}",
+            f"output.root={root}",
+            "output.run_id=b",
+            "output.figures=false",
+        ]
+    )
     assert rc in (0, 3), err
     man = json.loads((root / "b" / "manifest.json").read_text())
     notes = " ".join(man["aorta_notes"])

@@ -23,8 +23,18 @@ def cohort_run(tmp_path_factory, small_run):
     root = tmp_path_factory.mktemp("cohort") / "outputs"
     out, err = io.StringIO(), io.StringIO()
     with redirect_stdout(out), redirect_stderr(err):
-        rc = cli.main(["cohort", *SMALL_OVERRIDES, f"output.root={root}", "output.run_id=c",
-                       "output.figures=false", "--patients", "builtin:0", "builtin:1"])
+        rc = cli.main(
+            [
+                "cohort",
+                *SMALL_OVERRIDES,
+                f"output.root={root}",
+                "output.run_id=c",
+                "output.figures=false",
+                "--patients",
+                "builtin:0",
+                "builtin:1",
+            ]
+        )
     assert rc == 0, err.getvalue()
     return root / "c", out.getvalue()
 
@@ -68,8 +78,9 @@ def _fake(name, scores):
     rank = np.empty(len(s), int)
     rank[order] = np.arange(1, len(s) + 1)
     scores = SimpleNamespace(score=s, rank=rank, positions=np.ones(len(s), int))
-    return SimpleNamespace(aorta=SimpleNamespace(name=name), scores=scores,
-                           batch=SimpleNamespace(names=np.array(["a", "b", "c", "d"])))
+    return SimpleNamespace(
+        aorta=SimpleNamespace(name=name), scores=scores, batch=SimpleNamespace(names=np.array(["a", "b", "c", "d"]))
+    )
 
 
 def test_pick_is_the_best_worst_case_not_the_best_mean():
@@ -86,8 +97,11 @@ def test_pick_is_the_best_worst_case_not_the_best_mean():
 def test_a_failed_patient_is_a_column_of_empty_scores_left_out_of_the_pick():
     from jaxcath.study.cohort import FailedPatient, failed_warning
 
-    res = [_fake("p1", [0.5, 0.05, 0.4, 0.0]), FailedPatient("p2", "p2.stl", "p2.stl: truncated binary STL"),
-           _fake("p3", [0.6, 0.55, 0.35, np.nan])]
+    res = [
+        _fake("p1", [0.5, 0.05, 0.4, 0.0]),
+        FailedPatient("p2", "p2.stl", "p2.stl: truncated binary STL"),
+        _fake("p3", [0.6, 0.55, 0.35, np.nan]),
+    ]
     t = cohort_table(res)
     assert t.patients == ["p1", "p2", "p3"] and list(t.failed) == [False, True, False]
     assert list(t.left_out) == [False, True, False] and np.isnan(t.score[:, 1]).all()
@@ -151,10 +165,13 @@ def test_expand_synthaorta_folder_with_a_hash_in_its_path(tmp_path):
     assert expand_patients([str(folder)]) == [str(folder / "p.stl")]
 
 
-@pytest.mark.parametrize("args, fragment", [
-    (["--patients", "builtin", "builtin:1", "fit.iterations=3"], "put overrides before --patients"),
-    (["aorta.start=0,0,0", "aorta.end=1,1,1", "--patients", "builtin", "builtin:1"], "is for one anatomy"),
-])
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (["--patients", "builtin", "builtin:1", "fit.iterations=3"], "put overrides before --patients"),
+        (["aorta.start=0,0,0", "aorta.end=1,1,1", "--patients", "builtin", "builtin:1"], "is for one anatomy"),
+    ],
+)
 def test_cohort_usage_errors(tmp_path, capsys, args, fragment):
     root = tmp_path / "out"
     rc = cli.main(["cohort", f"output.root={root}", *args])
@@ -226,8 +243,19 @@ def test_a_patient_that_cannot_be_loaded_is_reported_and_the_cohort_goes_on(tmp_
     root = tmp_path / "out"
     out, err = io.StringIO(), io.StringIO()
     with redirect_stdout(out), redirect_stderr(err):
-        rc = cli.main(["cohort", *ONE_CONFIG, f"output.root={root}", "output.run_id=c", "output.figures=false",
-                       "--patients", "builtin:0", str(bad), "builtin:1"])
+        rc = cli.main(
+            [
+                "cohort",
+                *ONE_CONFIG,
+                f"output.root={root}",
+                "output.run_id=c",
+                "output.figures=false",
+                "--patients",
+                "builtin:0",
+                str(bad),
+                "builtin:1",
+            ]
+        )
     stdout, stderr = out.getvalue(), err.getvalue()
     assert rc == 3, stderr
     assert stderr.count("\n") == 1 and "bad.stl" in stderr and "truncated binary STL" in stderr, stderr
@@ -259,8 +287,18 @@ def test_cohort_on_error_stop_ends_before_anything_is_solved(tmp_path, monkeypat
     monkeypatch.setattr(sweep_mod, "run_sweep", never)
     bad = _truncated_stl(tmp_path / "bad.stl")
     root = tmp_path / "out"
-    rc = cli.main(["cohort", *ONE_CONFIG, "cohort.on_error=stop", f"output.root={root}", "--patients", "builtin:0",
-                   str(bad), "builtin:1"])
+    rc = cli.main(
+        [
+            "cohort",
+            *ONE_CONFIG,
+            "cohort.on_error=stop",
+            f"output.root={root}",
+            "--patients",
+            "builtin:0",
+            str(bad),
+            "builtin:1",
+        ]
+    )
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1, err
     assert "cohort patient 2 of 3 (" in err and "bad.stl: truncated binary STL" in err and "nothing was solved" in err

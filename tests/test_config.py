@@ -15,8 +15,16 @@ def test_default_file_equals_defaults():
 
 
 def test_overrides_and_round_trip(tmp_path):
-    cfg = load_config(None, ["design.max_actuators=1", "score.alpha=0.5", "output.figures=false",
-                             "design.only=vmif-20", "components.valve.length_mm=30"])
+    cfg = load_config(
+        None,
+        [
+            "design.max_actuators=1",
+            "score.alpha=0.5",
+            "output.figures=false",
+            "design.only=vmif-20",
+            "components.valve.length_mm=30",
+        ],
+    )
     assert cfg.design.max_actuators == 1 and cfg.score.alpha == 0.5 and cfg.output.figures is False
     assert cfg.components.valve.length_mm == 30.0 and cfg.design.only == "vmif-20"
     p = tmp_path / "c.toml"
@@ -24,19 +32,22 @@ def test_overrides_and_round_trip(tmp_path):
     assert load_config(p) == cfg
 
 
-@pytest.mark.parametrize("override,match", [
-    ("fit.iteraions=3", "fit.iterations"),
-    ("scor.alpha=1", "score.alpha"),
-    ("score.alpha=abc", "score.alpha"),
-    ("score.alpha=nan", "score.alpha"),
-    ("design.max_actuators=0", "design.max_actuators"),
-    ("design.max_actuators=1.5", "design.max_actuators"),
-    ("fit.dtype=float16", "fit.dtype"),
-    ("output.figures=maybe", "output.figures"),
-    ("fit.starts=shape,blob", "fit.starts"),
-    ("fit.starts=", "fit.starts"),
-    ("score", "key=value"),
-])
+@pytest.mark.parametrize(
+    "override,match",
+    [
+        ("fit.iteraions=3", "fit.iterations"),
+        ("scor.alpha=1", "score.alpha"),
+        ("score.alpha=abc", "score.alpha"),
+        ("score.alpha=nan", "score.alpha"),
+        ("design.max_actuators=0", "design.max_actuators"),
+        ("design.max_actuators=1.5", "design.max_actuators"),
+        ("fit.dtype=float16", "fit.dtype"),
+        ("output.figures=maybe", "output.figures"),
+        ("fit.starts=shape,blob", "fit.starts"),
+        ("fit.starts=", "fit.starts"),
+        ("score", "key=value"),
+    ],
+)
 def test_bad_overrides_name_the_key(override, match):
     with pytest.raises(JaxcathError, match=match) as err:
         load_config(None, [override])
@@ -63,11 +74,15 @@ def test_patient_config_file_sets_the_anatomy_keys():
 
 # ------------------------------------------------------------------ issue 22, finding 9
 
-@pytest.mark.parametrize("text, fragment", [
-    ("[design]\n\nmax_actuators = 1" + "0" * 5000 + "\n", "line 3: an integer of 5001 digits"),
-    ("[score]\nalpha = 1" + "0" * 400 + "\n", "score.alpha must be finite"),
-    ("[design]\nmax_actuators = 1" + "0" * 30 + "\n", "design.max_actuators"),
-])
+
+@pytest.mark.parametrize(
+    "text, fragment",
+    [
+        ("[design]\n\nmax_actuators = 1" + "0" * 5000 + "\n", "line 3: an integer of 5001 digits"),
+        ("[score]\nalpha = 1" + "0" * 400 + "\n", "score.alpha must be finite"),
+        ("[design]\nmax_actuators = 1" + "0" * 30 + "\n", "design.max_actuators"),
+    ],
+)
 def test_huge_integers_are_one_short_line(tmp_path, text, fragment):
     path = tmp_path / "huge.toml"
     path.write_text(text)
@@ -77,8 +92,9 @@ def test_huge_integers_are_one_short_line(tmp_path, text, fragment):
     assert fragment in msg and "huge.toml" in msg and "\n" not in msg and len(msg) < 300, msg
 
 
-@pytest.mark.parametrize("override", ["design.max_actuators=1" + "0" * 5000, "score.alpha=1" + "0" * 400,
-                                      "fit.iterations=-" + "9" * 40])
+@pytest.mark.parametrize(
+    "override", ["design.max_actuators=1" + "0" * 5000, "score.alpha=1" + "0" * 400, "fit.iterations=-" + "9" * 40]
+)
 def test_huge_numbers_as_overrides_are_one_short_line(override):
     with pytest.raises(JaxcathError) as err:
         load_config(None, [override])
@@ -102,7 +118,14 @@ def test_score_weights_not_summing_to_one_are_noted_not_normalised(capsys, tmp_p
     from jaxcath import cli
 
     # the note is printed once, before anything is run (here the sweep stops at its missing mesh)
-    rc = cli.main(["sweep", "score.alpha=0.7", "score.beta=0.5", f"aorta.mesh={tmp_path / 'none.stl'}",
-                   f"output.root={tmp_path / 'o'}"])
+    rc = cli.main(
+        [
+            "sweep",
+            "score.alpha=0.7",
+            "score.beta=0.5",
+            f"aorta.mesh={tmp_path / 'none.stl'}",
+            f"output.root={tmp_path / 'o'}",
+        ]
+    )
     out, err = capsys.readouterr()
     assert rc == 2 and out.count("score.alpha + score.beta = 1.2") == 1, (out, err)

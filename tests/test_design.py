@@ -23,7 +23,8 @@ def test_paper_count_and_families(configs):
     # family 2: the actuator between valve and sensors is at most 20 mm (intrusion < 75 mm)
     assert sorted(c.name for c in fam2 if len(c.actuator_lengths_mm) == 1) == ["vmif-10", "vmif-20"]
     assert {c.name for c in fam2 if c.name.startswith("mvmif-")} == {
-        f"mvmif-{a}-{b}" for a in range(10, 100, 10) for b in (10, 20)}
+        f"mvmif-{a}-{b}" for a in range(10, 100, 10) for b in (10, 20)
+    }
     for name in ("mvmif-40-10", "mmvif-90-10", "vmif-20", "mvif-10", "mmvif-10-90"):
         assert name in names
     assert all(c.distal_length_mm < 75 for c in configs)

@@ -69,7 +69,8 @@ def test_score_order_stable_ties_and_empty():
 def _names_families(c: int):
     fams = np.where(np.arange(c) < c // 2, 1, 2)
     names = [
-        f"f-i-v-m{10 * (1 + k % 9)}-m{10 * (1 + k // 9 % 9)}" if f == 1
+        f"f-i-v-m{10 * (1 + k % 9)}-m{10 * (1 + k // 9 % 9)}"
+        if f == 1
         else f"f-i-m{10 * (1 + k % 9)}-v-m{10 * (1 + k // 9 % 9)}"
         for k, f in enumerate(fams)
     ]
@@ -107,7 +108,7 @@ def test_plot_scores_png_and_bar_order(tmp_path, bar_heights):
     finite = np.sort(scores[np.isfinite(scores)])
     np.testing.assert_allclose(heights[: c - 2], finite)
     assert np.all(np.diff(heights[: c - 2]) >= 0)
-    np.testing.assert_array_equal(heights[c - 2:], 0.0)
+    np.testing.assert_array_equal(heights[c - 2 :], 0.0)
 
 
 def test_plot_scores_degenerate_inputs(tmp_path):
@@ -124,8 +125,7 @@ def test_plot_scores_degenerate_inputs(tmp_path):
 
 
 def test_decimate_mesh_budget():
-    m = trimesh.creation.torus(major_radius=60, minor_radius=12,
-                               major_sections=250, minor_sections=100)
+    m = trimesh.creation.torus(major_radius=60, minor_radius=12, major_sections=250, minor_sections=100)
     assert len(m.faces) == 50000
     v, f = figures.decimate_mesh(m.vertices, m.faces, max_faces=6000)
     assert 0 < len(f) <= 6000
@@ -158,19 +158,17 @@ def test_plot_aorta_3d_png(tmp_path):
 
 
 def test_plot_aorta_3d_big_torus_and_empty(tmp_path):
-    m = trimesh.creation.torus(major_radius=60, minor_radius=12,
-                               major_sections=500, minor_sections=200)
+    m = trimesh.creation.torus(major_radius=60, minor_radius=12, major_sections=500, minor_sections=200)
     assert len(m.faces) == 200000
     t = np.linspace(0, 1.5 * np.pi, 100)
     cl = np.c_[60 * np.cos(t), 60 * np.sin(t), np.zeros_like(t)]
     cl[7] = np.nan
-    figures.plot_aorta_3d(m.vertices, m.faces, cl,
-                          [{"label": "c", "color": "k", "points": cl[10:40]}],
-                          tmp_path / "torus.png")
+    figures.plot_aorta_3d(
+        m.vertices, m.faces, cl, [{"label": "c", "color": "k", "points": cl[10:40]}], tmp_path / "torus.png"
+    )
     img = _read_png(tmp_path / "torus.png")
     assert img.shape[1] > img.shape[0]  # flat object: wide figure
-    figures.plot_aorta_3d(np.zeros((0, 3)), np.zeros((0, 3), int), np.zeros((0, 3)), [],
-                          tmp_path / "empty.png")
+    figures.plot_aorta_3d(np.zeros((0, 3)), np.zeros((0, 3), int), np.zeros((0, 3)), [], tmp_path / "empty.png")
     _read_png(tmp_path / "empty.png")
 
 
@@ -216,11 +214,10 @@ def test_all_three_fast(tmp_path):
     mesh = _tube(cl, sections=120)
     pos = [np.linspace(0, 400, 113)] * 5
     figures.plot_scores(names, fams, scores, tmp_path / "s.png")
-    figures.plot_aorta_3d(mesh.vertices, mesh.faces, cl,
-                          [{"label": "b", "color": "g", "points": cl[100:200]}],
-                          tmp_path / "a.png")
-    figures.plot_profiles(pos, [np.zeros(113)] * 5, [np.ones(113)] * 5,
-                          list("abcde"), tmp_path / "p.png")
+    figures.plot_aorta_3d(
+        mesh.vertices, mesh.faces, cl, [{"label": "b", "color": "g", "points": cl[100:200]}], tmp_path / "a.png"
+    )
+    figures.plot_profiles(pos, [np.zeros(113)] * 5, [np.ones(113)] * 5, list("abcde"), tmp_path / "p.png")
 
 
 def test_plot_scores_large_sweep_labels_the_best(tmp_path, bar_heights):

@@ -27,8 +27,17 @@ def _pose_curve(batch, ci, q, w, extra_mm=60.0):
     s = np.linspace(0, batch.length[ci], 400)
     cum = np.r_[0, np.cumsum(batch.part_length[ci])]
     part = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, batch.part_length.shape[1] - 1)
-    pts = np.asarray(chain_points(jnp.array(q), jnp.zeros(3), jnp.array(w), jnp.array(batch.part_length[ci]),
-                                  jnp.array(batch.part_actuator[ci]), jnp.array(part), jnp.array(s - cum[part])))
+    pts = np.asarray(
+        chain_points(
+            jnp.array(q),
+            jnp.zeros(3),
+            jnp.array(w),
+            jnp.array(batch.part_length[ci]),
+            jnp.array(batch.part_actuator[ci]),
+            jnp.array(part),
+            jnp.array(s - cum[part]),
+        )
+    )
     tip_dir = (pts[-1] - pts[-2]) / np.linalg.norm(pts[-1] - pts[-2])
     pts = np.concatenate([pts, pts[-1] + np.linspace(1, extra_mm, 60)[:, None] * tip_dir])
     arc = np.r_[0, np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))]
@@ -55,7 +64,8 @@ def test_recovers_a_known_shape(setup):
     c, j = np.array([ci]), np.array([0])
     q0, w0 = geometric_starts(cl, batch, c, j)
     res = jax.vmap(lambda q, w: solve_problem(gather_problem(data, ci, 0, T), q, w, OPTS, N_IT, N_ROUNDS))(
-        jnp.array(q0[0]), jnp.array(w0[0]))
+        jnp.array(q0[0]), jnp.array(w0[0])
+    )
     best = int(np.argmin(res.solver_objective))
     pb = gather_problem(data, ci, 0, T)
     # the floor is the centre line's chord error (3.97 mm sampling): what the truth itself scores
@@ -122,8 +132,14 @@ def test_jit_equals_eager_and_vmap_equals_loop(setup):
         np.testing.assert_allclose(single.q, batched.q[k], rtol=1e-9, atol=1e-12)
     # eager (op by op, no compilation) equals jit
     with jax.disable_jit():
-        eager = solve_problem(gather_problem(data, jnp.asarray(c[0]), jnp.asarray(j[0]), T),
-                              jnp.asarray(q0[0]), jnp.asarray(w0[0]), opts, 1, 1)
+        eager = solve_problem(
+            gather_problem(data, jnp.asarray(c[0]), jnp.asarray(j[0]), T),
+            jnp.asarray(q0[0]),
+            jnp.asarray(w0[0]),
+            opts,
+            1,
+            1,
+        )
     np.testing.assert_allclose(eager.objective, batched.objective[0], rtol=1e-8, atol=1e-12)
     np.testing.assert_allclose(eager.w, batched.w[0], rtol=1e-7, atol=1e-10)
 
@@ -131,8 +147,11 @@ def test_jit_equals_eager_and_vmap_equals_loop(setup):
 @pytest.mark.slow
 def test_no_recompile_for_a_second_configuration_batch(setup):
     batch, ci, q_true, w_true, cl, T = setup
-    others = [c for c in enumerate_configurations(ComponentsConfig(), DESIGN)
-              if c.name in ("mmvif-10-10", "mvmif-90-20", "vmif-10", "mvif-90")]
+    others = [
+        c
+        for c in enumerate_configurations(ComponentsConfig(), DESIGN)
+        if c.name in ("mmvif-10-10", "mvmif-90-20", "vmif-10", "mvif-90")
+    ]
     opts = FitOptions(polish_iterations=0)
     P = 130  # common padding: both batches share one program
     b1 = pack_designs(list(batch.configurations), DESIGN, n_parts=9, n_actuators=2, n_points=P)
@@ -155,6 +174,7 @@ def test_gradients_of_the_objective_match_finite_differences(setup):
     w = jnp.array(w_true) * 0.7
     p = problem_points(pb, q, w)
     from jaxcath.fit.reference import problem_correspondences
+
     corr = problem_correspondences(pb, p, True)
 
     def F(w_flat, length_scale):

@@ -52,8 +52,10 @@ def _length_tangent(batch, ci, pb, k=0):
     """Tangent of the problem's geometry for actuator k (proximal first) 1 mm longer: its part,
     the samples in it (at fixed fractions), and kappa_max = 2 pi / (L + delta)."""
     part = int(np.flatnonzero(batch.part_actuator[ci] == k)[0])
-    zeros = jax.tree_util.tree_map(lambda x: jnp.zeros_like(x) if jnp.issubdtype(x.dtype, jnp.floating)
-                                   else np.zeros(x.shape, jax.dtypes.float0), pb)
+    zeros = jax.tree_util.tree_map(
+        lambda x: jnp.zeros_like(x) if jnp.issubdtype(x.dtype, jnp.floating) else np.zeros(x.shape, jax.dtypes.float0),
+        pb,
+    )
     dpl = np.zeros(pb.part_length.shape)
     dpl[part] = 1.0
     frac = np.where(np.asarray(pb.sample_part) == part, np.asarray(pb.sample_s) / batch.part_length[ci, part], 0.0)
@@ -80,8 +82,7 @@ def test_rigid_motion_of_the_anatomy_moves_the_catheter_with_it(setup):
     _, zeros = _length_tangent(setup[0], ci, pb)
     v, om = jnp.array([0.3, -0.2, 0.5]), jnp.array([0.01, 0.02, -0.015])
     o = pb.origin
-    t = zeros._replace(origin=v, direction=jnp.cross(om, pb.direction),
-                       window=v + jnp.cross(om, pb.window - o))
+    t = zeros._replace(origin=v, direction=jnp.cross(om, pb.direction), window=v + jnp.cross(om, pb.window - o))
     dp = _points_tangent(pb, t, r.q, r.w)
     p = problem_points(pb, r.q, r.w)
     want = v + jnp.cross(om, p - o)
@@ -98,8 +99,11 @@ def test_against_central_finite_differences_of_the_solver(setup, name):
     h = 0.2  # the solver's own convergence noise dominates below ~0.05 mm
     ends = []
     for sgn in (1.0, -1.0):
-        pb2 = pb._replace(part_length=pb.part_length + sgn * h * t.part_length,
-                          sample_s=pb.sample_s + sgn * h * t.sample_s, kappa_max=pb.kappa_max + sgn * h * t.kappa_max)
+        pb2 = pb._replace(
+            part_length=pb.part_length + sgn * h * t.part_length,
+            sample_s=pb.sample_s + sgn * h * t.sample_s,
+            kappa_max=pb.kappa_max + sgn * h * t.kappa_max,
+        )
         r2 = solve(pb2, r.q, r.w, 400, 10)
         ends.append(np.asarray(problem_points(pb2, r2.q, r2.w)))
     fd = (ends[0] - ends[1]) / (2 * h)
@@ -122,6 +126,7 @@ def test_against_a_long_unrolled_solve(setup):
     def unrolled(p):
         s = solve_problem(p, q0, w0, OPTS, 100, 2)
         return problem_points(p, s.q, s.w)
+
     _, dp_unrolled = jax.jit(lambda p, tt: jax.jvp(unrolled, (p,), (tt,)))(pb, t)
     dp = _points_tangent(pb, t, r.q, r.w)
     m = np.asarray(pb.pmask)
@@ -138,8 +143,9 @@ def test_an_active_bound_follows_kappa_max(setup):
     rb = solve(pb_b, r.q, r.w, 200, 10)
     assert float(jnp.linalg.norm(rb.w[0])) == pytest.approx(0.5 * kap, rel=1e-9)
     t, _ = _length_tangent(batch, ci, pb_b)
-    (_, w), (_, w_dot) = jax.jit(lambda pp, tt: jax.jvp(lambda p: implicit_solution(p, rb.q, rb.w, OPTS.rho, True),
-                                                         (pp,), (tt,)))(pb_b, t)
+    (_, w), (_, w_dot) = jax.jit(
+        lambda pp, tt: jax.jvp(lambda p: implicit_solution(p, rb.q, rb.w, OPTS.rho, True), (pp,), (tt,))
+    )(pb_b, t)
     radial = float(w[0] @ w_dot[0] / jnp.linalg.norm(w[0]))
     assert radial == pytest.approx(float(t.kappa_max[0]), rel=1e-9)
 
@@ -160,8 +166,12 @@ def test_jit_equals_eager_and_vmap_equals_loop(setup):
     qs, ws = jnp.stack([i[1].q for i in items]), jnp.stack([i[1].w for i in items])
 
     def one(pb, a, b, c, q, w):  # the tangent built per lane: float0 leaves do not batch
-        zeros = jax.tree_util.tree_map(lambda x: jnp.zeros_like(x) if jnp.issubdtype(x.dtype, jnp.floating)
-                                       else np.zeros(x.shape, jax.dtypes.float0), pb)
+        zeros = jax.tree_util.tree_map(
+            lambda x: (
+                jnp.zeros_like(x) if jnp.issubdtype(x.dtype, jnp.floating) else np.zeros(x.shape, jax.dtypes.float0)
+            ),
+            pb,
+        )
         return _points_tangent_eager(pb, zeros._replace(part_length=a, sample_s=b, kappa_max=c), q, w)
 
     vm = np.asarray(jax.jit(jax.vmap(one))(pbs, dpl, dss, dk, qs, ws))
@@ -189,8 +199,9 @@ def test_the_rotation_manifold_is_the_solvers(setup):
     from jaxcath.fit.implicit import reduced_coordinates
 
     om = jnp.array([1e-3, -2e-3, 1.5e-3])
-    dq = jax.jvp(lambda z: reduced_coordinates(pb, r.q, r.w, z)[0], (jnp.zeros(7),),
-                 (jnp.concatenate([om, jnp.zeros(4)]),))[1]
+    dq = jax.jvp(
+        lambda z: reduced_coordinates(pb, r.q, r.w, z)[0], (jnp.zeros(7),), (jnp.concatenate([om, jnp.zeros(4)]),)
+    )[1]
     q_ref = jnp.array([r.q[0], r.q[1], r.q[2], r.q[3]])
     expect = jax.jvp(lambda o: _quat_mul_exp(q_ref, o), (jnp.zeros(3),), (om,))[1]
     np.testing.assert_allclose(np.asarray(dq), np.asarray(expect), atol=1e-12)

@@ -83,13 +83,15 @@ def test_quaternions():
     rng = np.random.default_rng(0)
     for _ in range(5):
         omega = rng.normal(size=3)
-        np.testing.assert_allclose(quat_to_matrix(quat_exp(jnp.array(omega))), rotvec_to_matrix(jnp.array(omega)),
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            quat_to_matrix(quat_exp(jnp.array(omega))), rotvec_to_matrix(jnp.array(omega)), atol=1e-12
+        )
         q = quat_exp(jnp.array(rng.normal(size=3)))
         q2 = quat_retract(q, jnp.array(omega))
         assert float(jnp.linalg.norm(q2)) == pytest.approx(1.0) and float(q2[0]) >= 0
-        np.testing.assert_allclose(quat_to_matrix(q2), quat_to_matrix(q) @ rotvec_to_matrix(jnp.array(omega)),
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            quat_to_matrix(q2), quat_to_matrix(q) @ rotvec_to_matrix(jnp.array(omega)), atol=1e-12
+        )
         R = np.asarray(quat_to_matrix(quat_mul(q, q2)))
         np.testing.assert_allclose(quat_to_matrix(jnp.array(matrix_to_quat(R))), R, atol=1e-12)
 
@@ -118,8 +120,17 @@ def test_chain_points_numpy_twin():
     origin = rng.normal(size=3) * 10
     parts = np.array([0, 1, 1, 1, 2, 3, 4, 5, 5])
     s = np.array([0.0, 10.0, 20.0, 30.0, 5.0, 12.5, 15.0, 10.0, 20.0])
-    got = np.asarray(chain_points(jnp.array(q), jnp.array(origin), jnp.array(w), jnp.array(lengths),
-                                  jnp.array(act), jnp.array(parts), jnp.array(s)))
+    got = np.asarray(
+        chain_points(
+            jnp.array(q),
+            jnp.array(origin),
+            jnp.array(w),
+            jnp.array(lengths),
+            jnp.array(act),
+            jnp.array(parts),
+            jnp.array(s),
+        )
+    )
     R = np.asarray(quat_to_matrix(jnp.array(q)))
     t = origin.copy()
     want = []

@@ -72,8 +72,22 @@ def env():
     q_fit = np.where((np.arange(B) % 2 == 0)[:, None], q0[:, 0], q_rand)
     w_fit = np.where((np.arange(B) % 2 == 0)[:, None, None], w0[:, 0], w_rand)
     w_fit = np.where(batch.actuator_mask[c][..., None], w_fit, 0.0)
-    return dict(batch=batch, cl=cl, T=T, data=data, c=c, j=j, pbs=pbs, lanes=lanes, q_rand=q_rand,
-                w_rand=w_rand, q_fit=q_fit, w_fit=w_fit, q_starts=q0, w_starts=w0)
+    return dict(
+        batch=batch,
+        cl=cl,
+        T=T,
+        data=data,
+        c=c,
+        j=j,
+        pbs=pbs,
+        lanes=lanes,
+        q_rand=q_rand,
+        w_rand=w_rand,
+        q_fit=q_fit,
+        w_fit=w_fit,
+        q_starts=q0,
+        w_starts=w0,
+    )
 
 
 @pytest.mark.slow
@@ -109,8 +123,7 @@ def _lane_pj(lanes, q, w):
 
 @partial(jax.jit, compiler_options=_REF_OPTS)
 def _ref_points_j(pbs, q, w):
-    return jax.vmap(chain_points)(q, pbs.origin, w, pbs.part_length, pbs.part_actuator, pbs.sample_part,
-                                  pbs.sample_s)
+    return jax.vmap(chain_points)(q, pbs.origin, w, pbs.part_length, pbs.part_actuator, pbs.sample_part, pbs.sample_s)
 
 
 @partial(jax.jit, compiler_options=_REF_OPTS)
@@ -255,8 +268,10 @@ def test_points_and_jacobian_finite_on_a_straight_lane(env, size):
     p, J = _lane_pj(lanes, jnp.asarray(q).T, jnp.moveaxis(jnp.asarray(w), 0, -1))
     np.testing.assert_allclose(jnp.transpose(p, (2, 1, 0)), _ref_points(pbs, q, w), rtol=1e-9, atol=1e-9)
     got = np.asarray(jnp.transpose(J, (3, 2, 1, 0)))
-    bad = {int(b): sorted({int(x) for x in np.nonzero(~np.isfinite(got[b]))[2]})
-           for b in np.unique(np.nonzero(~np.isfinite(got))[0])}
+    bad = {
+        int(b): sorted({int(x) for x in np.nonzero(~np.isfinite(got[b]))[2]})
+        for b in np.unique(np.nonzero(~np.isfinite(got))[0])
+    }
     assert not bad, f"non-finite Jacobian columns per lane: {bad}"
     np.testing.assert_allclose(got, _ref_jacobian(pbs, q, w), rtol=1e-9, atol=1e-9)
 
@@ -269,10 +284,13 @@ def _corr_j(lanes, pbs, p):
     """Lane nearest and correspondences (both modes) and the reference's, from p (3, P, B)."""
     pl = jnp.transpose(p, (2, 1, 0))
     ref = lambda seg: jax.vmap(lambda x, xm, y, ym: correspondences(x, xm, y, ym, seg))(
-        pl, pbs.pmask, pbs.window, pbs.qmask)
-    return dict(nearest=ls.nearest(p, lanes.pmask, lanes.window, lanes.qmask),
-                lane={s: ls.correspondences(lanes, p, s) for s in (True, False)},
-                ref={s: ref(s) for s in (True, False)})
+        pl, pbs.pmask, pbs.window, pbs.qmask
+    )
+    return dict(
+        nearest=ls.nearest(p, lanes.pmask, lanes.window, lanes.qmask),
+        lane={s: ls.correspondences(lanes, p, s) for s in (True, False)},
+        ref={s: ref(s) for s in (True, False)},
+    )
 
 
 @pytest.fixture(scope="module")
@@ -398,11 +416,17 @@ def solvers(env):
 
 def _assert_results_equal(got, ref, lanes_idx):
     for name in ("objective", "solver_objective", "constraint", "q", "w"):
-        np.testing.assert_allclose(np.asarray(getattr(got, name))[lanes_idx], np.asarray(getattr(ref, name))[lanes_idx],
-                                   rtol=1e-9, atol=1e-9, err_msg=name)
+        np.testing.assert_allclose(
+            np.asarray(getattr(got, name))[lanes_idx],
+            np.asarray(getattr(ref, name))[lanes_idx],
+            rtol=1e-9,
+            atol=1e-9,
+            err_msg=name,
+        )
     for name in ("status", "accepted"):
-        np.testing.assert_array_equal(np.asarray(getattr(got, name))[lanes_idx],
-                                      np.asarray(getattr(ref, name))[lanes_idx], err_msg=name)
+        np.testing.assert_array_equal(
+            np.asarray(getattr(got, name))[lanes_idx], np.asarray(getattr(ref, name))[lanes_idx], err_msg=name
+        )
 
 
 @pytest.mark.slow

@@ -28,11 +28,13 @@ def same_mesh(v, f, v_ref, f_ref, tol=1e-4):
     """Faces (v, f) equal (v_ref, f_ref) as oriented triangles on the same points."""
     d, idx = cKDTree(v_ref).query(v)
     assert d.max() < tol
+
     def canon(faces):
         faces = np.asarray(faces)
         k = np.argmin(faces, axis=1)  # rotate each triangle to start at its lowest index
         rolled = np.stack([faces[np.arange(len(faces)), (k + j) % 3] for j in range(3)], axis=1)
         return set(map(tuple, rolled))
+
     assert canon(idx[f]) == canon(f_ref)
 
 
@@ -40,9 +42,15 @@ def same_mesh(v, f, v_ref, f_ref, tol=1e-4):
 # round trips
 # --------------------------------------------------------------------------------------------
 
-TRIMESH_FORMATS = [("stl", "stl", {}), ("stl_ascii", "stl", {}), ("obj", "obj", {}),
-                   ("ply", "ply", {"encoding": "binary"}), ("ply", "ply", {"encoding": "ascii"}),
-                   ("off", "off", {}), ("glb", "glb", {})]
+TRIMESH_FORMATS = [
+    ("stl", "stl", {}),
+    ("stl_ascii", "stl", {}),
+    ("obj", "obj", {}),
+    ("ply", "ply", {"encoding": "binary"}),
+    ("ply", "ply", {"encoding": "ascii"}),
+    ("off", "off", {}),
+    ("glb", "glb", {}),
+]
 
 
 @pytest.mark.parametrize("file_type,ext,kw", TRIMESH_FORMATS, ids=lambda x: str(x))
@@ -57,15 +65,17 @@ def test_trimesh_formats_round_trip(tmp_path, tube, file_type, ext, kw):
     same_mesh(rv, rf, v, f)
 
 
-VTP_ENCODINGS = [dict(encoding="ascii"),
-                 dict(encoding="binary", header_type="UInt32"),
-                 dict(encoding="binary", header_type="UInt64"),
-                 dict(encoding="binary", compress=True, block_size=1000),
-                 dict(encoding="binary", compress=True, header_type="UInt32"),
-                 dict(encoding="appended"),
-                 dict(encoding="appended", compress=True, block_size=777),
-                 dict(encoding="appended-base64", header_type="UInt32"),
-                 dict(encoding="appended-base64", compress=True, block_size=1000)]
+VTP_ENCODINGS = [
+    dict(encoding="ascii"),
+    dict(encoding="binary", header_type="UInt32"),
+    dict(encoding="binary", header_type="UInt64"),
+    dict(encoding="binary", compress=True, block_size=1000),
+    dict(encoding="binary", compress=True, header_type="UInt32"),
+    dict(encoding="appended"),
+    dict(encoding="appended", compress=True, block_size=777),
+    dict(encoding="appended-base64", header_type="UInt32"),
+    dict(encoding="appended-base64", compress=True, block_size=1000),
+]
 
 
 @pytest.mark.parametrize("kw", VTP_ENCODINGS, ids=lambda kw: "-".join(map(str, kw.values())))
@@ -92,20 +102,24 @@ def test_vtp_joint_base64_polygons_and_strips(tmp_path):
     """Header and data base64-encoded as one run (some writers do); a quad fan-triangulated;
     a triangle strip of 5 points -> 3 triangles of one orientation."""
     pts = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2, 0, 0], [2, 1, 0]], float)
+
     def joint(values, typ):
         raw = np.asarray(values, typ).tobytes()
         return base64.b64encode(np.array([len(raw)], "<u4").tobytes() + raw).decode()
+
     arr = lambda vals, typ, name, nc="": (  # noqa: E731
         f'<DataArray type="{typ}" Name="{name}" {nc} format="binary">'
-        f'{joint(vals, {"Float32": "<f4", "Int32": "<i4"}[typ])}</DataArray>')
+        f"{joint(vals, {'Float32': '<f4', 'Int32': '<i4'}[typ])}</DataArray>"
+    )
     ncomp3 = 'NumberOfComponents="3"'
     xml = (
         '<?xml version="1.0"?><VTKFile type="PolyData" version="0.1" byte_order="LittleEndian">'
         '<PolyData><Piece NumberOfPoints="6" NumberOfPolys="1" NumberOfStrips="1">'
-        f'<Points>{arr(pts.ravel(), "Float32", "p", ncomp3)}</Points>'
-        f'<Polys>{arr([0, 1, 2, 3], "Int32", "connectivity")}{arr([4], "Int32", "offsets")}</Polys>'
-        f'<Strips>{arr([0, 3, 1, 2, 4, 5], "Int32", "connectivity")}{arr([6], "Int32", "offsets")}'
-        '</Strips></Piece></PolyData></VTKFile>')
+        f"<Points>{arr(pts.ravel(), 'Float32', 'p', ncomp3)}</Points>"
+        f"<Polys>{arr([0, 1, 2, 3], 'Int32', 'connectivity')}{arr([4], 'Int32', 'offsets')}</Polys>"
+        f"<Strips>{arr([0, 3, 1, 2, 4, 5], 'Int32', 'connectivity')}{arr([6], 'Int32', 'offsets')}"
+        "</Strips></Piece></PolyData></VTKFile>"
+    )
     path = tmp_path / "mixed.vtp"
     path.write_text(xml)
     v, f = read_mesh(path)
@@ -118,17 +132,21 @@ def test_vtp_joint_base64_polygons_and_strips(tmp_path):
 def test_vtk_51_offsets_and_unstructured_quads(tmp_path):
     """The VTK 9 layout (OFFSETS/CONNECTIVITY, a METADATA block), and an unstructured grid
     whose quads and triangles are kept and whose tetrahedron is skipped."""
-    v51 = ("# vtk DataFile Version 5.1\nnew layout\nASCII\nDATASET POLYDATA\n"
-           "POINTS 4 float\n0 0 0 1 0 0 1 1 0 0 1 0\n"
-           "METADATA\nINFORMATION 1\nNAME L2_NORM_RANGE LOCATION vtkDataArray\nDATA 2 0 1.4\n\n"
-           "POLYGONS 2 4\nOFFSETS vtktypeint64\n0 4\nCONNECTIVITY vtktypeint64\n0 1 2 3\n"
-           "CELL_DATA 1\nSCALARS c float 1\nLOOKUP_TABLE default\n7\n")
+    v51 = (
+        "# vtk DataFile Version 5.1\nnew layout\nASCII\nDATASET POLYDATA\n"
+        "POINTS 4 float\n0 0 0 1 0 0 1 1 0 0 1 0\n"
+        "METADATA\nINFORMATION 1\nNAME L2_NORM_RANGE LOCATION vtkDataArray\nDATA 2 0 1.4\n\n"
+        "POLYGONS 2 4\nOFFSETS vtktypeint64\n0 4\nCONNECTIVITY vtktypeint64\n0 1 2 3\n"
+        "CELL_DATA 1\nSCALARS c float 1\nLOOKUP_TABLE default\n7\n"
+    )
     (tmp_path / "a.vtk").write_text(v51)
     _, f = read_mesh(tmp_path / "a.vtk")
     np.testing.assert_array_equal(f, [[0, 1, 2], [0, 2, 3]])
-    ug = ("# vtk DataFile Version 3.0\nmixed cells\nASCII\nDATASET UNSTRUCTURED_GRID\n"
-          "POINTS 5 double\n0 0 0 1 0 0 1 1 0 0 1 0 0 0 1\n"
-          "CELLS 3 14\n4 0 1 2 3\n3 0 1 4\n4 0 1 2 4\nCELL_TYPES 3\n9\n5\n10\n")
+    ug = (
+        "# vtk DataFile Version 3.0\nmixed cells\nASCII\nDATASET UNSTRUCTURED_GRID\n"
+        "POINTS 5 double\n0 0 0 1 0 0 1 1 0 0 1 0 0 0 1\n"
+        "CELLS 3 14\n4 0 1 2 3\n3 0 1 4\n4 0 1 2 4\nCELL_TYPES 3\n9\n5\n10\n"
+    )
     (tmp_path / "b.vtk").write_text(ug)
     _, f = read_mesh(tmp_path / "b.vtk")
     np.testing.assert_array_equal(f, [[0, 1, 2], [0, 2, 3], [0, 1, 4]])  # the tet is skipped
@@ -139,8 +157,7 @@ def test_glb_scene_applies_node_transforms(tmp_path, tube):
     scene = trimesh.Scene()
     scene.add_geometry(trimesh.Trimesh(v, f, process=False), node_name="a", geom_name="a")
     shift = trimesh.transformations.translation_matrix([50.0, 0.0, 0.0])
-    scene.add_geometry(trimesh.Trimesh(v, f, process=False), node_name="b", geom_name="b",
-                       transform=shift)
+    scene.add_geometry(trimesh.Trimesh(v, f, process=False), node_name="b", geom_name="b", transform=shift)
     scene.export(tmp_path / "two.glb")
     rv, rf = read_mesh(tmp_path / "two.glb")
     assert len(rf) == 2 * len(f)
@@ -151,6 +168,7 @@ def test_glb_scene_applies_node_transforms(tmp_path, tube):
 # --------------------------------------------------------------------------------------------
 # OBJ per the format (issue 22, finding 5)
 # --------------------------------------------------------------------------------------------
+
 
 def _obj_text(v, f, negative=False, interleave=False, corner="{}"):
     """The tube as OBJ: all vertices then all faces, or each face after the vertices it is
@@ -236,8 +254,20 @@ def test_obj_blender_style_objects_groups_and_polygons(tmp_path):
     """Header comments, mtllib, two objects, vt/vn, v/vt/vn and v//vn corners, quads, a
     backslash continuation, CRLF and CR line ends and a byte-order mark: every object in one
     surface, quads fanned."""
-    cube = [[0, 4, 6], [0, 6, 2], [3, 2, 6], [3, 6, 7], [7, 6, 4], [7, 4, 5], [5, 1, 3], [5, 3, 7],
-            [1, 0, 2], [1, 2, 3], [5, 4, 0], [5, 0, 1]]
+    cube = [
+        [0, 4, 6],
+        [0, 6, 2],
+        [3, 2, 6],
+        [3, 6, 7],
+        [7, 6, 4],
+        [7, 4, 5],
+        [5, 1, 3],
+        [5, 3, 7],
+        [1, 0, 2],
+        [1, 2, 3],
+        [5, 4, 0],
+        [5, 0, 1],
+    ]
     want_f = cube + [[8, 9, 10], [8, 9, 11], [9, 10, 11], [9, 11, 8]]
     for newline, bom in (("\n", b""), ("\r\n", b"\xef\xbb\xbf"), ("\r", b"")):
         path = tmp_path / "blender.obj"
@@ -249,8 +279,9 @@ def test_obj_blender_style_objects_groups_and_polygons(tmp_path):
         np.testing.assert_array_equal(f, want_f)
 
 
-@pytest.mark.parametrize("kw", [{}, {"include_normals": True}, {"include_texture": True}],
-                         ids=["plain", "normals", "texture"])
+@pytest.mark.parametrize(
+    "kw", [{}, {"include_normals": True}, {"include_texture": True}], ids=["plain", "normals", "texture"]
+)
 def test_obj_written_by_trimesh_reads_back_equal(tmp_path, tube, kw):
     v, f = tube
     m = trimesh.Trimesh(v, f, process=False)
@@ -262,17 +293,20 @@ def test_obj_written_by_trimesh_reads_back_equal(tmp_path, tube, kw):
     np.testing.assert_array_equal(rf, f)
 
 
-@pytest.mark.parametrize("faces, fragment", [
-    ("f 1 2 3\nf 0 1 2\n", "line 7: face index 0 is out of range (OBJ indices start at 1"),
-    ("f 1 2 3\nf 1 2 5\n", "line 7: face index 5 is out of range (the file has 4 vertices)"),
-    ("f -1 -2 -3\n\nf -1 -2 -5\n", "line 8: face index -5 is out of range (4 vertices are defined before"),
-    ("v 2 2 2\nf 1 2 3 \\\n 4\nf 1 2 6\n", "line 9: face index 6 is out of range (the file has 5 vertices)"),
-    ("f 1 2\n", "line 6: a face needs at least 3 corners, this one has 2"),
-    ("f 1 2 x\n", "line 6: a face index is not an integer"),
-    ("f 1/1 /2 3\n", "line 6: a face corner has no vertex index"),
-    ("v 1 2\nf 1 2 3\n", "line 6: a vertex needs 3 coordinates (x y z), this one has 2"),
-    ("v 1 2 z\n", "line 6: a vertex coordinate is not a number"),
-])
+@pytest.mark.parametrize(
+    "faces, fragment",
+    [
+        ("f 1 2 3\nf 0 1 2\n", "line 7: face index 0 is out of range (OBJ indices start at 1"),
+        ("f 1 2 3\nf 1 2 5\n", "line 7: face index 5 is out of range (the file has 4 vertices)"),
+        ("f -1 -2 -3\n\nf -1 -2 -5\n", "line 8: face index -5 is out of range (4 vertices are defined before"),
+        ("v 2 2 2\nf 1 2 3 \\\n 4\nf 1 2 6\n", "line 9: face index 6 is out of range (the file has 5 vertices)"),
+        ("f 1 2\n", "line 6: a face needs at least 3 corners, this one has 2"),
+        ("f 1 2 x\n", "line 6: a face index is not an integer"),
+        ("f 1/1 /2 3\n", "line 6: a face corner has no vertex index"),
+        ("v 1 2\nf 1 2 3\n", "line 6: a vertex needs 3 coordinates (x y z), this one has 2"),
+        ("v 1 2 z\n", "line 6: a vertex coordinate is not a number"),
+    ],
+)
 def test_obj_malformed_statement_names_the_line(tmp_path, faces, fragment):
     path = tmp_path / "bad.obj"
     path.write_text("# a square\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n" + faces)
@@ -289,8 +323,12 @@ def test_obj_of_two_million_faces_loads_in_seconds(tmp_path):
 
     # 1 M vertices, then 1 M quads (2 M triangles) counting back from the last vertex
     path = tmp_path / "big.obj"
-    path.write_bytes(b"# big\no big\n" + b"v 12.3456789 -45.6789012 789.0123456\n" * 1_000_000
-                     + b"vt 0.5 0.5\nvn 0 0 1\n" + b"f -4/1/1 -3/1/1 -2/1/1 -1/1/1\n" * 1_000_000)
+    path.write_bytes(
+        b"# big\no big\n"
+        + b"v 12.3456789 -45.6789012 789.0123456\n" * 1_000_000
+        + b"vt 0.5 0.5\nvn 0 0 1\n"
+        + b"f -4/1/1 -3/1/1 -2/1/1 -1/1/1\n" * 1_000_000
+    )
     t0 = time.perf_counter()
     v, f = read_mesh(path)
     seconds = time.perf_counter() - t0
@@ -299,9 +337,11 @@ def test_obj_of_two_million_faces_loads_in_seconds(tmp_path):
     np.testing.assert_array_equal(f[-2:], [[999_996, 999_997, 999_998], [999_996, 999_998, 999_999]])
     assert seconds < 15.0, seconds  # about 2 s on a 2-core VM (trimesh: 10 s, and every face wrong)
 
+
 # --------------------------------------------------------------------------------------------
 # centre lines
 # --------------------------------------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def helix():
@@ -340,12 +380,12 @@ def test_centerline_polyline_takes_the_longest(tmp_path, helix, fmt):
 # units
 # --------------------------------------------------------------------------------------------
 
+
 def test_units_auto_metres_and_millimetres(tube):
     v, _ = tube  # diagonal sqrt(20^2 + 20^2 + 100^2) ~ 104 mm
     scale, unit, msg = detect_units(v / 1000, name="low_tort.stl")
     assert (scale, unit) == (1000.0, "m")
-    assert msg == ("low_tort.stl: extent 0.104 m (bounding-box diagonal) -> taken as metres, "
-                   "scaled x1000 to mm")
+    assert msg == ("low_tort.stl: extent 0.104 m (bounding-box diagonal) -> taken as metres, scaled x1000 to mm")
     scale, unit, msg = detect_units(v, name="a.stl")
     assert (scale, unit) == (1.0, "mm") and "taken as millimetres" in msg and "\n" not in msg
 
@@ -355,14 +395,19 @@ def test_units_explicit_wins_but_is_size_checked(tube):
     assert detect_units(v / 1000, units="m")[:2] == (1000.0, "m")
     assert detect_units(v, units="MM")[:2] == (1.0, "mm")
     with pytest.raises(JaxcathError, match=r"a\.stl: with aorta\.units=m .* too large"):
-        detect_units(v, units="m", name="a.stl")       # 104 m
+        detect_units(v, units="m", name="a.stl")  # 104 m
     with pytest.raises(JaxcathError, match=r"a\.stl: with aorta\.units=mm .* too small"):
         detect_units(v / 1000, units="mm", name="a.stl")  # 0.1 mm
 
 
-@pytest.mark.parametrize("factor,word,options", [
-    (1e-5, "too small", "aorta.units=mm|cm|m|in"), (100.0, "too large", "aorta.units=mm|cm|m|in"),
-    (0.1, "too large to be an aorta in m and too small in mm", "aorta.units=cm|in")])
+@pytest.mark.parametrize(
+    "factor,word,options",
+    [
+        (1e-5, "too small", "aorta.units=mm|cm|m|in"),
+        (100.0, "too large", "aorta.units=mm|cm|m|in"),
+        (0.1, "too large to be an aorta in m and too small in mm", "aorta.units=cm|in"),
+    ],
+)
 def test_units_auto_rejects_sizes(tube, factor, word, options):
     v, _ = tube
     with pytest.raises(JaxcathError) as ei:
@@ -394,6 +439,7 @@ def test_units_unknown_string(tube):
 # --------------------------------------------------------------------------------------------
 # malformed centre lines (the mesh part of the corpus is in test_repair.py)
 # --------------------------------------------------------------------------------------------
+
 
 def test_centerline_corpus_rejected(tmp_path):
     cases = [c for c in write_corpus(tmp_path) if c[2] == "centerline"]

@@ -17,8 +17,9 @@ def test_quickstart_notebook_runs(tmp_path):
     nbclient = pytest.importorskip("nbclient")
     pytest.importorskip("ipykernel")
     nb = nbformat.read(ROOT / "examples" / "quickstart.ipynb", as_version=4)
-    client = nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
-                                     resources={"metadata": {"path": str(tmp_path)}})
+    client = nbclient.NotebookClient(
+        nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}
+    )
     client.execute()
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
     assert not [o for o in outputs if o.output_type == "error"]
@@ -34,9 +35,11 @@ def test_import_changes_no_backend(tmp_path):
     import subprocess
     import sys
 
-    code = ("import os, matplotlib; b = matplotlib.get_backend(); import jaxcath, jaxcath.output; import jax; "
-            "assert matplotlib.get_backend() == b, matplotlib.get_backend(); "
-            "assert 'XLA_FLAGS' not in os.environ; assert not jax.config.jax_enable_x64; print('ok')")
+    code = (
+        "import os, matplotlib; b = matplotlib.get_backend(); import jaxcath, jaxcath.output; import jax; "
+        "assert matplotlib.get_backend() == b, matplotlib.get_backend(); "
+        "assert 'XLA_FLAGS' not in os.environ; assert not jax.config.jax_enable_x64; print('ok')"
+    )
     import os
 
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}  # an earlier test's CLI call set it here

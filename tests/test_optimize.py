@@ -50,8 +50,16 @@ def test_names_and_starts():
 @pytest.fixture(scope="module")
 def optimize_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("opt")
-    argv = ["optimize", "design.max_actuators=1", "design.length_step_mm=40", "optimize.steps=2",
-            "optimize.starts=2", "output.progress=false", f"output.root={root}", "output.run_id=opt"]
+    argv = [
+        "optimize",
+        "design.max_actuators=1",
+        "design.length_step_mm=40",
+        "optimize.steps=2",
+        "optimize.starts=2",
+        "output.progress=false",
+        f"output.root={root}",
+        "output.run_id=opt",
+    ]
     # a subprocess: the command turns on JAX's float64 mode, global state this test process keeps
     proc = subprocess.run([str(JAXCATH)] + argv, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -62,12 +70,29 @@ def optimize_run(tmp_path_factory):
 def test_optimize_folder(optimize_run):
     rc, run = optimize_run
     assert rc == 0
-    assert {p.name for p in run.iterdir()} == {"optimized.csv", "optimized.png", "trace.npz", "scores.csv",
-                                               "config.toml", "manifest.json"}
+    assert {p.name for p in run.iterdir()} == {
+        "optimized.csv",
+        "optimized.png",
+        "trace.npz",
+        "scores.csv",
+        "config.toml",
+        "manifest.json",
+    }
     with open(run / "optimized.csv") as fh:
         rows = list(csv.DictReader(fh))
-    assert list(rows[0]) == ["topology", "name", "lengths_mm", "d_p", "theta_rad", "objective", "grid_name",
-                             "grid_d_p", "grid_theta_rad", "grid_objective", "note"]
+    assert list(rows[0]) == [
+        "topology",
+        "name",
+        "lengths_mm",
+        "d_p",
+        "theta_rad",
+        "objective",
+        "grid_name",
+        "grid_d_p",
+        "grid_theta_rad",
+        "grid_objective",
+        "note",
+    ]
     assert {r["topology"] for r in rows} == {"mvif", "vmif"}
     man = json.loads((run / "manifest.json").read_text())
     assert man["provenance"]["command"].startswith("jaxcath optimize") and "git" in man["provenance"]
@@ -81,9 +106,11 @@ def test_optimize_folder(optimize_run):
         g = grid[r["grid_name"]]
         assert float(r["grid_d_p"]) == pytest.approx(float(g["d_p"]), rel=1e-5, abs=1e-9)
         assert float(r["grid_objective"]) == pytest.approx(
-            a * float(g["d_p"]) / d_ref + b * float(g["theta_rad"]) / t_ref, rel=1e-5)
+            a * float(g["d_p"]) / d_ref + b * float(g["theta_rad"]) / t_ref, rel=1e-5
+        )
         assert float(r["objective"]) == pytest.approx(
-            a * float(r["d_p"]) / d_ref + b * float(r["theta_rad"]) / t_ref, rel=1e-5)
+            a * float(r["d_p"]) / d_ref + b * float(r["theta_rad"]) / t_ref, rel=1e-5
+        )
         assert r["name"].startswith(r["topology"] + "-") and r["name"].split("-", 1)[1] == r["lengths_mm"]
         if float(r["objective"]) > float(r["grid_objective"]) * (1 + 1e-4):
             assert "worse" in r["note"] and "grid design stays" in r["note"]

@@ -63,4 +63,3 @@ def test_input_files_are_hashed(tmp_path):
     if shared.is_dir():
         ins = provenance(f"synthaorta:{shared}#1")["inputs"]
         assert any(k.endswith("MeshNodes_1.bin") for k in ins) and len(ins) >= 4
-

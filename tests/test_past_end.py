@@ -139,8 +139,17 @@ def test_sweep_on_a_tube_from_its_cap(tmp_path):
     stl = tmp_path / "open.stl"
     trimesh.Trimesh(m.vertices, m.faces[: len(m.faces) - 2 * 128], process=False).export(stl)
     root = tmp_path / "outputs"
-    rc, _, err = run_cli(["sweep", *SMALL_OVERRIDES, f"aorta.mesh={stl}", "aorta.units=mm", f"output.root={root}",
-                          "output.run_id=t", "output.figures=false"])
+    rc, _, err = run_cli(
+        [
+            "sweep",
+            *SMALL_OVERRIDES,
+            f"aorta.mesh={stl}",
+            "aorta.units=mm",
+            f"output.root={root}",
+            "output.run_id=t",
+            "output.figures=false",
+        ]
+    )
     assert rc in (0, 3), err
     run = load_run(root / "t")
     assert run.aorta.end_faces is not None and len(run.aorta.end_faces) > 0

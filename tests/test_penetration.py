@@ -31,16 +31,21 @@ def fine_tube(height=200.0, ring_step=1.0, sections=128):
     z = np.linspace(-height / 2, height / 2, n_rings)
     phi = 2 * np.pi * np.arange(sections) / sections
     ring = np.stack([R * np.cos(phi), R * np.sin(phi)], axis=1)
-    verts = np.concatenate([np.column_stack([np.tile(ring, (n_rings, 1)), np.repeat(z, sections)]),
-                            [[0, 0, z[0]], [0, 0, z[-1]]]])
+    verts = np.concatenate(
+        [np.column_stack([np.tile(ring, (n_rings, 1)), np.repeat(z, sections)]), [[0, 0, z[0]], [0, 0, z[-1]]]]
+    )
     ids = np.arange(n_rings * sections).reshape(n_rings, sections)
     a, b = ids[:-1], np.roll(ids[:-1], -1, axis=1)
     c, d = np.roll(ids[1:], -1, axis=1), ids[1:]
     side = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
     bot, top = len(verts) - 2, len(verts) - 1
     r0, r1 = ids[0], ids[-1]
-    caps = np.concatenate([np.stack([np.full(sections, bot), np.roll(r0, -1), r0], 1),
-                           np.stack([np.full(sections, top), r1, np.roll(r1, -1)], 1)])
+    caps = np.concatenate(
+        [
+            np.stack([np.full(sections, bot), np.roll(r0, -1), r0], 1),
+            np.stack([np.full(sections, top), r1, np.roll(r1, -1)], 1),
+        ]
+    )
     return trimesh.Trimesh(verts, np.concatenate([side, caps]), process=False)
 
 
@@ -179,12 +184,12 @@ def test_mask_nan_and_batch_rows(coarse):
 
     b = np.repeat(base[None], 5, axis=0)
     mask = np.ones((5, V), bool)
-    b[1, -3:] = far               # row 1: outside padding, masked -> ignored
+    b[1, -3:] = far  # row 1: outside padding, masked -> ignored
     mask[1, -3:] = False
-    b[2, -2:] = np.nan            # row 2: NaN padding, masked -> ignored
+    b[2, -2:] = np.nan  # row 2: NaN padding, masked -> ignored
     mask[2, -2:] = False
     b[3, 7] = [np.nan, 0.0, 0.0]  # row 3: a real NaN vertex -> NaN
-    mask[4] = False               # row 4: all padding -> 0
+    mask[4] = False  # row 4: all padding -> 0
     d_p, n_out, _ = scene.penetration(b, mask)
 
     assert d_p[0] == pytest.approx(ref) and n_out[0] == ref_n
@@ -201,7 +206,7 @@ def test_check_watertight_rejects_open_tube():
 
     m = trimesh.creation.cylinder(radius=R, height=50.0, sections=32)
     check_watertight(m.vertices, m.faces, "closed")  # no error
-    keep = np.abs(m.face_normals[:, 2]) < 0.5        # drop the caps
+    keep = np.abs(m.face_normals[:, 2]) < 0.5  # drop the caps
     with pytest.raises(JaxcathError, match="open-tube.*watertight"):
         check_watertight(m.vertices, m.faces[keep], "open-tube")
 
@@ -225,8 +230,9 @@ def test_sdf_surrogate_approaches_eq10():
     jp = jnp.asarray(pts, jnp.float32)
     mask = jnp.ones(len(pts), bool)
     sharp = float(sdf_penetration(vals, grid.origin, grid.spacing, jp, mask))  # sum max(sdf, 0)^2
-    soft = [float(sdf_penetration(vals, grid.origin, grid.spacing, jp, mask, sharpness=k))
-            for k in (2.0, 8.0, 50.0, 200.0)]
+    soft = [
+        float(sdf_penetration(vals, grid.origin, grid.spacing, jp, mask, sharpness=k)) for k in (2.0, 8.0, 50.0, 200.0)
+    ]
     assert soft[0] > soft[1] > soft[2] >= soft[3] > 0  # softplus(kx)/k decreases to max(x, 0)
     assert soft[3] == pytest.approx(sharp, rel=1e-3)
     assert sharp == pytest.approx(hard[0], rel=0.03)
@@ -245,9 +251,18 @@ def straight_catheter():
     b = pack_designs([conf], design, n_actuators=1)
     t = mesh_template(conf, design.mesh_resolution_mm)
     f = lambda a: jnp.asarray(np.asarray(a)[None], jnp.float32)
-    v = np.asarray(pose_vertices(f([1.0, 0.0, 0.0, 0.0]), f([0.0, 0.0, 0.0]), f(np.zeros((1, 2))),
-                                 f(b.part_length[0]), jnp.asarray(b.part_actuator[:1]),
-                                 jnp.asarray(t.part[None]), f(t.s), f(t.radial)))[0].astype(np.float64)
+    v = np.asarray(
+        pose_vertices(
+            f([1.0, 0.0, 0.0, 0.0]),
+            f([0.0, 0.0, 0.0]),
+            f(np.zeros((1, 2))),
+            f(b.part_length[0]),
+            jnp.asarray(b.part_actuator[:1]),
+            jnp.asarray(t.part[None]),
+            f(t.s),
+            f(t.radial),
+        )
+    )[0].astype(np.float64)
     L = conf.length_mm
     # straight along +x, radius <= the valve's 3 mm
     assert v[:, 0].min() == pytest.approx(0.0, abs=1e-4) and v[:, 0].max() == pytest.approx(L, abs=1e-3)

@@ -38,7 +38,7 @@ def _lengths(name: str) -> list[float]:
 
 def _family(name: str) -> int:
     letters = name.split("-")[0]
-    return 2 if "m" in letters[letters.index("v"):] else 1
+    return 2 if "m" in letters[letters.index("v") :] else 1
 
 
 def _catheter_length(name: str) -> float:
@@ -91,8 +91,17 @@ def _arc(cl):
 def test_run_folder_complete_and_no_tmp(small_run):
     assert small_run.rc == 0
     assert sorted(p.name for p in small_run.root.iterdir()) == ["small"]  # no .tmp-*, nothing else
-    expected = {"scores.csv", "trajectories.npz", "aorta_centerline.csv", "aorta.ply", "config.toml",
-                "manifest.json", "scores.png", "aorta_3d.png", "profiles.png"}
+    expected = {
+        "scores.csv",
+        "trajectories.npz",
+        "aorta_centerline.csv",
+        "aorta.ply",
+        "config.toml",
+        "manifest.json",
+        "scores.png",
+        "aorta_3d.png",
+        "profiles.png",
+    }
     assert expected <= {p.name for p in small_run.folder.iterdir()}
     assert not list(small_run.root.rglob(".tmp-*"))
 
@@ -142,8 +151,14 @@ def test_trajectories_arrays(traj):
     assert np.all(pos[~valid] == -1)
     K = z["radius"].shape[2]
     assert K == 2  # design.max_actuators
-    for key, shape in [("objective", (C, J)), ("penetration", (C, J)), ("quaternion", (C, J, 4)),
-                       ("radius", (C, J, K)), ("eta", (C, J, K)), ("status", (C, J))]:
+    for key, shape in [
+        ("objective", (C, J)),
+        ("penetration", (C, J)),
+        ("quaternion", (C, J, 4)),
+        ("radius", (C, J, K)),
+        ("eta", (C, J, K)),
+        ("status", (C, J)),
+    ]:
         assert z[key].shape == shape, key
     assert z["objective"].dtype.kind == "f" and z["status"].dtype.kind == "i"
 

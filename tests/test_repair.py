@@ -111,8 +111,13 @@ def test_degenerate_duplicate_unreferenced_and_specks(tube):
     ids = np.arange(25 * N).reshape(25, N)
     speck = trimesh.creation.icosphere(subdivisions=1, radius=1.0)
     extra_v = np.concatenate([v, 500.0 + np.arange(30.0).reshape(10, 3), speck.vertices + [0.0, 50.0, 60.0]])
-    degenerate = np.array([[0, 0, 5], [7, 8, 8],          # repeated corner
-                           [ids[0, 3], ids[1, 3], ids[2, 3]]])  # collinear, zero area
+    degenerate = np.array(
+        [
+            [0, 0, 5],
+            [7, 8, 8],  # repeated corner
+            [ids[0, 3], ids[1, 3], ids[2, 3]],
+        ]
+    )  # collinear, zero area
     duplicate = np.concatenate([f[:5], f[10:12][:, ::-1]])
     faces = np.concatenate([f, degenerate, duplicate, speck.faces + len(v) + 10])
     assert np.allclose(rings[0, 3, :2], rings[2, 3, :2])
@@ -122,9 +127,13 @@ def test_degenerate_duplicate_unreferenced_and_specks(tube):
     assert len(rep.caps) == 2
     assert closed_ok(rv, rf) == pytest.approx(POLY_AREA * L, rel=1e-9)
     s = rep.summary()
-    for part in ("dropped 3 degenerate faces", "dropped 7 duplicate faces",
-                 "removed 1 small disconnected pieces", "removed 10 unreferenced vertices",
-                 "capped 2 open ends"):
+    for part in (
+        "dropped 3 degenerate faces",
+        "dropped 7 duplicate faces",
+        "removed 1 small disconnected pieces",
+        "removed 10 unreferenced vertices",
+        "capped 2 open ends",
+    ):
         assert part in s
     assert "\n" not in s
 
@@ -133,8 +142,7 @@ def test_nonmanifold_fin_dropped(sphere):
     v, f = sphere
     a, b = f[0, 0], f[0, 1]
     fin_tip = (v[a] + v[b]) / 2 + 5.0 * (v[a] + v[b]) / np.linalg.norm(v[a] + v[b])
-    rv, rf, rep = repair_mesh(np.concatenate([v, [fin_tip]]),
-                              np.concatenate([f, [[a, b, len(v)]]]))
+    rv, rf, rep = repair_mesh(np.concatenate([v, [fin_tip]]), np.concatenate([f, [[a, b, len(v)]]]))
     assert rep.nonmanifold_faces_removed == 1 and rep.caps == ()
     assert len(rf) == len(f)
     closed_ok(rv, rf)
@@ -156,8 +164,8 @@ def test_pinched_loops_are_capped():
     vb, fb = sheared_tube(6.0)
     vb = vb + [2 * R, 0.0, 0.0]
     vb = np.roll(vb.reshape(13, N, 3), N // 2, axis=1).reshape(-1, 3)  # vertex 0 at angle pi
-    top_a = 12 * N          # (R, 0, L)
-    top_b = 12 * N          # (2R - R, 0, L): the same point
+    top_a = 12 * N  # (R, 0, L)
+    top_b = 12 * N  # (2R - R, 0, L): the same point
     np.testing.assert_allclose(va[top_a], vb[top_b], atol=1e-12)
     rv, rf, rep = repair_mesh(np.concatenate([va, vb]), np.concatenate([fa, fb + len(va)]))
     assert rep.merged_vertices == 1 and len(rep.caps) == 4
@@ -169,8 +177,13 @@ def thick_tube(r_in, r_out, length, rims=(True, True), rings=21, sections=48):
     surfaces wound away from the material, joined by flat annular rims at the chosen ends."""
     z = np.linspace(0.0, length, rings)
     phi = 2 * np.pi * np.arange(sections) / sections
-    ring = lambda r: np.column_stack([np.tile(r * np.cos(phi), rings),  # noqa: E731
-                                      np.tile(r * np.sin(phi), rings), np.repeat(z, sections)])
+    ring = lambda r: np.column_stack(
+        [
+            np.tile(r * np.cos(phi), rings),  # noqa: E731
+            np.tile(r * np.sin(phi), rings),
+            np.repeat(z, sections),
+        ]
+    )
     v = np.concatenate([ring(r_out), ring(r_in)])
     ids = np.arange(rings * sections).reshape(rings, sections)
     a, b = ids[:-1], np.roll(ids[:-1], -1, axis=1)
@@ -207,18 +220,19 @@ def test_thick_walled_model_reduced_to_lumen(rims):
 
 def test_torus_is_not_taken_for_a_wall():
     """Euler characteristic 0 like a wall model, but a solid lumen: kept whole."""
-    m = trimesh.creation.torus(major_radius=40.0, minor_radius=10.0, major_sections=64,
-                               minor_sections=24)
+    m = trimesh.creation.torus(major_radius=40.0, minor_radius=10.0, major_sections=64, minor_sections=24)
     rv, rf, rep = repair_mesh(m.vertices, m.faces)
     assert rep.wall_faces_removed == 0 and len(rf) == len(m.faces)
 
 
 def test_validate_mesh_errors(sphere):
     v, f = sphere
-    cases = [(v, np.zeros((0, 3), int), "a point cloud"),
-             (v, np.concatenate([f, [[0, 1, len(v)]]]), "face indices out of range"),
-             (np.where(np.arange(len(v))[:, None] == 3, np.nan, v), f, "NaN or infinite"),
-             (v, f[:50], "only 50 faces")]
+    cases = [
+        (v, np.zeros((0, 3), int), "a point cloud"),
+        (v, np.concatenate([f, [[0, 1, len(v)]]]), "face indices out of range"),
+        (np.where(np.arange(len(v))[:, None] == 3, np.nan, v), f, "NaN or infinite"),
+        (v, f[:50], "only 50 faces"),
+    ]
     for vv, ff, expected in cases:
         with pytest.raises(JaxcathError) as ei:
             validate_mesh(vv, ff, "seg.vtp")
@@ -232,13 +246,18 @@ def test_cannot_close_is_a_one_line_error():
     n = 60
     s = np.linspace(0, 2 * np.pi, n, endpoint=False)
     w = np.array([-1.0, 1.0])
-    v = np.stack([(40 + 5 * w[None, :] * np.cos(s[:, None] / 2)) * np.cos(s[:, None]),
-                  (40 + 5 * w[None, :] * np.cos(s[:, None] / 2)) * np.sin(s[:, None]),
-                  np.broadcast_to(5 * w[None, :] * np.sin(s[:, None] / 2), (n, 2))], -1).reshape(-1, 3)
+    v = np.stack(
+        [
+            (40 + 5 * w[None, :] * np.cos(s[:, None] / 2)) * np.cos(s[:, None]),
+            (40 + 5 * w[None, :] * np.cos(s[:, None] / 2)) * np.sin(s[:, None]),
+            np.broadcast_to(5 * w[None, :] * np.sin(s[:, None] / 2), (n, 2)),
+        ],
+        -1,
+    ).reshape(-1, 3)
     i = np.arange(n)
     j = (i + 1) % n
     a, b = 2 * i, 2 * i + 1
-    c = np.where(j == 0, 1, 2 * j)        # the half twist swaps the two edges at the seam
+    c = np.where(j == 0, 1, 2 * j)  # the half twist swaps the two edges at the seam
     d = np.where(j == 0, 0, 2 * j + 1)
     f = np.concatenate([np.stack([a, b, d], 1), np.stack([a, d, c], 1)])
     with pytest.raises(JaxcathError) as ei:
@@ -324,11 +343,20 @@ def test_self_intersecting_tube_warned(tube):
     r, half, leg, sections = 10.0, 6.0, 80.0, 48
     z = np.linspace(0.0, leg, 41)
     a = np.linspace(np.pi, 0.0, 12)[1:-1]
-    path = np.vstack([np.column_stack([-half + 0 * z, 0 * z, z]),
-                      np.column_stack([half * np.cos(a), 0 * a, leg + half * np.sin(a)]),
-                      np.column_stack([half + 0 * z, 0 * z, z[::-1]])])
-    n_in = np.vstack([np.tile([1.0, 0, 0], (len(z), 1)), -np.column_stack([np.cos(a), 0 * a, np.sin(a)]),
-                      np.tile([-1.0, 0, 0], (len(z), 1))])
+    path = np.vstack(
+        [
+            np.column_stack([-half + 0 * z, 0 * z, z]),
+            np.column_stack([half * np.cos(a), 0 * a, leg + half * np.sin(a)]),
+            np.column_stack([half + 0 * z, 0 * z, z[::-1]]),
+        ]
+    )
+    n_in = np.vstack(
+        [
+            np.tile([1.0, 0, 0], (len(z), 1)),
+            -np.column_stack([np.cos(a), 0 * a, np.sin(a)]),
+            np.tile([-1.0, 0, 0], (len(z), 1)),
+        ]
+    )
     v = _sweep_rings(path, n_in, r, sections)
     _, _, rep = repair_mesh(v, _ring_strip(len(path), sections), "crossed.stl")
     warn = [w for w in rep.warnings("crossed.stl") if "intersects itself" in w]

@@ -27,8 +27,9 @@ from jaxcath.output.report_html import (
 from jaxcath.study.cohort import cohort_table
 
 CHROMIUM = shutil.which("chromium")
-needs_chromium = pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed (apt-get install "
-                                    "chromium); the page is not rendered")
+needs_chromium = pytest.mark.skipif(
+    CHROMIUM is None, reason="Debian's chromium is not installed (apt-get install chromium); the page is not rendered"
+)
 
 #: What makes a browser fetch: these attributes of any element (a link's href is only followed on a click).
 _LOADING = {"src", "srcset", "data", "poster", "background"}
@@ -67,12 +68,18 @@ def remote_loads(text: str) -> list[str]:
 
 
 def test_remote_loads_finds_what_a_browser_would_fetch():
-    page = ('<html><head><script src="https://cdn.plot.ly/plotly.js"></script><link rel="stylesheet" '
-            'href="//fonts.example/x.css"><style>@import "http://a/b.css"; body{background:url(https://c/d.png)}'
-            '</style><script>// see https://plotly.com, and "<script src=https://x>"</script></head><body>'
-            '<img src="data:image/png;base64,AAAA"><a href="https://example.org">a link</a></body></html>')
-    assert sorted(remote_loads(page)) == ["//fonts.example/x.css", "http://a/b.css", "https://c/d.png",
-                                          "https://cdn.plot.ly/plotly.js"]
+    page = (
+        '<html><head><script src="https://cdn.plot.ly/plotly.js"></script><link rel="stylesheet" '
+        'href="//fonts.example/x.css"><style>@import "http://a/b.css"; body{background:url(https://c/d.png)}'
+        '</style><script>// see https://plotly.com, and "<script src=https://x>"</script></head><body>'
+        '<img src="data:image/png;base64,AAAA"><a href="https://example.org">a link</a></body></html>'
+    )
+    assert sorted(remote_loads(page)) == [
+        "//fonts.example/x.css",
+        "http://a/b.css",
+        "https://c/d.png",
+        "https://cdn.plot.ly/plotly.js",
+    ]
 
 
 def test_run_folder_has_a_self_contained_report(small_run):
@@ -176,10 +183,22 @@ def render(page, tmp_path, screenshot=None, budget_ms=10000):
     text = page.read_text(encoding="utf-8")
     assert "<head>" in text
     copy.write_text(text.replace("<head>", "<head>\n" + _HOOK, 1), encoding="utf-8")
-    cmd = [CHROMIUM, "--headless=new", "--disable-gpu", "--no-sandbox", "--enable-unsafe-swiftshader",
-           "--no-first-run", "--disable-extensions", "--host-resolver-rules=MAP * ~NOTFOUND",
-           f"--user-data-dir={tmp_path / 'chromium-profile'}", f"--virtual-time-budget={budget_ms}",
-           "--enable-logging=stderr", "--v=0", "--window-size=1400,1800", "--dump-dom"]
+    cmd = [
+        CHROMIUM,
+        "--headless=new",
+        "--disable-gpu",
+        "--no-sandbox",
+        "--enable-unsafe-swiftshader",
+        "--no-first-run",
+        "--disable-extensions",
+        "--host-resolver-rules=MAP * ~NOTFOUND",
+        f"--user-data-dir={tmp_path / 'chromium-profile'}",
+        f"--virtual-time-budget={budget_ms}",
+        "--enable-logging=stderr",
+        "--v=0",
+        "--window-size=1400,1800",
+        "--dump-dom",
+    ]
     if screenshot:
         cmd.append(f"--screenshot={screenshot}")
     p = subprocess.run(cmd + [copy.as_uri()], capture_output=True, text=True, timeout=120)
@@ -215,9 +234,12 @@ def test_report_renders_in_a_browser_offline_with_no_errors(small_run, tmp_path)
 
 def _twins(result, n: int):
     """``n`` patients that are copies of one result under other names (as a cohort of one aorta)."""
-    return [dataclasses.replace(result, aorta=dataclasses.replace(result.aorta, name=f"twin-{k}",
-                                                                  notes=(f"note of twin {k}",)))
-            for k in range(n)]
+    return [
+        dataclasses.replace(
+            result, aorta=dataclasses.replace(result.aorta, name=f"twin-{k}", notes=(f"note of twin {k}",))
+        )
+        for k in range(n)
+    ]
 
 
 def test_cohort_report_names_the_pick(small_run, tmp_path):

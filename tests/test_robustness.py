@@ -93,9 +93,15 @@ def test_concurrent_runs_with_one_explicit_id(tmp_path):
     """Two real processes ask for the same run id: one wins, the other stops at once with one
     line (before computing), and the folder holds the winner's own config and scores."""
     root = tmp_path / "out"
-    procs = {alpha: subprocess.Popen(_sweep_cmd(root, "output.run_id=same", f"score.alpha={alpha}"),
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for alpha in ("0.7", "0.2")}
+    procs = {
+        alpha: subprocess.Popen(
+            _sweep_cmd(root, "output.run_id=same", f"score.alpha={alpha}"),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for alpha in ("0.7", "0.2")
+    }
     res = {a: (p.wait(timeout=300), *p.communicate()) for a, p in procs.items()}
     codes = sorted(r[0] for r in res.values())
     assert codes == [0, 2], res
@@ -111,12 +117,16 @@ def test_concurrent_runs_with_one_explicit_id(tmp_path):
 def test_concurrent_runs_with_default_ids(tmp_path):
     """Two processes with the default id: two folders, each summary names its own."""
     root = tmp_path / "out"
-    procs = {alpha: subprocess.Popen(_sweep_cmd(root, f"score.alpha={alpha}"), stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True) for alpha in ("0.7", "0.2")}
+    procs = {
+        alpha: subprocess.Popen(
+            _sweep_cmd(root, f"score.alpha={alpha}"), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        for alpha in ("0.7", "0.2")
+    }
     for alpha, p in procs.items():
         out, err = p.communicate(timeout=300)
         assert p.returncode == 0, err
-        folder = Path(next(ln for ln in out.splitlines() if ln.startswith("run folder: "))[len("run folder: "):])
+        folder = Path(next(ln for ln in out.splitlines() if ln.startswith("run folder: "))[len("run folder: ") :])
         assert f"alpha = {alpha}" in (folder / "config.toml").read_text()
     names = sorted(p.name for p in root.iterdir())
     assert len(names) == 2 and not any(n.startswith(".") for n in names)
@@ -190,8 +200,7 @@ def test_sighup_is_handled_like_sigterm(small_run, tmp_path, monkeypatch):
 def test_sigterm_from_outside(tmp_path):
     """A real SIGTERM from another process while the sweep runs: exit 143, one line, nothing left."""
     root = tmp_path / "out"
-    p = subprocess.Popen(_sweep_cmd(root, "output.run_id=t"), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True)
+    p = subprocess.Popen(_sweep_cmd(root, "output.run_id=t"), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     while time.time() < deadline and not (root / f"{STAGING_PREFIX}t").exists():
         time.sleep(0.05)
@@ -270,9 +279,11 @@ def test_failed_fits_are_marked_not_ranked(small_run, tmp_path, monkeypatch):
         out = original(self, c, j, q0, w0, *a, **k)
         bad = np.asarray(c) == target
         bad &= np.cumsum(bad) <= 12  # some of its lanes, in every pass
-        return out._replace(status=np.where(bad, NON_FINITE, out.status),
-                            objective=np.where(bad, np.nan, out.objective),
-                            solver_objective=np.where(bad, np.nan, out.solver_objective))
+        return out._replace(
+            status=np.where(bad, NON_FINITE, out.status),
+            objective=np.where(bad, np.nan, out.objective),
+            solver_objective=np.where(bad, np.nan, out.solver_objective),
+        )
 
     monkeypatch.setattr(jaxcath.fit.LaneSolver, "solve", solve)
     root = tmp_path / "out"
@@ -335,8 +346,9 @@ BAD_VALUES = [
 @pytest.mark.parametrize("override,fragments", BAD_VALUES, ids=[o[:40] for o, _ in BAD_VALUES])
 def test_bad_value_is_one_line_before_any_work(tmp_path, no_compile, override, fragments):
     root = tmp_path / "out"
-    rc, out, err = run_cli(["sweep", f"output.root={root}", override] if not override.startswith("output.root=")
-                           else ["sweep", override])
+    rc, out, err = run_cli(
+        ["sweep", f"output.root={root}", override] if not override.startswith("output.root=") else ["sweep", override]
+    )
     _one_line_error(rc, out, err, *fragments)
     _nothing_under(root)
 
@@ -351,8 +363,16 @@ def test_spacing_against_the_centre_line_length(tmp_path, no_compile):
 
     mesh = tmp_path / "tube.stl"
     trimesh.creation.cylinder(radius=12.0, height=120.0, sections=48).export(mesh)
-    rc, out, err = run_cli(["sweep", f"aorta.mesh={mesh}", "aorta.start=0,0,-55", "aorta.end=0,0,55",
-                            "aorta.spacing_mm=40", f"output.root={tmp_path / 'out'}"])
+    rc, out, err = run_cli(
+        [
+            "sweep",
+            f"aorta.mesh={mesh}",
+            "aorta.start=0,0,-55",
+            "aorta.end=0,0,55",
+            "aorta.spacing_mm=40",
+            f"output.root={tmp_path / 'out'}",
+        ]
+    )
     _one_line_error(rc, out, err, "aorta.spacing_mm=40", "at least 5")
     _nothing_under(tmp_path / "out")
 
@@ -381,10 +401,17 @@ def test_design_only_is_built_from_the_names(no_compile):
     assert count_configurations(cfg.components, cfg.design) == 2
 
 
-@pytest.mark.parametrize("overrides", [[], ["design.max_actuators=1"], ["design.max_actuators=3"],
-                                       ["design.length_step_mm=20", "design.intrusion_limit_mm=100"],
-                                       ["design.min_actuators=2", "design.length_step_mm=5"],
-                                       ["design.intrusion_limit_mm=30"]])
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        [],
+        ["design.max_actuators=1"],
+        ["design.max_actuators=3"],
+        ["design.length_step_mm=20", "design.intrusion_limit_mm=100"],
+        ["design.min_actuators=2", "design.length_step_mm=5"],
+        ["design.intrusion_limit_mm=30"],
+    ],
+)
 def test_configuration_count_equals_the_enumeration(overrides):
     from jaxcath.catheter.design import enumerate_configurations
     from jaxcath.config import load_config
@@ -439,9 +466,11 @@ def _arrays(run: Path) -> dict:
 
 TAMPERING = {
     "edited config (valve 6 -> 30 mm)": lambda run: (run / "config.toml").write_text(
-        (run / "config.toml").read_text().replace("diameter_mm = 6.0", "diameter_mm = 30.0")),
+        (run / "config.toml").read_text().replace("diameter_mm = 6.0", "diameter_mm = 30.0")
+    ),
     "truncated trajectories": lambda run: (run / "trajectories.npz").write_bytes(
-        (run / "trajectories.npz").read_bytes()[:5000]),
+        (run / "trajectories.npz").read_bytes()[:5000]
+    ),
     "no manifest checksums": lambda run: (run / "manifest.json").write_text("{}"),
     "manifest not JSON": lambda run: (run / "manifest.json").write_text("{nope"),
 }
@@ -507,8 +536,12 @@ def _scale_penetration(run: Path) -> None:
 
 LOAD_TAMPERING = {
     "penetration scaled": (_scale_penetration, "results.zarr"),
-    "alpha edited": (lambda run: (run / "config.toml").write_text(
-        (run / "config.toml").read_text().replace("alpha = 0.7", "alpha = 0.2")), "config.toml"),
+    "alpha edited": (
+        lambda run: (run / "config.toml").write_text(
+            (run / "config.toml").read_text().replace("alpha = 0.7", "alpha = 0.2")
+        ),
+        "config.toml",
+    ),
 }
 
 
@@ -600,8 +633,9 @@ _CACHE_CHILD = textwrap.dedent("""
 
 def _cache_child(folder: Path, mode: str) -> list[str]:
     env = dict(os.environ, JAX_PLATFORMS="cpu")
-    p = subprocess.run([sys.executable, "-c", _CACHE_CHILD, str(folder), mode], capture_output=True, text=True,
-                       env=env, timeout=120)
+    p = subprocess.run(
+        [sys.executable, "-c", _CACHE_CHILD, str(folder), mode], capture_output=True, text=True, env=env, timeout=120
+    )
     assert p.returncode == 0, p.stderr
     return p.stdout.split()
 
@@ -672,9 +706,18 @@ def test_results_do_not_depend_on_the_device_count(tmp_path):
     for devices, workers in runs:
         env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
         out = tmp_path / f"d{devices}.npz"
-        procs.append((out, subprocess.Popen(
-            [sys.executable, "-c", _DEVICES_CHILD, str(devices), str(workers), str(out), *SMALL_OVERRIDES],
-            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)))
+        procs.append(
+            (
+                out,
+                subprocess.Popen(
+                    [sys.executable, "-c", _DEVICES_CHILD, str(devices), str(workers), str(out), *SMALL_OVERRIDES],
+                    env=env,
+                    stdout=subprocess.PIPE,
+                    stderr=subprocess.PIPE,
+                    text=True,
+                ),
+            )
+        )
     for out, p in procs:
         _, err = p.communicate(timeout=600)
         assert p.returncode == 0, err

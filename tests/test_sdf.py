@@ -198,8 +198,9 @@ def test_trilinear_equals_numpy_twin(shape):
     p = rng.uniform(box[0] - pad, box[1] + pad, size=(300, 3))  # some beyond the grid (clamped)
     nodes = grid.origin + grid.spacing * np.array([[0, 0, 0], [3, 4, 5], np.array(grid.values.shape) - 1])
     p = np.concatenate([p, nodes, box[1][None] + 0.3])
-    np.testing.assert_allclose(sample(grid, p), numpy_trilinear(grid.values, grid.origin, grid.spacing, p),
-                               rtol=0, atol=1e-10)
+    np.testing.assert_allclose(
+        sample(grid, p), numpy_trilinear(grid.values, grid.origin, grid.spacing, p), rtol=0, atol=1e-10
+    )
     # on a voxel centre, the voxel's value
     np.testing.assert_allclose(sample(grid, nodes[1:2]), grid.values[3, 4, 5], rtol=0, atol=1e-10)
 
@@ -212,8 +213,9 @@ def test_dtype_follows_points(shape):
     s64 = sample_sdf(jnp.asarray(grid.values), grid.origin, grid.spacing, jnp.asarray(p, jnp.float64))
     assert s32.dtype == jnp.float32 and s64.dtype == jnp.float64 and s32.shape == (2,)
     np.testing.assert_allclose(np.asarray(s32), np.asarray(s64), atol=1e-4)
-    pen = sdf_penetration(jnp.asarray(grid.values), grid.origin, grid.spacing, jnp.asarray(p, jnp.float32),
-                          jnp.ones(2, bool))
+    pen = sdf_penetration(
+        jnp.asarray(grid.values), grid.origin, grid.spacing, jnp.asarray(p, jnp.float32), jnp.ones(2, bool)
+    )
     assert pen.dtype == jnp.float32 and pen.shape == ()
 
 
@@ -225,8 +227,9 @@ def test_jit_equals_eager(shape):
     p = jnp.asarray(rng.uniform(box[0], box[1], size=(7, 50, 3)))
     m = jnp.asarray(rng.uniform(size=(7, 50)) < 0.8)
     vals, o, h = jnp.asarray(grid.values), jnp.asarray(grid.origin), jnp.asarray(grid.spacing)
-    np.testing.assert_allclose(np.asarray(jax.jit(sample_sdf)(vals, o, h, p)), np.asarray(sample_sdf(vals, o, h, p)),
-                               rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(jax.jit(sample_sdf)(vals, o, h, p)), np.asarray(sample_sdf(vals, o, h, p)), rtol=1e-12, atol=1e-12
+    )
     for k in (None, 4.0):
         eager = sdf_penetration(vals, o, h, p, m, k)
         jitted = jax.jit(lambda v, o, h, p, m, k=k: sdf_penetration(v, o, h, p, m, k))(vals, o, h, p, m)
@@ -276,11 +279,14 @@ def test_penetration_zero_inside_and_closed_form_outside(shape):
     mask = jnp.ones(len(pts), bool).at[:5].set(False)
     pen5 = float(_penetration(vals, grid.origin, grid.spacing, junk, mask))
     five = jnp.asarray(np.asarray(pts)[:5])
-    assert pen5 == pytest.approx(pen - float(_penetration(vals, grid.origin, grid.spacing, five, jnp.ones(5, bool))),
-                                 rel=1e-9)
+    assert pen5 == pytest.approx(
+        pen - float(_penetration(vals, grid.origin, grid.spacing, five, jnp.ones(5, bool))), rel=1e-9
+    )
     # the smooth form lies above the hard one and approaches it
-    soft = [float(_penetration(vals, grid.origin, grid.spacing, pts, jnp.ones(len(pts), bool), k))
-            for k in (2.0, 20.0, 200.0)]
+    soft = [
+        float(_penetration(vals, grid.origin, grid.spacing, pts, jnp.ones(len(pts), bool), k))
+        for k in (2.0, 20.0, 200.0)
+    ]
     assert soft[0] > soft[1] > soft[2] > pen
     assert soft[2] == pytest.approx(pen, rel=1e-3)
 
@@ -297,8 +303,12 @@ def _cell_interior_points(grid, rng, sd, n, lo, hi, margin=0.05):
 def test_gradient_matches_central_differences(shape, sharpness):
     _, _, sd, grid, _ = shape
     rng = np.random.default_rng(6)
-    p = np.concatenate([_cell_interior_points(grid, rng, sd, 6, 0.3, BAND - 0.5),     # outside
-                        _cell_interior_points(grid, rng, sd, 4, -BAND + 0.5, -0.3)])  # inside
+    p = np.concatenate(
+        [
+            _cell_interior_points(grid, rng, sd, 6, 0.3, BAND - 0.5),  # outside
+            _cell_interior_points(grid, rng, sd, 4, -BAND + 0.5, -0.3),
+        ]
+    )  # inside
     mask = np.ones(len(p), bool)
     vals = jnp.asarray(grid.values, jnp.float64)
     f = jax.jit(lambda x: sdf_penetration(vals, grid.origin, grid.spacing, x, jnp.asarray(mask), sharpness))
@@ -327,8 +337,11 @@ def test_gradient_finite_everywhere(shape):
     mask[-1] = False  # a NaN padding vertex, masked out
     vals = jnp.asarray(grid.values)
     for k in (None, 5.0):
-        g = np.asarray(jax.jit(jax.grad(lambda x, k=k: sdf_penetration(vals, grid.origin, grid.spacing, x,
-                                                                         jnp.asarray(mask), k)))(jnp.asarray(p)))
+        g = np.asarray(
+            jax.jit(jax.grad(lambda x, k=k: sdf_penetration(vals, grid.origin, grid.spacing, x, jnp.asarray(mask), k)))(
+                jnp.asarray(p)
+            )
+        )
         assert np.all(np.isfinite(g))
         assert np.all(g[-1] == 0.0)
         assert np.all(g[-3:-1] == 0.0)  # clamped beyond the grid: no gradient across its edge

@@ -79,9 +79,19 @@ def vertex_run(surface_run):  # after surface_run: the fit and gradient programs
 
 def _rows(dp, batch, meshes, c, p):
     """design_rows of configuration c at parameters p (NPAR,), as numpy."""
-    out = design_rows(jnp.asarray(p, jnp.float64), dp.length_of[c], dp.diameter_of[c], batch.sample_part[c],
-                      dp.sample_frac[c], meshes.ring_part[c], dp.ring_frac[c], dp.vertex_part[c],
-                      dp.radial_unit[c], batch.actuator_mask[c], len(dp.names) - 1)
+    out = design_rows(
+        jnp.asarray(p, jnp.float64),
+        dp.length_of[c],
+        dp.diameter_of[c],
+        batch.sample_part[c],
+        dp.sample_frac[c],
+        meshes.ring_part[c],
+        dp.ring_frac[c],
+        dp.vertex_part[c],
+        dp.radial_unit[c],
+        batch.actuator_mask[c],
+        len(dp.names) - 1,
+    )
     return [np.asarray(x) for x in out]
 
 
@@ -95,8 +105,9 @@ ROW_NAMES = ("part_length", "sample_s", "kappa_max", "ring_s", "radial")
 def _pack(names, comps, design):
     configs = [configuration_from_name(n, comps, design) for n in names]
     K = design.max_actuators
-    return pack_designs(configs, design, n_parts=3 * K + 3, n_actuators=K), pack_meshes(configs,
-                                                                                          design.mesh_resolution_mm)
+    return pack_designs(configs, design, n_parts=3 * K + 3, n_actuators=K), pack_meshes(
+        configs, design.mesh_resolution_mm
+    )
 
 
 # ----------------------------------------------------------------------------- 1. design rows
@@ -139,8 +150,12 @@ def test_design_rows_at_perturbed_parameters_are_the_perturbed_configuration(cha
         new_design = DesignConfig(delta_mm=21.0)
     b2, m2 = _pack([new_name], new_comps, new_design)
     # the topology the gradient holds fixed is unchanged by this perturbation
-    for a, b in ((batch.sample_part, b2.sample_part), (meshes.part, m2.part), (meshes.ring, m2.ring),
-                 (meshes.ring_part, m2.ring_part)):
+    for a, b in (
+        (batch.sample_part, b2.sample_part),
+        (meshes.part, m2.part),
+        (meshes.ring, m2.ring),
+        (meshes.ring_part, m2.ring_part),
+    ):
         np.testing.assert_array_equal(a, b)
     got = _rows(dp, batch, meshes, 0, p)
     for row, a, b in zip(ROW_NAMES, got, _packed(b2, m2, 0)):
@@ -181,8 +196,12 @@ def test_canonical_roll_keeps_the_centre_line_and_fixes_the_gauge():
     origin = jnp.asarray([1.0, -2.0, 3.0])
     for c in range(2):
         L = jnp.asarray(batch.actuator_length[c])
-        rows = (jnp.asarray(batch.part_length[c]), jnp.asarray(batch.part_actuator[c]),
-                jnp.asarray(batch.sample_part[c]), jnp.asarray(batch.sample_s[c]))
+        rows = (
+            jnp.asarray(batch.part_length[c]),
+            jnp.asarray(batch.part_actuator[c]),
+            jnp.asarray(batch.sample_part[c]),
+            jnp.asarray(batch.sample_s[c]),
+        )
         for seed in range(5):
             q, w = _roll_inputs(seed)
             w = jnp.where(jnp.asarray(batch.actuator_mask[c])[:, None], w, 0.0)
@@ -190,8 +209,9 @@ def test_canonical_roll_keeps_the_centre_line_and_fixes_the_gauge():
             np.testing.assert_allclose(np.linalg.norm(q1), 1.0, atol=1e-12)
             assert float(q1[0]) >= 0
             # the same centre line (the catheter's shape in the world) ...
-            np.testing.assert_allclose(_centre_line(q1, origin, w1, *rows), _centre_line(q, origin, w, *rows),
-                                       atol=1e-9)
+            np.testing.assert_allclose(
+                _centre_line(q1, origin, w1, *rows), _centre_line(q, origin, w, *rows), atol=1e-9
+            )
             # ... the same bending magnitudes, with sum_k L_k w_k along +v ...
             np.testing.assert_allclose(np.linalg.norm(w1, axis=1), np.linalg.norm(w, axis=1), atol=1e-12)
             total = np.asarray(jnp.sum(L[:, None] * w1, axis=0))
@@ -243,7 +263,7 @@ def test_canonical_roll_gradients():
 
 def _interior(cl):
     n = len(cl)
-    return cl[n // 6: n - n // 6]  # away from the capped ends
+    return cl[n // 6 : n - n // 6]  # away from the capped ends
 
 
 def test_radius_scale_scales_the_inscribed_radius(aorta):
@@ -294,9 +314,15 @@ def test_transforms_identity_and_order(aorta):
     np.testing.assert_allclose(loaded.centerline, both.centerline, atol=1e-9)
 
 
-@pytest.mark.parametrize("override,key", [("aorta.scale=0", "aorta.scale"), ("aorta.scale=-1", "aorta.scale"),
-                                          ("aorta.radius_scale=5", "aorta.radius_scale"),
-                                          ("aorta.scale=nan", "aorta.scale")])
+@pytest.mark.parametrize(
+    "override,key",
+    [
+        ("aorta.scale=0", "aorta.scale"),
+        ("aorta.scale=-1", "aorta.scale"),
+        ("aorta.radius_scale=5", "aorta.radius_scale"),
+        ("aorta.scale=nan", "aorta.scale"),
+    ],
+)
 def test_anatomy_scale_out_of_range(override, key):
     with pytest.raises(JaxcathError) as exc:
         load_config(None, [override])
@@ -355,9 +381,15 @@ def _structure(result):
     """What the gradient holds fixed: positions, sample and mesh counts, each window's points."""
     s = arc_length(result.aorta.centerline)
     window = np.searchsorted(s, s[result.j] + result.batch.length[result.c] + 1e-3, side="right") - result.j
-    return {"c": result.c, "j": result.j, "samples": result.batch.sample_mask.sum(1),
-            "vertices": result.mesh_batch().mask.sum(1), "rings": result.mesh_batch().ring_s.shape,
-            "sample_part": result.batch.sample_part, "window": window}
+    return {
+        "c": result.c,
+        "j": result.j,
+        "samples": result.batch.sample_mask.sum(1),
+        "vertices": result.mesh_batch().mask.sum(1),
+        "rings": result.mesh_batch().ring_s.shape,
+        "sample_part": result.batch.sample_part,
+        "window": window,
+    }
 
 
 # Central differences of whole re-sweeps (new positions, windows, starts, fits and eq. 10) at
@@ -417,8 +449,17 @@ def test_off_grid_configuration_names():
     c = configuration_from_name("mvmif-23.4-11.2", comps, design)
     assert c.actuator_lengths_mm == (23.4, 11.2)
     assert c.name == "mvmif-23.4-11.2" and c.family == 2
-    assert [p.kind for p in c.parts] == ["spacer", "actuator", "spacer", "valve", "spacer", "actuator", "spacer",
-                                         "ivus", "force"]
+    assert [p.kind for p in c.parts] == [
+        "spacer",
+        "actuator",
+        "spacer",
+        "valve",
+        "spacer",
+        "actuator",
+        "spacer",
+        "ivus",
+        "force",
+    ]
     # on-grid lengths written with decimals are the grid's configuration
     assert configuration_from_name("mvmif-20.0-10.00", comps, design).name == "mvmif-20-10"
     # and through the config
@@ -427,8 +468,9 @@ def test_off_grid_configuration_names():
     np.testing.assert_allclose(batch.actuator_length[0], [23.4, 11.2])
 
 
-@pytest.mark.parametrize("name,fragment", [("mvmif-95-10", "95"), ("mvmif-23.4-9.9", "9.9"),
-                                           ("vmif-5", "5"), ("mmvif-30-90.5", "90.5")])
+@pytest.mark.parametrize(
+    "name,fragment", [("mvmif-95-10", "95"), ("mvmif-23.4-9.9", "9.9"), ("vmif-5", "5"), ("mmvif-30-90.5", "90.5")]
+)
 def test_off_grid_names_out_of_range(name, fragment):
     with pytest.raises(JaxcathError) as exc:
         configuration_from_name(name, ComponentsConfig(), DesignConfig())
@@ -488,11 +530,18 @@ def test_cli_sensitivity_folder(cli_run):
     (folder,) = list(root.iterdir())
     assert folder.name.startswith("sensitivity-")
     assert f"run folder: {folder}" in out
-    assert {p.name for p in folder.iterdir()} == {"sensitivity.csv", "sensitivity.png", "scores.csv", "config.toml",
-                                                  "manifest.json"}
+    assert {p.name for p in folder.iterdir()} == {
+        "sensitivity.csv",
+        "sensitivity.png",
+        "scores.csv",
+        "config.toml",
+        "manifest.json",
+    }
     text = (folder / "sensitivity.csv").read_text()
-    assert text.splitlines()[0] == "name,parameter,value,unit,d_p,theta_rad,grad_d_p,grad_theta,grad_score," \
-                                   "elasticity_score"
+    assert (
+        text.splitlines()[0] == "name,parameter,value,unit,d_p,theta_rad,grad_d_p,grad_theta,grad_score,"
+        "elasticity_score"
+    )
     with open(folder / "sensitivity.csv") as fh:
         rows = list(csv.DictReader(fh))
     by_name = {n: [r for r in rows if r["name"] == n] for n in NAMES}

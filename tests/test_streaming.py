@@ -26,13 +26,23 @@ pytestmark = pytest.mark.slow  # sweeps in child processes killed and resumed, D
 ROOT = Path(__file__).resolve().parents[1]
 #: Four configurations in blocks of one: four blocks, so a kill can land between any two.
 NAMES = "vmif-20,mmvif-40-10,mvmif-20-10,vmif-10"
-BASE = [o for o in SMALL_OVERRIDES if not o.startswith("design.only=")] + [f"design.only={NAMES}",
-                                                                          "output.block_configs=1"]
+BASE = [o for o in SMALL_OVERRIDES if not o.startswith("design.only=")] + [
+    f"design.only={NAMES}",
+    "output.block_configs=1",
+]
 
 
 def _cmd(root: Path, run_id: str, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "jaxcath.cli", "sweep", *BASE, f"output.root={root}", f"output.run_id={run_id}",
-            *extra]
+    return [
+        sys.executable,
+        "-m",
+        "jaxcath.cli",
+        "sweep",
+        *BASE,
+        f"output.root={root}",
+        f"output.run_id={run_id}",
+        *extra,
+    ]
 
 
 def _run(root, run_id, *extra):
@@ -40,8 +50,11 @@ def _run(root, run_id, *extra):
 
 
 def _results(folder: Path) -> dict:
-    return {"scores": (folder / "scores.csv").read_bytes(), "npz": (folder / "trajectories.npz").read_bytes(),
-            "zarr": tree_hash(folder / "results.zarr")}
+    return {
+        "scores": (folder / "scores.csv").read_bytes(),
+        "npz": (folder / "trajectories.npz").read_bytes(),
+        "zarr": tree_hash(folder / "results.zarr"),
+    }
 
 
 @pytest.fixture(scope="module")
@@ -54,8 +67,7 @@ def uninterrupted(tmp_path_factory):
 
 def _kill_when(root: Path, run_id: str, ready, *extra) -> None:
     """Start the sweep, SIGKILL it as soon as ``ready(staging)`` holds."""
-    proc = subprocess.Popen(_cmd(root, run_id, *extra), cwd=ROOT, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(_cmd(root, run_id, *extra), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     staging = root / f".tmp-{run_id}"
     try:
         t0 = time.time()
@@ -68,10 +80,13 @@ def _kill_when(root: Path, run_id: str, ready, *extra) -> None:
         proc.wait()
 
 
-@pytest.mark.parametrize("point, ready, at_least", [
-    ("fit", lambda s: (s / ".resume" / "block-0.json").exists(), 1),
-    ("write", lambda s: (s / "scores.csv").exists(), 4),
-])
+@pytest.mark.parametrize(
+    "point, ready, at_least",
+    [
+        ("fit", lambda s: (s / ".resume" / "block-0.json").exists(), 1),
+        ("write", lambda s: (s / "scores.csv").exists(), 4),
+    ],
+)
 def test_killed_at_any_stage_resumes_to_the_same_bytes(uninterrupted, point, ready, at_least):
     """SIGKILL while block 2 is fitted, or while the folder is written: the same command
     finishes from the kept blocks, byte for byte. (A kill before the first block: the next run
@@ -175,9 +190,13 @@ def test_dask_cohort_equals_the_serial_one(tmp_path):
     """A 2-worker LocalCluster and the serial cohort give byte-identical cohort.csv and patient
     results."""
     pytest.importorskip("distributed")
-    args = ["cohort", "design.only=vmif-10,mvmif-20-10", *[o for o in SMALL_OVERRIDES
-                                                           if not o.startswith("design.only=")],
-            f"output.root={tmp_path}", "output.figures=false"]
+    args = [
+        "cohort",
+        "design.only=vmif-10,mvmif-20-10",
+        *[o for o in SMALL_OVERRIDES if not o.startswith("design.only=")],
+        f"output.root={tmp_path}",
+        "output.figures=false",
+    ]
     pats = ["--patients", "builtin:0", "builtin:1"]
     out, err = io.StringIO(), io.StringIO()
     with redirect_stdout(out), redirect_stderr(err):
@@ -194,14 +213,22 @@ def test_dask_cohort_equals_the_serial_one(tmp_path):
 
 def test_a_killed_cohort_resumes_its_finished_patients(tmp_path):
     """SIGKILL after the first patient: the rerun does not redo it and writes the same table."""
-    args = [sys.executable, "-m", "jaxcath.cli", "cohort", "design.only=vmif-10",
-            *[o for o in SMALL_OVERRIDES if not o.startswith("design.only=")], f"output.root={tmp_path}",
-            "output.figures=false"]
+    args = [
+        sys.executable,
+        "-m",
+        "jaxcath.cli",
+        "cohort",
+        "design.only=vmif-10",
+        *[o for o in SMALL_OVERRIDES if not o.startswith("design.only=")],
+        f"output.root={tmp_path}",
+        "output.figures=false",
+    ]
     pats = ["--patients", "builtin:0", "builtin:1"]
     full = subprocess.run([*args, "output.run_id=full", *pats], capture_output=True, text=True, cwd=ROOT)
     assert full.returncode == 0, full.stderr
-    proc = subprocess.Popen([*args, "output.run_id=k", *pats], cwd=ROOT, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [*args, "output.run_id=k", *pats], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     marker = tmp_path / ".tmp-k" / ".resume" / "block-patient-builtin-0.json"
     t0 = time.time()
     while not marker.exists():
@@ -221,8 +248,13 @@ def test_a_large_run_without_trajectories_still_exports(small_run, tmp_path, cap
     jaxcath export poses the catheter from results.zarr, equal to the npz run's export."""
     import trimesh
 
-    args = [*SMALL_OVERRIDES, f"output.root={tmp_path}", "output.run_id=z", "output.trajectories=no",
-            "output.figures=false"]
+    args = [
+        *SMALL_OVERRIDES,
+        f"output.root={tmp_path}",
+        "output.run_id=z",
+        "output.trajectories=no",
+        "output.figures=false",
+    ]
     assert cli.main(["sweep", *args]) == 0
     assert not (tmp_path / "z" / "trajectories.npz").exists() and (tmp_path / "z" / "results.zarr").is_dir()
     for run, out in ((tmp_path / "z", tmp_path / "a.ply"), (small_run.folder, tmp_path / "b.ply")):
@@ -231,8 +263,12 @@ def test_a_large_run_without_trajectories_still_exports(small_run, tmp_path, cap
     a, b = (trimesh.load(tmp_path / f, process=False) for f in ("a.ply", "b.ply"))
     np.testing.assert_allclose(a.vertices, b.vertices, atol=1e-4)  # the centre line is re-read at 1 um
     (tmp_path / "z" / "results.zarr" / "penetration" / "zarr.json").write_text("{}")  # damaged
-    assert cli.main(["export", str(tmp_path / "z"), "--name", "mvmif-20-10", "--position", "2", "-o",
-                     str(tmp_path / "c.ply")]) == 2
+    assert (
+        cli.main(
+            ["export", str(tmp_path / "z"), "--name", "mvmif-20-10", "--position", "2", "-o", str(tmp_path / "c.ply")]
+        )
+        == 2
+    )
     assert "checksum" in capsys.readouterr().err and not (tmp_path / "c.ply").exists()
 
 
@@ -364,8 +400,10 @@ def _toy_store(folder: Path, blocks: int = 3):
     store = ResultStore(folder, "fp", [f"c{k}" for k in range(blocks)], 3, 2, 1)
     rng = np.random.default_rng(0)
     for k in range(blocks):
-        grids = {n: (rng.random((1, 3) + trailing_shape(kind, 2)) * 9).astype(dtype)
-                 for n, (dtype, _fill, kind) in GRID_FIELDS.items()}
+        grids = {
+            n: (rng.random((1, 3) + trailing_shape(kind, 2)) * 9).astype(dtype)
+            for n, (dtype, _fill, kind) in GRID_FIELDS.items()
+        }
         grids["n_outside"][:] = 0  # all fill values: Zarr writes no chunk file, recorded as None
         store.write_block(k, grids, {"lanes": 1})
     return store
@@ -433,11 +471,16 @@ def test_a_full_small_disk_is_one_line_and_the_same_command_resumes(uninterrupte
     root, want = uninterrupted
     mnt = tmp_path / "disk"
     mnt.mkdir()
-    mount = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mnt)], capture_output=True,
-                           text=True) if shutil.which("mount") else None
+    mount = (
+        subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mnt)], capture_output=True, text=True)
+        if shutil.which("mount")
+        else None
+    )
     if mount is None or mount.returncode != 0:
-        pytest.skip("cannot mount a tmpfs here (needs root and mount); "
-                    "test_robustness.py::test_a_full_disk_while_writing_is_one_line_and_resumes injects ENOSPC")
+        pytest.skip(
+            "cannot mount a tmpfs here (needs root and mount); "
+            "test_robustness.py::test_a_full_disk_while_writing_is_one_line_and_resumes injects ENOSPC"
+        )
     try:
         p = _run(mnt, "d", "output.figures=false")
         lines = [ln for ln in p.stderr.splitlines() if ln.startswith("jaxcath:")]

@@ -46,14 +46,17 @@ def test_parse_spec_forms():
     assert parse_spec(f"synthaorta:{SYNTH}#1") == (DS, 1)  # the parent folder works too
 
 
-@pytest.mark.parametrize("spec, match", [
-    ("synthaorta:{S}", "missing the case number"),
-    ("synthaorta:{S}#x", "not an integer"),
-    ("synthaorta:{S}#7", "available cases: 1, 2, 3"),
-    ("synthaorta:/no/such/folder#1", "does not exist"),
-    ("synthaorta:{S}/SynthAortaDataset/MeshNodes#1", "not a SynthAorta dataset folder"),
-    ("stl:{S}#1", "synthaorta:PATH#N"),
-])
+@pytest.mark.parametrize(
+    "spec, match",
+    [
+        ("synthaorta:{S}", "missing the case number"),
+        ("synthaorta:{S}#x", "not an integer"),
+        ("synthaorta:{S}#7", "available cases: 1, 2, 3"),
+        ("synthaorta:/no/such/folder#1", "does not exist"),
+        ("synthaorta:{S}/SynthAortaDataset/MeshNodes#1", "not a SynthAorta dataset folder"),
+        ("stl:{S}#1", "synthaorta:PATH#N"),
+    ],
+)
 def test_parse_spec_errors(spec, match):
     from jaxcath.anatomy.synthaorta import parse_spec
 
@@ -121,8 +124,7 @@ def test_flat_closed_ends(cases):
             assert e.radius == pytest.approx(c.skeleton_radii[k], rel=0.15)
         # the two widest are the main aorta's ends
         main_ends = {int(c.main_nodes[0]), int(c.main_nodes[-1])}
-        widest = {int(leaves[np.argmin(np.linalg.norm(c.skeleton[leaves] - e.centre, axis=1))])
-                  for e in ends[:2]}
+        widest = {int(leaves[np.argmin(np.linalg.norm(c.skeleton[leaves] - e.centre, axis=1))]) for e in ends[:2]}
         assert widest == main_ends
 
 

@@ -48,8 +48,11 @@ def vtk_arrays(data) -> dict[str, np.ndarray]:
     out = {}
     for i in range(data.GetNumberOfArrays()):
         a = data.GetAbstractArray(i)
-        out[a.GetName()] = vtk_to_numpy(a).reshape(a.GetNumberOfTuples(), -1).squeeze(axis=1) \
-            if a.GetNumberOfComponents() == 1 else vtk_to_numpy(a).reshape(a.GetNumberOfTuples(), -1)
+        out[a.GetName()] = (
+            vtk_to_numpy(a).reshape(a.GetNumberOfTuples(), -1).squeeze(axis=1)
+            if a.GetNumberOfComponents() == 1
+            else vtk_to_numpy(a).reshape(a.GetNumberOfTuples(), -1)
+        )
     return out
 
 
@@ -91,12 +94,19 @@ def vtk_polydata(v: np.ndarray, f: np.ndarray, lines=None, point_data=None) -> v
 # write_vtp -> VTK
 # --------------------------------------------------------------------------------------------
 
-ENCODINGS = [dict(encoding="ascii"), dict(encoding="binary"), dict(encoding="appended"),
-             dict(encoding="appended-base64"), dict(encoding="binary", compress=True),
-             dict(encoding="appended", compress=True), dict(encoding="appended-base64", compress=True),
-             dict(encoding="binary", compress=True, block_size=40),  # several zlib blocks per array
-             dict(encoding="appended", compress=True, block_size=40, header_type="UInt32"),
-             dict(encoding="binary", header_type="UInt32"), dict(encoding="appended-base64", header_type="UInt32")]
+ENCODINGS = [
+    dict(encoding="ascii"),
+    dict(encoding="binary"),
+    dict(encoding="appended"),
+    dict(encoding="appended-base64"),
+    dict(encoding="binary", compress=True),
+    dict(encoding="appended", compress=True),
+    dict(encoding="appended-base64", compress=True),
+    dict(encoding="binary", compress=True, block_size=40),  # several zlib blocks per array
+    dict(encoding="appended", compress=True, block_size=40, header_type="UInt32"),
+    dict(encoding="binary", header_type="UInt32"),
+    dict(encoding="appended-base64", header_type="UInt32"),
+]
 
 
 def _sample():
@@ -104,12 +114,21 @@ def _sample():
     v = rng.normal(size=(12, 3)) * 10
     f = np.array([[0, 1, 2], [2, 3, 0], [4, 5, 6], [6, 7, 4]])
     lines = [np.array([8, 9, 10]), np.array([10, 11])]
-    point_data = {"value": rng.normal(size=12), "vector": rng.normal(size=(12, 3)),
-                  "count": rng.integers(-5, 50, 12), "flag": rng.random(12) > 0.5}
+    point_data = {
+        "value": rng.normal(size=12),
+        "vector": rng.normal(size=(12, 3)),
+        "count": rng.integers(-5, 50, 12),
+        "flag": rng.random(12) > 0.5,
+    }
     # one row per cell, lines first, then triangles
     cell_data = {"cell_id": np.arange(6) * 10, "pair": rng.normal(size=(6, 2))}
-    field_data = {"penetration_mm2": np.float64(2.5), "n_outside": np.int64(17), "series": np.linspace(0, 1, 4),
-                  "table": rng.normal(size=(2, 3)), "ok": np.array([True, False])}
+    field_data = {
+        "penetration_mm2": np.float64(2.5),
+        "n_outside": np.int64(17),
+        "series": np.linspace(0, 1, 4),
+        "table": rng.normal(size=(2, 3)),
+        "ok": np.array([True, False]),
+    }
     return v, f, lines, point_data, cell_data, field_data
 
 
@@ -124,8 +143,11 @@ def test_write_vtp_data_arrays_read_by_vtk(tmp_path, kw):
     assert [c.tolist() for c in vtk_cells(poly.GetLines())] == [ln.tolist() for ln in lines]
     # VTK's cell order: lines (VTK_POLY_LINE, VTK_LINE for two points) before polys (VTK_TRIANGLE)
     assert [poly.GetCellType(i) for i in range(poly.GetNumberOfCells())] == [4, 3, 5, 5, 5, 5]
-    for data, want in ((poly.GetPointData(), point_data), (poly.GetCellData(), cell_data),
-                       (poly.GetFieldData(), {k: np.atleast_1d(a) for k, a in field_data.items()})):
+    for data, want in (
+        (poly.GetPointData(), point_data),
+        (poly.GetCellData(), cell_data),
+        (poly.GetFieldData(), {k: np.atleast_1d(a) for k, a in field_data.items()}),
+    ):
         got = vtk_arrays(data)
         assert list(got) == list(want)
         for name, a in want.items():
@@ -159,17 +181,23 @@ def test_write_vtp_data_array_errors(tmp_path):
 # VTK's writer -> parse_vtp
 # --------------------------------------------------------------------------------------------
 
+
 def _vtk_writer_modes():
     modes = []
     for header in ("UInt32", "UInt64"):
-        modes += [("ascii", False, False, header), ("binary", False, False, header), ("binary", True, False, header),
-                  ("appended", False, False, header), ("appended", True, False, header),
-                  ("appended", False, True, header), ("appended", True, True, header)]
+        modes += [
+            ("ascii", False, False, header),
+            ("binary", False, False, header),
+            ("binary", True, False, header),
+            ("appended", False, False, header),
+            ("appended", True, False, header),
+            ("appended", False, True, header),
+            ("appended", True, True, header),
+        ]
     return modes
 
 
-@pytest.mark.parametrize("mode,zlib,encode,header", _vtk_writer_modes(),
-                         ids=lambda x: str(x))
+@pytest.mark.parametrize("mode,zlib,encode,header", _vtk_writer_modes(), ids=lambda x: str(x))
 def test_parse_vtp_reads_vtk_writer_files(tmp_path, mode, zlib, encode, header):
     sphere = trimesh.creation.icosphere(subdivisions=2, radius=12.0)
     v, f = np.asarray(sphere.vertices), np.asarray(sphere.faces)
@@ -199,6 +227,7 @@ def test_parse_vtp_reads_vtk_writer_files(tmp_path, mode, zlib, encode, header):
 # --------------------------------------------------------------------------------------------
 # the contact map against a brute-force twin
 # --------------------------------------------------------------------------------------------
+
 
 def _brute_contact_map(wall_v, wall_f, verts, mask):
     """Outside a convex polyhedron: in front of some face plane; nearest vertex: argmin."""
@@ -278,6 +307,7 @@ def test_centerline_frame_is_parallel_transported():
 # --------------------------------------------------------------------------------------------
 # a run folder
 # --------------------------------------------------------------------------------------------
+
 
 def _pvd(path):
     root = ET.parse(path).getroot()
@@ -380,6 +410,7 @@ def test_write_vtk_files_again_is_the_same(small_run, tmp_path):
 # jaxcath export: .vtp and .glb, --name
 # --------------------------------------------------------------------------------------------
 
+
 def test_export_vtp_and_glb(small_run, tmp_path, capsys):
     args = ["export", str(small_run.folder), "--name", "mvmif-20-10", "--position", "2"]
     for name in ("c.vtp", "c.glb", "c.ply"):
@@ -398,8 +429,9 @@ def test_export_vtp_and_glb(small_run, tmp_path, capsys):
 
 def test_export_deprecated_config_option_still_works(small_run, tmp_path, capsys):
     out = tmp_path / "old.ply"
-    assert cli.main(["export", str(small_run.folder), "--config", "mvmif-20-10", "--position", "2", "-o",
-                     str(out)]) == 0
+    assert (
+        cli.main(["export", str(small_run.folder), "--config", "mvmif-20-10", "--position", "2", "-o", str(out)]) == 0
+    )
     assert trimesh.load(out, process=False).vertices.shape[0] > 0
     capsys.readouterr()
     with pytest.raises(SystemExit):
@@ -409,7 +441,8 @@ def test_export_deprecated_config_option_still_works(small_run, tmp_path, capsys
     rc = cli.main(["export", str(small_run.folder), "--position", "2", "-o", str(tmp_path / "x.ply")])
     err = capsys.readouterr().err.rstrip("\n")
     assert rc == 2 and "\n" not in err and "--name" in err and not (tmp_path / "x.ply").exists()
-    rc = cli.main(["export", str(small_run.folder), "--name", "mvmif-20-11", "--position", "2", "-o",
-                   str(tmp_path / "x.vtp")])
+    rc = cli.main(
+        ["export", str(small_run.folder), "--name", "mvmif-20-11", "--position", "2", "-o", str(tmp_path / "x.vtp")]
+    )
     err = capsys.readouterr().err
     assert rc == 2 and "--name: no configuration 'mvmif-20-11'" in err and not (tmp_path / "x.vtp").exists()

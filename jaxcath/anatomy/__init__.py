@@ -9,5 +9,15 @@ from .load import anatomy_name, load_anatomy, load_surface
 from .synthaorta import read_synthaorta
 from .transform import transform_anatomy
 
-__all__ = ["Aorta", "builtin_aorta", "CenterlineResult", "extract_centerline", "find_vessel_ends", "anatomy_name",
-           "load_anatomy", "load_surface", "read_synthaorta", "transform_anatomy"]
+__all__ = [
+    "Aorta",
+    "builtin_aorta",
+    "CenterlineResult",
+    "extract_centerline",
+    "find_vessel_ends",
+    "anatomy_name",
+    "load_anatomy",
+    "load_surface",
+    "read_synthaorta",
+    "transform_anatomy",
+]

@@ -45,8 +45,13 @@ def _control_points() -> tuple[np.ndarray, int, int]:
     n = np.array([np.cos(th), np.sin(th), 0.0])  # arch-plane normal (left-anterior)
     up = np.array([0.0, 0.0, 1.0])
     trunk = [  # abdominal (0..3) and descending thoracic (3..6)
-        [0.0, 0.0, 8.0], [-2.0, -5.0, 50.0], [-4.0, -12.0, 100.0], [-5.0, -20.0, 148.0],
-        [-2.0, -28.0, 190.0], [4.0, -34.0, 230.0], [10.0, -37.0, 265.0],
+        [0.0, 0.0, 8.0],
+        [-2.0, -5.0, 50.0],
+        [-4.0, -12.0, 100.0],
+        [-5.0, -20.0, 148.0],
+        [-2.0, -28.0, 190.0],
+        [4.0, -34.0, 230.0],
+        [10.0, -37.0, 265.0],
     ]
     top = np.array([14.0, -38.0, 300.0])  # top of the straight descending aorta (~T5)
     a, b = 35.0, 37.0  # arch half-width and height (mm); apex radius a^2/b ~ 33 mm
@@ -55,10 +60,13 @@ def _control_points() -> tuple[np.ndarray, int, int]:
     for phi in np.deg2rad([180.0, 150.0, 120.0, 90.0, 60.0, 30.0, 0.0]):
         t = (np.pi - phi) / np.pi
         # half-ellipse in the arch plane + S-shaped and helical out-of-plane offsets
-        arch.append(top + a * (1 + np.cos(phi)) * h + b * np.sin(phi) * up
-                    + (s_amp * np.sin(2 * np.pi * t) + helix * t) * n)
-    ascending = [top + (2 * a + du) * h + dw * up + (helix + k * lean) * n
-                 for k, (du, dw) in enumerate(((-2.0, -16.0), (-6.0, -32.0)), start=1)]
+        arch.append(
+            top + a * (1 + np.cos(phi)) * h + b * np.sin(phi) * up + (s_amp * np.sin(2 * np.pi * t) + helix * t) * n
+        )
+    ascending = [
+        top + (2 * a + du) * h + dw * up + (helix + k * lean) * n
+        for k, (du, dw) in enumerate(((-2.0, -16.0), (-6.0, -32.0)), start=1)
+    ]
     ctrl = np.array(trunk + arch + ascending)
     return ctrl - ctrl[0], 3, len(trunk) + 1  # isthmus: first arch point past the top
 
@@ -99,18 +107,20 @@ def _landmarks_mm() -> dict[str, float]:
 def _radius_profile(s: np.ndarray, length: float, s_hiatus: float, s_isthmus: float) -> np.ndarray:
     """Lumen radius (mm) at arc length ``s`` (mm) from the access end; shape of ``s``."""
     s_bct = length - _ASCENDING_MM  # brachiocephalic origin
-    knots = np.array([
-        (0.0, 9.0),  # infrarenal abdominal aorta
-        (s_hiatus, 10.5),  # aortic hiatus (diaphragm)
-        (0.5 * (s_hiatus + s_isthmus), 11.2),  # mid descending thoracic
-        (s_isthmus, 11.8),  # isthmus
-        (0.5 * (s_isthmus + s_bct), 13.0),  # transverse arch
-        (s_bct, 14.5),  # proximal arch / brachiocephalic origin
-        (length - 30.0, 15.5),  # mid ascending aorta
-        (length - 20.0, 15.0),  # sino-tubular junction
-        (length - 10.0, 16.5),  # sinuses of Valsalva
-        (length, 12.0),  # annulus
-    ])
+    knots = np.array(
+        [
+            (0.0, 9.0),  # infrarenal abdominal aorta
+            (s_hiatus, 10.5),  # aortic hiatus (diaphragm)
+            (0.5 * (s_hiatus + s_isthmus), 11.2),  # mid descending thoracic
+            (s_isthmus, 11.8),  # isthmus
+            (0.5 * (s_isthmus + s_bct), 13.0),  # transverse arch
+            (s_bct, 14.5),  # proximal arch / brachiocephalic origin
+            (length - 30.0, 15.5),  # mid ascending aorta
+            (length - 20.0, 15.0),  # sino-tubular junction
+            (length - 10.0, 16.5),  # sinuses of Valsalva
+            (length, 12.0),  # annulus
+        ]
+    )
     return PchipInterpolator(knots[:, 0], knots[:, 1])(np.clip(s, 0.0, length))
 
 
@@ -252,8 +262,9 @@ def builtin_aorta(seed: int = 0, spacing_mm: float = 3.97, mesh_spacing_mm: floa
     wavelength = rng.uniform(90.0, 200.0, size=(2, 3))
     amplitude = rng.uniform(0.6, 1.6, size=(2, 3))
     phase = rng.uniform(0.0, 2 * np.pi, size=(2, 3))
-    modes = (amplitude[..., None] * np.sin(2 * np.pi * s0 / wavelength[..., None]
-                                           + phase[..., None])).sum(axis=1)  # (2, n)
+    modes = (amplitude[..., None] * np.sin(2 * np.pi * s0 / wavelength[..., None] + phase[..., None])).sum(
+        axis=1
+    )  # (2, n)
     s_isth = marks["isthmus"] * s0[-1]
     weight = 1.0 - 0.75 * _smoothstep((s0 - (s_isth - 40.0)) / 40.0)
     weight *= _smoothstep((s0[-1] - s0) / 30.0)  # keep the aortic root in place
@@ -282,8 +293,7 @@ def builtin_aorta(seed: int = 0, spacing_mm: float = 3.97, mesh_spacing_mm: floa
     tan = interp_polyline(tangent, s, np.clip(s_st, 0.0, length))
     tan /= np.linalg.norm(tan, axis=1, keepdims=True)
     cen = interp_polyline(pts, s, np.clip(s_st, 0.0, length))
-    cen += (np.minimum(s_st, 0.0)[:, None] * tangent[0]
-            + np.maximum(s_st - length, 0.0)[:, None] * tangent[-1])
+    cen += np.minimum(s_st, 0.0)[:, None] * tangent[0] + np.maximum(s_st - length, 0.0)[:, None] * tangent[-1]
     r_st = _radius_profile(s_st, length, s_hiatus, s_isthmus)
     if np.any(r_st * np.interp(np.clip(s_st, 0, length), s, kappa) >= 0.9):
         raise RuntimeError("lumen radius too close to the radius of curvature")
@@ -297,8 +307,7 @@ def builtin_aorta(seed: int = 0, spacing_mm: float = 3.97, mesh_spacing_mm: floa
     ids = np.arange(n_st * n_around).reshape(n_st, n_around)
     lo, hi = ids[:-1], ids[1:]  # quad (lo_j, lo_j+1, hi_j+1, hi_j) -> two outward triangles
     lo1, hi1 = np.roll(lo, -1, axis=1), np.roll(hi, -1, axis=1)
-    faces = np.concatenate([np.stack([lo, lo1, hi], -1).reshape(-1, 3),
-                            np.stack([lo1, hi1, hi], -1).reshape(-1, 3)])
+    faces = np.concatenate([np.stack([lo, lo1, hi], -1).reshape(-1, 3), np.stack([lo1, hi1, hi], -1).reshape(-1, 3)])
     v_all, f_all = [verts], [faces]
     nv = len(verts)
     for end, flip in ((0, True), (-1, False)):  # outward normals: -t at start, +t at valve

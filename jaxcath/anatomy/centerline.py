@@ -62,8 +62,15 @@ from .valve_end import arch_apex, valve_votes
 from .valve_end import choose_valve as _choose_valve
 from .vessel_ends import VesselEnd, candidate_ends, find_vessel_ends
 
-__all__ = ["VesselEnd", "CenterlineResult", "find_vessel_ends", "extract_centerline", "arch_apex", "valve_votes",
-           "width_near_start"]
+__all__ = [
+    "VesselEnd",
+    "CenterlineResult",
+    "find_vessel_ends",
+    "extract_centerline",
+    "arch_apex",
+    "valve_votes",
+    "width_near_start",
+]
 
 
 @dataclass(frozen=True)
@@ -139,8 +146,8 @@ def _smooth(p: np.ndarray, sigma_pts: float) -> np.ndarray:
     if sigma_pts <= 0 or len(p) < 3:
         return p.copy()
     k = min(len(p) - 1, int(np.ceil(4 * sigma_pts)))
-    pad = np.concatenate([2 * p[0] - p[k:0:-1], p, 2 * p[-1] - p[-2:-k - 2:-1]])
-    out = gaussian_filter1d(pad, sigma_pts, axis=0, mode="nearest")[k:k + len(p)]
+    pad = np.concatenate([2 * p[0] - p[k:0:-1], p, 2 * p[-1] - p[-2 : -k - 2 : -1]])
+    out = gaussian_filter1d(pad, sigma_pts, axis=0, mode="nearest")[k : k + len(p)]
     out[0], out[-1] = p[0], p[-1]
     return out
 
@@ -169,7 +176,7 @@ def _recentre(lumen: LumenGrid, p: np.ndarray, rho: np.ndarray, m: int = 7) -> n
     the disc of radius rho (n,) in its normal plane (end points stay)."""
     u, w = _normal_frames(p)
     a, b = _unit_disc(m)
-    off = (rho[:, None, None] * (a[None, :, None] * u[:, None, :] + b[None, :, None] * w[:, None, :]))
+    off = rho[:, None, None] * (a[None, :, None] * u[:, None, :] + b[None, :, None] * w[:, None, :])
     cand = p[:, None, :] + off  # (n, k, 3)
     d = lumen.wall_distance(cand.reshape(-1, 3)).reshape(len(p), -1)
     # candidates outside the lumen are not allowed: their wall distance means nothing
@@ -235,9 +242,17 @@ def _refine(lumen: LumenGrid, raw: np.ndarray) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- main
-def extract_centerline(vertices, faces, *, start=None, end=None, spacing_mm: float = 3.97,
-                       name: str = "mesh", caps: Sequence | None = None,
-                       voxel_mm: float | None = None) -> CenterlineResult:
+def extract_centerline(
+    vertices,
+    faces,
+    *,
+    start=None,
+    end=None,
+    spacing_mm: float = 3.97,
+    name: str = "mesh",
+    caps: Sequence | None = None,
+    voxel_mm: float | None = None,
+) -> CenterlineResult:
     """Centre line of a closed lumen surface, ordered access side -> valve.
 
     Parameters
@@ -286,47 +301,56 @@ def extract_centerline(vertices, faces, *, start=None, end=None, spacing_mm: flo
     seeded = start is not None
     if not seeded and len(ends) < 2:
         hint = _suggest(v, f, name)
-        raise JaxcathError(f"{name}: found {len(ends)} flat vessel end(s) (a planar cut face or an open end), "
-                           f"need 2 to choose the main path; pass --start and --end seed points (mm){hint}")
+        raise JaxcathError(
+            f"{name}: found {len(ends)} flat vessel end(s) (a planar cut face or an open end), "
+            f"need 2 to choose the main path; pass --start and --end seed points (mm){hint}"
+        )
     cap_faces = np.concatenate([e.face_ids for e in ends] + [np.zeros(0, np.int64)])
     r_ref = None if seeded else min(ends[0].radius, ends[1].radius)
     h = float(voxel_mm) if voxel_mm else voxel_size(v, r_ref)
     lumen = LumenGrid(v, f, cap_faces.astype(np.int64), h)
     if len(lumen.index) < 2:
-        raise JaxcathError(f"{name}: no voxels inside the surface at {h:.2g} mm; is the mesh "
-                           "closed, outward-oriented and in mm?")
+        raise JaxcathError(
+            f"{name}: no voxels inside the surface at {h:.2g} mm; is the mesh closed, outward-oriented and in mm?"
+        )
     graph = lumen.graph()
 
     if seeded:
-        pa, pb = (_seed_point(lumen, np.asarray(x, np.float64).reshape(3), name, lbl)
-                  for x, lbl in ((start, "start"), (end, "end")))
+        pa, pb = (
+            _seed_point(lumen, np.asarray(x, np.float64).reshape(3), name, lbl)
+            for x, lbl in ((start, "start"), (end, "end"))
+        )
         a, b = lumen.nearest_node(pa)[0], lumen.nearest_node(pb)[0]
         dist, pred = dijkstra(graph, directed=False, indices=a, return_predecessors=True)
         _check_connected(dist, b, name, pa, pb, h)
         raw = np.vstack([pa, lumen.centres[_chain(pred, a, b)], pb])
         i_acc = i_valve = None
-        msg = (f"{name}: centre line from the start seed ({_fmt(pa)}) to the end seed "
-               f"({_fmt(pb)}) as given")
+        msg = f"{name}: centre line from the start seed ({_fmt(pa)}) to the end seed ({_fmt(pb)}) as given"
     else:
         raw, i_acc, i_valve, msg, width = _main_path(lumen, graph, ends, name)
         ends = [replace(e, lumen_radius=float(w)) for e, w in zip(ends, width)]
 
     gap = arc_length(raw)[-1]
     if gap < 2 * h:
-        raise JaxcathError(f"{name}: the two ends ({_fmt(raw[0])}) and ({_fmt(raw[-1])}) are only "
-                           f"{gap:.1f} mm apart through the lumen; pass --start and --end seed "
-                           "points at the two ends of the vessel")
+        raise JaxcathError(
+            f"{name}: the two ends ({_fmt(raw[0])}) and ({_fmt(raw[-1])}) are only "
+            f"{gap:.1f} mm apart through the lumen; pass --start and --end seed "
+            "points at the two ends of the vessel"
+        )
     dense = _refine(lumen, raw)
     pts = resample_polyline(dense, spacing_mm)
     rad = lumen.wall_distance(pts)
     bad = lumen.scene.outside(pts)
     if bad.any():
-        raise JaxcathError(f"{name}: the centre line leaves the lumen at {bad.sum()} point(s) "
-                           f"(first at {_fmt(pts[np.argmax(bad)])}); check the mesh for holes "
-                           "or self-intersections, or pass --start and --end seed points")
+        raise JaxcathError(
+            f"{name}: the centre line leaves the lumen at {bad.sum()} point(s) "
+            f"(first at {_fmt(pts[np.argmax(bad)])}); check the mesh for holes "
+            "or self-intersections, or pass --start and --end seed points"
+        )
     msg += f"; {len(pts)} points, {arc_length(pts)[-1]:.0f} mm, voxel {h:.2g} mm"
-    return CenterlineResult(points=pts, radius=rad, message=msg, ends=tuple(ends),
-                            access_end=i_acc, valve_end=i_valve, voxel_mm=h)
+    return CenterlineResult(
+        points=pts, radius=rad, message=msg, ends=tuple(ends), access_end=i_acc, valve_end=i_valve, voxel_mm=h
+    )
 
 
 def _suggest(v: np.ndarray, f: np.ndarray, name: str) -> str:
@@ -347,8 +371,10 @@ def _suggest(v: np.ndarray, f: np.ndarray, name: str) -> str:
         d = dijkstra(graph, directed=False, indices=a)
         d[~np.isfinite(d)] = -1.0
         a, b = int(np.argmax(d)), a
-    return (f", e.g. the two lumen points farthest apart: --start {_fmt(lumen.centres[b], ' ')} "
-            f"--end {_fmt(lumen.centres[a], ' ')} (either way round; check which is the valve)")
+    return (
+        f", e.g. the two lumen points farthest apart: --start {_fmt(lumen.centres[b], ' ')} "
+        f"--end {_fmt(lumen.centres[a], ' ')} (either way round; check which is the valve)"
+    )
 
 
 def _fmt(p, sep: str = ", ") -> str:
@@ -362,17 +388,21 @@ def _seed_point(lumen: LumenGrid, seed: np.ndarray, name: str, label: str) -> np
         return seed
     i, d = lumen.nearest_node(seed)
     if d > max(5.0, 3 * lumen.h):
-        raise JaxcathError(f"{name}: the {label} seed ({_fmt(seed)}) mm is outside the lumen, "
-                           f"{d:.0f} mm from it; give a point inside the vessel (mm, the mesh's "
-                           "coordinates)")
+        raise JaxcathError(
+            f"{name}: the {label} seed ({_fmt(seed)}) mm is outside the lumen, "
+            f"{d:.0f} mm from it; give a point inside the vessel (mm, the mesh's "
+            "coordinates)"
+        )
     return lumen.centres[i]
 
 
 def _check_connected(dist, b, name, pa, pb, h) -> None:
     if not np.isfinite(dist[b]):
-        raise JaxcathError(f"{name}: the ends at ({_fmt(pa)}) and ({_fmt(pb)}) are not connected "
-                           f"through the lumen at voxel size {h:.2g} mm; check the mesh for "
-                           "pinched or closed-off segments, or pass other seed points")
+        raise JaxcathError(
+            f"{name}: the ends at ({_fmt(pa)}) and ({_fmt(pb)}) are not connected "
+            f"through the lumen at voxel size {h:.2g} mm; check the mesh for "
+            "pinched or closed-off segments, or pass other seed points"
+        )
 
 
 def _end_point(lumen: LumenGrid, e: VesselEnd) -> tuple[np.ndarray, int]:
@@ -422,15 +452,17 @@ def _main_path(lumen: LumenGrid, graph, ends: list[VesselEnd], name: str):
         dist, pred = dijkstra(graph, directed=False, indices=nodes[a], return_predecessors=True)
     main = _chain(pred, nodes[a], nodes[b])
     side = [k for k in reach if k not in (a, b)]
-    s_open, length = _branch_openings(lumen, main, [_chain(pred, nodes[a], nodes[k])
-                                                    for k in side])
-    first, why = _choose_valve(width[a], width[b], s_open, length, len(ends) - 2,
-                               path=_smooth(lumen.centres[main], 3.0))
+    s_open, length = _branch_openings(lumen, main, [_chain(pred, nodes[a], nodes[k]) for k in side])
+    first, why = _choose_valve(
+        width[a], width[b], s_open, length, len(ends) - 2, path=_smooth(lumen.centres[main], 3.0)
+    )
     raw = np.vstack([pts[a], lumen.centres[main], pts[b]])
     valve, acc = (a, b) if first == 0 else (b, a)
     if first == 0:
         raw = raw[::-1]
-    msg = (f"{name}: valve end at ({_fmt(ends[valve].centre)}) r={width[valve]:.1f} mm, access "
-           f"end at ({_fmt(ends[acc].centre)}) r={width[acc]:.1f} mm (lumen radius near each "
-           f"end; the two widest of {len(ends)} ends): {why}")
+    msg = (
+        f"{name}: valve end at ({_fmt(ends[valve].centre)}) r={width[valve]:.1f} mm, access "
+        f"end at ({_fmt(ends[acc].centre)}) r={width[acc]:.1f} mm (lumen radius near each "
+        f"end; the two widest of {len(ends)} ends): {why}"
+    )
     return raw, acc, valve, msg, width

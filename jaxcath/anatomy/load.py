@@ -24,8 +24,16 @@ from .builtin import builtin_aorta
 from .transform import transform_anatomy
 from .vessel_ends import end_faces
 
-__all__ = ["Surface", "load_surface", "load_estimate", "load_anatomy", "orient_centerline", "anatomy_name",
-           "check_centerline_inside", "spline_through"]
+__all__ = [
+    "Surface",
+    "load_surface",
+    "load_estimate",
+    "load_anatomy",
+    "orient_centerline",
+    "anatomy_name",
+    "check_centerline_inside",
+    "spline_through",
+]
 
 #: Seconds to load a mesh file (read, repair, vessel ends, centre line, scene): fixed + per face,
 #: a linear fit to benchmarks/mesh_loading.py on 2 cores (0.2 M faces 8.8 s, 2 M faces 45 s).
@@ -77,14 +85,27 @@ def load_surface(spec: str, units: str = "auto") -> Surface:
         folder, case = parse_spec(spec)
         sa = read_synthaorta(folder, case)
         scale, _, units_msg = detect_units(sa.vertices, units, sa.name)  # the dataset is in mm
-        return Surface(sa.vertices * scale, sa.faces, sa.name, None, scale, sa.main_path * scale,
-                       (f"{spec}: SynthAorta case {case}, {len(sa.vertices):,} vertices, "
-                        f"{len(sa.faces):,} triangles", units_msg))
+        return Surface(
+            sa.vertices * scale,
+            sa.faces,
+            sa.name,
+            None,
+            scale,
+            sa.main_path * scale,
+            (f"{spec}: SynthAorta case {case}, {len(sa.vertices):,} vertices, {len(sa.faces):,} triangles", units_msg),
+        )
     from ..meshes.repair import load_mesh_scaled
 
     vertices, faces, report, units_msg, scale = load_mesh_scaled(spec, units)
-    return Surface(vertices, faces, Path(spec).stem, tuple(report.caps), scale, None,
-                   (units_msg, f"{Path(spec).name}: {report.summary()}", *report.warnings(Path(spec).name)))
+    return Surface(
+        vertices,
+        faces,
+        Path(spec).stem,
+        tuple(report.caps),
+        scale,
+        None,
+        (units_msg, f"{Path(spec).name}: {report.summary()}", *report.warnings(Path(spec).name)),
+    )
 
 
 def load_estimate(spec: str) -> str | None:
@@ -115,9 +136,11 @@ def check_spacing(centerline: np.ndarray, spacing_mm: float, name: str) -> None:
     its direction and its neighbours); one line naming the key otherwise."""
     if len(centerline) < 5:
         length = arc_length(centerline)[-1]
-        raise JaxcathError(f"aorta.spacing_mm={spacing_mm:g} leaves {len(centerline)} points on the {length:.0f} mm "
-                           f"centre line of {name}; at least 5 are needed, so use aorta.spacing_mm <= "
-                           f"{length / 4:.3g} (the paper: 3.97)")
+        raise JaxcathError(
+            f"aorta.spacing_mm={spacing_mm:g} leaves {len(centerline)} points on the {length:.0f} mm "
+            f"centre line of {name}; at least 5 are needed, so use aorta.spacing_mm <= "
+            f"{length / 4:.3g} (the paper: 3.97)"
+        )
 
 
 def load_anatomy(acfg: AortaConfig, mesh: str | None = None) -> Aorta:
@@ -150,8 +173,11 @@ def _load(acfg: AortaConfig, mesh: str | None) -> Aorta:
                 raise JaxcathError(f"'{spec}': a built-in aorta is 'builtin' or 'builtin:SEED' (an integer)") from None
         a = builtin_aorta(seed=seed, spacing_mm=acfg.spacing_mm, mesh_spacing_mm=acfg.mesh_spacing_mm)
         check_spacing(a.centerline, acfg.spacing_mm, anatomy_name(spec))
-        return a if spec == "builtin" else replace(a, name=anatomy_name(spec), source=spec,
-                                                   notes=(f"built-in aorta, seed {seed}",))
+        return (
+            a
+            if spec == "builtin"
+            else replace(a, name=anatomy_name(spec), source=spec, notes=(f"built-in aorta, seed {seed}",))
+        )
     from ..meshes.scene import AortaScene
 
     surf = load_surface(spec, acfg.units)
@@ -165,28 +191,42 @@ def _load(acfg: AortaConfig, mesh: str | None) -> Aorta:
         raw = read_centerline(acfg.centerline)
         cl = raw * surf.scale  # the mesh's units, as decided or given (meshes.io.UNIT_MM)
         if arc_length(cl)[-1] < 10.0:
-            raise JaxcathError(f"{Path(acfg.centerline).name}: the centre line is {arc_length(cl)[-1]:.2g} mm long; "
-                               "give at least a few cm of the aorta's centre line")
+            raise JaxcathError(
+                f"{Path(acfg.centerline).name}: the centre line is {arc_length(cl)[-1]:.2g} mm long; "
+                "give at least a few cm of the aorta's centre line"
+            )
         cl, how = orient_centerline(scene, cl)
         notes.append(f"centre line from {acfg.centerline} ({len(cl)} points; {how})")
     elif surf.skeleton is not None and start is None:
         cl = spline_through(surf.skeleton)
-        notes.append(f"centre line: the SynthAorta skeleton's main path ({len(surf.skeleton)} nodes, descending "
-                     "end -> root), interpolated by a cubic spline")
+        notes.append(
+            f"centre line: the SynthAorta skeleton's main path ({len(surf.skeleton)} nodes, descending "
+            "end -> root), interpolated by a cubic spline"
+        )
     else:
         from .centerline import extract_centerline
 
-        res = extract_centerline(surf.vertices, surf.faces, start=start, end=end, spacing_mm=acfg.spacing_mm,
-                                 name=surf.name, caps=surf.caps)
+        res = extract_centerline(
+            surf.vertices, surf.faces, start=start, end=end, spacing_mm=acfg.spacing_mm, name=surf.name, caps=surf.caps
+        )
         cl, ends = res.points, res.ends
         notes.append(f"centre line extracted: {res.message}")
     cl = resample_polyline(cl, acfg.spacing_mm)
     check_spacing(cl, acfg.spacing_mm, surf.name)
     n_out = check_centerline_inside(scene, cl, Path(acfg.centerline).name or surf.name)
-    notes.append(f"centre line {arc_length(cl)[-1]:.0f} mm, {len(cl)} points at {acfg.spacing_mm} mm"
-                 + (f", {n_out} end points on or outside the wall" if n_out else ", all inside the lumen"))
-    return Aorta(surf.vertices, surf.faces, cl, surf.name, source=spec, notes=tuple(notes),
-                 end_faces=end_faces(surf.vertices, surf.faces, surf.caps, ends))
+    notes.append(
+        f"centre line {arc_length(cl)[-1]:.0f} mm, {len(cl)} points at {acfg.spacing_mm} mm"
+        + (f", {n_out} end points on or outside the wall" if n_out else ", all inside the lumen")
+    )
+    return Aorta(
+        surf.vertices,
+        surf.faces,
+        cl,
+        surf.name,
+        source=spec,
+        notes=tuple(notes),
+        end_faces=end_faces(surf.vertices, surf.faces, surf.caps, ends),
+    )
 
 
 def orient_centerline(scene, centerline: np.ndarray) -> tuple[np.ndarray, str]:
@@ -244,6 +284,8 @@ def check_centerline_inside(scene, centerline: np.ndarray, name: str) -> int:
     n = int(out.sum())
     inner = out[_END_POINTS:-_END_POINTS]
     if inner.any() or n == len(out):
-        raise JaxcathError(f"{name}: {n} of {len(centerline)} centre-line points lie outside the aorta mesh; "
-                           "check that the centre line belongs to this mesh and has the same units")
+        raise JaxcathError(
+            f"{name}: {n} of {len(centerline)} centre-line points lie outside the aorta mesh; "
+            "check that the centre line belongs to this mesh and has the same units"
+        )
     return n

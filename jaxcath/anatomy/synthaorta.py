@@ -28,8 +28,14 @@ from ..errors import JaxcathError
 from ..meshes.geometry import signed_volume
 from ..polyline import arc_length
 
-__all__ = ["SynthAortaCase", "parse_spec", "read_synthaorta", "available_cases",
-           "resolve_dataset", "main_skeleton_path"]
+__all__ = [
+    "SynthAortaCase",
+    "parse_spec",
+    "read_synthaorta",
+    "available_cases",
+    "resolve_dataset",
+    "main_skeleton_path",
+]
 
 _PREFIX = "synthaorta:"
 _REFINEMENTS = (1, 2, 4, 8)
@@ -91,10 +97,14 @@ def resolve_dataset(path) -> Path:
         if all((cand / d).is_dir() for d in _SUBDIRS):
             return cand
     if not p.exists():
-        raise JaxcathError(f"synthaorta: folder {p} does not exist; give the SynthAortaDataset "
-                           "folder (with MeshNodes/, SkeletonData/, ConnectivityMatrices/)")
-    raise JaxcathError(f"synthaorta: {p} is not a SynthAorta dataset folder (expected MeshNodes/, "
-                       "SkeletonData/ and ConnectivityMatrices/ in it or in SynthAortaDataset/)")
+        raise JaxcathError(
+            f"synthaorta: folder {p} does not exist; give the SynthAortaDataset "
+            "folder (with MeshNodes/, SkeletonData/, ConnectivityMatrices/)"
+        )
+    raise JaxcathError(
+        f"synthaorta: {p} is not a SynthAorta dataset folder (expected MeshNodes/, "
+        "SkeletonData/ and ConnectivityMatrices/ in it or in SynthAortaDataset/)"
+    )
 
 
 def available_cases(path) -> list[int]:
@@ -117,23 +127,24 @@ def parse_spec(spec: str) -> tuple[Path, int]:
     """
     if not isinstance(spec, str) or not spec.startswith(_PREFIX):
         raise JaxcathError(f"not a SynthAorta spec: {spec!r}; write synthaorta:PATH#N")
-    body = spec[len(_PREFIX):]
+    body = spec[len(_PREFIX) :]
     if "#" not in body:
-        raise JaxcathError(f"{spec!r}: missing the case number; write synthaorta:PATH#N "
-                           "(e.g. synthaorta:../shared/data/synthaorta#1)")
+        raise JaxcathError(
+            f"{spec!r}: missing the case number; write synthaorta:PATH#N (e.g. synthaorta:../shared/data/synthaorta#1)"
+        )
     path_s, case_s = body.rsplit("#", 1)
     if not path_s:
         raise JaxcathError(f"{spec!r}: missing the dataset folder; write synthaorta:PATH#N")
     try:
         case = int(case_s.strip())
     except ValueError:
-        raise JaxcathError(f"{spec!r}: case number {case_s!r} is not an integer; "
-                           "write synthaorta:PATH#N") from None
+        raise JaxcathError(f"{spec!r}: case number {case_s!r} is not an integer; write synthaorta:PATH#N") from None
     folder = resolve_dataset(path_s)
     cases = available_cases(folder)
     if case not in cases:
-        raise JaxcathError(f"{spec!r}: case {case} is not in {folder}; available cases: "
-                           f"{', '.join(map(str, cases)) or 'none'}")
+        raise JaxcathError(
+            f"{spec!r}: case {case} is not in {folder}; available cases: {', '.join(map(str, cases)) or 'none'}"
+        )
     return folder, case
 
 
@@ -146,8 +157,9 @@ def _read_bin(path: Path, dtype, width: int, count: int | None = None) -> np.nda
     size = path.stat().st_size
     if size == 0 or size % item or (count is not None and size != count * item):
         want = f"{count} x {item} bytes" if count is not None else f"a multiple of {item} bytes"
-        raise JaxcathError(f"synthaorta: file {path} has {size} bytes, expected {want} "
-                           "(truncated or corrupt); download it again")
+        raise JaxcathError(
+            f"synthaorta: file {path} has {size} bytes, expected {want} (truncated or corrupt); download it again"
+        )
     a = np.fromfile(path, dtype=np.dtype(dtype).newbyteorder("<"))
     return a.reshape(-1, width) if width > 1 else a
 
@@ -157,9 +169,11 @@ def _one_based(idx: np.ndarray, n: int, path: Path, target: Path) -> np.ndarray:
     ``target``, checked to lie in 1..n."""
     idx = idx.astype(np.int64)
     if idx.size and (idx.min() < 1 or idx.max() > n):
-        raise JaxcathError(f"synthaorta: file {path} has indices {idx.min()}..{idx.max()} but "
-                           f"{target} has {n} rows (one of them is truncated or they do not "
-                           "match); download the dataset again")
+        raise JaxcathError(
+            f"synthaorta: file {path} has indices {idx.min()}..{idx.max()} but "
+            f"{target} has {n} rows (one of them is truncated or they do not "
+            "match); download the dataset again"
+        )
     return idx - 1
 
 
@@ -205,8 +219,9 @@ def _path(adj, a: int, b: int) -> list[int]:
     return out[::-1]
 
 
-def main_skeleton_path(points: np.ndarray, radii: np.ndarray, edges: np.ndarray,
-                       name: str = "skeleton") -> tuple[np.ndarray, str]:
+def main_skeleton_path(
+    points: np.ndarray, radii: np.ndarray, edges: np.ndarray, name: str = "skeleton"
+) -> tuple[np.ndarray, str]:
     """Main-aorta node path through a skeleton tree, ordered descending end -> valve.
 
     The main aorta is the leaf-to-leaf path with the largest mean radius (the supra-aortic
@@ -236,7 +251,7 @@ def main_skeleton_path(points: np.ndarray, radii: np.ndarray, edges: np.ndarray,
     leaves = np.flatnonzero(deg == 1)
     best, best_len = None, None
     for i, a in enumerate(leaves):
-        for b in leaves[i + 1:]:
+        for b in leaves[i + 1 :]:
             p = _path(adj, int(a), int(b))
             score = float(np.mean(radii[p]))
             length = float(arc_length(points[p])[-1])
@@ -256,10 +271,12 @@ def main_skeleton_path(points: np.ndarray, radii: np.ndarray, edges: np.ndarray,
         to_valve, to_access = to_first, from_last
     else:
         to_valve, to_access = from_last, to_first
-    msg = (f"{name}: main path {p[0] + 1}->{p[-1] + 1} (one-based), {len(p)} nodes, "
-           f"{length:.0f} mm, mean radius {best[0]:.1f} mm "
-           f"({'also' if longest else 'NOT'} the longest leaf-to-leaf path); valve end "
-           f"{to_valve:.0f} mm from its nearest branch junction vs {to_access:.0f} mm")
+    msg = (
+        f"{name}: main path {p[0] + 1}->{p[-1] + 1} (one-based), {len(p)} nodes, "
+        f"{length:.0f} mm, mean radius {best[0]:.1f} mm "
+        f"({'also' if longest else 'NOT'} the longest leaf-to-leaf path); valve end "
+        f"{to_valve:.0f} mm from its nearest branch junction vs {to_access:.0f} mm"
+    )
     return np.asarray(p, np.int64), msg
 
 
@@ -301,8 +318,9 @@ def read_synthaorta(path, case: int, refinement: int = 8, check: bool = True) ->
         raise JaxcathError(f"{name}: refinement {refinement!r} is not one of {_REFINEMENTS}")
     cases = available_cases(folder)
     if case not in cases:
-        raise JaxcathError(f"{name}: case {case} is not in {folder}; available cases: "
-                           f"{', '.join(map(str, cases)) or 'none'}")
+        raise JaxcathError(
+            f"{name}: case {case} is not in {folder}; available cases: {', '.join(map(str, cases)) or 'none'}"
+        )
     cm = folder / "ConnectivityMatrices"
     f_nodes = folder / "MeshNodes" / f"MeshNodes_{case}.bin"
     nodes = _read_bin(f_nodes, np.float32, 3)
@@ -319,8 +337,7 @@ def read_synthaorta(path, case: int, refinement: int = 8, check: bool = True) ->
     k = int(edges.max())  # the skeleton node count is implied by its connectivity
     edges = edges - 1
     if edges.min() < 0:
-        raise JaxcathError(f"synthaorta: file {f_sk} has a zero index (expected one-based); "
-                           "download the dataset again")
+        raise JaxcathError(f"synthaorta: file {f_sk} has a zero index (expected one-based); download the dataset again")
     sk = _read_bin(folder / "SkeletonData" / f"SkeletonNodes_{case}.bin", np.float32, 3, k)
     sr = _read_bin(folder / "SkeletonData" / f"SkeletonRadii_{case}.bin", np.float32, 1, k)
     sk, sr = sk.astype(np.float64), sr.astype(np.float64)
@@ -330,7 +347,16 @@ def read_synthaorta(path, case: int, refinement: int = 8, check: bool = True) ->
         from ..meshes.scene import check_watertight
 
         check_watertight(vertices, faces, name)
-    return SynthAortaCase(name=name, vertices=vertices, faces=faces, skeleton=sk,
-                          skeleton_radii=sr, skeleton_edges=edges, main_nodes=main,
-                          main_path=sk[main], main_radius=sr[main], case=int(case),
-                          refinement=int(refinement))
+    return SynthAortaCase(
+        name=name,
+        vertices=vertices,
+        faces=faces,
+        skeleton=sk,
+        skeleton_radii=sr,
+        skeleton_edges=edges,
+        main_nodes=main,
+        main_path=sk[main],
+        main_radius=sr[main],
+        case=int(case),
+        refinement=int(refinement),
+    )

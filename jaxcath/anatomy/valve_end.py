@@ -51,8 +51,9 @@ def arch_apex(path: np.ndarray, half_window_mm: float = 40.0) -> tuple[float, fl
     return float(si[i]), float(ang[i])
 
 
-def valve_votes(r0: float, r1: float, s_open: np.ndarray, length: float, n_other: int = 0,
-                path: np.ndarray | None = None) -> tuple[dict, list]:
+def valve_votes(
+    r0: float, r1: float, s_open: np.ndarray, length: float, n_other: int = 0, path: np.ndarray | None = None
+) -> tuple[dict, list]:
     """The three cues of :func:`choose_valve`: ``{"branches"|"arch"|"width": 0, 1 or None}``
     (which end each takes as the valve; None = cannot tell) and one phrase per cue."""
     votes: dict[str, int | None] = {}
@@ -61,8 +62,10 @@ def valve_votes(r0: float, r1: float, s_open: np.ndarray, length: float, n_other
         d0, d1 = float(s_open.min()), float(length - s_open.max())
         clear = max(d0, d1) / max(min(d0, d1), 1e-9) >= _RATIO_CLEAR
         votes["branches"] = (0 if d0 < d1 else 1) if clear else None
-        words.append(f"branches: first side branch {min(d0, d1):.0f} vs {max(d0, d1):.0f} mm from the two ends "
-                     f"({len(s_open)} on the {length:.0f} mm path{'' if clear else '; too close to tell'})")
+        words.append(
+            f"branches: first side branch {min(d0, d1):.0f} vs {max(d0, d1):.0f} mm from the two ends "
+            f"({len(s_open)} on the {length:.0f} mm path{'' if clear else '; too close to tell'})"
+        )
     else:
         votes["branches"] = None
         words.append(f"branches: none on the main path ({n_other} other end(s))")
@@ -72,8 +75,10 @@ def valve_votes(r0: float, r1: float, s_open: np.ndarray, length: float, n_other
             d0, d1 = s_apex, length - s_apex
             clear = max(d0, d1) / max(min(d0, d1), 1e-9) >= 1.3
             votes["arch"] = (0 if d0 < d1 else 1) if clear else None
-            words.append(f"arch: a {np.degrees(angle):.0f} deg turn {min(d0, d1):.0f} vs {max(d0, d1):.0f} mm "
-                         f"from the two ends{'' if clear else ', too central to tell'}")
+            words.append(
+                f"arch: a {np.degrees(angle):.0f} deg turn {min(d0, d1):.0f} vs {max(d0, d1):.0f} mm "
+                f"from the two ends{'' if clear else ', too central to tell'}"
+            )
         else:
             votes["arch"] = None
             words.append("arch: no turn over 90 deg")
@@ -83,8 +88,9 @@ def valve_votes(r0: float, r1: float, s_open: np.ndarray, length: float, n_other
     return votes, words
 
 
-def choose_valve(r0: float, r1: float, s_open: np.ndarray, length: float,
-                  n_other: int, path: np.ndarray | None = None) -> tuple[int, str]:
+def choose_valve(
+    r0: float, r1: float, s_open: np.ndarray, length: float, n_other: int, path: np.ndarray | None = None
+) -> tuple[int, str]:
     """Which of the two main ends (0 or 1) is the valve, and the reason in words.
 
     Three cues vote; each may abstain when it cannot tell:
@@ -113,8 +119,10 @@ def choose_valve(r0: float, r1: float, s_open: np.ndarray, length: float,
     cast = {k: v for k, v in votes.items() if v is not None}
     if not cast:
         near = 0 if not len(s_open) or s_open.min() < length - s_open.max() else 1
-        return near, ("ambiguous: no cue decides (" + "; ".join(words) + "); the end nearer a branch is taken; "
-                      "pass --start and --end seed points to be sure")
+        return near, (
+            "ambiguous: no cue decides (" + "; ".join(words) + "); the end nearer a branch is taken; "
+            "pass --start and --end seed points to be sure"
+        )
     n1 = sum(cast.values())
     n0 = len(cast) - n1
     if n0 != n1:

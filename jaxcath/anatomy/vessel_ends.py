@@ -48,8 +48,9 @@ class VesselEnd:
     lumen_radius: float = float("nan")
 
 
-def find_vessel_ends(vertices, faces, *, angle_deg: float = 12.0, min_disc: float = 0.4,
-                     min_radius_mm: float = 0.5) -> list[VesselEnd]:
+def find_vessel_ends(
+    vertices, faces, *, angle_deg: float = 12.0, min_disc: float = 0.4, min_radius_mm: float = 0.5
+) -> list[VesselEnd]:
     """Flat vessel ends of a closed lumen surface: planar disc-shaped patches with a sharp rim.
 
     Triangles sharing an edge are grouped when their normals agree within ``angle_deg`` (12 deg:
@@ -99,8 +100,8 @@ def find_vessel_ends(vertices, faces, *, angle_deg: float = 12.0, min_disc: floa
     by_patch = np.concatenate([cross, cross])[np.argsort(side, kind="stable")]
     rim_first = np.concatenate([[0], np.cumsum(np.bincount(side, minlength=ncomp))])
     for c in np.flatnonzero(keep):
-        ids = order[first[c]:first[c + 1]]
-        rim_pairs = pairs[by_patch[rim_first[c]:rim_first[c + 1]]]
+        ids = order[first[c] : first[c + 1]]
+        rim_pairs = pairs[by_patch[rim_first[c] : rim_first[c + 1]]]
         end = _patch_as_end(v, f, n, area, cen, rim_pairs, ids, min_disc, min_radius_mm)
         if end is not None:
             ends.append(end)
@@ -182,15 +183,13 @@ def ends_from_caps(v, f, caps) -> list[VesselEnd]:
                 nrm = (n[near] * area[near, None]).sum(axis=0)
             nrm = _unit(nrm)
             # loose tolerances: a cap fitted to a slightly non-planar rim is only nearly flat
-            ids = np.flatnonzero(near & (np.abs((cen - c) @ nrm) < 0.1 * r)
-                                 & (np.abs(n @ nrm) > np.cos(0.17)))
+            ids = np.flatnonzero(near & (np.abs((cen - c) @ nrm) < 0.1 * r) & (np.abs(n @ nrm) > np.cos(0.17)))
         if nrm is None:
             nrm = (n[ids] * area[ids, None]).sum(axis=0) if len(ids) else None
         nrm = _unit(nrm)
         if len(ids) and (n[ids] @ nrm) @ area[ids] < 0:  # make the normal point outward
             nrm = -nrm
-        out.append(VesselEnd(centre=c, normal=nrm, radius=r, area=float(area[ids].sum()),
-                             face_ids=ids))
+        out.append(VesselEnd(centre=c, normal=nrm, radius=r, area=float(area[ids].sum()), face_ids=ids))
     return sorted(out, key=lambda e: -e.radius)
 
 
@@ -220,9 +219,12 @@ def candidate_ends(v, f, caps=None) -> list[VesselEnd]:
     taken = np.zeros(len(f), bool)
     for e in capped:
         taken[e.face_ids] = True
-    flat = [e for e in find_vessel_ends(v, f)
-            if not taken[e.face_ids].any()
-            and all(np.linalg.norm(e.centre - c.centre) > 0.5 * max(e.radius, c.radius) for c in capped)]
+    flat = [
+        e
+        for e in find_vessel_ends(v, f)
+        if not taken[e.face_ids].any()
+        and all(np.linalg.norm(e.centre - c.centre) > 0.5 * max(e.radius, c.radius) for c in capped)
+    ]
     return sorted(capped + flat, key=lambda e: -e.radius)
 
 
@@ -254,7 +256,7 @@ def _cap_groups_from_order(v, f, caps) -> list[np.ndarray] | None:
         b = int(nb[k])
         fan_ok = False
         if stop - b >= 0 and b >= 3:  # a fan: b triangles sharing the centre vertex
-            t = f[stop - b:stop]
+            t = f[stop - b : stop]
             shared = set(t[0].tolist()).intersection(*(set(row.tolist()) for row in t[1:]))
             centre = np.asarray(caps[k].centre, np.float64)
             fan_ok = any(np.allclose(v[i], centre, atol=1e-9) for i in shared)

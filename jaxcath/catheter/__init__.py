@@ -6,5 +6,16 @@ from .design import Configuration, DesignBatch, enumerate_configurations, make_c
 from .kinematics import arc_transform, chain_points
 from .mesh import MeshBatch, mesh_template, pack_meshes, pose_mesh
 
-__all__ = ["Configuration", "DesignBatch", "enumerate_configurations", "make_configuration", "pack_designs",
-           "arc_transform", "chain_points", "MeshBatch", "mesh_template", "pack_meshes", "pose_mesh"]
+__all__ = [
+    "Configuration",
+    "DesignBatch",
+    "enumerate_configurations",
+    "make_configuration",
+    "pack_designs",
+    "arc_transform",
+    "chain_points",
+    "MeshBatch",
+    "mesh_template",
+    "pack_meshes",
+    "pose_mesh",
+]

@@ -69,7 +69,7 @@ class Configuration:
         """Length from the valve's distal edge to the tip (the intrusion into the heart)."""
         kinds = [p.kind for p in self.parts]
         v = kinds.index("valve")
-        return float(sum(p.length_mm for p in self.parts[v + 1:]))
+        return float(sum(p.length_mm for p in self.parts[v + 1 :]))
 
     @property
     def lengths_label(self) -> str:
@@ -84,14 +84,17 @@ def _actuator_block(lengths: tuple[float, ...], comps: ComponentsConfig) -> list
     sp = comps.spacer
     out: list[Part] = []
     for length in lengths:
-        out += [Part("spacer", sp.length_mm, sp.diameter_mm),
-                Part("actuator", float(length), comps.actuator_diameter_mm),
-                Part("spacer", sp.length_mm, sp.diameter_mm)]
+        out += [
+            Part("spacer", sp.length_mm, sp.diameter_mm),
+            Part("actuator", float(length), comps.actuator_diameter_mm),
+            Part("spacer", sp.length_mm, sp.diameter_mm),
+        ]
     return out
 
 
-def make_configuration(family: int, proximal: tuple[float, ...], distal: tuple[float, ...],
-                       comps: ComponentsConfig) -> Configuration:
+def make_configuration(
+    family: int, proximal: tuple[float, ...], distal: tuple[float, ...], comps: ComponentsConfig
+) -> Configuration:
     """Build one configuration.
 
     Parameters
@@ -107,11 +110,12 @@ def make_configuration(family: int, proximal: tuple[float, ...], distal: tuple[f
     if family == 2 and not distal:
         raise ValueError("family 2 needs at least one actuator distal to the valve")
     c = comps
-    parts = (_actuator_block(proximal, c)
-             + [Part("valve", c.valve.length_mm, c.valve.diameter_mm)]
-             + _actuator_block(distal, c)
-             + [Part("ivus", c.ivus.length_mm, c.ivus.diameter_mm),
-                Part("force", c.force.length_mm, c.force.diameter_mm)])
+    parts = (
+        _actuator_block(proximal, c)
+        + [Part("valve", c.valve.length_mm, c.valve.diameter_mm)]
+        + _actuator_block(distal, c)
+        + [Part("ivus", c.ivus.length_mm, c.ivus.diameter_mm), Part("force", c.force.length_mm, c.force.diameter_mm)]
+    )
     letters = "m" * len(proximal) + "v" + "m" * len(distal) + "if"
     lengths = "-".join(_fmt_mm(x) for x in proximal + distal)
     return Configuration(f"{letters}-{lengths}", family, tuple(parts))
@@ -145,13 +149,15 @@ def enumerate_configurations(comps: ComponentsConfig, design: DesignConfig) -> l
             out.append(make_configuration(1, tuple(lengths), (), comps))
         for m in range(1, n + 1):
             for lengths in itertools.product(grid, repeat=n):
-                cfg = make_configuration(2, tuple(lengths[: n - m]), tuple(lengths[n - m:]), comps)
+                cfg = make_configuration(2, tuple(lengths[: n - m]), tuple(lengths[n - m :]), comps)
                 if cfg.distal_length_mm < design.intrusion_limit_mm - 1e-9:
                     out.append(cfg)
     out = [c for c in out if c.distal_length_mm < design.intrusion_limit_mm - 1e-9]
     if not out:
-        raise JaxcathError("design: these settings allow no configuration; relax design.intrusion_limit_mm "
-                           "or the actuator length range")
+        raise JaxcathError(
+            "design: these settings allow no configuration; relax design.intrusion_limit_mm "
+            "or the actuator length range"
+        )
     return out
 
 
@@ -171,13 +177,17 @@ def configuration_from_name(name: str, comps: ComponentsConfig, design: DesignCo
         except ValueError:
             m = None
     if not m or len(lengths) != len(m.group(1)) + len(m.group(2)) or not m.group(1) + m.group(2):
-        raise JaxcathError(f"design.only: no configuration named '{name}' (a name is the letters m, v, i, f from "
-                           "the proximal end, then the actuator lengths in mm, e.g. mvmif-20-10)")
+        raise JaxcathError(
+            f"design.only: no configuration named '{name}' (a name is the letters m, v, i, f from "
+            "the proximal end, then the actuator lengths in mm, e.g. mvmif-20-10)"
+        )
     p, d = len(m.group(1)), len(m.group(2))
     n = p + d
     if not design.min_actuators <= n <= design.max_actuators:
-        raise JaxcathError(f"design.only: '{name}' has {n} actuators; the design allows "
-                           f"{design.min_actuators}-{design.max_actuators} (design.min_actuators/max_actuators)")
+        raise JaxcathError(
+            f"design.only: '{name}' has {n} actuators; the design allows "
+            f"{design.min_actuators}-{design.max_actuators} (design.min_actuators/max_actuators)"
+        )
     lo, hi, step = design.length_min_mm, design.length_max_mm, design.length_step_mm
     n_steps = grid_steps(design)
     limit = design.intrusion_limit_mm - 1e-9
@@ -199,16 +209,22 @@ def configuration_from_name(name: str, comps: ComponentsConfig, design: DesignCo
         # off-grid lengths are allowed (a continuous design, ``jaxcath optimize``'s
         # mvmif-23.4-11.2); the grid only says what a whole sweep enumerates
         if not lo - 1e-9 <= L <= hi + 1e-9:
-            raise JaxcathError(f"design.only: no configuration named '{name}': {_fmt_mm(L)} mm is outside the "
-                               f"actuator lengths {_fmt_mm(lo)}..{_fmt_mm(hi)} mm (design.length_min_mm/"
-                               f"length_max_mm){hint()}")
-    grid = [lo + round((L - lo) / step) * step if abs((L - lo) / step - round((L - lo) / step)) < 1e-6 else L
-            for L in lengths]
+            raise JaxcathError(
+                f"design.only: no configuration named '{name}': {_fmt_mm(L)} mm is outside the "
+                f"actuator lengths {_fmt_mm(lo)}..{_fmt_mm(hi)} mm (design.length_min_mm/"
+                f"length_max_mm){hint()}"
+            )
+    grid = [
+        lo + round((L - lo) / step) * step if abs((L - lo) / step - round((L - lo) / step)) < 1e-6 else L
+        for L in lengths
+    ]
     cfg = make_configuration(2 if d else 1, tuple(grid[:p]), tuple(grid[p:]), comps)
     if cfg.distal_length_mm >= limit:
-        raise JaxcathError(f"design.only: no configuration named '{name}': it reaches {cfg.distal_length_mm:g} mm "
-                           f"past the valve, and design.intrusion_limit_mm allows less than "
-                           f"{design.intrusion_limit_mm:g}{hint()}")
+        raise JaxcathError(
+            f"design.only: no configuration named '{name}': it reaches {cfg.distal_length_mm:g} mm "
+            f"past the valve, and design.intrusion_limit_mm allows less than "
+            f"{design.intrusion_limit_mm:g}{hint()}"
+        )
     return cfg
 
 
@@ -270,9 +286,13 @@ class DesignBatch:
         return self.actuator_length.shape[1]
 
 
-def pack_designs(configs: list[Configuration], design: DesignConfig,
-                 n_parts: int | None = None, n_actuators: int | None = None,
-                 n_points: int | None = None) -> DesignBatch:
+def pack_designs(
+    configs: list[Configuration],
+    design: DesignConfig,
+    n_parts: int | None = None,
+    n_actuators: int | None = None,
+    n_points: int | None = None,
+) -> DesignBatch:
     """Pad configurations into a :class:`DesignBatch`.
 
     The pad sizes default to the batch's maxima; pass them to share one compiled program
@@ -332,11 +352,18 @@ def pack_designs(configs: list[Configuration], design: DesignConfig,
     return DesignBatch(
         names=np.array([c.name for c in configs]),
         family=np.array([c.family for c in configs], np.int32),
-        part_kind=part_kind, part_length=part_length, part_radius=part_radius,
-        part_actuator=part_actuator, part_mask=part_mask,
-        actuator_length=act_len, actuator_mask=act_mask, kappa_max=kappa_max,
+        part_kind=part_kind,
+        part_length=part_length,
+        part_radius=part_radius,
+        part_actuator=part_actuator,
+        part_mask=part_mask,
+        actuator_length=act_len,
+        actuator_mask=act_mask,
+        kappa_max=kappa_max,
         actuator_start=act_start,
-        sample_part=sample_part, sample_s=sample_s, sample_mask=sample_mask,
+        sample_part=sample_part,
+        sample_s=sample_s,
+        sample_mask=sample_mask,
         length=np.array([c.length_mm for c in configs]),
         configurations=tuple(configs),
     )

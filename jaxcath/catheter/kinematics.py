@@ -64,11 +64,13 @@ def rotvec_to_matrix(omega: jax.Array) -> jax.Array:
 def quat_to_matrix(q: jax.Array) -> jax.Array:
     """Rotation matrix ``T(z)`` of a unit quaternion ``q = (w, x, y, z)``, shape (3, 3)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
-    return jnp.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return jnp.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def quat_mul(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -180,8 +182,9 @@ def part_bending(w: jax.Array, part_actuator: jax.Array) -> jax.Array:
     return jnp.where((part_actuator >= 0)[:, None], w[idx], 0.0)
 
 
-def chain_frames(R0: jax.Array, t0: jax.Array, part_length: jax.Array,
-                 part_w: jax.Array) -> tuple[jax.Array, jax.Array]:
+def chain_frames(
+    R0: jax.Array, t0: jax.Array, part_length: jax.Array, part_w: jax.Array
+) -> tuple[jax.Array, jax.Array]:
     """Frames at the proximal end of every part.
 
     Parameters
@@ -209,9 +212,16 @@ def chain_frames(R0: jax.Array, t0: jax.Array, part_length: jax.Array,
     return Rs, ts
 
 
-def chain_points(q: jax.Array, origin: jax.Array, w: jax.Array, part_length: jax.Array,
-                 part_actuator: jax.Array, sample_part: jax.Array, sample_s: jax.Array,
-                 radial: jax.Array | None = None) -> jax.Array:
+def chain_points(
+    q: jax.Array,
+    origin: jax.Array,
+    w: jax.Array,
+    part_length: jax.Array,
+    part_actuator: jax.Array,
+    sample_part: jax.Array,
+    sample_s: jax.Array,
+    radial: jax.Array | None = None,
+) -> jax.Array:
     """World coordinates of points on (or around) the catheter centre line.
 
     Parameters
@@ -247,6 +257,7 @@ def chain_points(q: jax.Array, origin: jax.Array, w: jax.Array, part_length: jax
     if radial is None:
         local = jax.vmap(arc_position)(sample_s, w_s)
     else:
+
         def one(s, w, off):
             p, R = arc_transform(s, w)
             return p + R[:, 1] * off[0] + R[:, 2] * off[1]
@@ -255,9 +266,15 @@ def chain_points(q: jax.Array, origin: jax.Array, w: jax.Array, part_length: jax
     return t_s + jnp.einsum("sij,sj->si", R_s, local)
 
 
-def chain_poses(q: jax.Array, origin: jax.Array, w: jax.Array, part_length: jax.Array,
-                part_actuator: jax.Array, sample_part: jax.Array,
-                sample_s: jax.Array) -> tuple[jax.Array, jax.Array]:
+def chain_poses(
+    q: jax.Array,
+    origin: jax.Array,
+    w: jax.Array,
+    part_length: jax.Array,
+    part_actuator: jax.Array,
+    sample_part: jax.Array,
+    sample_s: jax.Array,
+) -> tuple[jax.Array, jax.Array]:
     """Positions (S, 3) mm and frames (S, 3, 3) (columns u, v, n) at centre-line samples."""
     pw = part_bending(w, part_actuator)
     Rs, ts = chain_frames(quat_to_matrix(q), origin, part_length, pw)

@@ -115,8 +115,16 @@ def mesh_template(config: Configuration, resolution_mm: float) -> MeshTemplate:
     nr = np.cumsum([0] + [len(t[4]) for t in tubes])
     cat = lambda k, off=None: np.concatenate([t[k] + (off[i] if off is not None else 0) for i, t in enumerate(tubes)])
     part = np.repeat(np.arange(len(tubes), dtype=np.int32), np.diff(nv))
-    return MeshTemplate(part, cat(0), cat(1), cat(2, nv), cat(3, nr.astype(np.int32)),
-                        np.repeat(np.arange(len(tubes), dtype=np.int32), np.diff(nr)), cat(4), cat(5))
+    return MeshTemplate(
+        part,
+        cat(0),
+        cat(1),
+        cat(2, nv),
+        cat(3, nr.astype(np.int32)),
+        np.repeat(np.arange(len(tubes), dtype=np.int32), np.diff(nr)),
+        cat(4),
+        cat(5),
+    )
 
 
 @dataclass(frozen=True)
@@ -140,8 +148,9 @@ class MeshBatch:
         return self.mask.sum(axis=1)
 
 
-def pack_meshes(configs: list[Configuration], resolution_mm: float, n_vertices: int | None = None,
-                n_rings: int | None = None) -> MeshBatch:
+def pack_meshes(
+    configs: list[Configuration], resolution_mm: float, n_vertices: int | None = None, n_rings: int | None = None
+) -> MeshBatch:
     """Templates of every configuration, padded to the largest vertex and ring counts (or to
     ``n_vertices`` and ``n_rings`` where they are larger: fixed shapes for changing designs)."""
     temps = [mesh_template(c, resolution_mm) for c in configs]

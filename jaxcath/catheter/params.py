@@ -38,8 +38,11 @@ RIGID = ("force", "ivus", "valve", "spacer")
 def parameter_names(K: int) -> tuple[str, ...]:
     """The design parameters of a batch with K actuator slots, in vector order."""
     rigid = [f"components.{c}.{q}" for c in RIGID for q in ("length_mm", "diameter_mm")]
-    return tuple([f"actuator_{k + 1}_length_mm" for k in range(K)] + rigid
-                 + ["components.actuator_diameter_mm", "design.delta_mm"])
+    return tuple(
+        [f"actuator_{k + 1}_length_mm" for k in range(K)]
+        + rigid
+        + ["components.actuator_diameter_mm", "design.delta_mm"]
+    )
 
 
 @dataclass(frozen=True)
@@ -82,15 +85,17 @@ class DesignParams:
     actuator_param: np.ndarray
 
 
-def design_parameters(batch: DesignBatch, meshes: MeshBatch, comps: ComponentsConfig,
-                      design: DesignConfig) -> DesignParams:
+def design_parameters(
+    batch: DesignBatch, meshes: MeshBatch, comps: ComponentsConfig, design: DesignConfig
+) -> DesignParams:
     """The :class:`DesignParams` of a packed batch and its meshes."""
     C, K = batch.actuator_length.shape
     names = parameter_names(K)
     col = {n: i for i, n in enumerate(names)}
     rigid = [getattr(comps, c) for c in RIGID]
-    base = np.array([v for c in rigid for v in (c.length_mm, c.diameter_mm)]
-                    + [comps.actuator_diameter_mm, design.delta_mm])
+    base = np.array(
+        [v for c in rigid for v in (c.length_mm, c.diameter_mm)] + [comps.actuator_diameter_mm, design.delta_mm]
+    )
     value = np.concatenate([batch.actuator_length, np.tile(base, (C, 1))], axis=1)
     present = np.concatenate([batch.actuator_mask, np.ones((C, len(base)), bool)], axis=1)
     kind_name = {KIND_INDEX[k]: k for k in RIGID}
@@ -117,15 +122,33 @@ def design_parameters(batch: DesignBatch, meshes: MeshBatch, comps: ComponentsCo
 
     radius = np.take_along_axis(batch.part_radius, meshes.part, axis=1)
     radial_unit = np.where(radius[..., None] > 0, meshes.radial / np.maximum(radius, 1e-12)[..., None], 0.0)
-    return DesignParams(names=names, value=value, present=present, length_of=length_of, diameter_of=diameter_of,
-                        sample_frac=frac(batch.sample_s, batch.sample_part), ring_frac=frac(meshes.ring_s,
-                                                                                            meshes.ring_part),
-                        radial_unit=radial_unit, vertex_part=meshes.part.astype(np.int64),
-                        actuator_param=np.tile(np.arange(K), (C, 1)))
+    return DesignParams(
+        names=names,
+        value=value,
+        present=present,
+        length_of=length_of,
+        diameter_of=diameter_of,
+        sample_frac=frac(batch.sample_s, batch.sample_part),
+        ring_frac=frac(meshes.ring_s, meshes.ring_part),
+        radial_unit=radial_unit,
+        vertex_part=meshes.part.astype(np.int64),
+        actuator_param=np.tile(np.arange(K), (C, 1)),
+    )
 
 
-def design_rows(p, length_of, diameter_of, sample_part, sample_frac, ring_part, ring_frac, vertex_part,
-                radial_unit, actuator_mask, delta_index: int):
+def design_rows(
+    p,
+    length_of,
+    diameter_of,
+    sample_part,
+    sample_frac,
+    ring_part,
+    ring_frac,
+    vertex_part,
+    radial_unit,
+    actuator_mask,
+    delta_index: int,
+):
     """One configuration's rows at parameters ``p`` (NPAR,) (JAX, differentiable in ``p``).
 
     The static arguments are the configuration's rows of :class:`DesignParams` and of the
@@ -144,5 +167,10 @@ def design_rows(p, length_of, diameter_of, sample_part, sample_frac, ring_part, 
     K = actuator_mask.shape[0]
     lengths = p[:K]
     kappa_max = jnp.where(actuator_mask, 2 * jnp.pi / (jnp.where(actuator_mask, lengths, 1.0) + p[delta_index]), 0.0)
-    return (part_length, sample_frac * part_length[sample_part], kappa_max, ring_frac * part_length[ring_part],
-            radial_unit * part_radius[vertex_part][:, None])
+    return (
+        part_length,
+        sample_frac * part_length[sample_part],
+        kappa_max,
+        ring_frac * part_length[ring_part],
+        radial_unit * part_radius[vertex_part][:, None],
+    )

@@ -20,7 +20,6 @@ from .schema import SweepConfig
 __all__ = ["load_config", "parse_overrides", "to_toml"]
 
 
-
 #: Keys of earlier versions, and what replaced them.
 _RENAMED = {"aorta.source": "aorta.mesh"}
 
@@ -179,8 +178,9 @@ def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] 
             m = re.search(r"\d[\d_]{4299,}", text)
             where = f"line {text.count(chr(10), 0, m.start()) + 1}: " if m else ""
             digits = len(re.sub(r"\D", "", m.group())) if m else 4301
-            raise JaxcathError(f"config file '{path}': {where}an integer of {digits} digits; no config value "
-                               "takes a number that large") from None
+            raise JaxcathError(
+                f"config file '{path}': {where}an integer of {digits} digits; no config value takes a number that large"
+            ) from None
         try:
             cfg = _build(SweepConfig, data, "")
         except JaxcathError as exc:
@@ -227,4 +227,3 @@ def _toml_value(value: object) -> str:
         else:
             out.append(ch)
     return '"' + "".join(out) + '"'
-

@@ -72,8 +72,7 @@ class DesignConfig:
             raise JaxcathError(f"{key}.min_actuators must be >= 1, got {self.min_actuators}")
         if self.max_actuators < self.min_actuators:
             raise JaxcathError(
-                f"{key}.max_actuators ({self.max_actuators}) must be >= {key}.min_actuators "
-                f"({self.min_actuators})"
+                f"{key}.max_actuators ({self.max_actuators}) must be >= {key}.min_actuators ({self.min_actuators})"
             )
         if self.max_actuators > 4:
             raise JaxcathError(f"{key}.max_actuators must be <= 4, got {self.max_actuators}")
@@ -135,8 +134,10 @@ class AortaConfig:
         if bool(self.start.strip()) != bool(self.end.strip()):
             raise JaxcathError(f"{key}.start and {key}.end go together: set both seed points or neither")
         if self.start.strip() and self.centerline:
-            raise JaxcathError(f"{key}.start/end seed the centre-line extraction, but {key}.centerline "
-                               "gives the centre line; set one or the other")
+            raise JaxcathError(
+                f"{key}.start/end seed the centre-line extraction, but {key}.centerline "
+                "gives the centre line; set one or the other"
+            )
         if not 0 <= self.seed < 2**32:
             raise JaxcathError(f"{key}.seed must be an integer from 0 to {2**32 - 1}, got {self.seed}")
         # the upper bound against the centre line's length is checked when it is known (at
@@ -161,9 +162,10 @@ def check_run_id(key: str, run_id: str) -> None:
     if len(run_id) > RUN_ID_MAX:
         raise JaxcathError(f"{key} is {len(run_id)} characters long; use at most {RUN_ID_MAX}")
     if not _RUN_ID_RE.match(run_id):
-        raise JaxcathError(f"{key} must be a plain folder name (letters, digits and . _ + -, starting with a "
-                           f"letter or digit), got {run_id!r}")
-
+        raise JaxcathError(
+            f"{key} must be a plain folder name (letters, digits and . _ + -, starting with a "
+            f"letter or digit), got {run_id!r}"
+        )
 
 
 def seed_point(key: str, value: str) -> tuple[float, float, float] | None:
@@ -235,8 +237,10 @@ class FitConfig:
         valid = ("shape", "shape-extended", "chord")
         bad = [k for k in kinds if k not in valid]
         if not kinds or bad or len(set(kinds)) != len(kinds):
-            raise JaxcathError(f"{key}.starts must be a comma-separated list of distinct names from "
-                               f"{', '.join(valid)}; got {self.starts!r}")
+            raise JaxcathError(
+                f"{key}.starts must be a comma-separated list of distinct names from "
+                f"{', '.join(valid)}; got {self.starts!r}"
+            )
         for name in ("rho", "damping", "ftol", "constraint_tol"):
             _positive(f"{key}.{name}", getattr(self, name))
 
@@ -273,9 +277,11 @@ class ScoreConfig:
         total = self.alpha + self.beta
         if abs(total - 1.0) <= 1e-9:
             return ""
-        return (f"score.alpha + score.beta = {total:g}, not 1: eq. (11) is used as written, not normalised, so "
-                f"the scores run from 0 to {total:g} (the ranking is that of alpha={self.alpha / total:.3g}, "
-                f"beta={self.beta / total:.3g})")
+        return (
+            f"score.alpha + score.beta = {total:g}, not 1: eq. (11) is used as written, not normalised, so "
+            f"the scores run from 0 to {total:g} (the ranking is that of alpha={self.alpha / total:.3g}, "
+            f"beta={self.beta / total:.3g})"
+        )
 
     def record(self) -> dict:
         """The weights, their sum and :attr:`note` (when there is one), for a run's manifest."""

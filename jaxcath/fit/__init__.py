@@ -12,7 +12,30 @@ from .reference import residuals_and_jacobian, solve_problem
 from .runner import LaneSolver, default_workers, solver_compiler_options
 from .solution import CONVERGED, INFEASIBLE, ITERATION_LIMIT, NON_FINITE, STATUS_NAMES, FitOptions, LaneResult
 
-__all__ = ["START_KINDS", "geometric_starts", "neighbour_starts", "positions", "Lanes", "solve_lanes", "Problem",
-           "SweepData", "centerline_offsets", "gather_lanes", "gather_problem", "make_sweep_data", "window_size",
-           "residuals_and_jacobian", "solve_problem", "LaneSolver", "default_workers", "solver_compiler_options",
-           "CONVERGED", "INFEASIBLE", "ITERATION_LIMIT", "NON_FINITE", "STATUS_NAMES", "FitOptions", "LaneResult"]
+__all__ = [
+    "START_KINDS",
+    "geometric_starts",
+    "neighbour_starts",
+    "positions",
+    "Lanes",
+    "solve_lanes",
+    "Problem",
+    "SweepData",
+    "centerline_offsets",
+    "gather_lanes",
+    "gather_problem",
+    "make_sweep_data",
+    "window_size",
+    "residuals_and_jacobian",
+    "solve_problem",
+    "LaneSolver",
+    "default_workers",
+    "solver_compiler_options",
+    "CONVERGED",
+    "INFEASIBLE",
+    "ITERATION_LIMIT",
+    "NON_FINITE",
+    "STATUS_NAMES",
+    "FitOptions",
+    "LaneResult",
+]

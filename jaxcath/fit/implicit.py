@@ -153,6 +153,7 @@ def _implicit_jvp(rho, segment, primals, tangents):
     H = jax.jacfwd(grad_z, argnums=0)(z0, fl0)
     _, b = jax.jvp(lambda fl: grad_z(z0, fl), (fl0,), (fl_dot,))
     z_dot = -_pinv_solve(H, b)
-    _, (q_dot, w_dot) = jax.jvp(lambda z, fl: reduced_coordinates(with_floats(fl), q_star, w_star, z),
-                                (z0, fl0), (z_dot, fl_dot))
+    _, (q_dot, w_dot) = jax.jvp(
+        lambda z, fl: reduced_coordinates(with_floats(fl), q_star, w_star, z), (z0, fl0), (z_dot, fl_dot)
+    )
     return (q_star, w_star), (q_dot, w_dot)

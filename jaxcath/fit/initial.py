@@ -86,8 +86,9 @@ def positions(centerline: np.ndarray, lengths: np.ndarray, first: int = 0) -> li
     """
     s = arc_length(centerline)
     h = np.median(np.diff(s))
-    return [np.nonzero((s + L <= s[-1] + 0.5 * h) & (np.arange(len(s)) >= first))[0]
-            for L in np.asarray(lengths, float)]
+    return [
+        np.nonzero((s + L <= s[-1] + 0.5 * h) & (np.arange(len(s)) >= first))[0] for L in np.asarray(lengths, float)
+    ]
 
 
 def geometric_starts(centerline: np.ndarray, batch, c: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -137,8 +138,9 @@ def geometric_starts(centerline: np.ndarray, batch, c: np.ndarray, j: np.ndarray
     return q, w
 
 
-def neighbour_starts(c: np.ndarray, j: np.ndarray, best_q: np.ndarray,
-                     best_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def neighbour_starts(
+    c: np.ndarray, j: np.ndarray, best_q: np.ndarray, best_w: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Initial guesses of kinds 3-4: the solutions of the same configuration at ``j -/+ 1``.
 
     ``best_q`` (N, 4) and ``best_w`` (N, K, 2) are the current best per problem, in the same
@@ -155,5 +157,4 @@ def neighbour_starts(c: np.ndarray, j: np.ndarray, best_q: np.ndarray,
     inv[order] = i
     prev = order[prev_sorted[inv]]
     nxt = order[next_sorted[inv]]
-    return (np.stack([best_q[prev], best_q[nxt]], axis=1),
-            np.stack([best_w[prev], best_w[nxt]], axis=1))
+    return (np.stack([best_q[prev], best_q[nxt]], axis=1), np.stack([best_w[prev], best_w[nxt]], axis=1))

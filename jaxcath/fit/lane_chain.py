@@ -41,11 +41,13 @@ def matmul(A: jax.Array, Bm: jax.Array) -> jax.Array:
 def quat_matrix(q: jax.Array) -> jax.Array:
     """Frame (3, 3, ...) of unit quaternions (4, ...), scalar first (``T(z)``)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
-    return jnp.stack([
-        jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)]),
-        jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]),
-        jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]),
-    ])
+    return jnp.stack(
+        [
+            jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)]),
+            jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]),
+            jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]),
+        ]
+    )
 
 
 def _safe_sqrt(x: jax.Array) -> jax.Array:
@@ -174,7 +176,7 @@ def points_and_jacobian(q: jax.Array, origin: jax.Array, w: jax.Array, chain: Ch
     own = [matvec(Rsel, jax.jvp(lambda v: arc_position(s, v), (ws,), (_tangent(ws, c),))[1]) for c in range(2)]
     part_index = jnp.arange(NP, dtype=chain.part_actuator.dtype)[:, None]
     for a in range(K):
-        sel = (chain.part_actuator == a)  # (NP, B): at most one part per actuator
+        sel = chain.part_actuator == a  # (NP, B): at most one part per actuator
         pick = lambda x: jnp.sum(jnp.where(sel, x, 0.0), axis=-2)
         Ra, ta, La = pick(Rs), pick(ts), pick(chain.part_length[None])[0]
         ka = jnp.where(jnp.any(sel, axis=0), jnp.sum(jnp.where(sel, part_index, 0), axis=0, dtype=part_index.dtype), NP)
@@ -190,6 +192,6 @@ def points_and_jacobian(q: jax.Array, origin: jax.Array, w: jax.Array, chain: Ch
             M = jnp.sum(A[:, :, None] * dA[:, None], axis=0)  # A^T dA: skew, the body rate
             omega_b = 0.5 * jnp.stack([M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]])
             omega = matvec(Rend, omega_b)
-            rigid = (matvec(Ra, dpos)[:, None] + cross(omega[:, None], p - end[:, None]))
+            rigid = matvec(Ra, dpos)[:, None] + cross(omega[:, None], p - end[:, None])
             cols.append(jnp.where(inside[None], own[c], 0.0) + jnp.where(distal[None], rigid, 0.0))
     return p, jnp.stack(cols)

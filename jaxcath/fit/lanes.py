@@ -52,8 +52,16 @@ def to_lanes(pb) -> Lanes:
     """:class:`Lanes` from a ``vmap``-ped :class:`~jaxcath.fit.Problem` (lane axis first)."""
     mv = lambda x: jnp.moveaxis(x, 0, -1)
     chain = lc.Chain(mv(pb.part_length), mv(pb.part_actuator), mv(pb.sample_part), mv(pb.sample_s))
-    return Lanes(chain, mv(pb.pmask), mv(pb.kappa_max), mv(pb.amask), mv(pb.origin), mv(pb.direction),
-                 jnp.transpose(pb.window, (2, 1, 0)), mv(pb.qmask))
+    return Lanes(
+        chain,
+        mv(pb.pmask),
+        mv(pb.kappa_max),
+        mv(pb.amask),
+        mv(pb.origin),
+        mv(pb.direction),
+        jnp.transpose(pb.window, (2, 1, 0)),
+        mv(pb.qmask),
+    )
 
 
 def gather(curve: jax.Array, idx: jax.Array) -> jax.Array:
@@ -153,8 +161,11 @@ def cost(lanes: Lanes, q, w, corr, lam, rho, segment: bool) -> jax.Array:
     r2 = lanes.window - (project(lanes.window, pa, pb)[0] if segment else pa)
     wp2 = half_mean_weights(lanes.pmask, lanes.window.dtype) ** 2
     wq2 = half_mean_weights(lanes.qmask, lanes.window.dtype) ** 2
-    return (jnp.sum(wp2 * jnp.sum(r1 * r1, axis=0), axis=0) + jnp.sum(wq2 * jnp.sum(r2 * r2, axis=0), axis=0)
-            + penalty(constraint(lanes, q), lam, rho))
+    return (
+        jnp.sum(wp2 * jnp.sum(r1 * r1, axis=0), axis=0)
+        + jnp.sum(wq2 * jnp.sum(r2 * r2, axis=0), axis=0)
+        + penalty(constraint(lanes, q), lam, rho)
+    )
 
 
 def penalty(cval: jax.Array, lam: jax.Array, rho: jax.Array) -> jax.Array:
@@ -334,8 +345,16 @@ def solve_lanes(lanes: Lanes, q0: jax.Array, w0: jax.Array, opts: FitOptions, it
     B = q0.shape[-1]
     lam = jnp.zeros((B,), dtype)
     corr, f = cost_at(q0, w0, lam)
-    st = SolverState(q0, w0, corr, f, jnp.full((B,), opts.damping, dtype), lam, jnp.full((B,), jnp.inf, dtype),
-                     jnp.zeros((B,), jnp.int32))
+    st = SolverState(
+        q0,
+        w0,
+        corr,
+        f,
+        jnp.full((B,), opts.damping, dtype),
+        lam,
+        jnp.full((B,), jnp.inf, dtype),
+        jnp.zeros((B,), jnp.int32),
+    )
     st = jax.lax.fori_loop(0, rounds, outer, st)
     if polish:
         # a few steps on eq. (4) point-to-point as written (nearest vertices, kept from the
@@ -355,8 +374,9 @@ def solve_lanes(lanes: Lanes, q0: jax.Array, w0: jax.Array, opts: FitOptions, it
     else:
         p = lc.points(q, lanes.origin, w, lanes.chain)
         _, _, m_p, m_q = nearest(p, lanes.pmask, lanes.window, lanes.qmask)
-        mean = lambda m, mask: (jnp.sum(jnp.where(mask, m, 0.0), axis=0)
-                                / jnp.maximum(jnp.sum(mask, axis=0), 1).astype(m.dtype))
+        mean = lambda m, mask: (
+            jnp.sum(jnp.where(mask, m, 0.0), axis=0) / jnp.maximum(jnp.sum(mask, axis=0), 1).astype(m.dtype)
+        )
         F_point = 0.5 * (mean(m_p, lanes.pmask) + mean(m_q, lanes.qmask))
         F = cost(lanes, q, w, st.corr, zero, rho, seg)
     finite = jnp.isfinite(F) & jnp.all(jnp.isfinite(q), axis=0) & jnp.all(jnp.isfinite(w), axis=(0, 1))

@@ -77,8 +77,9 @@ def refine_segments(x: jax.Array, curve: jax.Array, mask: jax.Array, nearest: ja
     return jnp.where(d_prev < d_next, prev, nearest)
 
 
-def correspondences(p: jax.Array, pmask: jax.Array, q: jax.Array, qmask: jax.Array,
-                    segment: bool) -> tuple[jax.Array, jax.Array]:
+def correspondences(
+    p: jax.Array, pmask: jax.Array, q: jax.Array, qmask: jax.Array, segment: bool
+) -> tuple[jax.Array, jax.Array]:
     """Closest segments both ways between curves p (P, 3) and q (T, 3), from one distance matrix.
 
     Returns (P,) indices into q's segments and (T,) indices into p's segments (with
@@ -108,8 +109,9 @@ def point_residual(xi: jax.Array, curve: jax.Array, cmask: jax.Array, g: jax.Arr
     return xi - curve[g]
 
 
-def curve_residuals(x: jax.Array, xmask: jax.Array, curve: jax.Array, cmask: jax.Array,
-                    seg: jax.Array, segment: bool) -> jax.Array:
+def curve_residuals(
+    x: jax.Array, xmask: jax.Array, curve: jax.Array, cmask: jax.Array, seg: jax.Array, segment: bool
+) -> jax.Array:
     """Vector residuals (n, 3) from each point of x to its frozen segment of ``curve``,
     weighted by :func:`half_mean_weights`."""
     one = jax.vmap(lambda xi, g: point_residual(xi, curve, cmask, g, segment))

@@ -20,8 +20,15 @@ from ..polyline import arc_length
 from .lane_chain import Chain
 from .lanes import Lanes
 
-__all__ = ["SweepData", "make_sweep_data", "centerline_offsets", "window_size", "gather_lanes", "Problem",
-           "gather_problem"]
+__all__ = [
+    "SweepData",
+    "make_sweep_data",
+    "centerline_offsets",
+    "window_size",
+    "gather_lanes",
+    "Problem",
+    "gather_problem",
+]
 
 
 class SweepData(NamedTuple):
@@ -77,9 +84,18 @@ def make_sweep_data(batch, centerline, window: int, dtype=jnp.float32, n_configs
     f = lambda a: jnp.asarray(rows(a), dtype)
     i = lambda a: jnp.asarray(rows(a), jnp.int32)
     b = lambda a: jnp.asarray(rows(a))
-    return SweepData(f(batch.part_length), i(batch.part_actuator), i(batch.sample_part),
-                     f(batch.sample_s), b(batch.sample_mask), f(batch.kappa_max),
-                     b(batch.actuator_mask), f(batch.length), jnp.asarray(pad_pts, dtype), jnp.asarray(pad_s, dtype))
+    return SweepData(
+        f(batch.part_length),
+        i(batch.part_actuator),
+        i(batch.sample_part),
+        f(batch.sample_s),
+        b(batch.sample_mask),
+        f(batch.kappa_max),
+        b(batch.actuator_mask),
+        f(batch.length),
+        jnp.asarray(pad_pts, dtype),
+        jnp.asarray(pad_s, dtype),
+    )
 
 
 def centerline_offsets(centerlines, window: int) -> np.ndarray:
@@ -115,9 +131,11 @@ def gather_lanes(data: SweepData, c: jax.Array, j: jax.Array, T: int, P: int | N
     fused those into the nearest-vertex kernels outside the solver's loops, which then ran 10x
     slower than inside them.
     """
+
     def cols(x):  # rows (C, n) of configurations c -> (n, B): one scalar gather, lane-minor
         n = x.shape[1]
         return jnp.take(x.reshape(-1), c[None] * n + jnp.arange(n, dtype=c.dtype)[:, None], mode="clip")
+
     idx = j[None] + jnp.arange(T, dtype=j.dtype)[:, None]  # (T, B)
     aorta_t = data.aorta.T  # (3, M)
     window = jnp.stack([jnp.take(aorta_t[k], idx, mode="clip") for k in range(3)])  # (3, T, B)
@@ -126,10 +144,19 @@ def gather_lanes(data: SweepData, c: jax.Array, j: jax.Array, T: int, P: int | N
     d = jnp.take(aorta_t, j + 1, axis=1) - jnp.take(aorta_t, j, axis=1)
     # a class's leading samples; all of them without a slice op (the full program stays the same)
     first = (lambda x: x) if P is None or P >= data.sample_s.shape[1] else (lambda x: x[:, :P])
-    chain = Chain(cols(data.part_length), cols(data.part_actuator), cols(first(data.sample_part)),
-                  cols(first(data.sample_s)))
-    lanes = Lanes(chain, cols(first(data.sample_mask)), cols(data.kappa_max), cols(data.actuator_mask), window[:, 0],
-                  d / safe_norm(d, axis=0), window, qmask)
+    chain = Chain(
+        cols(data.part_length), cols(data.part_actuator), cols(first(data.sample_part)), cols(first(data.sample_s))
+    )
+    lanes = Lanes(
+        chain,
+        cols(first(data.sample_mask)),
+        cols(data.kappa_max),
+        cols(data.actuator_mask),
+        window[:, 0],
+        d / safe_norm(d, axis=0),
+        window,
+        qmask,
+    )
     # why: stored once; fused into the first nearest-vertex pass, the masks were recomputed
     # for every (point, window point) pair
     return jax.lax.optimization_barrier(lanes)
@@ -157,6 +184,16 @@ def gather_problem(data: SweepData, c: jax.Array, j: jax.Array, T: int) -> Probl
     ws = jax.lax.dynamic_slice_in_dim(data.aorta_s, j, T) - data.aorta_s[j]
     qmask = ws <= data.length[c] + 1e-3
     d = data.aorta[j + 1] - data.aorta[j]
-    return Problem(data.part_length[c], data.part_actuator[c], data.sample_part[c], data.sample_s[c],
-                   data.sample_mask[c], data.kappa_max[c], data.actuator_mask[c], win[0],
-                   d / safe_norm(d), win, qmask)
+    return Problem(
+        data.part_length[c],
+        data.part_actuator[c],
+        data.sample_part[c],
+        data.sample_s[c],
+        data.sample_mask[c],
+        data.kappa_max[c],
+        data.actuator_mask[c],
+        win[0],
+        d / safe_norm(d),
+        win,
+        qmask,
+    )

@@ -76,8 +76,15 @@ def residuals_and_jacobian(pb: Problem, q, w, corr, lam, rho, segment: bool):
     ident = jnp.array([1.0, 0.0, 0.0, 0.0], w.dtype)
 
     def local(wf):
-        x = chain_points(ident, jnp.zeros(3, w.dtype), wf.reshape(K, 2), pb.part_length, pb.part_actuator,
-                         pb.sample_part, pb.sample_s)
+        x = chain_points(
+            ident,
+            jnp.zeros(3, w.dtype),
+            wf.reshape(K, 2),
+            pb.part_length,
+            pb.part_actuator,
+            pb.sample_part,
+            pb.sample_s,
+        )
         return x, x
 
     Jx, x = jax.jacfwd(local, has_aux=True)(w.ravel())  # (P, 3, 2K), (P, 3)
@@ -164,8 +171,9 @@ def solve_problem(pb: Problem, q0: jax.Array, w0: jax.Array, opts: FitOptions, i
         pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(ok, x, y), a, b)
         q, w, corr, cost = pick((q_new, w_new, corr_new, cost_new), (st.q, st.w, st.corr, st.cost))
         mu = jnp.where(ok, jnp.maximum(st.mu / 3, 1e-9), jnp.minimum(st.mu * 4, 1e9))
-        return st._replace(q=q, w=w, corr=corr, cost=cost, mu=mu, pred=pred,
-                           accepted=st.accepted + ok.astype(jnp.int32))
+        return st._replace(
+            q=q, w=w, corr=corr, cost=cost, mu=mu, pred=pred, accepted=st.accepted + ok.astype(jnp.int32)
+        )
 
     def outer(_, st: SolverState) -> SolverState:
         st = jax.lax.fori_loop(0, iterations, body, st)
@@ -176,8 +184,9 @@ def solve_problem(pb: Problem, q0: jax.Array, w0: jax.Array, opts: FitOptions, i
 
     lam = jnp.zeros((), dtype)
     corr, cost = cost_at(q0, w0, lam)
-    st = SolverState(q0, w0, corr, cost, jnp.asarray(opts.damping, dtype), lam, jnp.asarray(jnp.inf, dtype),
-                     jnp.zeros((), jnp.int32))
+    st = SolverState(
+        q0, w0, corr, cost, jnp.asarray(opts.damping, dtype), lam, jnp.asarray(jnp.inf, dtype), jnp.zeros((), jnp.int32)
+    )
     st = jax.lax.fori_loop(0, rounds, outer, st)
     polish = opts.polish_iterations and seg
     if polish:
@@ -185,8 +194,9 @@ def solve_problem(pb: Problem, q0: jax.Array, w0: jax.Array, opts: FitOptions, i
         # point-to-segment optimum: the objective the paper (and SLSQP) minimises; the
         # segment correspondences and cost stay those before the polish
         pcorr, pcost = cost_at(st.q, st.w, st.lam, False)
-        after = jax.lax.fori_loop(0, opts.polish_iterations, lambda i, s_: body(i, s_, False),
-                                  st._replace(corr=pcorr, cost=pcost))
+        after = jax.lax.fori_loop(
+            0, opts.polish_iterations, lambda i, s_: body(i, s_, False), st._replace(corr=pcorr, cost=pcost)
+        )
         st = after._replace(corr=st.corr, cost=st.cost)
 
     r, p, cval = problem_residuals(pb, st.q, st.w, st.corr, jnp.zeros((), dtype), rho, seg)

@@ -23,8 +23,9 @@ from .solution import FitOptions, LaneResult
 __all__ = ["LaneSolver", "default_workers", "solver_compiler_options"]
 
 
-def solve_chunk(data: SweepData, c, j, q0, w0, opts: FitOptions, T: int, iterations, rounds,
-                P: int | None = None) -> LaneResult:
+def solve_chunk(
+    data: SweepData, c, j, q0, w0, opts: FitOptions, T: int, iterations, rounds, P: int | None = None
+) -> LaneResult:
     """Lanes (B,) of problems from initial guesses q0 (B, 4), w0 (B, K, 2): the lane-minor
     kernel (:func:`~jaxcath.fit.lanes.solve_lanes`), equal to ``vmap`` of
     :func:`~jaxcath.fit.reference.solve_problem` (tested) and about 3x faster on the CPU.
@@ -108,8 +109,18 @@ class LaneSolver:
         The classes :meth:`compile` compiles up front (default all); others compile on first use.
     """
 
-    def __init__(self, data: SweepData, opts: FitOptions, T: int, chunk: int, n_actuators: int,
-                 workers: int | None = None, classes=None, config_class=None, needed=None):
+    def __init__(
+        self,
+        data: SweepData,
+        opts: FitOptions,
+        T: int,
+        chunk: int,
+        n_actuators: int,
+        workers: int | None = None,
+        classes=None,
+        config_class=None,
+        needed=None,
+    ):
         self.data, self.opts, self.T, self.chunk, self.K = data, opts, T, chunk, n_actuators
         self.workers = default_workers() if workers is None else max(1, int(workers))
         self.dtype = data.aorta.dtype
@@ -121,8 +132,15 @@ class LaneSolver:
         self.compile_s = 0.0
 
     def _args(self, c, j, q0, w0, iterations, rounds):
-        return (self.data, jnp.asarray(c, jnp.int32), jnp.asarray(j, jnp.int32), jnp.asarray(q0, self.dtype),
-                jnp.asarray(w0, self.dtype), jnp.asarray(iterations, jnp.int32), jnp.asarray(rounds, jnp.int32))
+        return (
+            self.data,
+            jnp.asarray(c, jnp.int32),
+            jnp.asarray(j, jnp.int32),
+            jnp.asarray(q0, self.dtype),
+            jnp.asarray(w0, self.dtype),
+            jnp.asarray(iterations, jnp.int32),
+            jnp.asarray(rounds, jnp.int32),
+        )
 
     def _program(self, b: int):
         """Class ``b``'s compiled chunk program (compiled, or reused from one of the same shapes)."""
@@ -131,8 +149,13 @@ class LaneSolver:
             P, T = self.classes[b]
             full = P >= self.data.sample_s.shape[1]
             args = self._args(np.zeros(B), np.zeros(B), np.tile([1.0, 0, 0, 0], (B, 1)), np.zeros((B, K, 2)), 1, 1)
-            key = (self.opts, T, None if full else P, str(jax.devices()[0].platform),
-                   tuple((a.shape, str(a.dtype)) for a in jax.tree_util.tree_leaves(args)))
+            key = (
+                self.opts,
+                T,
+                None if full else P,
+                str(jax.devices()[0].platform),
+                tuple((a.shape, str(a.dtype)) for a in jax.tree_util.tree_leaves(args)),
+            )
             if key not in _COMPILED:
                 _COMPILED[key] = chunk_program(self.opts, T, None if full else P).lower(*args).compile()
             self._compiled[b] = _COMPILED[key]
@@ -149,8 +172,9 @@ class LaneSolver:
             self.compile_s = time.perf_counter() - t0
         return self.compile_s
 
-    def solve(self, c: np.ndarray, j: np.ndarray, q0: np.ndarray, w0: np.ndarray, iterations: int, rounds: int,
-              progress=None) -> LaneResult:
+    def solve(
+        self, c: np.ndarray, j: np.ndarray, q0: np.ndarray, w0: np.ndarray, iterations: int, rounds: int, progress=None
+    ) -> LaneResult:
         """Solve lanes (N,) from initial guesses q0 (N, 4), w0 (N, K, 2) with ``iterations`` LM
         steps in each of ``rounds`` augmented-Lagrangian rounds (traced: every count runs the
         same compiled program). Returns a :class:`LaneResult` of numpy arrays, lane axis first;
@@ -160,14 +184,21 @@ class LaneSolver:
         B = self.chunk
         if N == 0:
             K = self.K
-            return LaneResult(np.zeros((0, 4)), np.zeros((0, K, 2)), np.zeros(0), np.zeros(0), np.zeros(0),
-                              np.zeros(0, np.int32), np.zeros(0, np.int32))
+            return LaneResult(
+                np.zeros((0, 4)),
+                np.zeros((0, K, 2)),
+                np.zeros(0),
+                np.zeros(0),
+                np.zeros(0),
+                np.zeros(0, np.int32),
+                np.zeros(0, np.int32),
+            )
         cls = self.config_class[np.asarray(c, np.int64)]
         # chunks of each class's lanes, in lane order within a class
         tasks = []
         for b in np.unique(cls):
             idx = np.nonzero(cls == b)[0]
-            tasks += [(int(b), idx[k:k + B]) for k in range(0, len(idx), B)]
+            tasks += [(int(b), idx[k : k + B]) for k in range(0, len(idx), B)]
         for b in {b for b, _ in tasks}:  # compiled here, not by two threads at once
             self._program(b)
         outs: list = [None] * len(tasks)

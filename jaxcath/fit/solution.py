@@ -18,8 +18,19 @@ import numpy as np
 
 from ..config import FitConfig
 
-__all__ = ["Status", "CONVERGED", "ITERATION_LIMIT", "NON_FINITE", "INFEASIBLE", "STATUS_NAMES", "FitOptions",
-           "SolverState", "LaneResult", "usable", "status_code"]
+__all__ = [
+    "Status",
+    "CONVERGED",
+    "ITERATION_LIMIT",
+    "NON_FINITE",
+    "INFEASIBLE",
+    "STATUS_NAMES",
+    "FitOptions",
+    "SolverState",
+    "LaneResult",
+    "usable",
+    "status_code",
+]
 
 
 class Status(IntEnum):
@@ -35,8 +46,12 @@ class Status(IntEnum):
         return self.name.lower().replace("_", " ").replace("non finite", "non-finite")
 
 
-CONVERGED, ITERATION_LIMIT, NON_FINITE, INFEASIBLE = (Status.CONVERGED, Status.ITERATION_LIMIT,
-                                                      Status.NON_FINITE, Status.INFEASIBLE)
+CONVERGED, ITERATION_LIMIT, NON_FINITE, INFEASIBLE = (
+    Status.CONVERGED,
+    Status.ITERATION_LIMIT,
+    Status.NON_FINITE,
+    Status.INFEASIBLE,
+)
 #: Status code -> human-readable name ("iteration limit").
 STATUS_NAMES = {int(s): s.label for s in Status}
 
@@ -61,8 +76,14 @@ class FitOptions:
     @classmethod
     def from_config(cls, fit: FitConfig) -> FitOptions:
         """The static options of ``cfg.fit`` (the counts stay with the config)."""
-        return cls(segment=fit.distance == "segment", polish_iterations=fit.polish_iterations, rho=fit.rho,
-                   damping=fit.damping, ftol=fit.ftol, constraint_tol=fit.constraint_tol)
+        return cls(
+            segment=fit.distance == "segment",
+            polish_iterations=fit.polish_iterations,
+            rho=fit.rho,
+            damping=fit.damping,
+            ftol=fit.ftol,
+            constraint_tol=fit.constraint_tol,
+        )
 
 
 class SolverState(NamedTuple):
@@ -113,7 +134,11 @@ def status_code(finite, cval, pred, cost, mu, opts: FitOptions):
     stationary in the LM metric), the cost vanished, or no step can make progress any more.
     """
     converged = (pred <= opts.ftol) | (cost <= 1e-10) | (mu >= 1e8)
-    status = jnp.where(~finite, int(NON_FINITE),
-                       jnp.where(cval < -opts.constraint_tol, int(INFEASIBLE),
-                                 jnp.where(converged, int(CONVERGED), int(ITERATION_LIMIT))))
+    status = jnp.where(
+        ~finite,
+        int(NON_FINITE),
+        jnp.where(
+            cval < -opts.constraint_tol, int(INFEASIBLE), jnp.where(converged, int(CONVERGED), int(ITERATION_LIMIT))
+        ),
+    )
     return status.astype(jnp.int32)

@@ -8,5 +8,18 @@ from .io import MESH_EXTENSIONS, detect_units, read_centerline, read_mesh, write
 from .repair import Cap, RepairReport, load_mesh, repair_mesh, validate_mesh
 from .scene import AortaScene, check_watertight
 
-__all__ = ["MESH_EXTENSIONS", "detect_units", "read_centerline", "read_mesh", "write_vtk", "write_vtp", "Cap",
-           "RepairReport", "load_mesh", "repair_mesh", "validate_mesh", "AortaScene", "check_watertight"]
+__all__ = [
+    "MESH_EXTENSIONS",
+    "detect_units",
+    "read_centerline",
+    "read_mesh",
+    "write_vtk",
+    "write_vtp",
+    "Cap",
+    "RepairReport",
+    "load_mesh",
+    "repair_mesh",
+    "validate_mesh",
+    "AortaScene",
+    "check_watertight",
+]

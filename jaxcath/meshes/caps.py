@@ -86,7 +86,7 @@ def _split_simple(walk: list[int]) -> list[list[int]]:
             loop = stack[i:]
             for u in loop[1:]:
                 del pos[u]
-            del stack[i + 1:]
+            del stack[i + 1 :]
             if len(loop) >= 3:
                 loops.append(loop)
         else:
@@ -120,8 +120,11 @@ def _ear_clip(q: np.ndarray) -> list[tuple[int, int, int]] | None:
             if _cross2(b - a, c - b) <= 1e-12 * scale:
                 continue  # reflex or flat corner
             others = np.delete(pts, [i0, i1, i2], axis=0)
-            inside = ((_cross2(b - a, others - a) >= 0) & (_cross2(c - b, others - b) >= 0)
-                      & (_cross2(a - c, others - c) >= 0))
+            inside = (
+                (_cross2(b - a, others - a) >= 0)
+                & (_cross2(c - b, others - b) >= 0)
+                & (_cross2(a - c, others - c) >= 0)
+            )
             if not inside.any():
                 tris.append((idx[i0], idx[i1], idx[i2]))
                 del idx[i1]
@@ -160,8 +163,9 @@ def cap_loops(v: np.ndarray, f: np.ndarray, name: str):
     try:
         loops = boundary_loops(f, len(v))
     except ValueError as exc:
-        raise JaxcathError(f"{name}: cannot trace the open boundary ({exc}); repair the "
-                           "segmentation in a mesh editor") from None
+        raise JaxcathError(
+            f"{name}: cannot trace the open boundary ({exc}); repair the segmentation in a mesh editor"
+        ) from None
     new_v, new_f, caps = [v], [f], []
     n_v, n_f = len(v), len(f)
     # Existing edges: an ear-clipping diagonal must not be one of them (it would get a third
@@ -242,8 +246,9 @@ def cap_records(v: np.ndarray, f: np.ndarray, caps) -> tuple[Cap, ...]:
         nv = cr.sum(axis=0)
         normal = nv / (np.linalg.norm(nv) or 1.0)
         centre = v[cidx] if cidx >= 0 else (t.mean(axis=1) * areas[:, None]).sum(0) / (area or 1.0)
-        out.append(Cap(np.array(centre, np.float64), np.array(normal, np.float64),
-                       float(np.sqrt(area / np.pi)), int(n)))
+        out.append(
+            Cap(np.array(centre, np.float64), np.array(normal, np.float64), float(np.sqrt(area / np.pi)), int(n))
+        )
     return tuple(out)
 
 

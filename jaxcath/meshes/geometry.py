@@ -79,9 +79,9 @@ def point_triangle_distance(points: np.ndarray, triangles: np.ndarray, chunk: in
     out = np.empty(len(p))
     step = max(1, chunk // len(t))
     for lo in range(0, len(p), step):
-        q = p[lo:lo + step, None, :]  # (m, 1, 3) against (k, 3)
+        q = p[lo : lo + step, None, :]  # (m, 1, 3) against (k, 3)
         d = q - _closest_on_triangles(q, t[:, 0], t[:, 1], t[:, 2])
-        out[lo:lo + step] = np.sqrt(np.min(np.einsum("mkx,mkx->mk", d, d), axis=1))
+        out[lo : lo + step] = np.sqrt(np.min(np.einsum("mkx,mkx->mk", d, d), axis=1))
     return out
 
 

@@ -21,8 +21,8 @@ from .topology import edge_keys
 __all__ = ["self_intersections", "MAX_EDGES"]
 
 MAX_EDGES = 200_000  # edges tested at most (a regular sample beyond): about 1 s on 2 cores
-_T_MARGIN = 1e-3     # a crossing must lie this far (share of the edge) from both ends
-_MIN_SIN = 0.01      # and the edge must meet the face's plane at over ~0.6 degrees
+_T_MARGIN = 1e-3  # a crossing must lie this far (share of the edge) from both ends
+_MIN_SIN = 0.01  # and the edge must meet the face's plane at over ~0.6 degrees
 
 
 def self_intersections(v: np.ndarray, f: np.ndarray, max_edges: int = MAX_EDGES):
@@ -60,8 +60,9 @@ def self_intersections(v: np.ndarray, f: np.ndarray, max_edges: int = MAX_EDGES)
     if len(keys) == 0:
         return 0, 0, n_edges, None
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(v, np.float32)),
-                        o3d.core.Tensor(np.ascontiguousarray(f, np.uint32)))
+    scene.add_triangles(
+        o3d.core.Tensor(np.ascontiguousarray(v, np.float32)), o3d.core.Tensor(np.ascontiguousarray(f, np.uint32))
+    )
     d = v[b] - v[a]
     # from just past a, the first face hit before b: the two faces on the edge lie along the ray
     # (parallel, not hit); a face through a vertex of the edge is a neighbour, not a crossing

@@ -37,8 +37,14 @@ from .vtk_legacy import parse_vtk, write_vtk
 from .vtk_xml import parse_vtp, write_vtp
 
 __all__ = [
-    "MESH_EXTENSIONS", "CENTERLINE_EXTENSIONS", "UNIT_MM", "read_mesh", "read_centerline", "detect_units",
-    "write_vtp", "write_vtk",
+    "MESH_EXTENSIONS",
+    "CENTERLINE_EXTENSIONS",
+    "UNIT_MM",
+    "read_mesh",
+    "read_centerline",
+    "detect_units",
+    "write_vtp",
+    "write_vtk",
 ]
 
 MESH_EXTENSIONS = (".stl", ".obj", ".ply", ".off", ".glb", ".vtp", ".vtk")
@@ -51,13 +57,18 @@ _AORTA_MM = (50.0, 1000.0)
 #: Millimetres per unit, for every unit ``aorta.units`` and ``centerline --units`` take (and
 #: ``auto``, which decides between mm and m).
 UNIT_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
-_UNIT_WORDS = {"mm": "millimetres", "cm": "centimetres, scaled x10 to mm", "m": "metres, scaled x1000 to mm",
-               "in": "inches, scaled x25.4 to mm"}
+_UNIT_WORDS = {
+    "mm": "millimetres",
+    "cm": "centimetres, scaled x10 to mm",
+    "m": "metres, scaled x1000 to mm",
+    "in": "inches, scaled x25.4 to mm",
+}
 
 
 # --------------------------------------------------------------------------------------------
 # small helpers
 # --------------------------------------------------------------------------------------------
+
 
 def _read_bytes(path: Path, kinds: tuple[str, ...], what: str) -> bytes:
     """The bytes of ``path`` after the checks common to every reader.
@@ -73,8 +84,7 @@ def _read_bytes(path: Path, kinds: tuple[str, ...], what: str) -> bytes:
     name = path.name or str(path)
     choices = ", ".join(kinds)
     if path.is_dir():
-        raise JaxcathError(f"{name}: is a directory, not a {what} file; give the path of a "
-                           f"{choices} file")
+        raise JaxcathError(f"{name}: is a directory, not a {what} file; give the path of a {choices} file")
     if path.suffix.lower() not in kinds:
         ext = path.suffix or "(none)"
         raise JaxcathError(f"{name}: unsupported {what} format '{ext}'; use one of {choices}")
@@ -83,11 +93,14 @@ def _read_bytes(path: Path, kinds: tuple[str, ...], what: str) -> bytes:
     try:
         data = path.read_bytes()
     except OSError as exc:
-        raise JaxcathError(f"{name}: cannot be read ({one_line(exc.strerror or exc)}); check "
-                           "the file's permissions") from None
+        raise JaxcathError(
+            f"{name}: cannot be read ({one_line(exc.strerror or exc)}); check the file's permissions"
+        ) from None
     if not data:
-        raise JaxcathError(f"{name}: the file is empty (0 bytes); export the "
-                           f"{'segmentation' if what == 'mesh' else 'centre line'} again")
+        raise JaxcathError(
+            f"{name}: the file is empty (0 bytes); export the "
+            f"{'segmentation' if what == 'mesh' else 'centre line'} again"
+        )
     return data
 
 
@@ -111,30 +124,37 @@ def _read_stl(data: bytes, name: str) -> tuple[np.ndarray, np.ndarray]:
     if count >= 0 and n_bytes == 84 + 50 * count:
         rec = np.frombuffer(data, _STL_RECORD, count=count, offset=84)
         return _soup(rec["v"].reshape(-1, 3))
-    if data.lstrip()[:5].lower() == b"solid" and (b"facet" in data[:4096].lower()
-                                                 or _looks_like_text(data)):
+    if data.lstrip()[:5].lower() == b"solid" and (b"facet" in data[:4096].lower() or _looks_like_text(data)):
         return _read_stl_ascii(data, name)
     if count == 0 and n_bytes > 84 and (n_bytes - 84) % 50 == 0:
         # Some exporters leave the triangle count at 0; the records are still there.
         rec = np.frombuffer(data, _STL_RECORD, count=(n_bytes - 84) // 50, offset=84)
         return _soup(rec["v"].reshape(-1, 3))
     if _looks_like_text(data):
-        raise JaxcathError(f"{name}: is a text file but not an ASCII STL (it must start with "
-                           "'solid' and list 'facet' / 'vertex' records); export the mesh as STL "
-                           "again")
+        raise JaxcathError(
+            f"{name}: is a text file but not an ASCII STL (it must start with "
+            "'solid' and list 'facet' / 'vertex' records); export the mesh as STL "
+            "again"
+        )
     if count > 0 and n_bytes < 84 + 50 * count <= 1000 * n_bytes:
         have = (n_bytes - 84) // 50 if n_bytes >= 84 else 0
-        raise JaxcathError(f"{name}: truncated binary STL (the header says {count} triangles, "
-                           f"{84 + 50 * count} bytes, but the file has {n_bytes} bytes, "
-                           f"{have} triangles); copy or export the file again")
+        raise JaxcathError(
+            f"{name}: truncated binary STL (the header says {count} triangles, "
+            f"{84 + 50 * count} bytes, but the file has {n_bytes} bytes, "
+            f"{have} triangles); copy or export the file again"
+        )
     if count > 0:
         # A header promising a thousand times the file's size is not a cut-off download.
-        raise JaxcathError(f"{name}: not an STL file (as binary STL the header says {count} "
-                           f"triangles, {84 + 50 * count} bytes, but the file has {n_bytes} "
-                           "bytes; it is not ASCII STL either); export the mesh as STL again")
-    raise JaxcathError(f"{name}: not an STL file (neither ASCII nor binary STL: {n_bytes} bytes "
-                       f"do not match a header of {count} triangles); export the mesh as STL "
-                       "again")
+        raise JaxcathError(
+            f"{name}: not an STL file (as binary STL the header says {count} "
+            f"triangles, {84 + 50 * count} bytes, but the file has {n_bytes} "
+            "bytes; it is not ASCII STL either); export the mesh as STL again"
+        )
+    raise JaxcathError(
+        f"{name}: not an STL file (neither ASCII nor binary STL: {n_bytes} bytes "
+        f"do not match a header of {count} triangles); export the mesh as STL "
+        "again"
+    )
 
 
 _STL_VERTEX = re.compile(rb"vertex\s+(\S+)\s+(\S+)\s+(\S+)", re.IGNORECASE)
@@ -145,16 +165,18 @@ def _read_stl_ascii(data: bytes, name: str) -> tuple[np.ndarray, np.ndarray]:
     rows = _STL_VERTEX.findall(data)
     n_facets = len(re.findall(rb"\bfacet\b", data, re.IGNORECASE))
     if not rows:
-        raise JaxcathError(f"{name}: ASCII STL without any 'vertex' records (no triangles); "
-                           "export the mesh again")
+        raise JaxcathError(f"{name}: ASCII STL without any 'vertex' records (no triangles); export the mesh again")
     if len(rows) % 3 or (n_facets and len(rows) != 3 * n_facets):
-        raise JaxcathError(f"{name}: malformed or truncated ASCII STL ({len(rows)} vertex records "
-                           f"for {n_facets} facets; each facet needs 3); export the mesh again")
+        raise JaxcathError(
+            f"{name}: malformed or truncated ASCII STL ({len(rows)} vertex records "
+            f"for {n_facets} facets; each facet needs 3); export the mesh again"
+        )
     try:
         pts = np.array(rows, dtype=np.float64)
     except ValueError as exc:
-        raise JaxcathError(f"{name}: ASCII STL with a non-numeric vertex coordinate "
-                           f"({one_line(exc)}); export the mesh again") from None
+        raise JaxcathError(
+            f"{name}: ASCII STL with a non-numeric vertex coordinate ({one_line(exc)}); export the mesh again"
+        ) from None
     return _soup(pts)
 
 
@@ -167,6 +189,7 @@ def _soup(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 # --------------------------------------------------------------------------------------------
 # PLY, OFF, GLB through trimesh
 # --------------------------------------------------------------------------------------------
+
 
 def _read_trimesh(data: bytes, ext: str, name: str) -> tuple[np.ndarray, np.ndarray]:
     """Vertices and faces of every geometry in a file trimesh reads (node transforms applied)."""
@@ -183,20 +206,26 @@ def _read_trimesh(data: bytes, ext: str, name: str) -> tuple[np.ndarray, np.ndar
     verts, faces, offset = [], [], 0
     for g in geoms:
         v = np.asarray(getattr(g, "vertices", np.zeros((0, 3))), np.float64).reshape(-1, 3)
-        f = np.asarray(getattr(g, "faces", np.zeros((0, 3))), np.int64) if isinstance(
-            g, trimesh.Trimesh) else np.zeros((0, 3), np.int64)
+        f = (
+            np.asarray(getattr(g, "faces", np.zeros((0, 3))), np.int64)
+            if isinstance(g, trimesh.Trimesh)
+            else np.zeros((0, 3), np.int64)
+        )
         verts.append(v)
         faces.append(f.reshape(-1, 3) + offset)
         offset += len(v)
     if offset == 0:
-        raise JaxcathError(f"{name}: contains no mesh geometry (no vertices found in this {fmt} "
-                           "file); check that it is a surface mesh and export it again")
+        raise JaxcathError(
+            f"{name}: contains no mesh geometry (no vertices found in this {fmt} "
+            "file); check that it is a surface mesh and export it again"
+        )
     return np.concatenate(verts), np.concatenate(faces)
 
 
 # --------------------------------------------------------------------------------------------
 # public readers
 # --------------------------------------------------------------------------------------------
+
 
 def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     """Read a triangle surface mesh.
@@ -251,27 +280,33 @@ def _read_centerline_csv(data: bytes, name: str) -> np.ndarray:
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError:
-        raise JaxcathError(f"{name}: is not a text CSV file (not UTF-8); save the centre line "
-                           "as CSV with a header x,y,z") from None
+        raise JaxcathError(
+            f"{name}: is not a text CSV file (not UTF-8); save the centre line as CSV with a header x,y,z"
+        ) from None
     rows_text = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
     if not rows_text:
-        raise JaxcathError(f"{name}: the CSV has no rows; save the centre line with a header "
-                           "x,y,z and one point per row")
+        raise JaxcathError(
+            f"{name}: the CSV has no rows; save the centre line with a header x,y,z and one point per row"
+        )
     head = rows_text[0]
     delim = max([",", ";", "\t"], key=head.count)
     try:
         rows = list(csv.reader(rows_text, delimiter=delim))
     except csv.Error as exc:
-        raise JaxcathError(f"{name}: is not a readable CSV ({one_line(exc, 60)}); save the centre line "
-                           "as CSV with a header x,y,z") from None
+        raise JaxcathError(
+            f"{name}: is not a readable CSV ({one_line(exc, 60)}); save the centre line as CSV with a header x,y,z"
+        ) from None
     reader = iter(rows)
     header = [h.strip().lower() for h in next(reader)]
     if not {"x", "y", "z"} <= set(header):
         if all(_is_number(h) for h in header if h):
-            raise JaxcathError(f"{name}: the CSV has no header (the first row is numbers); add a "
-                               "first row naming the columns x,y,z")
-        raise JaxcathError(f"{name}: the CSV header ({one_line(','.join(header), 60)}) lacks "
-                           "columns x, y and z; name the coordinate columns x,y,z")
+            raise JaxcathError(
+                f"{name}: the CSV has no header (the first row is numbers); add a first row naming the columns x,y,z"
+            )
+        raise JaxcathError(
+            f"{name}: the CSV header ({one_line(','.join(header), 60)}) lacks "
+            "columns x, y and z; name the coordinate columns x,y,z"
+        )
     cols = [header.index(c) for c in ("x", "y", "z")]
     pts = []
     for r, row in enumerate(reader, start=2):
@@ -281,8 +316,9 @@ def _read_centerline_csv(data: bytes, name: str) -> np.ndarray:
             try:
                 vals.append(float(cell))
             except ValueError:
-                raise JaxcathError(f"{name}: row {r}, column {key}: '{one_line(cell, 30)}' is not "
-                                   "a number; fix the CSV") from None
+                raise JaxcathError(
+                    f"{name}: row {r}, column {key}: '{one_line(cell, 30)}' is not a number; fix the CSV"
+                ) from None
         pts.append(vals)
     return np.array(pts, np.float64).reshape(-1, 3)
 
@@ -324,36 +360,43 @@ def read_centerline(path) -> np.ndarray:
         pts = _read_centerline_csv(data, name)
     elif ext == ".npy":
         if not data.startswith(b"\x93NUMPY"):
-            raise JaxcathError(f"{name}: is not a NumPy .npy file (no .npy header); save the "
-                               "centre line with numpy.save as an (M, 3) float array")
+            raise JaxcathError(
+                f"{name}: is not a NumPy .npy file (no .npy header); save the "
+                "centre line with numpy.save as an (M, 3) float array"
+            )
         try:
             arr = np.load(io.BytesIO(data), allow_pickle=False)
         except Exception as exc:  # noqa: BLE001
-            raise parse_error(name, "a NumPy .npy array", exc, "save it with numpy.save as an (M, 3) "
-                        "float array") from None
+            raise parse_error(
+                name, "a NumPy .npy array", exc, "save it with numpy.save as an (M, 3) float array"
+            ) from None
         if arr.ndim != 2 or arr.shape[1] != 3 or arr.dtype.kind not in "fiu":
-            raise JaxcathError(f"{name}: has shape {arr.shape} and dtype {arr.dtype}; a centre "
-                               "line must be an (M, 3) numeric array of x, y, z points")
+            raise JaxcathError(
+                f"{name}: has shape {arr.shape} and dtype {arr.dtype}; a centre "
+                "line must be an (M, 3) numeric array of x, y, z points"
+            )
         pts = arr.astype(np.float64)
     else:
         reader = parse_vtp if ext == ".vtp" else parse_vtk
         v, lines = reader(data, name, want="lines")
         lines = [ln for ln in lines if len(ln) >= 2]
         if not lines:
-            raise JaxcathError(f"{name}: has no polyline (Lines) cells; save the centre line as "
-                               "a polyline")
+            raise JaxcathError(f"{name}: has no polyline (Lines) cells; save the centre line as a polyline")
         for ln in lines:
             if ln.min() < 0 or ln.max() >= len(v):
-                raise JaxcathError(f"{name}: a polyline refers to point {int(ln.max())} but there "
-                                   f"are only {len(v)} points; export it again")
+                raise JaxcathError(
+                    f"{name}: a polyline refers to point {int(ln.max())} but there "
+                    f"are only {len(v)} points; export it again"
+                )
         pts = max((v[ln] for ln in lines), key=lambda p: arc_length(p)[-1] if len(p) > 1 else 0.0)
     if len(pts) < 5:
-        raise JaxcathError(f"{name}: a centre line needs at least 5 points, got {len(pts)}; "
-                           "export a finer centre line")
+        raise JaxcathError(f"{name}: a centre line needs at least 5 points, got {len(pts)}; export a finer centre line")
     bad = ~np.isfinite(pts).all(axis=1)
     if bad.any():
-        raise JaxcathError(f"{name}: {int(bad.sum())} centre-line points have NaN or infinite "
-                           f"coordinates (first at point {int(np.argmax(bad))}); fix the file")
+        raise JaxcathError(
+            f"{name}: {int(bad.sum())} centre-line points have NaN or infinite "
+            f"coordinates (first at point {int(np.argmax(bad))}); fix the file"
+        )
     return pts
 
 
@@ -383,33 +426,43 @@ def detect_units(vertices, units: str = "auto", name: str = "mesh") -> tuple[flo
     """
     key = str(units).strip().lower()
     if key != "auto" and key not in UNIT_MM:
-        raise JaxcathError(f"{name}: unknown units '{one_line(units, 30)}'; use aorta.units=auto, "
-                           "mm, cm, m or in")
+        raise JaxcathError(f"{name}: unknown units '{one_line(units, 30)}'; use aorta.units=auto, mm, cm, m or in")
     d = bbox_diagonal(np.asarray(vertices, np.float64).reshape(-1, 3))
     lo, hi = _AORTA_MM
     if key == "auto":
         if lo / 1000 <= d <= hi / 1000:
-            return 1000.0, "m", (f"{name}: extent {d:.3g} m (bounding-box diagonal) -> taken as "
-                                 "metres, scaled x1000 to mm")
+            return (
+                1000.0,
+                "m",
+                (f"{name}: extent {d:.3g} m (bounding-box diagonal) -> taken as metres, scaled x1000 to mm"),
+            )
         if lo <= d <= hi:
-            return 1.0, "mm", (f"{name}: extent {d:.3g} mm (bounding-box diagonal) -> taken as "
-                               "millimetres")
+            return 1.0, "mm", (f"{name}: extent {d:.3g} mm (bounding-box diagonal) -> taken as millimetres")
         if d < lo / 1000:
             why = f"too small to be an aorta in either mm or m (under {lo / 1000:g})"
         elif d > hi:
             why = f"too large to be an aorta in either mm or m (over {hi:g})"
         else:  # where an aorta in cm or inches lies
-            raise JaxcathError(f"{name}: bounding-box diagonal {d:.3g} (file units) is too large to be an aorta "
-                               f"in m and too small in mm (between {hi / 1000:g} and {lo:g}); in cm it would be "
-                               f"{d * UNIT_MM['cm']:.3g} mm, in inches {d * UNIT_MM['in']:.3g} mm: pass "
-                               "aorta.units=cm|in, or check the file's scale")
-        raise JaxcathError(f"{name}: bounding-box diagonal {d:.3g} (file units) is {why}; check "
-                           "the file's scale or pass aorta.units=mm|cm|m|in")
+            raise JaxcathError(
+                f"{name}: bounding-box diagonal {d:.3g} (file units) is too large to be an aorta "
+                f"in m and too small in mm (between {hi / 1000:g} and {lo:g}); in cm it would be "
+                f"{d * UNIT_MM['cm']:.3g} mm, in inches {d * UNIT_MM['in']:.3g} mm: pass "
+                "aorta.units=cm|in, or check the file's scale"
+            )
+        raise JaxcathError(
+            f"{name}: bounding-box diagonal {d:.3g} (file units) is {why}; check "
+            "the file's scale or pass aorta.units=mm|cm|m|in"
+        )
     scale = UNIT_MM[key]
     dmm = d * scale
     if not lo <= dmm <= hi:
         size = "too small" if dmm < lo else "too large"
-        raise JaxcathError(f"{name}: with aorta.units={key} the bounding-box diagonal is {dmm:.3g} mm, "
-                           f"{size} for an aorta ({lo:g}-{hi:g} mm); check the units or the file")
-    return scale, key, (f"{name}: extent {dmm:.3g} mm (bounding-box diagonal), units given as "
-                        f"{key} -> taken as {_UNIT_WORDS[key]}")
+        raise JaxcathError(
+            f"{name}: with aorta.units={key} the bounding-box diagonal is {dmm:.3g} mm, "
+            f"{size} for an aorta ({lo:g}-{hi:g} mm); check the units or the file"
+        )
+    return (
+        scale,
+        key,
+        (f"{name}: extent {dmm:.3g} mm (bounding-box diagonal), units given as {key} -> taken as {_UNIT_WORDS[key]}"),
+    )

@@ -113,8 +113,10 @@ def parse_obj(data: bytes, name: str) -> tuple[np.ndarray, np.ndarray]:
     lengths = nl + 1 - starts
     vl, fl = np.flatnonzero(is_v), np.flatnonzero(is_f)
     if not len(vl):
-        raise JaxcathError(f"{name}: contains no mesh geometry (no 'v' vertex lines in this OBJ file); check that "
-                           f"it is a surface mesh and {_AGAIN}")
+        raise JaxcathError(
+            f"{name}: contains no mesh geometry (no 'v' vertex lines in this OBJ file); check that "
+            f"it is a surface mesh and {_AGAIN}"
+        )
     vertices = _vertices(_lines_of(buf, lengths, is_v), numbers[vl], name)
     if not len(fl):
         return vertices, np.zeros((0, 3), np.int64)
@@ -144,13 +146,15 @@ def _vertices(lines: np.ndarray, numbers, name) -> np.ndarray:
     except ValueError:
         values = None
     if values is None or len(values) != counts.sum():
-        raise JaxcathError(f"{name}: line {_first_bad(text, float, numbers)}: a vertex coordinate is not a "
-                           f"number; {_AGAIN}")
+        raise JaxcathError(
+            f"{name}: line {_first_bad(text, float, numbers)}: a vertex coordinate is not a number; {_AGAIN}"
+        )
     short = np.flatnonzero(counts < 3)
     if len(short):
         k = short[0]
-        raise JaxcathError(f"{name}: line {numbers[k]}: a vertex needs 3 coordinates (x y z), this one has "
-                           f"{counts[k]}; {_AGAIN}")
+        raise JaxcathError(
+            f"{name}: line {numbers[k]}: a vertex needs 3 coordinates (x y z), this one has {counts[k]}; {_AGAIN}"
+        )
     at = np.cumsum(counts) - counts
     return values[at[:, None] + np.arange(3)]
 
@@ -174,25 +178,28 @@ def _faces(lines: np.ndarray, numbers, n_defined, n_vertices, name) -> np.ndarra
     except ValueError:
         values = None
     if values is None or len(values) != len(corner):
-        raise JaxcathError(f"{name}: line {_first_bad(text, int, numbers)}: a face index is not an integer; "
-                           f"{_AGAIN}")
+        raise JaxcathError(f"{name}: line {_first_bad(text, int, numbers)}: a face index is not an integer; {_AGAIN}")
     idx = values[corner]
     few = np.flatnonzero(counts < 3)
     if len(few):
         k = few[0]
-        raise JaxcathError(f"{name}: line {numbers[k]}: a face needs at least 3 corners, this one has {counts[k]}; "
-                           f"{_AGAIN}")
+        raise JaxcathError(
+            f"{name}: line {numbers[k]}: a face needs at least 3 corners, this one has {counts[k]}; {_AGAIN}"
+        )
     defined = np.repeat(n_defined, counts)
     absolute = np.where(idx > 0, idx - 1, defined + idx)
     bad = (idx == 0) | (absolute < 0) | (absolute >= n_vertices)
     if bad.any():
         k = int(np.flatnonzero(bad)[0])
         line = int(np.searchsorted(np.cumsum(counts), k, side="right"))
-        why = ("OBJ indices start at 1 (or count back from -1)" if idx[k] == 0 else
-               f"{int(defined[k])} vertices are defined before this line" if idx[k] < 0 else
-               f"the file has {n_vertices} vertices")
-        raise JaxcathError(f"{name}: line {numbers[line]}: face index {int(idx[k])} is out of range ({why}); "
-                           f"{_AGAIN}")
+        why = (
+            "OBJ indices start at 1 (or count back from -1)"
+            if idx[k] == 0
+            else f"{int(defined[k])} vertices are defined before this line"
+            if idx[k] < 0
+            else f"the file has {n_vertices} vertices"
+        )
+        raise JaxcathError(f"{name}: line {numbers[line]}: face index {int(idx[k])} is out of range ({why}); {_AGAIN}")
     n_tri = counts - 2
     at = np.repeat(np.cumsum(counts) - counts, n_tri)
     k = np.arange(int(n_tri.sum())) - np.repeat(np.cumsum(n_tri) - n_tri, n_tri)

@@ -74,6 +74,7 @@ _AREA_REL = 1e-9
 # results
 # --------------------------------------------------------------------------------------------
 
+
 @dataclass(frozen=True)
 class RepairReport:
     """What :func:`repair_mesh` changed (all counts are of the input after vertex merging).
@@ -136,19 +137,26 @@ class RepairReport:
             n0, c0 = self.kept_piece
             sizes = [n for n, _ in self.large_pieces_removed]
             if all(n == n0 for n in sizes):
-                what = (f"{len(sizes) + 1} disconnected pieces of equal size ({n0:,} faces each): kept the first "
-                        f"in the file, around ({at(c0)}) mm, dropped the other{'s' if len(sizes) > 1 else ''}")
+                what = (
+                    f"{len(sizes) + 1} disconnected pieces of equal size ({n0:,} faces each): kept the first "
+                    f"in the file, around ({at(c0)}) mm, dropped the other{'s' if len(sizes) > 1 else ''}"
+                )
             else:
-                what = (f"kept the largest of the disconnected pieces ({n0:,} faces, around ({at(c0)}) mm), dropped "
-                        f"{len(sizes)} over half its size")
+                what = (
+                    f"kept the largest of the disconnected pieces ({n0:,} faces, around ({at(c0)}) mm), dropped "
+                    f"{len(sizes)} over half its size"
+                )
             rest = "; ".join(f"{n:,} faces around ({at(c)}) mm" for n, c in self.large_pieces_removed)
-            out.append(f"warning: {name}: {what} ({rest}); if the vessel wanted is another piece, cut the mesh "
-                       "down to it")
+            out.append(
+                f"warning: {name}: {what} ({rest}); if the vessel wanted is another piece, cut the mesh down to it"
+            )
         if self.crossing_edges:
             sample = "" if self.edges_tested >= self.edges_total else f" of {self.edges_tested:,} tested"
-            out.append(f"warning: {name}: the surface intersects itself ({self.crossing_edges:,} edges{sample} pass "
-                       f"through another face, e.g. at ({at(self.crossing_at)}) mm), so inside and outside are "
-                       "ambiguous there; repair the segmentation in a mesh editor")
+            out.append(
+                f"warning: {name}: the surface intersects itself ({self.crossing_edges:,} edges{sample} pass "
+                f"through another face, e.g. at ({at(self.crossing_at)}) mm), so inside and outside are "
+                "ambiguous there; repair the segmentation in a mesh editor"
+            )
         return tuple(out)
 
     def summary(self) -> str:
@@ -175,8 +183,7 @@ class RepairReport:
         if self.unreferenced_vertices:
             parts.append(f"removed {self.unreferenced_vertices} unreferenced vertices")
         if self.wall_faces_removed:
-            parts.append(f"kept the lumen of a thick-walled model (dropped "
-                         f"{self.wall_faces_removed} outer-wall faces)")
+            parts.append(f"kept the lumen of a thick-walled model (dropped {self.wall_faces_removed} outer-wall faces)")
         if self.flipped_faces:
             parts.append(f"fixed the winding of {self.flipped_faces} faces")
         if self.inverted and not self.wall_faces_removed:  # a lumen wall always faces inward
@@ -185,14 +192,14 @@ class RepairReport:
             r = [c.radius for c in self.caps]
             lo, hi = f"{min(r):.1f}", f"{max(r):.1f}"
             rad = lo if lo == hi else f"{lo}-{hi}"
-            parts.append(f"capped {len(self.caps)} open end{'s' if len(r) > 1 else ''} "
-                         f"(radius {rad} mm)")
+            parts.append(f"capped {len(self.caps)} open end{'s' if len(r) > 1 else ''} (radius {rad} mm)")
         return ", ".join(parts) or "no repair needed"
 
 
 # --------------------------------------------------------------------------------------------
 # validation
 # --------------------------------------------------------------------------------------------
+
 
 def validate_mesh(vertices, faces, name: str = "mesh") -> None:
     """Reject inputs that no repair can turn into an aorta surface.
@@ -213,31 +220,37 @@ def validate_mesh(vertices, faces, name: str = "mesh") -> None:
     v = np.asarray(vertices)
     f = np.asarray(faces)
     if v.ndim != 2 or v.shape[1] != 3:
-        raise JaxcathError(f"{name}: vertices have shape {v.shape}, expected (V, 3); export the "
-                           "mesh again")
+        raise JaxcathError(f"{name}: vertices have shape {v.shape}, expected (V, 3); export the mesh again")
     if f.size == 0:
-        raise JaxcathError(f"{name}: has no faces, only {len(v)} points (a point cloud); export "
-                           "the lumen as a triangle surface mesh")
+        raise JaxcathError(
+            f"{name}: has no faces, only {len(v)} points (a point cloud); export the lumen as a triangle surface mesh"
+        )
     if f.ndim != 2 or f.shape[1] != 3 or f.dtype.kind not in "iu":
-        raise JaxcathError(f"{name}: faces have shape {f.shape} and type {f.dtype}, expected "
-                           "(F, 3) integers; export the mesh again")
+        raise JaxcathError(
+            f"{name}: faces have shape {f.shape} and type {f.dtype}, expected (F, 3) integers; export the mesh again"
+        )
     lo, hi = int(f.min()), int(f.max())
     if lo < 0 or hi >= len(v):
-        raise JaxcathError(f"{name}: face indices out of range (they run {lo}..{hi} but there are "
-                           f"{len(v)} vertices); the file is damaged, export it again")
+        raise JaxcathError(
+            f"{name}: face indices out of range (they run {lo}..{hi} but there are "
+            f"{len(v)} vertices); the file is damaged, export it again"
+        )
     bad = ~np.isfinite(v).all(axis=1)
     if bad.any():
-        raise JaxcathError(f"{name}: {int(bad.sum())} of {len(v)} vertices have NaN or infinite "
-                           "coordinates; fix the mesh or export it again")
+        raise JaxcathError(
+            f"{name}: {int(bad.sum())} of {len(v)} vertices have NaN or infinite "
+            "coordinates; fix the mesh or export it again"
+        )
     if len(f) < MIN_FACES:
-        raise JaxcathError(f"{name}: only {len(f)} faces; an aorta surface needs at least "
-                           f"{MIN_FACES}, export a finer mesh")
-
+        raise JaxcathError(
+            f"{name}: only {len(f)} faces; an aorta surface needs at least {MIN_FACES}, export a finer mesh"
+        )
 
 
 # --------------------------------------------------------------------------------------------
 # the pipeline
 # --------------------------------------------------------------------------------------------
+
 
 def repair_mesh(vertices, faces, name: str = "mesh"):
     """Turn a segmented aorta surface into a closed, outward, consistently wound surface.
@@ -272,8 +285,7 @@ def repair_mesh(vertices, faces, name: str = "mesh"):
     f, n_dup = drop_duplicates(f)
     v, f, n_unref = drop_unreferenced(v, f)
     if len(f) == 0:
-        raise JaxcathError(f"{name}: no faces are left after dropping degenerate ones; export "
-                           "the mesh again")
+        raise JaxcathError(f"{name}: no faces are left after dropping degenerate ones; export the mesh again")
     v, f, n_split = split_nonmanifold(v, f)
     f, n_nm = resolve_nonmanifold(f, len(v))
     f_all = f
@@ -305,13 +317,24 @@ def repair_mesh(vertices, faces, name: str = "mesh"):
     n_flip = int(flip.sum())
     whole = n_flip > n_in / 2  # most faces reversed: the surface as a whole faced inward
     report = RepairReport(
-        merged_vertices=merged, degenerate_faces=n_deg, duplicate_faces=n_dup,
-        flipped_faces=n_in - n_flip if whole else n_flip, inverted=bool(whole),
-        unreferenced_vertices=n_unref, small_components_removed=n_small,
-        caps=cap_records(v_c, f_c, caps), nonmanifold_faces_removed=n_nm,
-        wall_faces_removed=n_wall, nonmanifold_edges_split=n_split, kept_piece=kept,
-        large_pieces_removed=large, crossing_edges=n_cross, edges_tested=n_tested, edges_total=n_edges,
-        crossing_at=() if where is None else tuple(float(x) for x in where))
+        merged_vertices=merged,
+        degenerate_faces=n_deg,
+        duplicate_faces=n_dup,
+        flipped_faces=n_in - n_flip if whole else n_flip,
+        inverted=bool(whole),
+        unreferenced_vertices=n_unref,
+        small_components_removed=n_small,
+        caps=cap_records(v_c, f_c, caps),
+        nonmanifold_faces_removed=n_nm,
+        wall_faces_removed=n_wall,
+        nonmanifold_edges_split=n_split,
+        kept_piece=kept,
+        large_pieces_removed=large,
+        crossing_edges=n_cross,
+        edges_tested=n_tested,
+        edges_total=n_edges,
+        crossing_at=() if where is None else tuple(float(x) for x in where),
+    )
     return v_c, f_c, report
 
 

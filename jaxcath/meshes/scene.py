@@ -127,8 +127,9 @@ class AortaScene:
         _, i = self.tree.query(points, workers=-1)
         return self.vertices[i]
 
-    def contacts(self, vertices: np.ndarray, mask: np.ndarray, inside: np.ndarray | None = None,
-                 distance: str = "vertex") -> tuple[np.ndarray, np.ndarray]:
+    def contacts(
+        self, vertices: np.ndarray, mask: np.ndarray, inside: np.ndarray | None = None, distance: str = "vertex"
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Which vertices of a batch of posed meshes are outside the wall, and the wall point
         each is measured to (vertices past an end are not outside the wall).
 
@@ -160,8 +161,9 @@ class AortaScene:
         wall[out] = self.nearest_wall_point(flat[out], distance)
         return out.reshape(B, V), wall.reshape(B, V, 3)
 
-    def penetration(self, vertices: np.ndarray, mask: np.ndarray,
-                    inside: np.ndarray | None = None, distance: str = "vertex") -> Penetration:
+    def penetration(
+        self, vertices: np.ndarray, mask: np.ndarray, inside: np.ndarray | None = None, distance: str = "vertex"
+    ) -> Penetration:
         """Eq. (10) for a batch of posed meshes (arguments as :meth:`contacts`).
 
         Returns
@@ -184,8 +186,7 @@ class AortaScene:
         res.d_p[~(finite | ~real).reshape(B, V).all(axis=1)] = np.nan
         return res
 
-    def penetration_of(self, points: np.ndarray, rows: np.ndarray, B: int,
-                       distance: str = "vertex") -> Penetration:
+    def penetration_of(self, points: np.ndarray, rows: np.ndarray, B: int, distance: str = "vertex") -> Penetration:
         """Eq. (10) from candidate vertices alone: points (n, 3) mm, each of mesh ``rows`` (n,)
         of B; every other vertex is known to be inside. Returns d_p (B,) mm^2, n_out (B,) the
         vertices outside the wall and n_past (B,) those past an end (left out of d_p)."""
@@ -197,8 +198,11 @@ class AortaScene:
         pts, row_wall = pts[~past], row[~past]
         wall = self.vertices[near[~past]] if distance == "vertex" else self.nearest_wall_point(pts, distance)
         d2 = np.sum((pts - wall) ** 2, axis=1)
-        return Penetration(np.bincount(row_wall, weights=d2, minlength=B).astype(np.float64),
-                           np.bincount(row_wall, minlength=B), np.bincount(row[past], minlength=B))
+        return Penetration(
+            np.bincount(row_wall, weights=d2, minlength=B).astype(np.float64),
+            np.bincount(row_wall, minlength=B),
+            np.bincount(row[past], minlength=B),
+        )
 
 
 def _bounding_spheres(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -225,5 +229,6 @@ def check_watertight(vertices: np.ndarray, faces: np.ndarray, name: str) -> None
 
     m = trimesh.Trimesh(vertices, faces, process=False)
     if not m.is_watertight:
-        raise JaxcathError(f"{name}: the aorta surface is not closed (watertight), so inside/outside "
-                           "is undefined; cap its open ends")
+        raise JaxcathError(
+            f"{name}: the aorta surface is not closed (watertight), so inside/outside is undefined; cap its open ends"
+        )

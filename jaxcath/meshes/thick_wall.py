@@ -37,8 +37,9 @@ def _ray_scene(v: np.ndarray, f: np.ndarray):
     import open3d as o3d
 
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(v, np.float32)),
-                        o3d.core.Tensor(np.ascontiguousarray(f, np.uint32)))
+    scene.add_triangles(
+        o3d.core.Tensor(np.ascontiguousarray(v, np.float32)), o3d.core.Tensor(np.ascontiguousarray(f, np.uint32))
+    )
     return scene
 
 
@@ -50,8 +51,7 @@ def _cast(scene, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
     return scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().astype(np.float64)
 
 
-def _escape_fraction(scene, centre: np.ndarray, nrm: np.ndarray, eps: float,
-                     n_rays: int = _WALL_RAYS) -> np.ndarray:
+def _escape_fraction(scene, centre: np.ndarray, nrm: np.ndarray, eps: float, n_rays: int = _WALL_RAYS) -> np.ndarray:
     """(F,) share of rays from each face that leave the model.
 
     Rays start just off the face, on its outward side, spread over the hemisphere around its
@@ -62,11 +62,11 @@ def _escape_fraction(scene, centre: np.ndarray, nrm: np.ndarray, eps: float,
     out = np.empty(len(centre))
     chunk = max(1, 400_000 // n_rays)
     for s in range(0, len(centre), chunk):
-        nn = nrm[s:s + chunk]
+        nn = nrm[s : s + chunk]
         dirs = d[None] * np.sign(nn @ d.T)[:, :, None]  # mirror into the outward hemisphere
-        o = np.broadcast_to((centre[s:s + chunk] + eps * nn)[:, None], dirs.shape)
+        o = np.broadcast_to((centre[s : s + chunk] + eps * nn)[:, None], dirs.shape)
         hit = _cast(scene, o, dirs).reshape(len(nn), n_rays)
-        out[s:s + chunk] = np.isinf(hit).mean(axis=1)
+        out[s : s + chunk] = np.isinf(hit).mean(axis=1)
     return out
 
 
@@ -75,7 +75,7 @@ def _nested_caps(v: np.ndarray, f: np.ndarray, caps) -> bool:
     thick-walled model left open at the same end (like the inlet of CathSim's phantom)."""
     recs = cap_records(v, f, caps)
     for i, a in enumerate(recs):
-        for b in recs[i + 1:]:
+        for b in recs[i + 1 :]:
             if abs(float(a.normal @ b.normal)) < 0.95:
                 continue
             gap = b.centre - a.centre
@@ -155,8 +155,8 @@ def lumen_of_wall(v: np.ndarray, f: np.ndarray, n_faces: int, caps) -> np.ndarra
     share = area[cand].sum() / area.sum()
     if not _WALL_SHARE[0] <= share <= _WALL_SHARE[1]:
         return None
-    across = _cast(scene, centre[cand] + eps * nrm[cand], nrm[cand])     # the lumen
-    through = _cast(scene, centre[cand] - eps * nrm[cand], -nrm[cand])   # the wall
+    across = _cast(scene, centre[cand] + eps * nrm[cand], nrm[cand])  # the lumen
+    through = _cast(scene, centre[cand] - eps * nrm[cand], -nrm[cand])  # the wall
     across, through = across[np.isfinite(across)], through[np.isfinite(through)]
     if not len(across) or not len(through) or np.median(through) > 0.3 * np.median(across):
         return None

@@ -18,15 +18,26 @@ from ..errors import JaxcathError
 from .geometry import face_geometry
 
 __all__ = [
-    "EdgeTable", "edge_table", "edge_keys", "euler_characteristic", "merge_vertices",
-    "drop_degenerate", "drop_duplicates", "drop_unreferenced", "keep_largest", "large_pieces",
-    "resolve_nonmanifold", "orient", "check_closed",
+    "EdgeTable",
+    "edge_table",
+    "edge_keys",
+    "euler_characteristic",
+    "merge_vertices",
+    "drop_degenerate",
+    "drop_duplicates",
+    "drop_unreferenced",
+    "keep_largest",
+    "large_pieces",
+    "resolve_nonmanifold",
+    "orient",
+    "check_closed",
 ]
 
 
 # --------------------------------------------------------------------------------------------
 # edge table
 # --------------------------------------------------------------------------------------------
+
 
 def edge_keys(faces: np.ndarray, n_vertices: int) -> np.ndarray:
     """(3F,) int64 key of the undirected edge of each half-edge of faces (F, 3) int64.
@@ -90,8 +101,9 @@ class EdgeTable:
 
         h1, h2 = self.pairs()
         a, b = h1 // 3, h2 // 3
-        return coo_matrix((np.ones(2 * len(a)), (np.concatenate([a, b]), np.concatenate([b, a]))),
-                          shape=(n_faces, n_faces)).tocsr()
+        return coo_matrix(
+            (np.ones(2 * len(a)), (np.concatenate([a, b]), np.concatenate([b, a]))), shape=(n_faces, n_faces)
+        ).tocsr()
 
 
 def edge_table(faces: np.ndarray, n_vertices: int) -> EdgeTable:
@@ -123,6 +135,7 @@ def euler_characteristic(f: np.ndarray, n_vertices: int) -> int:
 # clean-up (repair steps 1-5)
 # --------------------------------------------------------------------------------------------
 
+
 def _row_groups(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Groups of equal rows of x (n, 3) int64: the lowest row index of each group (G,), and each
     row's group (n,), groups in no particular order.
@@ -146,8 +159,7 @@ def _row_groups(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     lead = order[new]  # stable sort: the first row of each group
     xo = x[order]
     if np.any((xo[1:] != xo[:-1]).any(axis=1) & ~new[1:]):  # a hash collision: the exact method
-        _, lead, inv = np.unique(x.view(np.dtype((np.void, 24))).ravel(), return_index=True,
-                                 return_inverse=True)
+        _, lead, inv = np.unique(x.view(np.dtype((np.void, 24))).ravel(), return_index=True, return_inverse=True)
         return lead, inv.ravel()
     inv = np.empty(len(x), np.int64)
     inv[order] = gid
@@ -187,7 +199,7 @@ def merge_vertices(v: np.ndarray, f: np.ndarray, tol: float):
         if len(pairs):
             g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(u),) * 2)
             _, label = connected_components(g, directed=False)
-    group = label[inv]                      # group of every input vertex
+    group = label[inv]  # group of every input vertex
     n_new = int(group.max()) + 1 if len(group) else 0
     lead = np.full(n_new, len(v), np.int64)
     np.minimum.at(lead, group, np.arange(len(v)))  # first input vertex of each group
@@ -289,7 +301,7 @@ def resolve_nonmanifold(f: np.ndarray, n_vertices: int):
     use = np.zeros(len(e.count), np.int64)
     keep = np.zeros(n_sheets, bool)
     for k, s in enumerate(np.argsort(-np.bincount(sheet, minlength=n_sheets), kind="stable")):
-        ids, c = np.unique(e.eid[by_sheet[bounds[s]:bounds[s + 1]]], return_counts=True)
+        ids, c = np.unique(e.eid[by_sheet[bounds[s] : bounds[s + 1]]], return_counts=True)
         if k == 0 or np.all(use[ids] + c <= 2):
             use[ids] += c
             keep[s] = True
@@ -300,6 +312,7 @@ def resolve_nonmanifold(f: np.ndarray, n_vertices: int):
 # --------------------------------------------------------------------------------------------
 # winding and the final check (repair steps 6 and 10)
 # --------------------------------------------------------------------------------------------
+
 
 def orient(f: np.ndarray, n_vertices: int, name: str):
     """Make the winding of faces (F, 3) consistent across every two-face edge.
@@ -358,9 +371,11 @@ def orient(f: np.ndarray, n_vertices: int, name: str):
     # the undirected edges do not), so the edge table stays valid.
     bad = int(np.sum(fwd[h1] == fwd[h2]))
     if bad:
-        raise JaxcathError(f"{name}: the surface is non-orientable ({bad} edges cannot be wound "
-                           "consistently, e.g. a Moebius-like fold); repair the segmentation in "
-                           "a mesh editor")
+        raise JaxcathError(
+            f"{name}: the surface is non-orientable ({bad} edges cannot be wound "
+            "consistently, e.g. a Moebius-like fold); repair the segmentation in "
+            "a mesh editor"
+        )
     return f, flip
 
 
@@ -370,14 +385,18 @@ def check_closed(v: np.ndarray, f: np.ndarray, name: str) -> None:
     e = edge_table(f, len(v))
     nm = int((e.count > 2).sum())
     if nm:
-        raise JaxcathError(f"{name}: non-manifold edges remain ({nm}, three or more faces on one "
-                           "edge); repair the segmentation in a mesh editor")
+        raise JaxcathError(
+            f"{name}: non-manifold edges remain ({nm}, three or more faces on one "
+            "edge); repair the segmentation in a mesh editor"
+        )
     n_open = int((e.count == 1).sum())
     if n_open:
-        raise JaxcathError(f"{name}: open edges remain after capping ({n_open}); repair the "
-                           "segmentation in a mesh editor")
+        raise JaxcathError(
+            f"{name}: open edges remain after capping ({n_open}); repair the segmentation in a mesh editor"
+        )
     h1, h2 = e.pairs()
     bad = int(np.sum(e.fwd[h1] == e.fwd[h2]))
     if bad:
-        raise JaxcathError(f"{name}: inconsistent winding remains on {bad} edges; repair the "
-                           "segmentation in a mesh editor")
+        raise JaxcathError(
+            f"{name}: inconsistent winding remains on {bad} edges; repair the segmentation in a mesh editor"
+        )

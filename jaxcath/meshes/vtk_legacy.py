@@ -21,10 +21,22 @@ from .vtk_cells import cells_from_offsets, fan_triangles, split_cells, strip_tri
 __all__ = ["parse_vtk", "write_vtk"]
 
 _VTK_LEGACY_TYPES = {
-    "bit": "u1", "unsigned_char": "u1", "char": "i1", "unsigned_short": "u2", "short": "i2",
-    "unsigned_int": "u4", "int": "i4", "unsigned_long": "u8", "long": "i8", "float": "f4",
-    "double": "f8", "vtktypeint64": "i8", "vtktypeuint64": "u8", "vtktypeint32": "i4",
-    "vtktypeuint32": "u4", "vtkidtype": "i4",
+    "bit": "u1",
+    "unsigned_char": "u1",
+    "char": "i1",
+    "unsigned_short": "u2",
+    "short": "i2",
+    "unsigned_int": "u4",
+    "int": "i4",
+    "unsigned_long": "u8",
+    "long": "i8",
+    "float": "f4",
+    "double": "f8",
+    "vtktypeint64": "i8",
+    "vtktypeuint64": "u8",
+    "vtktypeint32": "i4",
+    "vtktypeuint32": "u4",
+    "vtkidtype": "i4",
 }
 # Cell types of an UNSTRUCTURED_GRID that are surface polygons: triangle, polygon, quad.
 _VTK_SURFACE_CELLS = (5, 7, 9)
@@ -36,6 +48,7 @@ _BLANK_LINE = re.compile(rb"\n[ \t\r]*\n")
 # --------------------------------------------------------------------------------------------
 # reader
 # --------------------------------------------------------------------------------------------
+
 
 def _cells_from_counts(flat: np.ndarray, n_cells: int) -> tuple[np.ndarray, np.ndarray]:
     """(connectivity, end-offsets) of a legacy cell list ``k i1 .. ik  k i1 .. ik ...``."""
@@ -99,7 +112,7 @@ class _LegacyCursor:
                 raise ValueError(f"binary data truncated (needs {n} x {typ})")
             self.pos = end
             return np.frombuffer(self.data, dtype, n, start).astype(out_t)
-        parts = self.data[self.pos:].split(maxsplit=n)
+        parts = self.data[self.pos :].split(maxsplit=n)
         if len(parts) < n:
             raise ValueError(f"expected {n} values, found {len(parts)}")
         self.pos = len(self.data) - len(parts[n]) if len(parts) > n else len(self.data)
@@ -130,15 +143,26 @@ def _parse_legacy(data: bytes, name: str) -> dict:
     """Sections of a legacy VTK file: points, polygons, strips, lines, cells, cell types."""
     lines = data.split(b"\n", 3)
     if len(lines) < 4 or not lines[0].lstrip().lower().startswith(b"# vtk datafile"):
-        raise JaxcathError(f"{name}: not a legacy VTK file (the first line must be '# vtk "
-                           "DataFile Version ...'); export it again as .vtk or .vtp")
+        raise JaxcathError(
+            f"{name}: not a legacy VTK file (the first line must be '# vtk "
+            "DataFile Version ...'); export it again as .vtk or .vtp"
+        )
     mode = lines[2].strip().upper()
     if mode not in (b"ASCII", b"BINARY"):
-        raise JaxcathError(f"{name}: legacy VTK file with format '{one_line(lines[2].decode('latin-1'))}' "
-                           "(line 3 must be ASCII or BINARY); export it again")
+        raise JaxcathError(
+            f"{name}: legacy VTK file with format '{one_line(lines[2].decode('latin-1'))}' "
+            "(line 3 must be ASCII or BINARY); export it again"
+        )
     cur = _LegacyCursor(data, len(lines[0]) + len(lines[1]) + len(lines[2]) + 3, mode == b"BINARY")
-    out: dict = {"dataset": None, "points": None, "polys": None, "strips": None, "lines": None,
-                 "cells": None, "types": None}
+    out: dict = {
+        "dataset": None,
+        "points": None,
+        "polys": None,
+        "strips": None,
+        "lines": None,
+        "cells": None,
+        "types": None,
+    }
     try:
         while True:
             w = cur.word()
@@ -153,8 +177,13 @@ def _parse_legacy(data: bytes, name: str) -> dict:
             elif key in ("POLYGONS", "TRIANGLE_STRIPS", "LINES", "VERTICES", "CELLS"):
                 n, size = cur.int_word(), cur.int_word()
                 conn, offs = cur.cells(n, size)
-                tag = {"POLYGONS": "polys", "TRIANGLE_STRIPS": "strips", "LINES": "lines",
-                       "VERTICES": None, "CELLS": "cells"}[key]
+                tag = {
+                    "POLYGONS": "polys",
+                    "TRIANGLE_STRIPS": "strips",
+                    "LINES": "lines",
+                    "VERTICES": None,
+                    "CELLS": "cells",
+                }[key]
                 if tag:
                     out[tag] = (conn, offs)
             elif key == "CELL_TYPES":
@@ -171,8 +200,10 @@ def _parse_legacy(data: bytes, name: str) -> dict:
     except Exception as exc:  # noqa: BLE001
         raise parse_error(name, "legacy VTK", exc, "export it again as .vtk or .vtp") from None
     if out["dataset"] not in ("POLYDATA", "UNSTRUCTURED_GRID"):
-        raise JaxcathError(f"{name}: legacy VTK DATASET '{out['dataset']}' is not POLYDATA or "
-                           "UNSTRUCTURED_GRID; save the surface as POLYDATA")
+        raise JaxcathError(
+            f"{name}: legacy VTK DATASET '{out['dataset']}' is not POLYDATA or "
+            "UNSTRUCTURED_GRID; save the surface as POLYDATA"
+        )
     if out["points"] is None:
         raise JaxcathError(f"{name}: legacy VTK file without a POINTS section; export it again")
     return out
@@ -220,8 +251,10 @@ def parse_vtk(data: bytes, name: str, want: str = "faces"):
             starts = np.concatenate([[0], offs[:-1]])
             keep = np.isin(types, _VTK_SURFACE_CELLS)
             if not keep.any() and len(types):
-                raise JaxcathError(f"{name}: the unstructured grid has no triangle or quad cells "
-                                   "(a volume mesh?); extract its surface and save that")
+                raise JaxcathError(
+                    f"{name}: the unstructured grid has no triangle or quad cells "
+                    "(a volume mesh?); extract its surface and save that"
+                )
             # Quads are listed in cyclic order (VTK_QUAD), so fans of them are valid.
             sizes = offs - starts
             new_off = np.cumsum(sizes[keep])
@@ -237,6 +270,7 @@ def parse_vtk(data: bytes, name: str, want: str = "faces"):
 # --------------------------------------------------------------------------------------------
 # writer
 # --------------------------------------------------------------------------------------------
+
 
 def write_vtk(path, vertices, faces=None, binary: bool = False, *, lines=None) -> None:
     """Write a legacy VTK POLYDATA file (version 3.0 layout).
@@ -255,8 +289,7 @@ def write_vtk(path, vertices, faces=None, binary: bool = False, *, lines=None) -
     v = np.asarray(vertices, np.float64).reshape(-1, 3)
     f = np.zeros((0, 3), np.int64) if faces is None else np.asarray(faces, np.int64).reshape(-1, 3)
     lines = [] if lines is None else [np.asarray(ln, np.int64).ravel() for ln in lines]
-    out = [b"# vtk DataFile Version 3.0\njaxcath\n", b"BINARY\n" if binary else b"ASCII\n",
-           b"DATASET POLYDATA\n"]
+    out = [b"# vtk DataFile Version 3.0\njaxcath\n", b"BINARY\n" if binary else b"ASCII\n", b"DATASET POLYDATA\n"]
 
     def block(values: np.ndarray, dtype: str, per_row: int) -> bytes:
         if binary:

@@ -26,14 +26,23 @@ from .vtk_xml_write import write_vtp  # re-exported: the writer lives in its own
 __all__ = ["parse_vtp", "write_vtp"]
 
 _VTK_XML_TYPES = {
-    "Float32": "f4", "Float64": "f8", "Int8": "i1", "UInt8": "u1", "Int16": "i2", "UInt16": "u2",
-    "Int32": "i4", "UInt32": "u4", "Int64": "i8", "UInt64": "u8",
+    "Float32": "f4",
+    "Float64": "f8",
+    "Int8": "i1",
+    "UInt8": "u1",
+    "Int16": "i2",
+    "UInt16": "u2",
+    "Int32": "i4",
+    "UInt32": "u4",
+    "Int64": "i8",
+    "UInt64": "u8",
 }
 
 
 # --------------------------------------------------------------------------------------------
 # reader
 # --------------------------------------------------------------------------------------------
+
 
 def _b64len(n_bytes: int) -> int:
     """Number of base64 characters that encode ``n_bytes`` bytes (with padding)."""
@@ -65,14 +74,14 @@ class _VtpDecoder:
         hs = self.header.itemsize
         if not self.compressed:
             n = int(np.frombuffer(buf, self.header, 1, pos)[0])
-            out = buf[pos + hs: pos + hs + n]
+            out = buf[pos + hs : pos + hs + n]
             if len(out) != n:
                 raise ValueError("appended data is truncated")
             return out
         nb, _, _ = (int(x) for x in np.frombuffer(buf, self.header, 3, pos))
         sizes = np.frombuffer(buf, self.header, nb, pos + 3 * hs).astype(np.int64)
         start = pos + (3 + nb) * hs
-        return self._inflate(buf[start: start + int(sizes.sum())], sizes)
+        return self._inflate(buf[start : start + int(sizes.sum())], sizes)
 
     def _inflate(self, comp: bytes, sizes: np.ndarray) -> bytes:
         """Concatenated zlib blocks of the given compressed sizes, inflated."""
@@ -90,25 +99,25 @@ class _VtpDecoder:
         hs = self.header.itemsize
         if not self.compressed:
             lh = _b64len(hs)
-            head = base64.b64decode(text[pos: pos + lh])
+            head = base64.b64decode(text[pos : pos + lh])
             n = int(np.frombuffer(head[:hs], self.header)[0])
-            if text[pos + lh - 1: pos + lh] == "=":
-                out = base64.b64decode(text[pos + lh: pos + lh + _b64len(n)])
+            if text[pos + lh - 1 : pos + lh] == "=":
+                out = base64.b64decode(text[pos + lh : pos + lh + _b64len(n)])
             else:
-                out = base64.b64decode(text[pos: pos + _b64len(hs + n)])[hs: hs + n]
+                out = base64.b64decode(text[pos : pos + _b64len(hs + n)])[hs : hs + n]
             if len(out) != n:
                 raise ValueError("base64 data is truncated")
             return out
-        first = base64.b64decode(text[pos: pos + _b64len(3 * hs)])
+        first = base64.b64decode(text[pos : pos + _b64len(3 * hs)])
         nb = int(np.frombuffer(first[:hs], self.header)[0])
         hbytes = (3 + nb) * hs
         lh = _b64len(hbytes)
-        head = base64.b64decode(text[pos: pos + lh])[:hbytes]
+        head = base64.b64decode(text[pos : pos + lh])[:hbytes]
         sizes = np.frombuffer(head, self.header, nb, 3 * hs).astype(np.int64)
         total = int(sizes.sum())
-        comp = base64.b64decode(text[pos + lh: pos + lh + _b64len(total)])
+        comp = base64.b64decode(text[pos + lh : pos + lh + _b64len(total)])
         if len(comp) != total:  # header and data encoded as one run
-            comp = base64.b64decode(text[pos: pos + _b64len(hbytes + total)])[hbytes:]
+            comp = base64.b64decode(text[pos : pos + _b64len(hbytes + total)])[hbytes:]
         return self._inflate(comp, sizes)
 
     # -- arrays -------------------------------------------------------------------------------
@@ -128,8 +137,11 @@ class _VtpDecoder:
             if self.appended is None:
                 raise ValueError("DataArray refers to appended data but there is no <AppendedData>")
             offset = int(el.get("offset", "0"))
-            payload = (self._b64_block(self.appended_text, offset) if self.appended_b64
-                       else self._raw_block(self.appended, offset))
+            payload = (
+                self._b64_block(self.appended_text, offset)
+                if self.appended_b64
+                else self._raw_block(self.appended, offset)
+            )
         else:
             raise ValueError(f"DataArray format '{fmt}' is not ascii, binary or appended")
         if len(payload) % dtype.itemsize:
@@ -149,7 +161,7 @@ def _parse_vtp(data: bytes) -> tuple[ET.Element, _VtpDecoder]:
         encoding = m.group(1).decode() if m else "raw"
         underscore = data.index(b"_", tag_end)
         end = data.rfind(b"</AppendedData>")
-        appended = data[underscore + 1: end if end > underscore else len(data)]
+        appended = data[underscore + 1 : end if end > underscore else len(data)]
         xml = data[:idx] + b"</VTKFile>"
     root = ET.fromstring(xml)
     if root.tag != "VTKFile":
@@ -162,14 +174,16 @@ def _vtp_pieces(data: bytes, name: str) -> tuple[ET.Element, _VtpDecoder, list[E
     try:
         root, dec = _parse_vtp(data)
     except ET.ParseError as exc:
-        raise JaxcathError(f"{name}: malformed XML ({one_line(exc)}); the VTP file is damaged, "
-                           "export it again") from None
+        raise JaxcathError(
+            f"{name}: malformed XML ({one_line(exc)}); the VTP file is damaged, export it again"
+        ) from None
     except Exception as exc:  # noqa: BLE001
         raise parse_error(name, "VTK XML PolyData", exc, "export it again as a .vtp file") from None
     kind = root.get("type", "")
     if kind != "PolyData":
-        raise JaxcathError(f"{name}: is a VTK XML file of type '{kind}', not PolyData; save the "
-                           "surface as PolyData (.vtp)")
+        raise JaxcathError(
+            f"{name}: is a VTK XML file of type '{kind}', not PolyData; save the surface as PolyData (.vtp)"
+        )
     poly = root.find("PolyData")
     pieces = poly.findall("Piece") if poly is not None else []
     if not pieces:

@@ -24,18 +24,29 @@ _TYPES = {"Float64": "<f8", "Int64": "<i8", "UInt8": "u1", "UInt32": "<u4", "UIn
 ENCODINGS = ("ascii", "binary", "appended", "appended-base64")
 
 
-def _xml_array(values: np.ndarray, vtk_type: str, name: str, ncomp: int, encoding: str,
-               compress: bool, header: np.dtype, appended: list, block_size: int, extra: str = "") -> str:
+def _xml_array(
+    values: np.ndarray,
+    vtk_type: str,
+    name: str,
+    ncomp: int,
+    encoding: str,
+    compress: bool,
+    header: np.dtype,
+    appended: list,
+    block_size: int,
+    extra: str = "",
+) -> str:
     """One ``<DataArray>`` element; binary payloads go to ``appended`` for appended encodings."""
-    attrs = (f'type="{vtk_type}" Name={quoteattr(name)}' + (f' NumberOfComponents="{ncomp}"' if ncomp > 1 else "")
-             + extra)
+    attrs = (
+        f'type="{vtk_type}" Name={quoteattr(name)}' + (f' NumberOfComponents="{ncomp}"' if ncomp > 1 else "") + extra
+    )
     if encoding == "ascii":
         fmt = "%.17g" if vtk_type.startswith("Float") else "%d"
         body = " ".join(fmt % x for x in values.ravel())
         return f'<DataArray {attrs} format="ascii">{body}</DataArray>'
     raw = np.ascontiguousarray(values, _TYPES[vtk_type]).tobytes()
     if compress:
-        blocks = [raw[i:i + block_size] for i in range(0, len(raw), block_size)] or [b""]
+        blocks = [raw[i : i + block_size] for i in range(0, len(raw), block_size)] or [b""]
         # level 1: about 3x faster than zlib's default 6 and, on meshes and float arrays, a few
         # percent larger (run folders write hundreds of these files)
         comp = [zlib.compress(b, 1) for b in blocks]
@@ -78,10 +89,20 @@ def _typed(name: str, values, what: str) -> tuple[np.ndarray, str, int]:
     return a, typ, (a.shape[1] if a.ndim == 2 else 1)
 
 
-def write_vtp(path, vertices, faces=None, *, lines=None, encoding: str = "binary",
-              compress: bool = False, header_type: str = "UInt64", block_size: int = 32768,
-              point_data: dict | None = None, cell_data: dict | None = None,
-              field_data: dict | None = None) -> None:
+def write_vtp(
+    path,
+    vertices,
+    faces=None,
+    *,
+    lines=None,
+    encoding: str = "binary",
+    compress: bool = False,
+    header_type: str = "UInt64",
+    block_size: int = 32768,
+    point_data: dict | None = None,
+    cell_data: dict | None = None,
+    field_data: dict | None = None,
+) -> None:
     """Write a VTK XML PolyData file (triangles and/or polylines, with data arrays).
 
     Parameters
@@ -143,20 +164,32 @@ def write_vtp(path, vertices, faces=None, *, lines=None, encoding: str = "binary
         return out + [f"</{tag}>"]
 
     parts = section("FieldData", field_data, None)
-    parts += [f'<Piece NumberOfPoints="{len(v)}" NumberOfVerts="0" NumberOfLines="{len(lines)}" '
-              f'NumberOfStrips="0" NumberOfPolys="{len(f)}">']
+    parts += [
+        f'<Piece NumberOfPoints="{len(v)}" NumberOfVerts="0" NumberOfLines="{len(lines)}" '
+        f'NumberOfStrips="0" NumberOfPolys="{len(f)}">'
+    ]
     parts += section("PointData", point_data, len(v)) + section("CellData", cell_data, len(lines) + len(f))
     parts += ["<Points>", arr(v, "Float64", "Points", 3), "</Points>"]
     if len(f):
-        parts += ["<Polys>", arr(f.ravel(), "Int64", "connectivity"),
-                  arr(np.arange(1, len(f) + 1) * 3, "Int64", "offsets"), "</Polys>"]
+        parts += [
+            "<Polys>",
+            arr(f.ravel(), "Int64", "connectivity"),
+            arr(np.arange(1, len(f) + 1) * 3, "Int64", "offsets"),
+            "</Polys>",
+        ]
     if lines:
-        parts += ["<Lines>", arr(np.concatenate(lines), "Int64", "connectivity"),
-                  arr(np.cumsum([len(ln) for ln in lines]), "Int64", "offsets"), "</Lines>"]
+        parts += [
+            "<Lines>",
+            arr(np.concatenate(lines), "Int64", "connectivity"),
+            arr(np.cumsum([len(ln) for ln in lines]), "Int64", "offsets"),
+            "</Lines>",
+        ]
     parts.append("</Piece>")
     comp_attr = ' compressor="vtkZLibDataCompressor"' if compress else ""
-    head = (f'<?xml version="1.0"?>\n<VTKFile type="PolyData" version="1.0" '
-            f'byte_order="LittleEndian" header_type="{header_type}"{comp_attr}>\n<PolyData>\n')
+    head = (
+        f'<?xml version="1.0"?>\n<VTKFile type="PolyData" version="1.0" '
+        f'byte_order="LittleEndian" header_type="{header_type}"{comp_attr}>\n<PolyData>\n'
+    )
     body = "\n".join(parts) + "\n</PolyData>\n"
     out = (head + body).encode("ascii")
     if app:

@@ -10,6 +10,19 @@ from .staging import RunFolder, claim_run_folder, new_run_id
 from .store import ResultStore, open_store
 from .vtk_files import write_vtk_files
 
-__all__ = ["plot_cohort", "run_cohort_folder", "write_cohort", "export_mesh", "verify_run", "load_run",
-           "trajectory_arrays", "write_run", "RunFolder", "claim_run_folder", "new_run_id", "ResultStore", "open_store",
-           "write_vtk_files"]
+__all__ = [
+    "plot_cohort",
+    "run_cohort_folder",
+    "write_cohort",
+    "export_mesh",
+    "verify_run",
+    "load_run",
+    "trajectory_arrays",
+    "write_run",
+    "RunFolder",
+    "claim_run_folder",
+    "new_run_id",
+    "ResultStore",
+    "open_store",
+    "write_vtk_files",
+]

@@ -40,11 +40,12 @@ def client_for(spec: str):
     try:
         from distributed import Client, LocalCluster
     except ImportError:
-        raise JaxcathError("--cluster needs Dask's distributed scheduler: pip install 'jaxcath[cluster]' (dask and "
-                           "distributed)") from None
+        raise JaxcathError(
+            "--cluster needs Dask's distributed scheduler: pip install 'jaxcath[cluster]' (dask and distributed)"
+        ) from None
     if spec.startswith("local:"):
         try:
-            n = int(spec[len("local:"):])
+            n = int(spec[len("local:") :])
         except ValueError:
             n = 0
         if not 1 <= n <= 256:
@@ -55,10 +56,13 @@ def client_for(spec: str):
         try:
             return Client(spec, timeout="30s"), None
         except (OSError, TimeoutError) as exc:
-            raise JaxcathError(f"--cluster {spec}: cannot reach the Dask scheduler ({exc}); check the address and "
-                               "that the scheduler runs") from None
-    raise JaxcathError(f"--cluster {spec!r}: give local:N (N worker processes here) or tcp://HOST:PORT (a Dask "
-                       "scheduler)")
+            raise JaxcathError(
+                f"--cluster {spec}: cannot reach the Dask scheduler ({exc}); check the address and "
+                "that the scheduler runs"
+            ) from None
+    raise JaxcathError(
+        f"--cluster {spec!r}: give local:N (N worker processes here) or tcp://HOST:PORT (a Dask scheduler)"
+    )
 
 
 def worker_setup(cfg) -> None:
@@ -96,12 +100,15 @@ def _context(cfg, aorta, folder: Path):
         _CONTEXT.clear()
         if not (folder / RESUME_DIR / "state.json").is_file():
             # the driver made the store: a worker that cannot see it is on another file system
-            raise JaxcathError(f"--cluster: the run folder {folder} is not visible from this Dask worker; put "
-                               "output.root on a file system every worker sees (an absolute path)")
+            raise JaxcathError(
+                f"--cluster: the run folder {folder} is not visible from this Dask worker; put "
+                "output.root on a file system every worker sees (an absolute path)"
+            )
         plan = plan_sweep(cfg, aorta, allow_short=True)
         plan.solver.compile()
-        sink = open_store(folder, cfg)(aorta, list(plan.problems.batch.names), plan.J, cfg.design.max_actuators,
-                                       cfg.output.block_configs)
+        sink = open_store(folder, cfg)(
+            aorta, list(plan.problems.batch.names), plan.J, cfg.design.max_actuators, cfg.output.block_configs
+        )
         _CONTEXT[key] = (plan, aorta.scene(), sink)
     return _CONTEXT[key]
 
@@ -138,12 +145,17 @@ def block_runner(client, cfg, aorta, folder, log=print):
         workers = len(client.scheduler_info()["workers"])
         log(f"sweep: {len(todo)} blocks as tasks on {workers} Dask workers")
         shared = client.scatter(aorta, broadcast=True)
-        futs = {client.submit(solve_block_task, cfg, shared, str(where), k, key=f"jaxcath-block-{k}-{token}",
-                              retries=2, pure=False): k for k in todo}
+        futs = {
+            client.submit(
+                solve_block_task, cfg, shared, str(where), k, key=f"jaxcath-block-{k}-{token}", retries=2, pure=False
+            ): k
+            for k in todo
+        }
         records = {}
         for fut in as_completed(futs):
             records[futs[fut]] = record = fut.result()  # a task's error is raised here
             if progress is not None:
                 progress.update(record["lanes"])
         return records
+
     return run

@@ -25,8 +25,7 @@ from .store import write_bytes_atomic
 __all__ = ["write_cohort", "write_cohort_files", "plot_cohort", "run_patient", "check_patient", "run_cohort_folder"]
 
 
-def write_cohort(results, root: str | Path = "outputs", run_id: str = "", figures: bool = True,
-                 folder=None) -> Path:
+def write_cohort(results, root: str | Path = "outputs", run_id: str = "", figures: bool = True, folder=None) -> Path:
     """Write ``root/<run-id>/`` with ``cohort.csv``, ``cohort.json``, ``cohort.png`` and one complete
     run folder per patient; all of it appears at once or not at all.
 
@@ -59,8 +58,9 @@ def _write_cohort_contents(results, tmp: Path, run_id: str, figures: bool) -> No
     write_cohort_files(results, tmp, run_id, figures)
 
 
-def write_cohort_files(results, tmp: Path, run_id: str, figures: bool, timings: dict | None = None,
-                       extra: dict | None = None) -> None:
+def write_cohort_files(
+    results, tmp: Path, run_id: str, figures: bool, timings: dict | None = None, extra: dict | None = None
+) -> None:
     """``cohort.csv``, ``cohort.json``, and with ``figures`` ``cohort.png`` and ``cohort_report.html``, of the
     patients' results into ``tmp``."""
     from .rundir import trust_note
@@ -72,24 +72,52 @@ def write_cohort_files(results, tmp: Path, run_id: str, figures: bool, timings: 
     failed = [r for r in results if isinstance(r, FailedPatient)]
     summary = {
         "run_id": run_id,
-        "patients": [{"name": r.name, "source": r.source, "problems": 0, "centerline_length_mm": None, "best": None,
-                      "left_out": True, "error": r.reason} if isinstance(r, FailedPatient) else
-                     {"name": r.aorta.name, "source": r.aorta.source, "problems": int(r.n_problems),
-                      "centerline_length_mm": round(float(r.aorta.centerline_length_mm), 1),
-                      "best": _best_name(r), "left_out": bool(out)} for r, out in zip(results, t.left_out)],
+        "patients": [
+            {
+                "name": r.name,
+                "source": r.source,
+                "problems": 0,
+                "centerline_length_mm": None,
+                "best": None,
+                "left_out": True,
+                "error": r.reason,
+            }
+            if isinstance(r, FailedPatient)
+            else {
+                "name": r.aorta.name,
+                "source": r.aorta.source,
+                "problems": int(r.n_problems),
+                "centerline_length_mm": round(float(r.aorta.centerline_length_mm), 1),
+                "best": _best_name(r),
+                "left_out": bool(out),
+            }
+            for r, out in zip(results, t.left_out)
+        ],
         "patients_failed": len(failed),
-        "pick": None if pick < 0 else {"name": t.names[pick], "worst_score": float(t.worst[pick]),
-                                       "mean_score": float(t.mean[pick])},
+        "pick": None
+        if pick < 0
+        else {"name": t.names[pick], "worst_score": float(t.worst[pick]), "mean_score": float(t.mean[pick])},
         "pick_rule": "lowest worst-case eq. (11) score over the patients, ties by the mean",
         "configurations_complete": int(t.complete.sum()),
         "notes": [f"{r.aorta.name}: {note}" for r in ok if (note := trust_note(r))]
-        + [f"{r.name}: could not be loaded, left out of the mean, the worst case and the pick: {r.reason}"
-           for r in failed]
-        + [f"{r.aorta.name}: {r.aorta.notes[-1]}; left out of the mean, the worst case and the pick"
-           for r, out in zip(results, t.left_out) if out and not isinstance(r, FailedPatient)]
+        + [
+            f"{r.name}: could not be loaded, left out of the mean, the worst case and the pick: {r.reason}"
+            for r in failed
+        ]
+        + [
+            f"{r.aorta.name}: {r.aorta.notes[-1]}; left out of the mean, the worst case and the pick"
+            for r, out in zip(results, t.left_out)
+            if out and not isinstance(r, FailedPatient)
+        ]
         + _score_note(ok),
-        "timings_s": {k: round(float(v), 3) for k, v in (timings if timings is not None else {
-            k: sum(float(r.timings_s.get(k, 0.0)) for r in ok) for k in ("aorta", "compile", "fit")}).items()},
+        "timings_s": {
+            k: round(float(v), 3)
+            for k, v in (
+                timings
+                if timings is not None
+                else {k: sum(float(r.timings_s.get(k, 0.0)) for r in ok) for k in ("aorta", "compile", "fit")}
+            ).items()
+        },
         **(extra or {}),
     }
     (tmp / "cohort.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -108,17 +136,23 @@ def _score_note(results) -> list[str]:
 
 def _write_table(t: CohortTable, results, path: Path) -> None:
     pats = t.patients
-    cols = (["order", "name", "family", "lengths_mm"] + [f"score_{p}" for p in pats] + [f"rank_{p}" for p in pats]
-            + ["mean_score", "worst_score", "pick"])
+    cols = (
+        ["order", "name", "family", "lengths_mm"]
+        + [f"score_{p}" for p in pats]
+        + [f"rank_{p}" for p in pats]
+        + ["mean_score", "worst_score", "pick"]
+    )
     cfgs = results[0].batch.configurations
     with open(path, "w", newline="") as fh:
         wr = csv.writer(fh)
         wr.writerow(cols)
         for n, i in enumerate(t.order, start=1):
-            wr.writerow([n if t.complete[i] else "", t.names[i], cfgs[i].family, cfgs[i].lengths_label]
-                        + ["" if out else f"{v:.6g}" for v, out in zip(t.score[i], t.left_out)]
-                        + ["" if out else int(v) for v, out in zip(t.rank[i], t.left_out)]
-                        + [f"{t.mean[i]:.6g}", f"{t.worst[i]:.6g}", int(i == t.pick)])
+            wr.writerow(
+                [n if t.complete[i] else "", t.names[i], cfgs[i].family, cfgs[i].lengths_label]
+                + ["" if out else f"{v:.6g}" for v, out in zip(t.score[i], t.left_out)]
+                + ["" if out else int(v) for v, out in zip(t.rank[i], t.left_out)]
+                + [f"{t.mean[i]:.6g}", f"{t.worst[i]:.6g}", int(i == t.pick)]
+            )
 
 
 #: Up to this many patients, the cohort figure marks each; beyond, a box per configuration.
@@ -140,11 +174,18 @@ def plot_cohort(t: CohortTable, path: Path, top: int = 20) -> None:
     used = [p for p in range(P) if not t.left_out[p]]
     if len(used) <= MARKED_PATIENTS:
         for p in used:
-            ax.scatter(t.score[idx, p], y, s=18, marker=markers[p % len(markers)], zorder=3,
-                       label=t.patients[p])
+            ax.scatter(t.score[idx, p], y, s=18, marker=markers[p % len(markers)], zorder=3, label=t.patients[p])
     elif idx:  # many patients: one marker each would be noise; their distribution per configuration
-        ax.boxplot([t.score[i, used] for i in idx], positions=y, vert=False, widths=0.5, showfliers=True,
-                   flierprops={"markersize": 2}, medianprops={"color": "tab:blue"}, zorder=3)
+        ax.boxplot(
+            [t.score[i, used] for i in idx],
+            positions=y,
+            vert=False,
+            widths=0.5,
+            showfliers=True,
+            flierprops={"markersize": 2},
+            medianprops={"color": "tab:blue"},
+            zorder=3,
+        )
         ax.plot([], [], color="tab:blue", label=f"{len(used)} patients: median, quartiles")
     ax.scatter(t.mean[idx], y, marker="|", s=160, color="k", zorder=4, label="mean")
     ax.set_yticks(y, [("* " if i == t.pick else "") + t.names[i] for i in idx], fontsize=8)
@@ -194,8 +235,9 @@ def check_patient(cfg, spec: str, name: str, keep: str, worker: bool = False) ->
     return time.perf_counter() - t0, ""
 
 
-def solve_patient(cfg, spec: str, name: str, root: str | Path, worker: bool = False, anatomy: str = "",
-                  load_s: float = 0.0) -> PatientRun | None:
+def solve_patient(
+    cfg, spec: str, name: str, root: str | Path, worker: bool = False, anatomy: str = "", load_s: float = 0.0
+) -> PatientRun | None:
     """Patient ``spec``'s sweep, streamed block by block into ``root/.tmp-<name>``
     (:mod:`.store`, resumable); ``None`` when its folder ``root/<name>`` is complete already.
 
@@ -254,8 +296,18 @@ def finish_patient(run: PatientRun | None, figures: bool = True, command: str = 
     os.rename(run.stage, run.final)
 
 
-def run_patient(cfg, spec: str, name: str, root: str | Path, figures: bool = True, worker: bool = False,
-                command: str = "", patients: int = 1, anatomy: str = "", load_s: float = 0.0) -> str:
+def run_patient(
+    cfg,
+    spec: str,
+    name: str,
+    root: str | Path,
+    figures: bool = True,
+    worker: bool = False,
+    command: str = "",
+    patients: int = 1,
+    anatomy: str = "",
+    load_s: float = 0.0,
+) -> str:
     """Patient ``spec``'s complete run folder ``root/<name>``: :func:`solve_patient` then
     :func:`finish_patient`. A patient whose folder is complete already is left alone, so a task
     run twice (a Dask retry) writes nothing twice. Returns ``name``."""
@@ -287,7 +339,7 @@ def _drop_other_patients(stage: Path, wanted: dict[str, tuple], state) -> None:
     import shutil
 
     for rec in sorted(state.resume.glob("block-patient-*.json")):
-        name = rec.stem[len("block-patient-"):]
+        name = rec.stem[len("block-patient-") :]
         done = state.done(f"patient-{name}") or {}
         if wanted.get(name) != _key(done):
             rec.unlink(missing_ok=True)
@@ -320,8 +372,9 @@ def _first_pass(cfg, specs, names, todo, resume: Path, log, client=None, token: 
     from ..study.sweep import _progress
 
     t0 = time.perf_counter()
-    bar = _progress(len(todo), "cohort: loading every patient (units, repair, centre line)", cfg.output.progress,
-                    unit="patient")
+    bar = _progress(
+        len(todo), "cohort: loading every patient (units, repair, centre line)", cfg.output.progress, unit="patient"
+    )
     loads, failed = {}, {}
 
     def done(i: int, seconds: float, reason: str) -> None:
@@ -342,8 +395,19 @@ def _first_pass(cfg, specs, names, todo, resume: Path, log, client=None, token: 
         else:
             from distributed import as_completed
 
-            futs = {client.submit(check_patient, cfg, specs[i], names[i], str(anatomy_file(resume, names[i])), True,
-                                  key=f"jaxcath-load-{i}-{token}", pure=False): i for i in todo}
+            futs = {
+                client.submit(
+                    check_patient,
+                    cfg,
+                    specs[i],
+                    names[i],
+                    str(anatomy_file(resume, names[i])),
+                    True,
+                    key=f"jaxcath-load-{i}-{token}",
+                    pure=False,
+                ): i
+                for i in todo
+            }
             for fut in as_completed(futs):
                 done(futs[fut], *fut.result())
     finally:
@@ -352,13 +416,16 @@ def _first_pass(cfg, specs, names, todo, resume: Path, log, client=None, token: 
     if len(failed) == len(specs):
         raise all_failed(failed)
     if todo:
-        log(f"cohort: {len(loads)} of {len(todo)} patients loaded in {time.perf_counter() - t0:.1f} s"
-            + (f"; {len(failed)} cannot be (left out, exit status 3)" if failed else ""))
+        log(
+            f"cohort: {len(loads)} of {len(todo)} patients loaded in {time.perf_counter() - t0:.1f} s"
+            + (f"; {len(failed)} cannot be (left out, exit status 3)" if failed else "")
+        )
     return loads, failed
 
 
-def _serial_patients(cfg, specs, names, todo, stage: Path, state, log, command: str, keep: dict | None = None,
-                     loads: dict | None = None) -> None:
+def _serial_patients(
+    cfg, specs, names, todo, stage: Path, state, log, command: str, keep: dict | None = None, loads: dict | None = None
+) -> None:
     """The patients one after the other in this process, each written (figures, VTK files,
     report) in a background thread while the next one is solved: the writing is mostly
     single-threaded Python, the fit and eq. (10) keep the cores busy meanwhile. At most one
@@ -375,8 +442,9 @@ def _serial_patients(cfg, specs, names, todo, stage: Path, state, log, command: 
     with ThreadPoolExecutor(1, thread_name_prefix="jaxcath-write") as pool:
         for i in todo:
             log(f"cohort: patient {i + 1} of {len(specs)}: {names[i]}")
-            run = solve_patient(cfg, specs[i], names[i], stage, anatomy=(keep or {}).get(i, ""),
-                                load_s=(loads or {}).get(i, 0.0))
+            run = solve_patient(
+                cfg, specs[i], names[i], stage, anatomy=(keep or {}).get(i, ""), load_s=(loads or {}).get(i, 0.0)
+            )
             if pending is not None:
                 pending.result()
             pending = pool.submit(finish, run, i)
@@ -432,8 +500,10 @@ def run_cohort_folder(cfg, specs: list[str], folder, cluster: str = "", log=prin
         where = stage.resolve()  # a worker elsewhere resolves a relative path against its own directory
         token = hashlib.sha256(f"{fp}\0{where}".encode()).hexdigest()[:16]  # this cohort's tasks only
         if client is not None:
-            log(f"cohort: {len(todo)} patients as tasks on {cluster} ({len(client.scheduler_info()['workers'])} "
-                "workers)")
+            log(
+                f"cohort: {len(todo)} patients as tasks on {cluster} ({len(client.scheduler_info()['workers'])} "
+                "workers)"
+            )
         resume = where / RESUME_DIR
         resume.mkdir(exist_ok=True)
         loads, failed = _first_pass(cfg, specs, names, todo, resume, log, client, token)
@@ -442,9 +512,25 @@ def run_cohort_folder(cfg, specs: list[str], folder, cluster: str = "", log=prin
         if client is not None and run:
             from distributed import as_completed
 
-            futs = {client.submit(run_patient, cfg, specs[i], names[i], str(where), cfg.output.figures, True, command,
-                                  len(specs), keep[i], loads[i], key=f"jaxcath-patient-{i}-{token}", retries=2,
-                                  pure=False): i for i in run}
+            futs = {
+                client.submit(
+                    run_patient,
+                    cfg,
+                    specs[i],
+                    names[i],
+                    str(where),
+                    cfg.output.figures,
+                    True,
+                    command,
+                    len(specs),
+                    keep[i],
+                    loads[i],
+                    key=f"jaxcath-patient-{i}-{token}",
+                    retries=2,
+                    pure=False,
+                ): i
+                for i in run
+            }
             for fut in as_completed(futs):
                 fut.result()  # a task's error is raised here, as in the serial run
                 i = futs[fut]
@@ -456,11 +542,19 @@ def run_cohort_folder(cfg, specs: list[str], folder, cluster: str = "", log=prin
             client.close()
             if local is not None:
                 local.close()
-    results = [FailedPatient(n, sp, failed[i]) if i in failed else load_run(stage / n)
-               for i, (n, sp) in enumerate(zip(names, specs))]
+    results = [
+        FailedPatient(n, sp, failed[i]) if i in failed else load_run(stage / n)
+        for i, (n, sp) in enumerate(zip(names, specs))
+    ]
     check_left_out(results, log)
     timings = {k: sum(float(r.timings_s.get(k, 0.0)) for r in solved(results)) for k in ("aorta", "compile", "fit")}
     timings["patients_wall"] = time.perf_counter() - t0
-    write_cohort_files(results, stage, folder.run_id, cfg.output.figures, timings,
-                       extra={"cluster": cluster or "serial", "patients_resumed": resumed})
+    write_cohort_files(
+        results,
+        stage,
+        folder.run_id,
+        cfg.output.figures,
+        timings,
+        extra={"cluster": cluster or "serial", "patients_resumed": resumed},
+    )
     return results

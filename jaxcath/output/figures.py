@@ -135,8 +135,7 @@ def plot_scores(
     s = np.asarray(scores, dtype=float).reshape(-1)
     if not (len(names) == fam.size == s.size):
         raise ValueError(
-            f"names, families and scores must have the same length, got "
-            f"{len(names)}, {fam.size}, {s.size}"
+            f"names, families and scores must have the same length, got {len(names)}, {fam.size}, {s.size}"
         )
     out = _prepare_path(path)
     if s.size > _labelled_max():
@@ -163,8 +162,7 @@ def plot_scores(
             top = 1.05 * finite.max() if finite.size and finite.max() > 0 else 1.0
             ax.set_ylim(0.0, top)
         if nan_x.size:
-            ax.plot(nan_x, np.zeros(nan_x.size), "x", color=_OTHER_COLOR, ms=5,
-                    clip_on=False, zorder=3)
+            ax.plot(nan_x, np.zeros(nan_x.size), "x", color=_OTHER_COLOR, ms=5, clip_on=False, zorder=3)
         ax.set_xticks(x)
         ax.set_xticklabels([names[i] for i in order], rotation=90, fontsize=fontsize)
         ax.set_xlim(-0.6, c - 0.4)
@@ -174,8 +172,7 @@ def plot_scores(
         ax.set_axisbelow(True)
         handles = family_handles(fam)
         if nan_x.size:
-            handles.append(Line2D([], [], ls="none", marker="x", color=_OTHER_COLOR,
-                                  label="no score (NaN)"))
+            handles.append(Line2D([], [], ls="none", marker="x", color=_OTHER_COLOR, label="no score (NaN)"))
         if handles:
             ax.legend(handles=handles, loc="upper left")
         if title:
@@ -217,9 +214,7 @@ def decimate_mesh(
     try:
         import open3d as o3d
 
-        mesh = o3d.geometry.TriangleMesh(
-            o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(f.astype(np.int32))
-        )
+        mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(f.astype(np.int32)))
         e = v[f[:, [1, 2, 0]]] - v[f]
         edge = float(np.mean(np.linalg.norm(e, axis=-1)))
         # Face count scales roughly with 1 / voxel^2.
@@ -287,8 +282,9 @@ def plot_aorta_3d(
     names = "".join("xyz"[k] for k in perm)
     aorta_vertices = verts[:, perm] if len(verts) else verts
     centerline = np.asarray(centerline, float).reshape(-1, 3)[:, perm]
-    catheters = [dict(c, points=np.asarray(c.get("points", np.zeros((0, 3))), float).reshape(-1, 3)[:, perm])
-                 for c in catheters]
+    catheters = [
+        dict(c, points=np.asarray(c.get("points", np.zeros((0, 3))), float).reshape(-1, 3)[:, perm]) for c in catheters
+    ]
     v, f = decimate_mesh(aorta_vertices, aorta_faces)
     cl = _clean_points(centerline)
     caths = []
@@ -334,8 +330,7 @@ def plot_aorta_3d(
     try:
         legend_handles: dict[str, Line2D] = {}
         for i, (vname, elev, azim, depth, horiz) in enumerate(views):
-            rect = [(centres[i] - 0.5 * side) / fig_w, (cy - 0.5 * side) / fig_h,
-                    side / fig_w, side / fig_h]
+            rect = [(centres[i] - 0.5 * side) / fig_w, (cy - 0.5 * side) / fig_h, side / fig_w, side / fig_h]
             ax = fig.add_axes(rect, projection="3d", proj_type="ortho")
             ax.set_facecolor("none")
             if len(tris):
@@ -348,21 +343,27 @@ def plot_aorta_3d(
                 ax.add_collection3d(poly)
             if len(cl):
                 ax.plot(cl[:, 0], cl[:, 1], cl[:, 2], color="red", lw=0.8)
-                legend_handles.setdefault(
-                    "aorta centre line", Line2D([], [], color="red", lw=0.8)
-                )
+                legend_handles.setdefault("aorta centre line", Line2D([], [], color="red", lw=0.8))
             for label, color, pts in caths:
                 if not len(pts):
                     continue
-                ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], color=color, lw=3,
-                        solid_capstyle="round")
-                ax.scatter(pts[-1:, 0], pts[-1:, 1], pts[-1:, 2], color=color,
-                           s=30, marker="o", edgecolors="k", linewidths=0.5,
-                           depthshade=False)
+                ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], color=color, lw=3, solid_capstyle="round")
+                ax.scatter(
+                    pts[-1:, 0],
+                    pts[-1:, 1],
+                    pts[-1:, 2],
+                    color=color,
+                    s=30,
+                    marker="o",
+                    edgecolors="k",
+                    linewidths=0.5,
+                    depthshade=False,
+                )
                 legend_handles.setdefault(
                     label,
-                    Line2D([], [], color=color, lw=3, marker="o", markersize=5,
-                           markeredgecolor="k", markeredgewidth=0.5),
+                    Line2D(
+                        [], [], color=color, lw=3, marker="o", markersize=5, markeredgecolor="k", markeredgewidth=0.5
+                    ),
                 )
             ax.set_xlim(lo[0], hi[0])
             ax.set_ylim(lo[1], hi[1])
@@ -373,22 +374,30 @@ def plot_aorta_3d(
             # with the box and collide with the tick labels on flat boxes).
             ax.set_xlabel("")
             ax.set_ylabel("")
-            fig.text(centres[i] / fig_w, (bottom - 0.62) / fig_h,
-                     f"{names[horiz]} [mm]", ha="center", va="top", fontsize=10)
+            fig.text(
+                centres[i] / fig_w, (bottom - 0.62) / fig_h, f"{names[horiz]} [mm]", ha="center", va="top", fontsize=10
+            )
             ax.set_zlabel(f"{names[2]} [mm]", labelpad=16)
             # The depth axis is seen edge-on: hide its ticks; space the others.
             (ax.set_xticks, ax.set_yticks)[depth]([])
             (ax.xaxis, ax.yaxis)[horiz].set_major_locator(
-                MaxNLocator(nbins=max(2, int((w1, w2)[i] / 0.5)), steps=[1, 2, 2.5, 5, 10]))
-            ax.zaxis.set_major_locator(
-                MaxNLocator(nbins=max(2, int(h / 0.7)), steps=[1, 2, 2.5, 5, 10]))
-            fig.text(centres[i] / fig_w, (bottom + h + 0.25) / fig_h,
-                     f"{vname} view", ha="center", va="bottom", fontsize=11)
+                MaxNLocator(nbins=max(2, int((w1, w2)[i] / 0.5)), steps=[1, 2, 2.5, 5, 10])
+            )
+            ax.zaxis.set_major_locator(MaxNLocator(nbins=max(2, int(h / 0.7)), steps=[1, 2, 2.5, 5, 10]))
+            fig.text(
+                centres[i] / fig_w, (bottom + h + 0.25) / fig_h, f"{vname} view", ha="center", va="bottom", fontsize=11
+            )
             ax.tick_params(labelsize=7)
         if legend_handles:
-            fig.legend(list(legend_handles.values()), list(legend_handles.keys()),
-                       loc="lower center", ncol=min(len(legend_handles), 3),
-                       fontsize=9, frameon=False, bbox_to_anchor=(0.5, 0.0))
+            fig.legend(
+                list(legend_handles.values()),
+                list(legend_handles.keys()),
+                loc="lower center",
+                ncol=min(len(legend_handles), 3),
+                fontsize=9,
+                frameon=False,
+                bbox_to_anchor=(0.5, 0.0),
+            )
         if title:
             fig.suptitle(title, y=1.0 - 0.1 / fig_h, va="top")
         fig.savefig(out, dpi=150)
@@ -455,9 +464,7 @@ def plot_profiles(
                 ok = np.isfinite(xs) & np.isfinite(ys)
                 xs, ys = xs[ok], ys[ok]
                 o = np.argsort(xs, kind="stable")
-                ax.plot(xs[o], ys[o], color=color, lw=1.4,
-                        marker="." if xs.size < 60 else None, ms=4,
-                        label=labels[i])
+                ax.plot(xs[o], ys[o], color=color, lw=1.4, marker="." if xs.size < 60 else None, ms=4, label=labels[i])
         ax1.set_ylabel("penetration $d_{p,j}$ [mm$^2$] (eq. 10)")
         ax2.set_ylabel(r"bending $\max_k L_k/R_k$ [rad]")
         ax2.set_xlabel("position of catheter proximal end along aorta centre line [mm]")

@@ -55,8 +55,9 @@ def load_run(folder: str | Path, verify: bool = True):
 
     folder = Path(folder)
     if folder.name.startswith(STAGING_PREFIX):
-        raise JaxcathError(f"{folder}: a staging folder of an unfinished run, not a run folder; finish (resume) "
-                           "it first")
+        raise JaxcathError(
+            f"{folder}: a staging folder of an unfinished run, not a run folder; finish (resume) it first"
+        )
     for name in ("config.toml", "manifest.json", STORE_NAME, "aorta.ply", "aorta_centerline.csv"):
         if not (folder / name).exists():
             raise JaxcathError(f"{folder}: no {name}; not a finished jaxcath run folder (or one from an older version)")
@@ -70,18 +71,37 @@ def load_run(folder: str | Path, verify: bool = True):
     _configs, batch, _space = sweep_designs(cfg)
     attrs, grids = read_store(folder / STORE_NAME)
     if list(attrs.get("names", [])) != [str(n) for n in batch.names]:
-        raise JaxcathError(f"{folder}: config.toml's configurations are not those of {STORE_NAME}; the folder was "
-                           "edited or damaged")
+        raise JaxcathError(
+            f"{folder}: config.toml's configurations are not those of {STORE_NAME}; the folder was edited or damaged"
+        )
     flat = concat_blocks([from_grids(grids, slice(0, len(batch.names)))], batch.actuator_length.shape[1])
     mesh = trimesh.load(folder / "aorta.ply", process=False, force="mesh")
     centerline = np.loadtxt(folder / "aorta_centerline.csv", delimiter=",", skiprows=1, ndmin=2)
     face_data = mesh.metadata.get("_ply_raw", {}).get("face", {}).get("data")
-    ends = (np.flatnonzero(face_data["vessel_end"]) if face_data is not None and "vessel_end" in face_data.dtype.names
-            else None)
-    aorta = Aorta(np.asarray(mesh.vertices), np.asarray(mesh.faces), centerline, manifest.get("aorta", folder.name),
-                  source=manifest.get("aorta_source", ""), notes=tuple(manifest.get("aorta_notes", ())), end_faces=ends)
+    ends = (
+        np.flatnonzero(face_data["vessel_end"])
+        if face_data is not None and "vessel_end" in face_data.dtype.names
+        else None
+    )
+    aorta = Aorta(
+        np.asarray(mesh.vertices),
+        np.asarray(mesh.faces),
+        centerline,
+        manifest.get("aorta", folder.name),
+        source=manifest.get("aorta_source", ""),
+        notes=tuple(manifest.get("aorta_notes", ())),
+        end_faces=ends,
+    )
     counts = manifest.get("lane_status_counts", {})
     by_code = {code: counts.get(status_key(n), 0) for code, n in STATUS_NAMES.items()}
-    return result_from_blocks(cfg, batch, aorta, flat, by_code, timings_s=dict(manifest.get("timings_s", {})),
-                              n_lanes=int(manifest.get("lanes", 0)), blocks=int(manifest.get("blocks", 1)),
-                              resumed_blocks=int(manifest.get("blocks_resumed", 0)))
+    return result_from_blocks(
+        cfg,
+        batch,
+        aorta,
+        flat,
+        by_code,
+        timings_s=dict(manifest.get("timings_s", {})),
+        n_lanes=int(manifest.get("lanes", 0)),
+        blocks=int(manifest.get("blocks", 1)),
+        resumed_blocks=int(manifest.get("blocks_resumed", 0)),
+    )

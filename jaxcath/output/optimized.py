@@ -16,9 +16,19 @@ from .staging import RunFolder
 
 __all__ = ["OPTIMIZED_COLUMNS", "write_optimized", "plot_optimized"]
 
-OPTIMIZED_COLUMNS = ["topology", "name", "lengths_mm", "d_p", "theta_rad", "objective", "grid_name", "grid_d_p",
-                     "grid_theta_rad", "grid_objective", "note"]
-
+OPTIMIZED_COLUMNS = [
+    "topology",
+    "name",
+    "lengths_mm",
+    "d_p",
+    "theta_rad",
+    "objective",
+    "grid_name",
+    "grid_d_p",
+    "grid_theta_rad",
+    "grid_objective",
+    "note",
+]
 
 
 def plot_optimized(trace, grid_objective: dict, final_objective: dict, path: Path) -> None:
@@ -49,8 +59,15 @@ def plot_optimized(trace, grid_objective: dict, final_objective: dict, path: Pat
     fig.savefig(path, dpi=110)
 
 
-def write_optimized(rows: list[dict], grid_result, trace, grid_objective: dict, final_objective: dict,
-                    folder: RunFolder, manifest_extra: dict) -> Path:
+def write_optimized(
+    rows: list[dict],
+    grid_result,
+    trace,
+    grid_objective: dict,
+    final_objective: dict,
+    folder: RunFolder,
+    manifest_extra: dict,
+) -> Path:
     """Fill the claimed ``folder`` and commit it; ``rows`` are :data:`OPTIMIZED_COLUMNS` dicts."""
 
     def fill(tmp: Path, run_id: str) -> None:
@@ -58,13 +75,25 @@ def write_optimized(rows: list[dict], grid_result, trace, grid_objective: dict, 
         write_csv(tmp / "optimized.csv", OPTIMIZED_COLUMNS, [{k: cell(v) for k, v in r.items()} for r in rows])
         write_scores(grid_result, tmp / "scores.csv")
         (tmp / "config.toml").write_text(to_toml(grid_result.cfg))
-        np.savez_compressed(tmp / "trace.npz", topology=trace.topology.astype(str), start_name=trace.start_name,
-                            lengths_mm=trace.lengths, objective=trace.objective, best_lengths_mm=trace.best)
+        np.savez_compressed(
+            tmp / "trace.npz",
+            topology=trace.topology.astype(str),
+            start_name=trace.start_name,
+            lengths_mm=trace.lengths,
+            objective=trace.objective,
+            best_lengths_mm=trace.best,
+        )
         if grid_result.cfg.output.figures:
             plot_optimized(trace, grid_objective, final_objective, tmp / "optimized.png")
-        manifest = {"run_id": run_id, "kind": "optimize", "created": _dt.datetime.now().isoformat(timespec="seconds"),
-                    **manifest_extra, "versions": versions(), "platform": platform_info(grid_result.cfg),
-                    "files": file_hashes(tmp)}
+        manifest = {
+            "run_id": run_id,
+            "kind": "optimize",
+            "created": _dt.datetime.now().isoformat(timespec="seconds"),
+            **manifest_extra,
+            "versions": versions(),
+            "platform": platform_info(grid_result.cfg),
+            "files": file_hashes(tmp),
+        }
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2, default=float) + "\n")
 
     return folder.fill(fill)

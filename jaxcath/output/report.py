@@ -52,8 +52,14 @@ def make_figures(result, folder: Path, top: int = 5) -> list[Path]:
     cats = _catheters_at(result, best, f"best: {b.names[best]}", "tab:green")
     if worst != best:
         cats += _catheters_at(result, worst, f"worst: {b.names[worst]}", "tab:red")
-    plot_aorta_3d(result.aorta.vertices, result.aorta.faces, result.aorta.centerline, cats,
-                  folder / FIGURES[1], title=f"{result.aorta.name}: best and worst configuration")
+    plot_aorta_3d(
+        result.aorta.vertices,
+        result.aorta.faces,
+        result.aorta.centerline,
+        cats,
+        folder / FIGURES[1],
+        title=f"{result.aorta.name}: best and worst configuration",
+    )
 
     pos_all, bend_all = positions_mm(result), problem_bending(result)
     pos, pen, bend, labels = [], [], [], []
@@ -63,6 +69,12 @@ def make_figures(result, folder: Path, top: int = 5) -> list[Path]:
         pen.append(np.asarray(result.penetration)[rows])
         bend.append(bend_all[rows])
         labels.append(f"#{s.rank[ci]} {b.names[ci]}")
-    plot_profiles(pos, pen, bend, labels, folder / FIGURES[2],
-                  title="penetration d_pj (eq. 10) and required bending max_k L_k/R_k along the path")
+    plot_profiles(
+        pos,
+        pen,
+        bend,
+        labels,
+        folder / FIGURES[2],
+        title="penetration d_pj (eq. 10) and required bending max_k L_k/R_k along the path",
+    )
     return [folder / f for f in FIGURES]

@@ -35,8 +35,19 @@ from .staging import RunFolder, claim_run_folder, write_error
 from .store import STORE_NAME, ResultStore, sweep_fingerprint, tree_hash
 from .vtk_files import write_vtk_files
 
-SCORE_COLUMNS = ["rank", "name", "family", "lengths_mm", "catheter_length_mm", "positions", "d_p",
-                 "theta_rad", "score", "problems_failed", "note"]
+SCORE_COLUMNS = [
+    "rank",
+    "name",
+    "family",
+    "lengths_mm",
+    "catheter_length_mm",
+    "positions",
+    "d_p",
+    "theta_rad",
+    "score",
+    "problems_failed",
+    "note",
+]
 
 
 def versions() -> dict[str, str]:
@@ -71,8 +82,15 @@ def write_result_store(result, folder: Path) -> None:
 
     arrays = trajectory_arrays(result, points=False)
     bc, (C, K) = result.cfg.output.block_configs, result.batch.actuator_length.shape
-    store = ResultStore(folder, sweep_fingerprint(result.cfg, result.aorta), list(result.batch.names),
-                        arrays["valid"].shape[1], K, bc, attrs={"aorta": result.aorta.name})
+    store = ResultStore(
+        folder,
+        sweep_fingerprint(result.cfg, result.aorta),
+        list(result.batch.names),
+        arrays["valid"].shape[1],
+        K,
+        bc,
+        attrs={"aorta": result.aorta.name},
+    )
     for k, rows in enumerate(block_ranges(C, bc)):
         store.write_block(k, {n: arrays[n][rows] for n in GRID_FIELDS}, {})
     store.finish()
@@ -113,15 +131,32 @@ def score_rows(result) -> list[dict]:
             note = "not ranked: longer than the aorta (no positions)"
         else:
             note = ""
-        rows.append({"rank": int(s.rank[i]) if s.ranked[i] else "", "name": cfg.name, "family": cfg.family,
-                     "lengths_mm": cfg.lengths_label, "catheter_length_mm": f"{cfg.length_mm:g}",
-                     "positions": n_pos, "d_p": f"{s.d_p[i]:.6g}", "theta_rad": f"{s.theta[i]:.6g}",
-                     "score": f"{s.score[i]:.6g}", "problems_failed": n_bad, "note": note})
+        rows.append(
+            {
+                "rank": int(s.rank[i]) if s.ranked[i] else "",
+                "name": cfg.name,
+                "family": cfg.family,
+                "lengths_mm": cfg.lengths_label,
+                "catheter_length_mm": f"{cfg.length_mm:g}",
+                "positions": n_pos,
+                "d_p": f"{s.d_p[i]:.6g}",
+                "theta_rad": f"{s.theta[i]:.6g}",
+                "score": f"{s.score[i]:.6g}",
+                "problems_failed": n_bad,
+                "note": note,
+            }
+        )
     return rows
 
 
-def write_run(result, root: str | Path = "outputs", run_id: str = "", figures: bool = True,
-              folder: RunFolder | None = None, command: str = "") -> Path:
+def write_run(
+    result,
+    root: str | Path = "outputs",
+    run_id: str = "",
+    figures: bool = True,
+    folder: RunFolder | None = None,
+    command: str = "",
+) -> Path:
     """Write a complete run folder and return its path.
 
     Parameters
@@ -155,6 +190,7 @@ def _removed_on_failure(write):
     of the run folder in ``tmp`` is removed again (not the hidden staging state, nor a
     ``results.zarr`` that was there before: a streamed sweep's finished blocks), so a staging
     folder kept for resuming holds no half-written file."""
+
     @functools.wraps(write)
     def wrapped(result, tmp: Path, *args, **kwargs):
         keep = STORE_NAME if (Path(tmp) / STORE_NAME).exists() else None
@@ -169,6 +205,7 @@ def _removed_on_failure(write):
                 else:
                     p.unlink(missing_ok=True)
             raise
+
     return wrapped
 
 
@@ -184,12 +221,14 @@ def write_contents(result, tmp: Path, run_id: str, figures: bool, command: str =
         write_result_store(result, tmp)
     if keeps_trajectories(result, patients):
         save_npz(tmp / "trajectories.npz", trajectory_arrays(result))
-    np.savetxt(tmp / "aorta_centerline.csv", result.aorta.centerline, delimiter=",", header="x,y,z",
-               comments="", fmt="%.6f")
+    np.savetxt(
+        tmp / "aorta_centerline.csv", result.aorta.centerline, delimiter=",", header="x,y,z", comments="", fmt="%.6f"
+    )
     surface = trimesh.Trimesh(result.aorta.vertices, result.aorta.faces, process=False)
     if result.aorta.end_faces is not None:  # which faces close the vessel's ends (not wall), for load_run
-        surface.face_attributes["vessel_end"] = np.isin(np.arange(len(surface.faces)),
-                                                        result.aorta.end_faces).astype(np.uint8)
+        surface.face_attributes["vessel_end"] = np.isin(np.arange(len(surface.faces)), result.aorta.end_faces).astype(
+            np.uint8
+        )
     surface.export(tmp / "aorta.ply")
     t_vtk = time.perf_counter()
     write_vtk_files(result, tmp)  # aorta.vtp, centerline.vtp, catheters/ (ParaView, 3D Slicer)
@@ -255,8 +294,10 @@ def trust_note(result) -> str:
     if len(bad) == 0:
         return ""
     names = ", ".join(str(result.batch.names[i]) for i in bad[:3]) + (", ..." if len(bad) > 3 else "")
-    return (f"{len(bad)} of {result.batch.n_configs} configurations ({names}) have non-finite or infeasible "
-            f"fits ({int(s.problems_failed.sum())} problems) and are not ranked")
+    return (
+        f"{len(bad)} of {result.batch.n_configs} configurations ({names}) have non-finite or infeasible "
+        f"fits ({int(s.problems_failed.sum())} problems) and are not ranked"
+    )
 
 
 def write_csv(path: Path, columns: list[str], rows: list[dict]) -> None:
@@ -299,15 +340,18 @@ def verify_files(folder: Path, manifest, action: str, names=VERIFIED_FILES) -> N
     folder = Path(folder)
     files = manifest.get("files") if isinstance(manifest, dict) else None
     if not isinstance(files, dict):
-        raise JaxcathError(f"{folder / 'manifest.json'} records no file checksums (a run folder from an older "
-                           f"jaxcath, or an edited manifest); {action}")
+        raise JaxcathError(
+            f"{folder / 'manifest.json'} records no file checksums (a run folder from an older "
+            f"jaxcath, or an edited manifest); {action}"
+        )
     for name in names:
         path = folder / name
         if not path.exists():
             continue
         if files.get(name) != (tree_hash(path) if path.is_dir() else sha256_file(path)):
-            raise JaxcathError(f"{path} does not match the checksum in manifest.json (edited or damaged since the "
-                               f"run); {action}")
+            raise JaxcathError(
+                f"{path} does not match the checksum in manifest.json (edited or damaged since the run); {action}"
+            )
 
 
 def fmt_number(x) -> str:
@@ -335,8 +379,11 @@ def input_files(source: str, cfg=None) -> list[Path]:
             folder, n = parse_spec(source)
         except Exception:  # a spec the loader took has parsed before; never fail a finished run on this
             return files
-        files += [folder / "MeshNodes" / f"MeshNodes_{n}.bin", folder / "SkeletonData" / f"SkeletonNodes_{n}.bin",
-                  folder / "SkeletonData" / f"SkeletonRadii_{n}.bin"]
+        files += [
+            folder / "MeshNodes" / f"MeshNodes_{n}.bin",
+            folder / "SkeletonData" / f"SkeletonNodes_{n}.bin",
+            folder / "SkeletonData" / f"SkeletonRadii_{n}.bin",
+        ]
         files += sorted((folder / "ConnectivityMatrices").glob("*.bin"))
     elif source and not source.startswith("builtin") and Path(source).is_file():
         files.append(Path(source))
@@ -349,8 +396,11 @@ def provenance(source: str, cfg=None, command: str = "") -> dict:
     """Where a run came from: the SHA-256 of its input files (by absolute path), the exact
     command line (the CLI passes it; empty for a library call) and the git commit of the
     jaxcath source when it is a git checkout (with ``dirty`` when it has uncommitted changes)."""
-    return {"inputs": {str(f.resolve()): sha256_file(f) for f in input_files(source, cfg)},
-            "command": command, "git": _git_commit()}
+    return {
+        "inputs": {str(f.resolve()): sha256_file(f) for f in input_files(source, cfg)},
+        "command": command,
+        "git": _git_commit(),
+    }
 
 
 def _git_commit() -> dict:
@@ -360,10 +410,15 @@ def _git_commit() -> dict:
     if not (src / ".git").exists():
         return {}
     try:
-        head = subprocess.run(["git", "-C", str(src), "rev-parse", "HEAD"], capture_output=True, text=True,
-                              timeout=5).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(src), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=5).stdout.strip()
+        head = subprocess.run(
+            ["git", "-C", str(src), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(src), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+        ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return {}
     return {"commit": head, "dirty": bool(dirty)} if head else {}
@@ -371,9 +426,14 @@ def _git_commit() -> dict:
 
 def platform_info(cfg) -> dict:
     """The machine, the JAX backend and devices, the solver threads and the XLA flags."""
-    return {"machine": platform.machine(), "system": platform.system(), "jax_backend": _backend(),
-            "devices": _device_count(), "solver_workers": int(cfg.fit.workers or default_workers()),
-            "xla_flags": os.environ.get("XLA_FLAGS", "")}
+    return {
+        "machine": platform.machine(),
+        "system": platform.system(),
+        "jax_backend": _backend(),
+        "devices": _device_count(),
+        "solver_workers": int(cfg.fit.workers or default_workers()),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+    }
 
 
 def _device_count() -> int:

@@ -19,8 +19,9 @@ __all__ = ["LABELLED_MAX", "plot_scores_large"]
 LABELLED_MAX = 150
 
 
-def plot_scores_large(names: list[str], fam: np.ndarray, s: np.ndarray, out, title: str | None = None,
-                      top: int = 40) -> None:
+def plot_scores_large(
+    names: list[str], fam: np.ndarray, s: np.ndarray, out, title: str | None = None, top: int = 40
+) -> None:
     """Two panels: the ``top`` best configurations as labelled bars, and the scores of all of
     them per family (box and strip); NaN scores are counted in the panel's title.
 
@@ -33,8 +34,9 @@ def plot_scores_large(names: list[str], fam: np.ndarray, s: np.ndarray, out, tit
     ax, bx = fig.subplots(1, 2, gridspec_kw={"width_ratios": [3, 1]})
     try:
         x = np.arange(len(best))
-        ax.bar(x, s[best], width=0.8, color=[_FAMILY_COLORS.get(int(fam[i]), _OTHER_COLOR) for i in best],
-               edgecolor="none")
+        ax.bar(
+            x, s[best], width=0.8, color=[_FAMILY_COLORS.get(int(fam[i]), _OTHER_COLOR) for i in best], edgecolor="none"
+        )
         ax.set_xticks(x)
         ax.set_xticklabels([names[i] for i in best], rotation=90, fontsize=7)
         ax.set_xlim(-0.6, max(len(best), 1) - 0.4)
@@ -55,13 +57,20 @@ def plot_scores_large(names: list[str], fam: np.ndarray, s: np.ndarray, out, tit
         for k, v in enumerate(groups):
             if len(v):
                 bx.boxplot(v, positions=[k], widths=0.5, showfliers=False)
-                bx.plot(k + rng.uniform(-0.18, 0.18, len(v)), v, ".", ms=2, alpha=0.4,
-                        color=_FAMILY_COLORS.get(present[k], _OTHER_COLOR))
+                bx.plot(
+                    k + rng.uniform(-0.18, 0.18, len(v)),
+                    v,
+                    ".",
+                    ms=2,
+                    alpha=0.4,
+                    color=_FAMILY_COLORS.get(present[k], _OTHER_COLOR),
+                )
         bx.set_xticks(range(len(labels)), labels)
         bx.set_ylabel("score S, every ranked configuration")
         n_nan = int((~finite).sum())
-        bx.set_title(f"distribution per family; {n_nan} without a score" if n_nan else "distribution per family",
-                     fontsize=9)
+        bx.set_title(
+            f"distribution per family; {n_nan} without a score" if n_nan else "distribution per family", fontsize=9
+        )
         bx.grid(axis="y", alpha=0.3)
         if title:
             fig.suptitle(title)

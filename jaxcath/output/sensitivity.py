@@ -18,9 +18,18 @@ from .staging import RunFolder
 
 __all__ = ["SENSITIVITY_COLUMNS", "sensitivity_rows", "write_sensitivity", "plot_tornado"]
 
-SENSITIVITY_COLUMNS = ["name", "parameter", "value", "unit", "d_p", "theta_rad", "grad_d_p", "grad_theta",
-                       "grad_score", "elasticity_score"]
-
+SENSITIVITY_COLUMNS = [
+    "name",
+    "parameter",
+    "value",
+    "unit",
+    "d_p",
+    "theta_rad",
+    "grad_d_p",
+    "grad_theta",
+    "grad_score",
+    "elasticity_score",
+]
 
 
 def sensitivity_rows(sens) -> list[dict]:
@@ -31,10 +40,20 @@ def sensitivity_rows(sens) -> list[dict]:
             if not sens.present[c, k]:
                 continue
             f = fmt_number
-            rows.append({"name": str(name), "parameter": par, "value": f(sens.value[c, k]), "unit": sens.units[k],
-                         "d_p": f(sens.d_p[c]), "theta_rad": f(sens.theta[c]), "grad_d_p": f(sens.grad_d_p[c, k]),
-                         "grad_theta": f(sens.grad_theta[c, k]), "grad_score": f(sens.grad_score[c, k]),
-                         "elasticity_score": f(sens.elasticity_score[c, k])})
+            rows.append(
+                {
+                    "name": str(name),
+                    "parameter": par,
+                    "value": f(sens.value[c, k]),
+                    "unit": sens.units[k],
+                    "d_p": f(sens.d_p[c]),
+                    "theta_rad": f(sens.theta[c]),
+                    "grad_d_p": f(sens.grad_d_p[c, k]),
+                    "grad_theta": f(sens.grad_theta[c, k]),
+                    "grad_score": f(sens.grad_score[c, k]),
+                    "elasticity_score": f(sens.elasticity_score[c, k]),
+                }
+            )
     return rows
 
 
@@ -79,13 +98,25 @@ def write_sensitivity(result, sens, folder: RunFolder, argv: list[str], notes: l
         timings["gradients"] = round(sens.seconds, 4)
         timings["write"] = round(time.perf_counter() - t0, 4)
         manifest = {
-            "run_id": run_id, "kind": "sensitivity", "created": _dt.datetime.now().isoformat(timespec="seconds"),
-            "command": argv, "aorta": result.aorta.name, "aorta_notes": list(result.aorta.notes),
-            "configurations": int(result.batch.n_configs), "problems": int(result.n_problems),
-            "parameters": list(sens.parameters), "d_ref_mm": sens.d_ref, "theta_ref_rad": sens.theta_ref,
-            "alpha": result.cfg.score.alpha, "beta": result.cfg.score.beta,
-            "penetration_distance": result.cfg.penetration.distance, "theta_ties": int(sens.theta_ties),
-            "notes": notes, "timings_s": timings, "versions": versions(), "platform": platform_info(result.cfg),
+            "run_id": run_id,
+            "kind": "sensitivity",
+            "created": _dt.datetime.now().isoformat(timespec="seconds"),
+            "command": argv,
+            "aorta": result.aorta.name,
+            "aorta_notes": list(result.aorta.notes),
+            "configurations": int(result.batch.n_configs),
+            "problems": int(result.n_problems),
+            "parameters": list(sens.parameters),
+            "d_ref_mm": sens.d_ref,
+            "theta_ref_rad": sens.theta_ref,
+            "alpha": result.cfg.score.alpha,
+            "beta": result.cfg.score.beta,
+            "penetration_distance": result.cfg.penetration.distance,
+            "theta_ties": int(sens.theta_ties),
+            "notes": notes,
+            "timings_s": timings,
+            "versions": versions(),
+            "platform": platform_info(result.cfg),
             "provenance": provenance(result.aorta.source, result.cfg, shlex.join(argv)),
             "files": file_hashes(tmp),
         }

@@ -45,8 +45,18 @@ try:  # POSIX; elsewhere the claim is the exclusive mkdir alone
 except ImportError:  # pragma: no cover
     fcntl = None
 
-__all__ = ["RunFolder", "claim_run_folder", "has_finished_blocks", "check_run_id", "new_run_id", "remove_stale",
-           "STAGING_PREFIX", "RESUME_DIR", "WRITE_ERRNOS", "write_error"]
+__all__ = [
+    "RunFolder",
+    "claim_run_folder",
+    "has_finished_blocks",
+    "check_run_id",
+    "new_run_id",
+    "remove_stale",
+    "STAGING_PREFIX",
+    "RESUME_DIR",
+    "WRITE_ERRNOS",
+    "write_error",
+]
 
 #: Staging folders are ``root/.tmp-<run-id>``.
 STAGING_PREFIX = ".tmp-"
@@ -112,8 +122,10 @@ class RunFolder:
             _rename_noreplace(self.staging, self.final)
         except FileExistsError:
             self.discard()
-            raise JaxcathError(f"output.run_id: '{self.final}' appeared while this run was writing it (another "
-                               "program made it); nothing was written, choose another run id") from None
+            raise JaxcathError(
+                f"output.run_id: '{self.final}' appeared while this run was writing it (another "
+                "program made it); nothing was written, choose another run id"
+            ) from None
         self.committed = True
         self._release()
         return self.final
@@ -147,8 +159,9 @@ class RunFolder:
             self.discard()
 
 
-def claim_run_folder(root: str | Path, run_id: str = "", prefix: str = "", key: str = "output.run_id",
-                     resumable: bool = False) -> RunFolder:
+def claim_run_folder(
+    root: str | Path, run_id: str = "", prefix: str = "", key: str = "output.run_id", resumable: bool = False
+) -> RunFolder:
     """Claim ``root/<run_id>`` for this process (a generated id when ``run_id`` is empty).
 
     Raises a one-line :class:`JaxcathError`, before any work, when ``root`` cannot be created
@@ -174,8 +187,9 @@ def claim_run_folder(root: str | Path, run_id: str = "", prefix: str = "", key: 
     try:
         root.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise JaxcathError(f"output.root: cannot create '{root}': {exc.strerror or exc}; choose a writable "
-                           "folder") from None
+        raise JaxcathError(
+            f"output.root: cannot create '{root}': {exc.strerror or exc}; choose a writable folder"
+        ) from None
     if not root.is_dir():
         raise JaxcathError(f"output.root: '{root}' is not a folder; choose another output.root")
     if not os.access(root, os.W_OK | os.X_OK):
@@ -205,15 +219,17 @@ def claim_run_folder(root: str | Path, run_id: str = "", prefix: str = "", key: 
                 else:
                     return _own(root, name, staging, made)
             if run_id:
-                raise JaxcathError(f"{key}: another jaxcath run{_owner_text(staging)} is writing '{final}'; wait "
-                                   "for it to finish or choose another run id") from None
+                raise JaxcathError(
+                    f"{key}: another jaxcath run{_owner_text(staging)} is writing '{final}'; wait "
+                    "for it to finish or choose another run id"
+                ) from None
             continue
         except OSError as exc:
             if exc.errno == errno.ENAMETOOLONG:
-                raise JaxcathError(f"{key}: the name is too long for this file system; use a shorter run "
-                                   "id") from None
-            raise JaxcathError(f"output.root: cannot write in '{root}': {exc.strerror or exc}; choose a "
-                               "writable folder") from None
+                raise JaxcathError(f"{key}: the name is too long for this file system; use a shorter run id") from None
+            raise JaxcathError(
+                f"output.root: cannot write in '{root}': {exc.strerror or exc}; choose a writable folder"
+            ) from None
         return _own(root, name, staging, made)
     raise JaxcathError(f"output.root: could not claim a fresh run id in '{root}'; try again")
 
@@ -224,8 +240,11 @@ def _own(root: Path, name: str, staging: Path, made: tuple[Path, ...]) -> RunFol
         if fcntl is not None:
             fd = os.open(staging, _DIR_FLAGS)
             fcntl.flock(fd, fcntl.LOCK_EX)  # blocking: a cleaner only holds a young folder's lock briefly
-        owner = {"pid": os.getpid(), "host": socket.gethostname(),
-                 "started": _dt.datetime.now().isoformat(timespec="seconds")}
+        owner = {
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
+            "started": _dt.datetime.now().isoformat(timespec="seconds"),
+        }
         (staging / _OWNER).write_text(json.dumps(owner) + "\n")
     except BaseException:
         if fd is not None:
@@ -239,8 +258,9 @@ def has_finished_blocks(staging: Path) -> bool:
     """Whether ``staging`` holds a resumable sweep: its state and at least one finished block."""
     res = Path(staging) / RESUME_DIR
     try:
-        return (res / "state.json").is_file() and any(p.name.startswith("block-") and p.suffix == ".json"
-                                                      for p in res.iterdir())
+        return (res / "state.json").is_file() and any(
+            p.name.startswith("block-") and p.suffix == ".json" for p in res.iterdir()
+        )
     except OSError:
         return False
 
@@ -265,8 +285,10 @@ def write_error(exc: BaseException, folder: Path, need_bytes: float | None = Non
     need = f"; the run needs about {_megabytes(need_bytes)} there{free}" if need_bytes else free.replace(",", ";", 1)
     fix = "free some space" if code in (errno.ENOSPC, errno.EDQUOT) else "make it writable again"
     if has_finished_blocks(top):
-        then = (f"its finished blocks are kept, so then the same command with output.run_id="
-                f"{top.name.removeprefix(STAGING_PREFIX)} resumes it")
+        then = (
+            f"its finished blocks are kept, so then the same command with output.run_id="
+            f"{top.name.removeprefix(STAGING_PREFIX)} resumes it"
+        )
     else:
         then = "nothing was kept; then run the command again (or choose another output.root)"
     return WriteError(f"output.root: cannot write {top} ({os.strerror(code).lower()}){need}; {fix}: {then}")
@@ -288,8 +310,12 @@ def _take_over(root: Path, name: str, staging: Path, made: tuple[Path, ...]) -> 
     if fd is None:
         return None
     try:
-        owner = {"pid": os.getpid(), "host": socket.gethostname(),
-                 "started": _dt.datetime.now().isoformat(timespec="seconds"), "resumed": True}
+        owner = {
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
+            "started": _dt.datetime.now().isoformat(timespec="seconds"),
+            "resumed": True,
+        }
         (staging / _OWNER).write_text(json.dumps(owner) + "\n")
     except BaseException:
         os.close(fd)
@@ -308,8 +334,11 @@ def remove_stale(root: Path) -> list[Path]:
     except OSError:
         return out
     for e in entries:
-        if e.name.startswith(STAGING_PREFIX) and not has_finished_blocks(Path(e.path)) \
-                and _try_remove_stale(Path(e.path)):
+        if (
+            e.name.startswith(STAGING_PREFIX)
+            and not has_finished_blocks(Path(e.path))
+            and _try_remove_stale(Path(e.path))
+        ):
             out.append(Path(e.path))
     return out
 

@@ -41,12 +41,25 @@ from ..errors import JaxcathError, one_line
 from ..study.blocks import GRID_FIELDS, trailing_shape
 from .staging import RESUME_DIR, write_error
 
-__all__ = ["LAYOUT", "RunState", "ResultStore", "RESUME_DIR", "STORE_NAME", "write_json_atomic", "write_bytes_atomic",
-           "fsync_paths", "tree_hash", "read_store",
-           "sweep_fingerprint", "anatomy_fingerprint", "open_store"]
+__all__ = [
+    "LAYOUT",
+    "RunState",
+    "ResultStore",
+    "RESUME_DIR",
+    "STORE_NAME",
+    "write_json_atomic",
+    "write_bytes_atomic",
+    "fsync_paths",
+    "tree_hash",
+    "read_store",
+    "sweep_fingerprint",
+    "anatomy_fingerprint",
+    "open_store",
+]
 
 STORE_NAME = "results.zarr"
 LAYOUT = "jaxcath-results/1"
+
 
 def write_json_atomic(path: Path, obj) -> None:
     """Write JSON to ``path`` atomically and durably (:func:`write_bytes_atomic`)."""
@@ -115,9 +128,20 @@ def open_store(folder: Path, cfg, key: str = "output.run_id", restart: bool = Fa
     from ..study.estimate import estimate_run_folder
 
     def make(aorta, names, J, K, block_configs):
-        return ResultStore(folder, sweep_fingerprint(cfg, aorta), names, J, K, block_configs,
-                           attrs={"aorta": aorta.name}, key=key, restart=restart, anatomy=anatomy_fingerprint(aorta),
-                           need_bytes=estimate_run_folder(cfg, aorta))
+        return ResultStore(
+            folder,
+            sweep_fingerprint(cfg, aorta),
+            names,
+            J,
+            K,
+            block_configs,
+            attrs={"aorta": aorta.name},
+            key=key,
+            restart=restart,
+            anatomy=anatomy_fingerprint(aorta),
+            need_bytes=estimate_run_folder(cfg, aorta),
+        )
+
     return make
 
 
@@ -141,8 +165,14 @@ class RunState:
     already matched, so only that patient's spec or resolved settings changed).
     """
 
-    def __init__(self, folder: Path, state: dict, key: str = "output.run_id", what: str = "configuration or anatomy",
-                 restart: bool = False):
+    def __init__(
+        self,
+        folder: Path,
+        state: dict,
+        key: str = "output.run_id",
+        what: str = "configuration or anatomy",
+        restart: bool = False,
+    ):
         import shutil
 
         self.folder = Path(folder)
@@ -152,17 +182,21 @@ class RunState:
             shutil.rmtree(self.resume)
             old = None
         if old is not None and old != state:
-            run = self.folder.name.removeprefix('.tmp-')
+            run = self.folder.name.removeprefix(".tmp-")
             if "anatomy" in state and old.get("anatomy") not in (None, state["anatomy"]):
                 # the same command on a changed mesh: rerunning it cannot help
-                raise JaxcathError(f"{key}: '{run}' holds an interrupted run on another anatomy (the mesh, its "
-                                   "units, its centre line or its repair changed since it started); restore them to "
-                                   "resume it, or choose another run id to start afresh")
+                raise JaxcathError(
+                    f"{key}: '{run}' holds an interrupted run on another anatomy (the mesh, its "
+                    "units, its centre line or its repair changed since it started); restore them to "
+                    "resume it, or choose another run id to start afresh"
+                )
             if "anatomy" in state and old.get("anatomy") == state["anatomy"]:
                 what = "configuration"  # the anatomy is the same: it is the configuration that changed
-            raise JaxcathError(f"{key}: '{run}' holds an interrupted run of a different {what}; rerun it with "
-                               "the command and configuration it was started with to resume it, or choose another "
-                               "run id")
+            raise JaxcathError(
+                f"{key}: '{run}' holds an interrupted run of a different {what}; rerun it with "
+                "the command and configuration it was started with to resume it, or choose another "
+                "run id"
+            )
         self.new = old is None
         self.state = state
 
@@ -218,9 +252,20 @@ class ResultStore:
         The run folder's estimated size, for the line a full disk gives.
     """
 
-    def __init__(self, folder: Path, fingerprint: str, names, J: int, K: int, block_configs: int,
-                 attrs: dict | None = None, key: str = "output.run_id", restart: bool = False,
-                 need_bytes: float | None = None, anatomy: str | None = None):
+    def __init__(
+        self,
+        folder: Path,
+        fingerprint: str,
+        names,
+        J: int,
+        K: int,
+        block_configs: int,
+        attrs: dict | None = None,
+        key: str = "output.run_id",
+        restart: bool = False,
+        need_bytes: float | None = None,
+        anatomy: str | None = None,
+    ):
         import zarr
 
         self.folder = Path(folder)
@@ -228,10 +273,21 @@ class ResultStore:
         self.C, self.J, self.K, self.bc = len(names), int(J), int(K), int(block_configs)
         self.n_blocks = -(-self.C // self.bc)
         self.need_bytes = need_bytes
-        self.run_state = RunState(self.folder, {
-            "fingerprint": fingerprint, "configurations": self.C, "positions": self.J, "actuators": self.K,
-            "block_configs": self.bc, "blocks": self.n_blocks, "layout": LAYOUT,
-            **({"anatomy": anatomy} if anatomy else {})}, key, restart=restart)
+        self.run_state = RunState(
+            self.folder,
+            {
+                "fingerprint": fingerprint,
+                "configurations": self.C,
+                "positions": self.J,
+                "actuators": self.K,
+                "block_configs": self.bc,
+                "blocks": self.n_blocks,
+                "layout": LAYOUT,
+                **({"anatomy": anatomy} if anatomy else {}),
+            },
+            key,
+            restart=restart,
+        )
         group_attrs = {"names": [str(n) for n in names], "block_configs": self.bc, "layout": LAYOUT, **(attrs or {})}
         with self._writing():
             if self.run_state.new:  # a new store: arrays first, then the state that makes the folder resumable
@@ -319,8 +375,9 @@ class ResultStore:
         """SHA-256 of each of block ``k``'s chunk files (None: no file, a chunk of fill values)."""
         from .rundir import sha256_file
 
-        return {rel: sha256_file(self.path / rel) if (self.path / rel).is_file() else None
-                for rel in self.chunk_files(k)}
+        return {
+            rel: sha256_file(self.path / rel) if (self.path / rel).is_file() else None for rel in self.chunk_files(k)
+        }
 
     def verify(self, k: int, record: dict) -> str:
         """Why block ``k``'s chunk files are not those its marker ``record`` recorded, or ''."""
@@ -374,5 +431,4 @@ def read_store(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
         g = zarr.open_group(Path(path), mode="r")
         return dict(g.attrs), {name: np.asarray(g[name][...]) for name in GRID_FIELDS if name in g}
     except Exception as exc:  # zarr (and its codecs) raise several types for a missing or damaged store
-        raise JaxcathError(f"{path}: not a readable Zarr store ({one_line(exc)}); the run folder is "
-                           "damaged") from None
+        raise JaxcathError(f"{path}: not a readable Zarr store ({one_line(exc)}); the run folder is damaged") from None

@@ -45,8 +45,9 @@ def top_configurations(result) -> np.ndarray:
     return np.asarray(order[: result.cfg.output.top], np.int64)
 
 
-def contact_map(scene: AortaScene, vertices: np.ndarray, mask: np.ndarray,
-                inside: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def contact_map(
+    scene: AortaScene, vertices: np.ndarray, mask: np.ndarray, inside: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Where a batch of posed catheter meshes touches the wall, per aorta-mesh vertex.
 
     A catheter vertex outside the aorta wall is assigned to its nearest aorta-mesh vertex (eq.
@@ -112,10 +113,19 @@ def posed_contact_map(result, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     rows = np.unique(np.asarray(result.c, np.int64)[idx])  # only the configurations posed
     c = np.asarray(result.c, np.int64)[idx]
     cl = np.asarray(aorta.centerline, np.float64)
-    for _, pts, mesh_rows, _ in posed_candidates(cfg, scene, result.mesh_batch(rows), batch, c,
-                                                 cl[np.asarray(result.j, np.int64)[idx]], np.asarray(result.q)[idx],
-                                                 np.asarray(result.w)[idx], _fit_dtype(cfg), cl,
-                                                 mesh_index=np.searchsorted(rows, c)):
+    for _, pts, mesh_rows, _ in posed_candidates(
+        cfg,
+        scene,
+        result.mesh_batch(rows),
+        batch,
+        c,
+        cl[np.asarray(result.j, np.int64)[idx]],
+        np.asarray(result.q)[idx],
+        np.asarray(result.w)[idx],
+        _fit_dtype(cfg),
+        cl,
+        mesh_index=np.searchsorted(rows, c),
+    ):
         k, d = contacts_of(scene, pts, mesh_rows)
         count += k
         np.maximum(depth, d, out=depth)
@@ -172,30 +182,46 @@ def centerline_frame(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def write_pvd(path: Path, files: list[str], timesteps) -> Path:
     """A ParaView data collection (``.pvd``): one ``<DataSet>`` per file, ``files`` relative
     to the .pvd's folder, at the given time steps."""
-    rows = "".join(f'    <DataSet timestep="{t}" group="" part="0" file={quoteattr(f)}/>\n'
-                   for t, f in zip(timesteps, files))
-    Path(path).write_text('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1" '
-                          f'byte_order="LittleEndian">\n  <Collection>\n{rows}  </Collection>\n</VTKFile>\n')
+    rows = "".join(
+        f'    <DataSet timestep="{t}" group="" part="0" file={quoteattr(f)}/>\n' for t, f in zip(timesteps, files)
+    )
+    Path(path).write_text(
+        '<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1" '
+        f'byte_order="LittleEndian">\n  <Collection>\n{rows}  </Collection>\n</VTKFile>\n'
+    )
     return Path(path)
 
 
 def _write_aorta(result, top: np.ndarray, path: Path) -> Path:
     idx = np.nonzero(np.isin(np.asarray(result.c), top))[0]
     count, depth = posed_contact_map(result, idx)
-    write_vtp(path, result.aorta.vertices, result.aorta.faces,
-              point_data={"contact_count": count, "contact_depth_max_mm": depth}, **_ENCODING)
+    write_vtp(
+        path,
+        result.aorta.vertices,
+        result.aorta.faces,
+        point_data={"contact_count": count, "contact_depth_max_mm": depth},
+        **_ENCODING,
+    )
     return path
 
 
 def _write_centerline(result, path: Path) -> Path:
     a = result.aorta
     cl = np.asarray(a.centerline, np.float64)
-    radius = (np.asarray(a.radius, np.float64) if a.radius is not None
-              else a.scene().inscribed_radius(cl))
+    radius = np.asarray(a.radius, np.float64) if a.radius is not None else a.scene().inscribed_radius(cl)
     t, n = centerline_frame(cl)
-    write_vtp(path, cl, lines=[np.arange(len(cl))] if len(cl) > 1 else None,
-              point_data={"MaximumInscribedSphereRadius": radius, "Abscissas": arc_length(cl),
-                          "FrenetTangent": t, "ParallelTransportNormals": n}, **_ENCODING)
+    write_vtp(
+        path,
+        cl,
+        lines=[np.arange(len(cl))] if len(cl) > 1 else None,
+        point_data={
+            "MaximumInscribedSphereRadius": radius,
+            "Abscissas": arc_length(cl),
+            "FrenetTangent": t,
+            "ParallelTransportNormals": n,
+        },
+        **_ENCODING,
+    )
     return path
 
 
@@ -238,13 +264,20 @@ def _write_catheters(result, top: np.ndarray, folder: Path) -> list[Path]:
             p = points[at + k]
             ok = np.all(np.isfinite(p), axis=1)
             f = sub / f"{name}_{k}.vtp"
-            write_vtp(f, p[ok], lines=[np.arange(int(ok.sum()))] if ok.sum() > 1 else None,
-                      point_data={"arc_length_mm": arc[ok]},
-                      field_data={"penetration_mm2": np.float64(result.penetration[i]),
-                                  "n_outside": np.int64(result.n_outside[i]),
-                                  "status": np.int64(result.status[i]),
-                                  "position_index": np.int64(j[i]),
-                                  "position_mm": np.float64(s_cl[j[i]])}, **_ENCODING)
+            write_vtp(
+                f,
+                p[ok],
+                lines=[np.arange(int(ok.sum()))] if ok.sum() > 1 else None,
+                point_data={"arc_length_mm": arc[ok]},
+                field_data={
+                    "penetration_mm2": np.float64(result.penetration[i]),
+                    "n_outside": np.int64(result.n_outside[i]),
+                    "status": np.int64(result.status[i]),
+                    "position_index": np.int64(j[i]),
+                    "position_mm": np.float64(s_cl[j[i]]),
+                },
+                **_ENCODING,
+            )
             files.append(f)
         at += len(idx)
         written += files

@@ -11,7 +11,27 @@ from .sdf import SdfGrid, build_sdf, sample_sdf, sdf_penetration
 from .sensitivity import Sensitivity, sensitivities
 from .sweep import SweepResult, load_aorta, run_study, run_sweep
 
-__all__ = ["cohort_table", "expand_patients", "patient_names", "run_cohort", "StudySize", "check_budget",
-           "count_configurations", "estimate_study", "failed_problems", "score_configurations", "SweepResult",
-           "load_aorta", "run_study", "run_sweep", "OptimizeRun", "run_optimize", "SdfGrid", "build_sdf", "sample_sdf",
-           "sdf_penetration", "Sensitivity", "sensitivities"]
+__all__ = [
+    "cohort_table",
+    "expand_patients",
+    "patient_names",
+    "run_cohort",
+    "StudySize",
+    "check_budget",
+    "count_configurations",
+    "estimate_study",
+    "failed_problems",
+    "score_configurations",
+    "SweepResult",
+    "load_aorta",
+    "run_study",
+    "run_sweep",
+    "OptimizeRun",
+    "run_optimize",
+    "SdfGrid",
+    "build_sdf",
+    "sample_sdf",
+    "sdf_penetration",
+    "Sensitivity",
+    "sensitivities",
+]

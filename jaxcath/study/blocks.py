@@ -29,8 +29,18 @@ from ..polyline import arc_length
 from .penetration import penetrate
 from .stages import Problems, _centerlines, fix_roll, neighbour_pass, solve_starts
 
-__all__ = ["GRID_FIELDS", "BlockResult", "block_ranges", "grid_slots", "positions_padded", "solve_block", "to_grids",
-           "from_grids", "catheter_points", "concat_blocks"]
+__all__ = [
+    "GRID_FIELDS",
+    "BlockResult",
+    "block_ranges",
+    "grid_slots",
+    "positions_padded",
+    "solve_block",
+    "to_grids",
+    "from_grids",
+    "catheter_points",
+    "concat_blocks",
+]
 
 #: Grid arrays of a sweep's results, name -> (dtype, fill value, trailing shape: "" scalar,
 #: "4" quaternion, "K" per actuator, "K2" bending vector); shape (C, J) + trailing.
@@ -83,8 +93,9 @@ def block_ranges(n_configs: int, block_configs: int) -> list[slice]:
     return [slice(lo, min(lo + block_configs, n_configs)) for lo in range(0, n_configs, block_configs)]
 
 
-def solve_block(cfg: SweepConfig, problems: Problems, solver, scene, rows: slice, pads: dict,
-                progress=None) -> tuple[BlockResult, dict]:
+def solve_block(
+    cfg: SweepConfig, problems: Problems, solver, scene, rows: slice, pads: dict, progress=None
+) -> tuple[BlockResult, dict]:
     """Stages 3-6 on the problems of configurations ``rows`` (one patient's ``problems``).
 
     Returns the block's results and its record: ``lanes``, ``lane_status_counts`` (by status
@@ -97,21 +108,36 @@ def solve_block(cfg: SweepConfig, problems: Problems, solver, scene, rows: slice
         fits = neighbour_pass(cfg, sub, solver, fits, progress)
     best = fix_roll(sub, fits.best)
     t1 = time.perf_counter()
-    meshes = pack_meshes(problems.configs[rows], cfg.design.mesh_resolution_mm, n_vertices=pads["V"],
-                         n_rings=pads["R"])
+    meshes = pack_meshes(problems.configs[rows], cfg.design.mesh_resolution_mm, n_vertices=pads["V"], n_rings=pads["R"])
     t2 = time.perf_counter()
     cl = problems.centerlines[0]
-    pen, n_out, n_past = penetrate(cfg, scene, meshes, problems.batch, sub.c, cl[sub.j], best, problems.dtype, cl,
-                           mesh_index=sub.c - rows.start)
+    pen, n_out, n_past = penetrate(
+        cfg, scene, meshes, problems.batch, sub.c, cl[sub.j], best, problems.dtype, cl, mesh_index=sub.c - rows.start
+    )
     t3 = time.perf_counter()
     f8 = lambda a: np.asarray(a, np.float64)
     i8 = lambda a: np.asarray(a, np.int64)
-    blk = BlockResult(i8(sub.c), i8(sub.j), f8(best.q), f8(best.w), f8(best.objective), f8(best.solver_objective),
-                      f8(best.constraint), i8(best.status), i8(fits.start_kind), f8(pen), i8(n_out),
-                      i8(n_past))
+    blk = BlockResult(
+        i8(sub.c),
+        i8(sub.j),
+        f8(best.q),
+        f8(best.w),
+        f8(best.objective),
+        f8(best.solver_objective),
+        f8(best.constraint),
+        i8(best.status),
+        i8(fits.start_kind),
+        f8(pen),
+        i8(n_out),
+        i8(n_past),
+    )
     counts = {str(k): int(np.sum(fits.lane_status == k)) for k in STATUS_NAMES}
-    record = {"lanes": int(len(fits.lane_status)), "lane_status_counts": counts, "problems": int(sub.n),
-              "timings_s": {"fit": round(t1 - t0, 4), "meshes": round(t2 - t1, 4), "penetration": round(t3 - t2, 4)}}
+    record = {
+        "lanes": int(len(fits.lane_status)),
+        "lane_status_counts": counts,
+        "problems": int(sub.n),
+        "timings_s": {"fit": round(t1 - t0, 4), "meshes": round(t2 - t1, 4), "penetration": round(t3 - t2, 4)},
+    }
     return blk, record
 
 
@@ -136,12 +162,23 @@ def to_grids(blk: BlockResult, batch, centerline: np.ndarray, rows: slice, J: in
     radius, _ = w_to_radius_eta(blk.w)
     mask = batch.actuator_mask[blk.c]
     s = arc_length(np.asarray(centerline, float))
-    values = {"position_index": blk.j, "position_mm": s[blk.j], "valid": np.ones(len(local), bool),
-              "objective": blk.objective, "objective_solver": blk.solver_objective, "penetration": blk.penetration,
-              "n_outside": blk.n_outside, "n_past_end": blk.n_past_end, "quaternion": blk.q,
-              "radius": np.where(mask, radius, np.nan),
-              "eta": paper_eta(blk.w, mask), "bending_vector": blk.w, "status": blk.status,
-              "start_kind": blk.start_kind, "constraint": blk.constraint}
+    values = {
+        "position_index": blk.j,
+        "position_mm": s[blk.j],
+        "valid": np.ones(len(local), bool),
+        "objective": blk.objective,
+        "objective_solver": blk.solver_objective,
+        "penetration": blk.penetration,
+        "n_outside": blk.n_outside,
+        "n_past_end": blk.n_past_end,
+        "quaternion": blk.q,
+        "radius": np.where(mask, radius, np.nan),
+        "eta": paper_eta(blk.w, mask),
+        "bending_vector": blk.w,
+        "status": blk.status,
+        "start_kind": blk.start_kind,
+        "constraint": blk.constraint,
+    }
     out = {}
     for name, (dtype, fill, kind) in GRID_FIELDS.items():
         g = np.full((C, J) + trailing_shape(kind, K), fill, dtype)
@@ -155,24 +192,53 @@ def from_grids(grids: dict[str, np.ndarray], rows: slice) -> BlockResult:
     v = grids["valid"]
     c = (np.nonzero(v)[0] + rows.start).astype(np.int64)
     g = lambda name: np.asarray(grids[name])[v]
-    return BlockResult(c, g("position_index"), g("quaternion"), g("bending_vector"), g("objective"),
-                       g("objective_solver"), g("constraint"), g("status"), g("start_kind"), g("penetration"),
-                       g("n_outside"),
-                       g("n_past_end") if "n_past_end" in grids else np.zeros(int(v.sum()), np.int64))  # older stores
+    return BlockResult(
+        c,
+        g("position_index"),
+        g("quaternion"),
+        g("bending_vector"),
+        g("objective"),
+        g("objective_solver"),
+        g("constraint"),
+        g("status"),
+        g("start_kind"),
+        g("penetration"),
+        g("n_outside"),
+        g("n_past_end") if "n_past_end" in grids else np.zeros(int(v.sum()), np.int64),
+    )  # older stores
 
 
 def concat_blocks(blocks: list[BlockResult], K: int) -> BlockResult:
     """One :class:`BlockResult` of several, in order."""
     if not blocks:
         z = np.zeros(0)
-        return BlockResult(z.astype(np.int64), z.astype(np.int64), np.zeros((0, 4)), np.zeros((0, K, 2)), z, z, z,
-                           z.astype(np.int64), z.astype(np.int64), z, z.astype(np.int64),
-                           z.astype(np.int64))
+        return BlockResult(
+            z.astype(np.int64),
+            z.astype(np.int64),
+            np.zeros((0, 4)),
+            np.zeros((0, K, 2)),
+            z,
+            z,
+            z,
+            z.astype(np.int64),
+            z.astype(np.int64),
+            z,
+            z.astype(np.int64),
+            z.astype(np.int64),
+        )
     return BlockResult(*(np.concatenate(x) for x in zip(*blocks)))
 
 
-def catheter_points(batch, centerline: np.ndarray, c: np.ndarray, j: np.ndarray, q: np.ndarray, w: np.ndarray,
-                    dtype=jnp.float32, chunk: int = 4096) -> np.ndarray:
+def catheter_points(
+    batch,
+    centerline: np.ndarray,
+    c: np.ndarray,
+    j: np.ndarray,
+    q: np.ndarray,
+    w: np.ndarray,
+    dtype=jnp.float32,
+    chunk: int = 4096,
+) -> np.ndarray:
     """(n, P, 3) float64 mm: catheter centre lines of solutions (q (n, 4), w (n, K, 2)) of
     configurations ``c`` at positions ``j`` of ``centerline`` (NaN padding), in chunks of a
     fixed size so any count reuses one program."""
@@ -186,9 +252,15 @@ def catheter_points(batch, centerline: np.ndarray, c: np.ndarray, j: np.ndarray,
         idx = np.arange(lo, min(lo + B, n))
         pad = np.concatenate([idx, np.full(B - len(idx), idx[0])])
         cc = c[pad]
-        pts = _centerlines(a(q[pad]), a(cl[j[pad]]), a(w[pad]), a(batch.part_length[cc]),
-                           a(batch.part_actuator[cc], jnp.int32), a(batch.sample_part[cc], jnp.int32),
-                           a(batch.sample_s[cc]))
+        pts = _centerlines(
+            a(q[pad]),
+            a(cl[j[pad]]),
+            a(w[pad]),
+            a(batch.part_length[cc]),
+            a(batch.part_actuator[cc], jnp.int32),
+            a(batch.sample_part[cc], jnp.int32),
+            a(batch.sample_s[cc]),
+        )
         out[idx] = np.asarray(pts, np.float64)[: len(idx)]
     out[~batch.sample_mask[c]] = np.nan
     return out

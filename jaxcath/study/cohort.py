@@ -33,9 +33,24 @@ from ..config import SweepConfig
 from ..errors import JaxcathError
 from ..meshes.io import MESH_EXTENSIONS as MESH_SUFFIXES
 
-__all__ = ["CohortTable", "FailedPatient", "expand_patients", "distinct_names", "patient_names", "run_cohort",
-           "cohort_table", "load_patient", "patient_config", "load_failure", "check_cohort_config", "cohort_config",
-           "check_left_out", "solved", "failed_warning", "cohort_summary"]
+__all__ = [
+    "CohortTable",
+    "FailedPatient",
+    "expand_patients",
+    "distinct_names",
+    "patient_names",
+    "run_cohort",
+    "cohort_table",
+    "load_patient",
+    "patient_config",
+    "load_failure",
+    "check_cohort_config",
+    "cohort_config",
+    "check_left_out",
+    "solved",
+    "failed_warning",
+    "cohort_summary",
+]
 
 #: File names a patient's run folder may not take (they are the cohort's own files).
 RESERVED = {"cohort.csv", "cohort.json", "cohort.png", "cohort_report.html"}
@@ -53,7 +68,7 @@ def expand_patients(specs: list[str]) -> list[str]:
         if spec.startswith("synthaorta:") and not re.search(r"#\s*\d+\s*$", spec):
             from ..anatomy.synthaorta import available_cases, resolve_dataset
 
-            folder = resolve_dataset(spec[len("synthaorta:"):])
+            folder = resolve_dataset(spec[len("synthaorta:") :])
             cases = available_cases(folder)
             if not cases:
                 raise JaxcathError(f"{spec}: no SynthAorta cases (MeshNodes/MeshNodes_N.bin) in '{folder}'")
@@ -93,8 +108,10 @@ def check_cohort_config(cfg: SweepConfig, n_patients: int) -> None:
     """One line when a key meant for one anatomy is set for a cohort of several."""
     if n_patients > 1 and (cfg.aorta.centerline or cfg.aorta.start):
         key = "aorta.centerline" if cfg.aorta.centerline else "aorta.start/end"
-        raise JaxcathError(f"{key} is for one anatomy, but the cohort has {n_patients} patients; leave it empty "
-                           "so each patient's centre line is found from its own mesh")
+        raise JaxcathError(
+            f"{key} is for one anatomy, but the cohort has {n_patients} patients; leave it empty "
+            "so each patient's centre line is found from its own mesh"
+        )
 
 
 def cohort_config(cfg: SweepConfig, n_patients: int) -> SweepConfig:
@@ -128,8 +145,7 @@ def solved(results) -> list:
 def patient_config(cfg: SweepConfig, aorta) -> SweepConfig:
     """The configuration that reruns patient ``aorta`` alone (``aorta.mesh`` names it; the
     ``cohort`` table, which decides nothing about one patient's results, at its defaults)."""
-    return dataclasses.replace(cfg, aorta=dataclasses.replace(cfg.aorta, mesh=aorta.source),
-                               cohort=type(cfg.cohort)())
+    return dataclasses.replace(cfg, aorta=dataclasses.replace(cfg.aorta, mesh=aorta.source), cohort=type(cfg.cohort)())
 
 
 def load_patient(cfg: SweepConfig, spec: str, name: str, progress: bool | None = None):
@@ -138,8 +154,10 @@ def load_patient(cfg: SweepConfig, spec: str, name: str, progress: bool | None =
     ``output.progress``)."""
     from .sweep import stage_progress
 
-    with stage_progress(f"{name}: loading the anatomy (units, repair, centre line)",
-                        cfg.output.progress if progress is None else progress):
+    with stage_progress(
+        f"{name}: loading the anatomy (units, repair, centre line)",
+        cfg.output.progress if progress is None else progress,
+    ):
         a = dataclasses.replace(load_anatomy(cfg.aorta, mesh=spec), name=name)
     return a, patient_config(cfg, a)
 
@@ -156,8 +174,10 @@ def load_failure(exc: Exception) -> str:
 
 def stop_line(cfg: SweepConfig, i: int, n: int, spec: str, reason: str) -> JaxcathError:
     """The error that ends a cohort at patient ``i`` (of ``n``) with ``cohort.on_error=stop``."""
-    return JaxcathError(f"cohort patient {i + 1} of {n} ({spec}): {reason}; nothing was solved (cohort.on_error="
-                        f"{cfg.cohort.on_error}; with skip the other patients are solved and this one is reported)")
+    return JaxcathError(
+        f"cohort patient {i + 1} of {n} ({spec}): {reason}; nothing was solved (cohort.on_error="
+        f"{cfg.cohort.on_error}; with skip the other patients are solved and this one is reported)"
+    )
 
 
 def failed_warning(results) -> str:
@@ -166,30 +186,42 @@ def failed_warning(results) -> str:
     if not failed:
         return ""
     more = f" (and {len(failed) - 1} more)" if len(failed) > 1 else ""
-    return (f"{len(failed)} of {len(results)} patients could not be loaded and have no scores (cohort.json says "
-            f"why): {failed[0].name}: {failed[0].reason}{more}")
+    return (
+        f"{len(failed)} of {len(results)} patients could not be loaded and have no scores (cohort.json says "
+        f"why): {failed[0].name}: {failed[0].reason}{more}"
+    )
 
 
 def cohort_summary(t: CohortTable, results) -> list[str]:
     """What ``jaxcath cohort`` prints at the end: the size and times, the top 10 by worst case
     with each patient's score, and the pick (``results``: the solved patients)."""
-    lines = [f"{len(results)} patients, {sum(r.n_problems for r in results)} problems, "
-             f"{sum(r.n_lanes for r in results)} lanes; fit {sum(r.timings_s.get('fit', 0) for r in results):.1f} s, "
-             f"compile {sum(r.timings_s.get('compile', 0) for r in results):.1f} s (summed over patients)",
-             f"{'':>4}  {'name':<14} " + " ".join(f"{p[:12]:>12}" for p in t.patients) + f" {'mean':>7} {'worst':>7}"]
+    lines = [
+        f"{len(results)} patients, {sum(r.n_problems for r in results)} problems, "
+        f"{sum(r.n_lanes for r in results)} lanes; fit {sum(r.timings_s.get('fit', 0) for r in results):.1f} s, "
+        f"compile {sum(r.timings_s.get('compile', 0) for r in results):.1f} s (summed over patients)",
+        f"{'':>4}  {'name':<14} " + " ".join(f"{p[:12]:>12}" for p in t.patients) + f" {'mean':>7} {'worst':>7}",
+    ]
     for n, i in enumerate(t.order[:10], start=1):
-        lines.append(f"{n:>4}  {t.names[i]:<14} " + " ".join(f"{v:12.4f}" for v in t.score[i])
-                     + f" {t.mean[i]:7.4f} {t.worst[i]:7.4f}")
-    lines.append(f"pick for the whole cohort: {t.names[t.pick]} (best worst-case score, {t.worst[t.pick]:.4f})"
-                 if t.pick >= 0 else "no configuration fits every patient")
+        lines.append(
+            f"{n:>4}  {t.names[i]:<14} "
+            + " ".join(f"{v:12.4f}" for v in t.score[i])
+            + f" {t.mean[i]:7.4f} {t.worst[i]:7.4f}"
+        )
+    lines.append(
+        f"pick for the whole cohort: {t.names[t.pick]} (best worst-case score, {t.worst[t.pick]:.4f})"
+        if t.pick >= 0
+        else "no configuration fits every patient"
+    )
     return lines
 
 
 def all_failed(failed: dict) -> JaxcathError:
     """The error when no patient of a cohort could be loaded (``failed``: index -> reason)."""
     first = failed[min(failed)]
-    return JaxcathError(f"no patient of the cohort could be loaded: {first}" + (
-        f" (and {len(failed) - 1} more patients)" if len(failed) > 1 else ""))
+    return JaxcathError(
+        f"no patient of the cohort could be loaded: {first}"
+        + (f" (and {len(failed) - 1} more patients)" if len(failed) > 1 else "")
+    )
 
 
 def run_cohort(cfg: SweepConfig, specs: list[str], log=print):
@@ -241,8 +273,10 @@ def check_left_out(results, log=print) -> None:
         if r.n_problems == 0:
             log(f"  {r.aorta.name}: {r.aorta.notes[-1]}; left out of the cohort's pick")
     if results and all(r.n_problems == 0 for r in results):
-        raise JaxcathError(f"aorta '{results[0].aorta.name}': {results[0].aorta.notes[-1].split(': no positions')[0]}"
-                           " (and so is every other patient's)")
+        raise JaxcathError(
+            f"aorta '{results[0].aorta.name}': {results[0].aorta.notes[-1].split(': no positions')[0]}"
+            " (and so is every other patient's)"
+        )
 
 
 @dataclass(frozen=True)
@@ -290,7 +324,16 @@ def cohort_table(results) -> CohortTable:
     key_m = np.where(complete, mean, np.inf)
     order = np.lexsort((key_m, key_w))
     pick = int(order[0]) if complete.any() else -1
-    return CohortTable(names=np.asarray(ref.batch.names).astype(str),
-                       patients=[r.name if f else r.aorta.name for r, f in zip(results, failed)],
-                       score=score, rank=rank, mean=mean, worst=worst, complete=complete, order=order, pick=pick,
-                       left_out=left_out, failed=failed)
+    return CohortTable(
+        names=np.asarray(ref.batch.names).astype(str),
+        patients=[r.name if f else r.aorta.name for r, f in zip(results, failed)],
+        score=score,
+        rank=rank,
+        mean=mean,
+        worst=worst,
+        complete=complete,
+        order=order,
+        pick=pick,
+        left_out=left_out,
+        failed=failed,
+    )

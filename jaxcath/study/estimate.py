@@ -33,8 +33,16 @@ from ..catheter.design import enumerate_configurations, grid_steps
 from ..errors import JaxcathError
 from ..fit.initial import positions
 
-__all__ = ["StudySize", "keeps_points", "design_lengths", "count_configurations", "estimate_study", "check_budget",
-           "machine_memory_gib", "estimate_run_folder"]
+__all__ = [
+    "StudySize",
+    "keeps_points",
+    "design_lengths",
+    "count_configurations",
+    "estimate_study",
+    "check_budget",
+    "machine_memory_gib",
+    "estimate_run_folder",
+]
 
 #: Memory model (GiB): fixed + per configuration + per problem.
 MEM_FIXED_GIB = 1.5
@@ -77,9 +85,11 @@ class StudySize(NamedTuple):
     seconds: float
 
     def describe(self) -> str:
-        return (f"{self.configurations:,} configurations, {self.problems:,} problems, {self.lanes:,} solver lanes; "
-                f"estimated peak memory {self.memory_gib:.1f} GiB, about {_duration(self.seconds)} "
-                f"(+ up to {COMPILE_S:.0f} s compiling when the program is not cached)")
+        return (
+            f"{self.configurations:,} configurations, {self.problems:,} problems, {self.lanes:,} solver lanes; "
+            f"estimated peak memory {self.memory_gib:.1f} GiB, about {_duration(self.seconds)} "
+            f"(+ up to {COMPILE_S:.0f} s compiling when the program is not cached)"
+        )
 
 
 def _duration(s: float) -> str:
@@ -165,8 +175,9 @@ def estimate_study(cfg, centerlines) -> StudySize:
     npz = keeps_points(cfg.output.trajectories, N)
     mem = MEM_FIXED_GIB + MEM_PER_CONFIG_GIB * C + (MEM_PER_PROBLEM_GIB + npz * MEM_POINTS_PER_PROBLEM_GIB) * N
     K = max(1, cfg.design.max_actuators)
-    secs = (FIT_S_PER_PROBLEM_CORE * N / cores * (lanes / max(N, 1)) / 4 * max(1.0, K / 2)
-            + PENETRATION_S_PER_PROBLEM * N)
+    secs = (
+        FIT_S_PER_PROBLEM_CORE * N / cores * (lanes / max(N, 1)) / 4 * max(1.0, K / 2) + PENETRATION_S_PER_PROBLEM * N
+    )
     return StudySize(int(round(C)), int(round(N)), int(round(lanes)), mem, secs)
 
 
@@ -197,7 +208,8 @@ def check_budget(cfg, size: StudySize) -> None:
         raise JaxcathError(
             f"design: this study has {size.configurations:,} configurations and {size.problems:,} problems and would "
             f"need about {size.memory_gib:,.1f} GiB, more than the {limit:.1f} GiB allowed ({why}); coarsen "
-            "design.length_step_mm, lower design.max_actuators or pick configurations with design.only=...")
+            "design.length_step_mm, lower design.max_actuators or pick configurations with design.only=..."
+        )
 
 
 def estimate_run_folder(cfg, aorta, size: StudySize | None = None) -> float:
@@ -205,8 +217,9 @@ def estimate_run_folder(cfg, aorta, size: StudySize | None = None) -> float:
     :class:`~jaxcath.anatomy.aorta.Aorta`; ``size``: its :func:`estimate_study`, computed when
     not given), errs high (the module docstring)."""
     size = size if size is not None else estimate_study(cfg, [aorta.centerline])
-    n = size.problems * (DISK_STORE_PER_PROBLEM
-                         + keeps_points(cfg.output.trajectories, size.problems) * DISK_POINTS_PER_PROBLEM)
+    n = size.problems * (
+        DISK_STORE_PER_PROBLEM + keeps_points(cfg.output.trajectories, size.problems) * DISK_POINTS_PER_PROBLEM
+    )
     n += DISK_PER_VERTEX * len(aorta.vertices) + DISK_PER_FACE * len(aorta.faces)
     n += cfg.output.top * len(aorta.centerline) * DISK_CATHETER_PER_POINT
     n += DISK_FIGURES * bool(cfg.output.figures)

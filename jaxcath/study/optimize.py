@@ -49,8 +49,17 @@ from .sdf import build_sdf, sdf_penetration
 from .sensitivity import config_rows, gather_problems, pose_through_fit, segment_distance
 from .stages import build_problems, design_space_pads, fix_roll, make_solver, neighbour_pass, solve_starts
 
-__all__ = ["topology", "design_named", "project_lengths", "Trace", "optimize_lengths", "exact_objective",
-           "OptimizeRun", "starting_lengths", "run_optimize"]
+__all__ = [
+    "topology",
+    "design_named",
+    "project_lengths",
+    "Trace",
+    "optimize_lengths",
+    "exact_objective",
+    "OptimizeRun",
+    "starting_lengths",
+    "run_optimize",
+]
 
 
 def topology(name: str) -> str:
@@ -106,14 +115,17 @@ class Trace(NamedTuple):
 
 
 @partial(jax.jit, static_argnames=("rho", "segment", "K", "sharpness"))
-def _pen_bend_jac(p, pb, rows, q, w, mask, sdf_values, sdf_origin, sdf_spacing, centre, anatomy0, rho, segment, K,
-                  sharpness):
+def _pen_bend_jac(
+    p, pb, rows, q, w, mask, sdf_values, sdf_origin, sdf_spacing, centre, anatomy0, rho, segment, K, sharpness
+):
     """Per problem: the smooth penetration and the bending terms, and their Jacobians with
     respect to the actuator lengths p[:K]."""
+
     def one(p, pb, rows, q, w, mask):
         def f(x):
             verts, bend, _, _ = pose_through_fit(p.at[:K].set(x), pb, rows, q, w, centre, anatomy0, rho, segment)
             return sdf_penetration(sdf_values, sdf_origin, sdf_spacing, verts, mask, sharpness), bend
+
         return f(p[:K]), jax.jacfwd(f)(p[:K])
 
     return jax.vmap(one)(p, pb, rows, q, w, mask)
@@ -149,18 +161,31 @@ def _surrogate(cfg: SweepConfig, aortas: list[Aorta], sdfs, refs, configs, pads,
         centre = jnp.asarray(scale_centre(a.centerline), dt)
         anatomy0 = jnp.ones(2, dt)
         for s0 in range(0, N, chunk):
-            sel = idx_p[s0:s0 + chunk]
+            sel = idx_p[s0 : s0 + chunk]
             padded = np.concatenate([sel, np.full(chunk - len(sel), sel[0])])
             c = problems.c[padded]
-            pb = gather_problems(problems.data, jnp.asarray(c, jnp.int32), jnp.asarray(problems.jg[padded], jnp.int32),
-                                 problems.window)
+            pb = gather_problems(
+                problems.data, jnp.asarray(c, jnp.int32), jnp.asarray(problems.jg[padded], jnp.int32), problems.window
+            )
             rows = jax.tree.map(jnp.asarray, config_rows(dp, meshes, c))
             p_all = np.concatenate([dp.value[c], np.ones((chunk, 2))], axis=1)
             (pv, bv), (jpv, jbv) = _pen_bend_jac(
-                jnp.asarray(p_all, dt), pb, rows, jnp.asarray(best.q[padded], dt), jnp.asarray(best.w[padded], dt),
-                jnp.asarray(meshes.mask[c]), jnp.asarray(sdf.values), jnp.asarray(sdf.origin, dt), float(sdf.spacing),
-                centre, anatomy0, rho=float(cfg.fit.rho), segment=segment_distance(cfg.fit), K=K,
-                sharpness=float(cfg.optimize.sharpness))
+                jnp.asarray(p_all, dt),
+                pb,
+                rows,
+                jnp.asarray(best.q[padded], dt),
+                jnp.asarray(best.w[padded], dt),
+                jnp.asarray(meshes.mask[c]),
+                jnp.asarray(sdf.values),
+                jnp.asarray(sdf.origin, dt),
+                float(sdf.spacing),
+                centre,
+                anatomy0,
+                rho=float(cfg.fit.rho),
+                segment=segment_distance(cfg.fit),
+                K=K,
+                sharpness=float(cfg.optimize.sharpness),
+            )
             n = len(sel)
             r = slice(s0, s0 + n)
             pen[r], bend[r], jp[r], jb[r] = (np.asarray(x)[:n] for x in (pv, bv, jpv, jbv))
@@ -196,8 +221,9 @@ def _aggregate(J: np.ndarray, G: np.ndarray, how: str, t: float = 0.02) -> tuple
     return np.array(vals), np.array(grads)
 
 
-def optimize_lengths(cfg: SweepConfig, aortas: list[Aorta], starts: dict[str, list[np.ndarray]], refs,
-                     log=None) -> Trace:
+def optimize_lengths(
+    cfg: SweepConfig, aortas: list[Aorta], starts: dict[str, list[np.ndarray]], refs, log=None
+) -> Trace:
     """Optimise the actuator lengths of every (topology, start) at once.
 
     Parameters
@@ -220,8 +246,8 @@ def optimize_lengths(cfg: SweepConfig, aortas: list[Aorta], starts: dict[str, li
     n_act = np.array([sum(_split(t)) for t in tops])
     x = np.full((len(tops), K), np.nan)
     for i, xs in enumerate(v for vs in starts.values() for v in vs):
-        x[i, :n_act[i]] = project_lengths(tops[i], xs, cfg)
-    start_names = np.array([design_named(t, x[i, :n_act[i]], cfg).name for i, t in enumerate(tops)])
+        x[i, : n_act[i]] = project_lengths(tops[i], xs, cfg)
+    start_names = np.array([design_named(t, x[i, : n_act[i]], cfg).name for i, t in enumerate(tops)])
     sdfs = [build_sdf(a.vertices, a.faces, end_faces=a.end_faces) for a in aortas]
     # every step the same shapes (the design space's longest member, at the surrogate's mesh)
     pads = design_space_pads(cfg, cfg.optimize.mesh_resolution_mm)
@@ -233,7 +259,7 @@ def optimize_lengths(cfg: SweepConfig, aortas: list[Aorta], starts: dict[str, li
     state = opt.init(jnp.asarray(np.nan_to_num(x)))
     hist_x, hist_j = [], []
     for step in range(steps + 1):
-        configs = [design_named(t, x[i, :n_act[i]], cfg) for i, t in enumerate(tops)]
+        configs = [design_named(t, x[i, : n_act[i]], cfg) for i, t in enumerate(tops)]
         J, G = _surrogate(cfg, aortas, sdfs, refs, configs, pads)
         j, g = _aggregate(J, G, cfg.optimize.aggregate)
         hist_x.append(x.copy())
@@ -246,7 +272,7 @@ def optimize_lengths(cfg: SweepConfig, aortas: list[Aorta], starts: dict[str, li
         upd, state = opt.update(jnp.asarray(g), state)
         x_new = np.nan_to_num(x) + np.asarray(upd)
         for i, t in enumerate(tops):
-            x_new[i, :n_act[i]] = project_lengths(t, x_new[i, :n_act[i]], cfg)
+            x_new[i, : n_act[i]] = project_lengths(t, x_new[i, : n_act[i]], cfg)
         x = np.where(live, x_new, np.nan)
     hx, hj = np.stack(hist_x), np.stack(hist_j)
     pick = np.argmin(np.where(np.isfinite(hj), hj, np.inf), axis=0)
@@ -319,8 +345,10 @@ def run_optimize(cfg: SweepConfig, aortas: list[Aorta], log=print) -> OptimizeRu
     refs = [normalisers(r.scores) for r in grid]
     for r in grid:
         if not r.scores.ranked.any():
-            raise JaxcathError(f"{r.aorta.name}: no configuration of the grid sweep is ranked, so eq. (11) has no "
-                               "normalisers to optimise against; check the fits (scores.csv's note column)")
+            raise JaxcathError(
+                f"{r.aorta.name}: no configuration of the grid sweep is ranked, so eq. (11) has no "
+                "normalisers to optimise against; check the fits (scores.csv's note column)"
+            )
     a, b, how = cfg.score.alpha, cfg.score.beta, cfg.optimize.aggregate
     g_obj, g_d, g_t = exact_objective(grid, refs, a, b, how)
     names = np.asarray(grid[0].batch.names).astype(str)
@@ -372,8 +400,20 @@ def run_optimize(cfg: SweepConfig, aortas: list[Aorta], log=print) -> OptimizeRu
                 note = "no better than the grid: the same objective"
             else:
                 note = "worse than the grid design after exact re-evaluation; the grid design stays the answer"
-        rows.append({"topology": top, "name": name, "lengths_mm": lengths, "d_p": ed, "theta_rad": et,
-                     "objective": eo, "grid_name": names[gbest] if gbest is not None else "", "grid_d_p": gd,
-                     "grid_theta_rad": gt, "grid_objective": grid_objective[top], "note": note})
+        rows.append(
+            {
+                "topology": top,
+                "name": name,
+                "lengths_mm": lengths,
+                "d_p": ed,
+                "theta_rad": et,
+                "objective": eo,
+                "grid_name": names[gbest] if gbest is not None else "",
+                "grid_d_p": gd,
+                "grid_theta_rad": gt,
+                "grid_objective": grid_objective[top],
+                "note": note,
+            }
+        )
     timings["total"] = time.perf_counter() - t0
     return OptimizeRun(grid, refs, trace, rows, grid_objective, final_objective, timings)

@@ -25,8 +25,9 @@ __all__ = ["pose_and_screen", "pose_and_candidates", "posed_candidates", "penetr
 
 
 @jax.jit
-def pose_and_screen(q, origin, w, part_length, part_actuator, ring_part, ring_s, ring, radial, ring_radius,
-                     centerline, r_in):
+def pose_and_screen(
+    q, origin, w, part_length, part_actuator, ring_part, ring_s, ring, radial, ring_radius, centerline, r_in
+):
     """Posed meshes (B, V, 3) and, per vertex, whether it is certainly inside the aorta: its
     ring lies within a ball around a centre-line point that is free of the wall (radius r_in)."""
 
@@ -40,8 +41,9 @@ def pose_and_screen(q, origin, w, part_length, part_actuator, ring_part, ring_s,
 
 
 @jax.jit
-def pose_and_candidates(q, origin, w, part_length, part_actuator, mc, ring_part, ring_s, ring, radial, ring_radius,
-                        mask, centerline, r_in):
+def pose_and_candidates(
+    q, origin, w, part_length, part_actuator, mc, ring_part, ring_s, ring, radial, ring_radius, mask, centerline, r_in
+):
     """:func:`pose_and_screen` of B problems whose meshes are rows ``mc`` (B,) of the
     templates (ring_part (C, R), ..., mask (C, V): gathered here, so the host sends each
     template once, not once per problem), and what the host needs of it: the posed meshes
@@ -49,15 +51,28 @@ def pose_and_candidates(q, origin, w, part_length, part_actuator, mc, ring_part,
     meshes have a non-finite real vertex (B,). Formed here, fused into the posing, these spare
     the host passes over every vertex: the screen leaves about 3% of them."""
     g = lambda x: x[mc]
-    verts, sure = pose_and_screen(q, origin, w, part_length, part_actuator, g(ring_part), g(ring_s), g(ring),
-                                  g(radial), g(ring_radius), centerline, r_in)
+    verts, sure = pose_and_screen(
+        q,
+        origin,
+        w,
+        part_length,
+        part_actuator,
+        g(ring_part),
+        g(ring_s),
+        g(ring),
+        g(radial),
+        g(ring_radius),
+        centerline,
+        r_in,
+    )
     finite = jnp.all(jnp.isfinite(verts), axis=-1)
     m = g(mask)
     return verts, m & finite & ~sure, jnp.any(m & ~finite, axis=-1)
 
 
-def posed_candidates(cfg, scene: AortaScene, meshes: MeshBatch, batch: DesignBatch, c, origin, q, w, dtype,
-                     centerline, mesh_index=None):
+def posed_candidates(
+    cfg, scene: AortaScene, meshes: MeshBatch, batch: DesignBatch, c, origin, q, w, dtype, centerline, mesh_index=None
+):
     """Pose N problems' meshes in JAX in fixed-size chunks and yield, per chunk, what the host
     tests: ``idx`` (n,) the chunk's problems, ``points`` (m, 3) mm its ray-cast candidates in
     vertex order, ``rows`` (m,) each candidate's problem (0..n-1) and ``bad`` (n,) the meshes
@@ -77,23 +92,37 @@ def posed_candidates(cfg, scene: AortaScene, meshes: MeshBatch, batch: DesignBat
     # any block); each chunk then sends only its problems' indices and poses
     Cm = meshes.part.shape[0]
     rows = np.concatenate([np.arange(Cm), np.zeros(-Cm % 64, np.int64)])
-    templates = (arr(meshes.ring_part[rows], jnp.int32), arr(meshes.ring_s[rows]), arr(meshes.ring[rows], jnp.int32),
-                 arr(meshes.radial[rows]), arr(meshes.ring_radius[rows]), jnp.asarray(meshes.mask[rows]))
+    templates = (
+        arr(meshes.ring_part[rows], jnp.int32),
+        arr(meshes.ring_s[rows]),
+        arr(meshes.ring[rows], jnp.int32),
+        arr(meshes.radial[rows]),
+        arr(meshes.ring_radius[rows]),
+        jnp.asarray(meshes.mask[rows]),
+    )
     for start in range(0, N, B):
         idx = np.arange(start, min(start + B, N))
         padded = np.concatenate([idx, np.full(B - len(idx), idx[0])])
         cc, mc = c[padded], mi[padded]
         verts, cand, bad = pose_and_candidates(
-            arr(q[padded]), arr(origin[padded]), arr(w[padded]),
-            arr(batch.part_length[cc]), arr(batch.part_actuator[cc], jnp.int32), jnp.asarray(mc, jnp.int32),
-            *templates, cl, r_in)
+            arr(q[padded]),
+            arr(origin[padded]),
+            arr(w[padded]),
+            arr(batch.part_length[cc]),
+            arr(batch.part_actuator[cc], jnp.int32),
+            jnp.asarray(mc, jnp.int32),
+            *templates,
+            cl,
+            r_in,
+        )
         n = len(idx)
         flat = np.flatnonzero(np.asarray(cand)[:n])  # the candidates, in vertex order
         yield idx, np.asarray(verts).reshape(-1, 3)[flat], flat // V, np.asarray(bad)[:n]
 
 
-def penetrate(cfg, scene: AortaScene, meshes: MeshBatch, batch: DesignBatch, c, origin, best, dtype,
-              centerline, mesh_index=None):
+def penetrate(
+    cfg, scene: AortaScene, meshes: MeshBatch, batch: DesignBatch, c, origin, best, dtype, centerline, mesh_index=None
+):
     """Eq. (10) per problem: meshes posed in JAX (:func:`posed_candidates`), tested on the host.
 
     ``c`` (N,) configurations, ``origin`` (N, 3) mm proximal ends, ``best`` anything with ``q``
@@ -108,8 +137,9 @@ def penetrate(cfg, scene: AortaScene, meshes: MeshBatch, batch: DesignBatch, c, 
     pen = np.zeros(N)
     n_out = np.zeros(N, np.int64)
     n_past = np.zeros(N, np.int64)
-    for idx, pts, rows, bad in posed_candidates(cfg, scene, meshes, batch, c, origin, best.q, best.w, dtype,
-                                                centerline, mesh_index):
+    for idx, pts, rows, bad in posed_candidates(
+        cfg, scene, meshes, batch, c, origin, best.q, best.w, dtype, centerline, mesh_index
+    ):
         r = scene.penetration_of(pts, rows, len(idx), cfg.penetration.distance)
         r.d_p[bad] = np.nan
         pen[idx], n_out[idx], n_past[idx] = r

@@ -60,9 +60,15 @@ def failed_problems(status: np.ndarray, objective: np.ndarray, penetration: np.n
     return ~usable(objective, np.asarray(status)) | ~np.isfinite(penetration)
 
 
-def score_configurations(batch, c: np.ndarray, penetration: np.ndarray, w: np.ndarray,
-                         alpha: float = 0.7, beta: float = 0.3, failed: np.ndarray | None = None
-                         ) -> Scores:
+def score_configurations(
+    batch,
+    c: np.ndarray,
+    penetration: np.ndarray,
+    w: np.ndarray,
+    alpha: float = 0.7,
+    beta: float = 0.3,
+    failed: np.ndarray | None = None,
+) -> Scores:
     """Scores of every configuration.
 
     Parameters
@@ -111,5 +117,13 @@ def score_configurations(batch, c: np.ndarray, penetration: np.ndarray, w: np.nd
     order = np.argsort(np.where(ranked, score, np.inf), kind="stable")
     rank = np.empty(C, np.int64)
     rank[order] = np.arange(1, C + 1)
-    return Scores(d_p=d_p, theta=theta, r_min=r_min, score=score, rank=rank, ranked=ranked, positions=n_pos,
-                  problems_failed=n_failed)
+    return Scores(
+        d_p=d_p,
+        theta=theta,
+        r_min=r_min,
+        score=score,
+        rank=rank,
+        ranked=ranked,
+        positions=n_pos,
+        problems_failed=n_failed,
+    )

@@ -54,8 +54,14 @@ class SdfGrid(NamedTuple):
     band_mm: float
 
 
-def build_sdf(vertices: np.ndarray, faces: np.ndarray, spacing_mm: float = 1.0, band_mm: float = 6.0,
-              margin_mm: float | None = None, end_faces: np.ndarray | None = None) -> SdfGrid:
+def build_sdf(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    spacing_mm: float = 1.0,
+    band_mm: float = 6.0,
+    margin_mm: float | None = None,
+    end_faces: np.ndarray | None = None,
+) -> SdfGrid:
     """Narrow-band signed distance to a closed triangle surface, on a regular grid (host).
 
     1. Inside/outside of every voxel centre by ray casting (:meth:`AortaScene.outside`: Open3D
@@ -99,8 +105,9 @@ def build_sdf(vertices: np.ndarray, faces: np.ndarray, spacing_mm: float = 1.0, 
 
     margin = band_mm + 2.0 * spacing_mm if margin_mm is None else float(margin_mm)
     if not (spacing_mm > 0 and band_mm >= 0 and margin >= 0):
-        raise ValueError(f"build_sdf needs spacing_mm > 0, band_mm >= 0 and margin_mm >= 0, got {spacing_mm}, "
-                         f"{band_mm}, {margin}")
+        raise ValueError(
+            f"build_sdf needs spacing_mm > 0, band_mm >= 0 and margin_mm >= 0, got {spacing_mm}, {band_mm}, {margin}"
+        )
     v = np.asarray(vertices, np.float64)
     f = np.asarray(faces, np.int64)
     lo, hi = v.min(axis=0) - margin, v.max(axis=0) + margin
@@ -117,8 +124,10 @@ def build_sdf(vertices: np.ndarray, faces: np.ndarray, spacing_mm: float = 1.0, 
     # voxels' bounding box and a layer of outside voxels around it.
     e = ndimage.distance_transform_edt(~inside)
     if inside.any():
-        box = tuple(slice(max(int(ix[0]) - 1, 0), int(ix[-1]) + 2)
-                    for ix in (np.flatnonzero(inside.any(axis=axes)) for axes in ((1, 2), (0, 2), (0, 1))))
+        box = tuple(
+            slice(max(int(ix[0]) - 1, 0), int(ix[-1]) + 2)
+            for ix in (np.flatnonzero(inside.any(axis=axes)) for axes in ((1, 2), (0, 2), (0, 1)))
+        )
         e[box] += ndimage.distance_transform_edt(inside[box])
     e = e.astype(np.float32) * np.float32(spacing_mm)
     near = e <= band_mm
@@ -135,8 +144,15 @@ def build_sdf(vertices: np.ndarray, faces: np.ndarray, spacing_mm: float = 1.0, 
     return SdfGrid(origin=lo, spacing=float(spacing_mm), values=values, band_mm=float(band_mm))
 
 
-def inside_voxels(scene: AortaScene, centres: np.ndarray, vertices: np.ndarray, faces: np.ndarray,
-                  origin: np.ndarray, spacing: float, stride: int = 4) -> np.ndarray:
+def inside_voxels(
+    scene: AortaScene,
+    centres: np.ndarray,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    origin: np.ndarray,
+    spacing: float,
+    stride: int = 4,
+) -> np.ndarray:
     """Which voxel centres of a regular grid lie inside the surface (host).
 
     The same answer as :meth:`AortaScene.outside` at every voxel, ray-casting only a shell

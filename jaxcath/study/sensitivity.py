@@ -46,8 +46,18 @@ from ..fit.problem import Problem, gather_problem, make_sweep_data, window_size
 from .score import normalisers
 from .sweep import SweepResult
 
-__all__ = ["ANATOMY_PARAMETERS", "Sensitivity", "pose_through_fit", "problem_outputs", "problem_jacobians",
-           "gather_problems", "config_rows", "sensitivities", "segment_distance", "parameter_unit"]
+__all__ = [
+    "ANATOMY_PARAMETERS",
+    "Sensitivity",
+    "pose_through_fit",
+    "problem_outputs",
+    "problem_jacobians",
+    "gather_problems",
+    "config_rows",
+    "sensitivities",
+    "segment_distance",
+    "parameter_unit",
+]
 
 #: The anatomy's parameters, after the design's in the parameter vector.
 ANATOMY_PARAMETERS = ("aorta.scale", "aorta.radius_scale")
@@ -112,23 +122,41 @@ def pose_through_fit(p, pb: Problem, rows: dict, q_star, w_star, centre, anatomy
     window = centre + s * (pb.window - centre)
     d = window[1] - window[0]
     part_length, sample_s, kappa_max, ring_s, radial = design_rows(
-        p[:nd], rows["length_of"], rows["diameter_of"], pb.sample_part, rows["sample_frac"], rows["ring_part"],
-        rows["ring_frac"], rows["vertex_part"], rows["radial_unit"], pb.amask, nd - 1)
-    geo = pb._replace(part_length=part_length, sample_s=sample_s, kappa_max=kappa_max, origin=window[0],
-                      direction=d / safe_norm(d), window=window)
+        p[:nd],
+        rows["length_of"],
+        rows["diameter_of"],
+        pb.sample_part,
+        rows["sample_frac"],
+        rows["ring_part"],
+        rows["ring_frac"],
+        rows["vertex_part"],
+        rows["radial_unit"],
+        pb.amask,
+        nd - 1,
+    )
+    geo = pb._replace(
+        part_length=part_length,
+        sample_s=sample_s,
+        kappa_max=kappa_max,
+        origin=window[0],
+        direction=d / safe_norm(d),
+        window=window,
+    )
     q, w = implicit_solution(geo, q_star, w_star, rho, segment)
     # the sweep's solutions sit at their canonical roll (study.stages.fix_roll); the fit moves
     # along eq. (4)'s flat direction freely, so the gauge is fixed again after each change
     K = w.shape[0]
     q, w = canonical_roll(q, w, jnp.where(pb.amask, p[:K], 0.0))
-    verts, _ = pose_mesh(q, window[0], w, part_length, pb.part_actuator, rows["ring_part"], ring_s, rows["ring"],
-                         radial)
+    verts, _ = pose_mesh(
+        q, window[0], w, part_length, pb.part_actuator, rows["ring_part"], ring_s, rows["ring"], radial
+    )
     bend = jnp.where(pb.amask, p[:K] * safe_norm(w, axis=-1), 0.0)
     return verts, bend, s, r
 
 
-def problem_outputs(p, pb: Problem, rows: dict, q_star, w_star, out, wall, feet, centre, anatomy0, rho: float,
-                    segment: bool):
+def problem_outputs(
+    p, pb: Problem, rows: dict, q_star, w_star, out, wall, feet, centre, anatomy0, rho: float, segment: bool
+):
     """One problem's penetration d_pj (mm^2, eq. 10 as configured) and bending terms
     ``L_k |w_k|`` (K,) at parameters ``p`` (:func:`pose_through_fit`'s arguments).
 
@@ -162,9 +190,16 @@ _pose = jax.jit(jax.vmap(pose_mesh))
 
 def config_rows(dp: DesignParams, meshes, c: np.ndarray) -> dict:
     """The static rows of configurations ``c`` (N,) that :func:`problem_outputs` takes (numpy)."""
-    return {"length_of": dp.length_of[c], "diameter_of": dp.diameter_of[c], "sample_frac": dp.sample_frac[c],
-            "ring_part": meshes.ring_part[c], "ring_frac": dp.ring_frac[c], "vertex_part": dp.vertex_part[c],
-            "radial_unit": dp.radial_unit[c], "ring": meshes.ring[c]}
+    return {
+        "length_of": dp.length_of[c],
+        "diameter_of": dp.diameter_of[c],
+        "sample_frac": dp.sample_frac[c],
+        "ring_part": meshes.ring_part[c],
+        "ring_frac": dp.ring_frac[c],
+        "vertex_part": dp.vertex_part[c],
+        "radial_unit": dp.radial_unit[c],
+        "ring": meshes.ring[c],
+    }
 
 
 def problem_jacobians(result: SweepResult, dp: DesignParams, chunk: int, idx: np.ndarray | None = None):
@@ -192,15 +227,35 @@ def problem_jacobians(result: SweepResult, dp: DesignParams, chunk: int, idx: np
         rows = config_rows(dp, result.mesh_batch(), c)
         q, w = jnp.asarray(result.q[padded], dt), jnp.asarray(result.w[padded], dt)
         m = result.mesh_batch()
-        verts, _ = _pose(q, pb.origin, w, pb.part_length, pb.part_actuator, rows["ring_part"],
-                        jnp.asarray(m.ring_s[c], dt), rows["ring"], jnp.asarray(m.radial[c], dt))
+        verts, _ = _pose(
+            q,
+            pb.origin,
+            w,
+            pb.part_length,
+            pb.part_actuator,
+            rows["ring_part"],
+            jnp.asarray(m.ring_s[c], dt),
+            rows["ring"],
+            jnp.asarray(m.radial[c], dt),
+        )
         verts = np.asarray(verts, np.float64)
         out, wall = scene.contacts(verts, result.mesh_batch().mask[c], None, cfg.penetration.distance)
         feet = np.zeros_like(wall)
         feet[out] = wall_feet(wall[out], cl)
-        (pv, bv), (jp, jb) = _jacobians(jnp.asarray(p_all[c], dt), pb, jax.tree.map(jnp.asarray, rows), q, w,
-                                        jnp.asarray(out), jnp.asarray(wall, dt), jnp.asarray(feet, dt), centre,
-                                        anatomy0, rho=float(cfg.fit.rho), segment=segment_distance(cfg.fit))
+        (pv, bv), (jp, jb) = _jacobians(
+            jnp.asarray(p_all[c], dt),
+            pb,
+            jax.tree.map(jnp.asarray, rows),
+            q,
+            w,
+            jnp.asarray(out),
+            jnp.asarray(wall, dt),
+            jnp.asarray(feet, dt),
+            centre,
+            anatomy0,
+            rho=float(cfg.fit.rho),
+            segment=segment_distance(cfg.fit),
+        )
         n = len(idx)
         pen[idx], bend[idx] = np.asarray(pv)[:n], np.asarray(bv)[:n]
         jpen[idx], jbend[idx] = np.asarray(jp)[:n], np.asarray(jb)[:n]
@@ -223,14 +278,15 @@ def sensitivities(result: SweepResult, chunk: int = 64) -> Sensitivity:
     # only problems with a non-zero derivative are differentiated: those in contact (the others
     # add 0 to d_p, and hold no outside vertex to move) and those at or near their
     # configuration's theta (the bending terms themselves are L_k |w_k|, known on the host)
-    bend = np.where(batch.actuator_mask[c], batch.actuator_length[c] * np.hypot(result.w[..., 0], result.w[..., 1]),
-                    0.0)
+    bend = np.where(
+        batch.actuator_mask[c], batch.actuator_length[c] * np.hypot(result.w[..., 0], result.w[..., 1]), 0.0
+    )
     flat = bend.reshape(len(c), -1)
     need = np.asarray(result.n_outside) > 0
     order = np.argsort(c, kind="stable")
     bounds = np.searchsorted(c[order], np.arange(batch.n_configs + 1))
     for ci in range(batch.n_configs):
-        rows = order[bounds[ci]:bounds[ci + 1]]
+        rows = order[bounds[ci] : bounds[ci + 1]]
         if len(rows):
             vals = flat[rows].max(axis=1)
             need[rows[vals >= vals.max() * (1 - 1e-6)]] = True
@@ -253,7 +309,7 @@ def sensitivities(result: SweepResult, chunk: int = 64) -> Sensitivity:
     grad_theta = np.zeros((C, NPAR))
     ties = 0
     for ci in range(C):
-        rows = order[bounds[ci]:bounds[ci + 1]]
+        rows = order[bounds[ci] : bounds[ci + 1]]
         if len(rows) == 0:
             theta[ci] = np.nan
             grad_theta[ci] = np.nan
@@ -275,7 +331,21 @@ def sensitivities(result: SweepResult, chunk: int = 64) -> Sensitivity:
         elasticity = np.where(score[:, None] > 0, p_all * grad_score / score[:, None], np.nan)
     names = tuple(dp.names) + ANATOMY_PARAMETERS
     present = np.concatenate([dp.present, np.ones((C, 2), bool)], axis=1)
-    return Sensitivity(names=result.batch.names, parameters=names, units=tuple(parameter_unit(n) for n in names),
-                       value=p_all, present=present, d_p=d_p, theta=theta, score=score, d_ref=d_ref,
-                       theta_ref=theta_ref, grad_d_p=grad_d_p, grad_theta=grad_theta, grad_score=grad_score,
-                       elasticity_score=elasticity, theta_ties=ties, seconds=time.perf_counter() - t0)
+    return Sensitivity(
+        names=result.batch.names,
+        parameters=names,
+        units=tuple(parameter_unit(n) for n in names),
+        value=p_all,
+        present=present,
+        d_p=d_p,
+        theta=theta,
+        score=score,
+        d_ref=d_ref,
+        theta_ref=theta_ref,
+        grad_d_p=grad_d_p,
+        grad_theta=grad_theta,
+        grad_score=grad_score,
+        elasticity_score=elasticity,
+        theta_ties=ties,
+        seconds=time.perf_counter() - t0,
+    )

@@ -39,10 +39,26 @@ from ..polyline import arc_length
 from .penetration import penetrate
 from .score import Scores, failed_problems, score_configurations
 
-__all__ = ["Problems", "Fits", "build_problems", "design_space_pads", "make_solver", "geometric_guesses",
-           "sweep_designs", "solve_starts", "neighbour_guesses", "neighbour_pass", "fix_roll", "pose_centerlines",
-           "penetrate_patient", "score_patient",
-           "select_best", "take", "merge", "fit_dtype"]
+__all__ = [
+    "Problems",
+    "Fits",
+    "build_problems",
+    "design_space_pads",
+    "make_solver",
+    "geometric_guesses",
+    "sweep_designs",
+    "solve_starts",
+    "neighbour_guesses",
+    "neighbour_pass",
+    "fix_roll",
+    "pose_centerlines",
+    "penetrate_patient",
+    "score_patient",
+    "select_best",
+    "take",
+    "merge",
+    "fit_dtype",
+]
 
 
 class Problems(NamedTuple):
@@ -98,8 +114,10 @@ def fit_dtype(cfg: SweepConfig):
     if cfg.fit.dtype == "float32":
         return jnp.float32
     if not jax.config.jax_enable_x64:
-        raise JaxcathError("fit.dtype=float64 needs JAX's 64-bit mode; call jax.config.update('jax_enable_x64', "
-                           "True) before the first JAX computation (the jaxcath command does this itself)")
+        raise JaxcathError(
+            "fit.dtype=float64 needs JAX's 64-bit mode; call jax.config.update('jax_enable_x64', "
+            "True) before the first JAX computation (the jaxcath command does this itself)"
+        )
     return jnp.float64
 
 
@@ -113,8 +131,14 @@ def sweep_designs(cfg: SweepConfig) -> tuple[list[Configuration], DesignBatch, d
     return configs, pack_designs(configs, cfg.design, n_parts=3 * K + 3, n_actuators=K, n_points=space["P"]), space
 
 
-def build_problems(cfg: SweepConfig, aortas: list[Aorta], configs: list[Configuration] | None = None,
-                   n_points: int | None = None, window: int | None = None, allow_short: bool = False) -> Problems:
+def build_problems(
+    cfg: SweepConfig,
+    aortas: list[Aorta],
+    configs: list[Configuration] | None = None,
+    n_points: int | None = None,
+    window: int | None = None,
+    allow_short: bool = False,
+) -> Problems:
     """Stage 1: enumerate the configurations, find every position on every patient, and stack
     the padded data. A patient shorter than every catheter gets no problems and a line in
     ``short`` (a cohort goes on without it); if no patient has a problem, one line refuses it.
@@ -138,14 +162,20 @@ def build_problems(cfg: SweepConfig, aortas: list[Aorta], configs: list[Configur
         check_watertight(a.vertices, a.faces, a.name)
         pos = positions(cl, batch.length, first_position(a, cfg.components))
         too_short = sum(len(x) for x in pos) == 0
-        short.append(f"its centre line ({arc_length(cl)[-1]:.0f} mm) is shorter than every catheter "
-                     f"({batch.length.min():.0f} mm or more): no positions, no scores" if too_short else "")
+        short.append(
+            f"its centre line ({arc_length(cl)[-1]:.0f} mm) is shorter than every catheter "
+            f"({batch.length.min():.0f} mm or more): no positions, no scores"
+            if too_short
+            else ""
+        )
         c.append(np.concatenate([np.full(len(x), i, np.int32) for i, x in enumerate(pos)]))
         j.append(np.concatenate(pos).astype(np.int32))
         p_of.append(np.full(len(c[-1]), p, np.int32))
     if all(short) and not allow_short:
-        raise JaxcathError(f"aorta '{aortas[0].name}': {short[0].split(': no positions')[0]}"
-                           + (" (and so is every other patient's)" if len(aortas) > 1 else ""))
+        raise JaxcathError(
+            f"aorta '{aortas[0].name}': {short[0].split(': no positions')[0]}"
+            + (" (and so is every other patient's)" if len(aortas) > 1 else "")
+        )
     p_of, c, j = np.concatenate(p_of), np.concatenate(c), np.concatenate(j)
     dtype = fit_dtype(cfg)
     T = max(window_size(max(batch.length.max(), length), cls), window or 0)
@@ -160,8 +190,13 @@ def first_position(aorta: Aorta, components) -> int:
     the vessel: at least the largest component radius (``components``, a ComponentsConfig)
     from every end face, so no part of the proximal end disk can poke through the access cap.
     The design space's radius, not a subset's, so every subset gets the same positions."""
-    r = 0.5 * max(components.force.diameter_mm, components.ivus.diameter_mm, components.valve.diameter_mm,
-                  components.spacer.diameter_mm, components.actuator_diameter_mm)
+    r = 0.5 * max(
+        components.force.diameter_mm,
+        components.ivus.diameter_mm,
+        components.valve.diameter_mm,
+        components.spacer.diameter_mm,
+        components.actuator_diameter_mm,
+    )
     ok = np.flatnonzero(aorta.end_clearance() >= r)
     return int(ok[0]) if len(ok) else len(aorta.centerline)
 
@@ -231,17 +266,30 @@ def design_space_pads(cfg: SweepConfig, mesh_resolution_mm: float | None = None)
     longest = make_configuration(1, (d.length_max_mm,) * d.max_actuators, (), cfg.components)
     pk = pack_designs([longest], d)
     t = mesh_template(longest, mesh_resolution_mm or d.mesh_resolution_mm)
-    return {"C": -(-n // 64) * 64 if n < 100_000 else n, "P": pk.sample_part.shape[1], "V": len(t.s),
-            "R": len(t.ring_s), "L": math.ceil(longest.length_mm)}
+    return {
+        "C": -(-n // 64) * 64 if n < 100_000 else n,
+        "P": pk.sample_part.shape[1],
+        "V": len(t.s),
+        "R": len(t.ring_s),
+        "L": math.ceil(longest.length_mm),
+    }
 
 
 def make_solver(cfg: SweepConfig, problems: Problems) -> LaneSolver:
     """Stage 2: the chunk solver for these problems (compile it with ``.compile()``)."""
     cc = problems.config_class
     needed = np.unique(cc[problems.c]) if cc is not None else None  # none for a patient without problems
-    return LaneSolver(problems.data, FitOptions.from_config(cfg.fit), problems.window, cfg.fit.chunk_size,
-                      cfg.design.max_actuators, workers=cfg.fit.workers or None, classes=problems.classes or None,
-                      config_class=cc, needed=needed)
+    return LaneSolver(
+        problems.data,
+        FitOptions.from_config(cfg.fit),
+        problems.window,
+        cfg.fit.chunk_size,
+        cfg.design.max_actuators,
+        workers=cfg.fit.workers or None,
+        classes=problems.classes or None,
+        config_class=cc,
+        needed=needed,
+    )
 
 
 def select_best(result: LaneResult, n_start: int) -> np.ndarray:
@@ -262,6 +310,7 @@ def take(result: LaneResult, idx: np.ndarray, n_start: int) -> LaneResult:
 
 def merge(best: LaneResult, kind: np.ndarray, cand: LaneResult, cand_kind: np.ndarray) -> tuple[LaneResult, np.ndarray]:
     """Where the candidate is better (usable and lower solver objective), take it."""
+
     def key(r):
         return np.where(usable(r.solver_objective, r.status), r.solver_objective, np.inf)
 
@@ -274,8 +323,10 @@ def geometric_guesses(cfg: SweepConfig, problems: Problems) -> tuple[np.ndarray,
     """The configured geometric starts (``fit.starts``): their kinds (S,) (indices into
     :data:`~jaxcath.fit.initial.START_KINDS`), q0 (N, S, 4) and w0 (N, S, K, 2) 1/mm."""
     kinds = np.array([START_KINDS.index(k) for k in cfg.fit.start_kinds])
-    starts = [geometric_starts(cl, problems.batch, problems.c[problems.patient == p], problems.j[problems.patient == p])
-              for p, cl in enumerate(problems.centerlines)]
+    starts = [
+        geometric_starts(cl, problems.batch, problems.c[problems.patient == p], problems.j[problems.patient == p])
+        for p, cl in enumerate(problems.centerlines)
+    ]
     q0 = np.concatenate([s[0] for s in starts])[:, kinds]  # problems are grouped by patient, in order
     w0 = np.concatenate([s[1] for s in starts])[:, kinds]
     return kinds, q0, w0
@@ -286,8 +337,15 @@ def solve_starts(cfg: SweepConfig, problems: Problems, solver: LaneSolver, progr
     ``fit.iterations`` x ``fit.outer_iterations`` steps; the best start is kept."""
     kinds, q0, w0 = geometric_guesses(cfg, problems)
     N, S, K = problems.n, len(kinds), cfg.design.max_actuators
-    lanes = solver.solve(np.repeat(problems.c, S), np.repeat(problems.jg, S), q0.reshape(N * S, 4),
-                         w0.reshape(N * S, K, 2), cfg.fit.iterations, cfg.fit.outer_iterations, progress)
+    lanes = solver.solve(
+        np.repeat(problems.c, S),
+        np.repeat(problems.jg, S),
+        q0.reshape(N * S, 4),
+        w0.reshape(N * S, K, 2),
+        cfg.fit.iterations,
+        cfg.fit.outer_iterations,
+        progress,
+    )
     idx = select_best(lanes, S)
     return Fits(take(lanes, idx, S), kinds[idx].astype(np.int32), lanes.status, np.repeat(problems.patient, S))
 
@@ -298,21 +356,38 @@ def neighbour_guesses(problems: Problems, fits: Fits) -> tuple[np.ndarray, np.nd
     return neighbour_starts(problems.c, problems.jg, fits.best.q, fits.best.w)
 
 
-def neighbour_pass(cfg: SweepConfig, problems: Problems, solver: LaneSolver, fits: Fits, progress=None,
-                   guesses: tuple[np.ndarray, np.ndarray] | None = None) -> Fits:
+def neighbour_pass(
+    cfg: SweepConfig,
+    problems: Problems,
+    solver: LaneSolver,
+    fits: Fits,
+    progress=None,
+    guesses: tuple[np.ndarray, np.ndarray] | None = None,
+) -> Fits:
     """Stage 4 (``fit.neighbour_passes`` times): every problem restarted from the solutions at
     positions j-1 and j+1 (:func:`neighbour_guesses`, unless ``guesses`` gives them) with
     ``fit.neighbour_iterations`` x ``fit.neighbour_rounds`` steps; a better result replaces
     the kept one."""
     N, K = problems.n, cfg.design.max_actuators
     qn, wn = guesses if guesses is not None else neighbour_guesses(problems, fits)
-    lanes = solver.solve(np.repeat(problems.c, 2), np.repeat(problems.jg, 2), qn.reshape(N * 2, 4),
-                         wn.reshape(N * 2, K, 2), cfg.fit.neighbour_iterations, cfg.fit.neighbour_rounds, progress)
+    lanes = solver.solve(
+        np.repeat(problems.c, 2),
+        np.repeat(problems.jg, 2),
+        qn.reshape(N * 2, 4),
+        wn.reshape(N * 2, K, 2),
+        cfg.fit.neighbour_iterations,
+        cfg.fit.neighbour_rounds,
+        progress,
+    )
     idx = select_best(lanes, 2)
     kind = START_KINDS.index("previous") + idx.astype(np.int32)
     best, kind = merge(fits.best, fits.start_kind, take(lanes, idx, 2), kind)
-    return Fits(best, kind, np.concatenate([fits.lane_status, lanes.status]),
-                np.concatenate([fits.lane_patient, np.repeat(problems.patient, 2)]))
+    return Fits(
+        best,
+        kind,
+        np.concatenate([fits.lane_status, lanes.status]),
+        np.concatenate([fits.lane_patient, np.repeat(problems.patient, 2)]),
+    )
 
 
 @jax.jit
@@ -341,25 +416,38 @@ def pose_centerlines(problems: Problems, best: LaneResult) -> np.ndarray:
     d, c, dt = problems.data, problems.c, problems.dtype
     origin = np.asarray(d.aorta, np.float64)[problems.jg]
     # a copy: with a float64 fit, asarray would be a read-only view of the device buffer
-    points = np.array(_centerlines(jnp.asarray(best.q, dt), jnp.asarray(origin, dt), jnp.asarray(best.w, dt),
-                                   d.part_length[c], d.part_actuator[c], d.sample_part[c], d.sample_s[c]), np.float64)
+    points = np.array(
+        _centerlines(
+            jnp.asarray(best.q, dt),
+            jnp.asarray(origin, dt),
+            jnp.asarray(best.w, dt),
+            d.part_length[c],
+            d.part_actuator[c],
+            d.sample_part[c],
+            d.sample_s[c],
+        ),
+        np.float64,
+    )
     points[~problems.batch.sample_mask[c]] = np.nan
     return points
 
 
-def penetrate_patient(cfg: SweepConfig, problems: Problems, meshes: MeshBatch, aorta: Aorta, p: int,
-                      best: LaneResult) -> Penetration:
+def penetrate_patient(
+    cfg: SweepConfig, problems: Problems, meshes: MeshBatch, aorta: Aorta, p: int, best: LaneResult
+) -> Penetration:
     """Stage 6, for patient ``p`` (``best`` holds that patient's problems): eq. (10) per problem
     on its wall. Returns the penetration (N_p,) mm^2, the vertices outside the wall (N_p,) and
     those past a vessel end (N_p,)."""
     m = problems.patient == p
     cl = problems.centerlines[p]
-    return penetrate(cfg, aorta.scene(), meshes, problems.batch, problems.c[m],
-                     cl[problems.j[m]], best, problems.dtype, cl)
+    return penetrate(
+        cfg, aorta.scene(), meshes, problems.batch, problems.c[m], cl[problems.j[m]], best, problems.dtype, cl
+    )
 
 
 def score_patient(cfg: SweepConfig, problems: Problems, p: int, best: LaneResult, penetration: np.ndarray) -> Scores:
     """Stage 7: eq. (11) per configuration for patient ``p``, its failed fits left unranked."""
     failed = failed_problems(best.status, best.objective, penetration)
-    return score_configurations(problems.batch, problems.c[problems.patient == p], penetration, best.w,
-                                cfg.score.alpha, cfg.score.beta, failed)
+    return score_configurations(
+        problems.batch, problems.c[problems.patient == p], penetration, best.w, cfg.score.alpha, cfg.score.beta, failed
+    )

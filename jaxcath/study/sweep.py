@@ -50,8 +50,16 @@ from .stages import (
     solve_starts,
 )
 
-__all__ = ["SweepResult", "SweepPlan", "load_aorta", "plan_sweep", "solve_stored_block", "run_sweep", "run_study",
-           "result_from_blocks"]
+__all__ = [
+    "SweepResult",
+    "SweepPlan",
+    "load_aorta",
+    "plan_sweep",
+    "solve_stored_block",
+    "run_sweep",
+    "run_study",
+    "result_from_blocks",
+]
 
 
 @dataclass
@@ -107,8 +115,12 @@ class SweepResult:
         if rows is not None or self.meshes is None:
             pads = design_space_pads(self.cfg)
             configs = list(self.batch.configurations)
-            meshes = pack_meshes(configs if rows is None else [configs[i] for i in rows],
-                                 self.cfg.design.mesh_resolution_mm, n_vertices=pads["V"], n_rings=pads["R"])
+            meshes = pack_meshes(
+                configs if rows is None else [configs[i] for i in rows],
+                self.cfg.design.mesh_resolution_mm,
+                n_vertices=pads["V"],
+                n_rings=pads["R"],
+            )
             if rows is not None:
                 return meshes
             self.meshes = meshes
@@ -121,8 +133,9 @@ class SweepResult:
         if self.points is not None:
             return self.points[idx]
         dtype = jnp.float64 if self.cfg.fit.dtype == "float64" else jnp.float32
-        return catheter_points(self.batch, self.aorta.centerline, self.c[idx], self.j[idx], self.q[idx],
-                               self.w[idx], dtype)
+        return catheter_points(
+            self.batch, self.aorta.centerline, self.c[idx], self.j[idx], self.q[idx], self.w[idx], dtype
+        )
 
 
 def load_aorta(cfg: SweepConfig) -> Aorta:
@@ -176,12 +189,18 @@ def plan_sweep(cfg: SweepConfig, aorta: Aorta, allow_short: bool = False) -> Swe
     in every process given the same ``cfg`` and ``aorta``, so any process can solve any block."""
     problems = build_problems(cfg, [aorta], allow_short=allow_short)
     C = len(problems.configs)
-    return SweepPlan(problems, make_solver(cfg, problems), design_space_pads(cfg), positions_padded(problems.c, C),
-                     block_ranges(C, cfg.output.block_configs))
+    return SweepPlan(
+        problems,
+        make_solver(cfg, problems),
+        design_space_pads(cfg),
+        positions_padded(problems.c, C),
+        block_ranges(C, cfg.output.block_configs),
+    )
 
 
-def solve_stored_block(cfg: SweepConfig, plan: SweepPlan, scene, aorta: Aorta, k: int, sink=None,
-                       progress=None) -> tuple[dict, dict]:
+def solve_stored_block(
+    cfg: SweepConfig, plan: SweepPlan, scene, aorta: Aorta, k: int, sink=None, progress=None
+) -> tuple[dict, dict]:
     """Block ``k`` of ``plan`` solved (:func:`~.blocks.solve_block`, eq. (10) against ``scene``)
     and, given a store ``sink``, written into it. Returns its grids and its record."""
     rows = plan.ranges[k]
@@ -192,8 +211,9 @@ def solve_stored_block(cfg: SweepConfig, plan: SweepPlan, scene, aorta: Aorta, k
     return grids, record
 
 
-def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None, log=None, store=None,
-              allow_short: bool = False, remote=None) -> SweepResult:
+def run_sweep(
+    cfg: SweepConfig, aorta: Aorta | None = None, log=None, store=None, allow_short: bool = False, remote=None
+) -> SweepResult:
     """Run the whole design study of ``cfg`` on one anatomy, block by block.
 
     Parameters
@@ -253,15 +273,18 @@ def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None, log=None, store=None
             todo = [k for k in range(len(ranges)) if sink.done(k) is None]
             elsewhere = remote(todo, bar) if todo else {}
             if set(todo) - set(elsewhere):
-                raise RuntimeError(f"run_sweep: the remote runner returned no record of blocks "
-                                   f"{sorted(set(todo) - set(elsewhere))}")
+                raise RuntimeError(
+                    f"run_sweep: the remote runner returned no record of blocks {sorted(set(todo) - set(elsewhere))}"
+                )
         for k, rows in enumerate(ranges):
             if problems.n == 0:  # a short patient: nothing to solve, nothing to store
                 grids, record = to_grids(concat_blocks([], K), batch, aorta.centerline, rows, plan.J), {"lanes": 0}
             elif k in elsewhere:  # read back; its marker may not be visible here yet, the task's record is
                 if why := sink.verify(k, elsewhere[k]):
-                    raise JaxcathError(f"block {k}, as a Dask worker wrote it, fails its checksums ({why}); run the "
-                                       "same command again: it solves that block again")
+                    raise JaxcathError(
+                        f"block {k}, as a Dask worker wrote it, fails its checksums ({why}); run the "
+                        "same command again: it solves that block again"
+                    )
                 grids, record = sink.read_block(k), elsewhere[k]
                 for name, v in record["timings_s"].items():
                     timings[name] += v
@@ -282,9 +305,18 @@ def run_sweep(cfg: SweepConfig, aorta: Aorta | None = None, log=None, store=None
             bar.close()
     t0 = time.perf_counter()
     counts = {k: sum(r.get("lane_status_counts", {}).get(str(k), 0) for r in records) for k in STATUS_NAMES}
-    result = result_from_blocks(cfg, batch, aorta, concat_blocks(parts, K), counts, timings_s=timings,
-                                n_lanes=int(sum(r["lanes"] for r in records)), blocks=len(ranges),
-                                resumed_blocks=resumed, recomputed_blocks=tuple(sorted(damaged)))
+    result = result_from_blocks(
+        cfg,
+        batch,
+        aorta,
+        concat_blocks(parts, K),
+        counts,
+        timings_s=timings,
+        n_lanes=int(sum(r["lanes"] for r in records)),
+        blocks=len(ranges),
+        resumed_blocks=resumed,
+        recomputed_blocks=tuple(sorted(damaged)),
+    )
     timings["score"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
     return result
@@ -294,12 +326,15 @@ def _damaged_note(damaged: dict[int, str], n_blocks: int) -> str:
     """One line naming the finished blocks whose chunk files failed their checksums."""
     ks = sorted(damaged)
     which = ", ".join(str(k) for k in ks[:10]) + (", ..." if len(ks) > 10 else "")
-    return (f"resume: {len(ks)} of {n_blocks} finished blocks fail their checksums and are solved again, not read "
-            f"back: block{'s' if len(ks) > 1 else ''} {which} (block {ks[0]}: {damaged[ks[0]]})")
+    return (
+        f"resume: {len(ks)} of {n_blocks} finished blocks fail their checksums and are solved again, not read "
+        f"back: block{'s' if len(ks) > 1 else ''} {which} (block {ks[0]}: {damaged[ks[0]]})"
+    )
 
 
-def result_from_blocks(cfg: SweepConfig, batch: DesignBatch, aorta: Aorta, flat, lane_counts: dict,
-                       **extra) -> SweepResult:
+def result_from_blocks(
+    cfg: SweepConfig, batch: DesignBatch, aorta: Aorta, flat, lane_counts: dict, **extra
+) -> SweepResult:
     """A :class:`SweepResult` of flat per-problem results (a :class:`~.blocks.BlockResult`,
     configuration-major), scored by eq. (11) with the failed fits unranked; ``lane_counts``
     maps each status code to its number of lanes. A sweep and a run folder read back
@@ -308,10 +343,26 @@ def result_from_blocks(cfg: SweepConfig, batch: DesignBatch, aorta: Aorta, flat,
     scores = score_configurations(batch, flat.c, flat.penetration, flat.w, cfg.score.alpha, cfg.score.beta, failed)
     lane_status = np.repeat(np.array(list(lane_counts), np.int32), list(lane_counts.values()))
     return SweepResult(
-        cfg=cfg, batch=batch, meshes=None, aorta=aorta, c=flat.c, j=flat.j, q=flat.q, w=flat.w,
-        objective=flat.objective, solver_objective=flat.solver_objective, constraint=flat.constraint,
-        status=flat.status, start_kind=flat.start_kind, penetration=flat.penetration, n_outside=flat.n_outside,
-        n_past_end=flat.n_past_end, scores=scores, lane_status=lane_status, **extra)
+        cfg=cfg,
+        batch=batch,
+        meshes=None,
+        aorta=aorta,
+        c=flat.c,
+        j=flat.j,
+        q=flat.q,
+        w=flat.w,
+        objective=flat.objective,
+        solver_objective=flat.solver_objective,
+        constraint=flat.constraint,
+        status=flat.status,
+        start_kind=flat.start_kind,
+        penetration=flat.penetration,
+        n_outside=flat.n_outside,
+        n_past_end=flat.n_past_end,
+        scores=scores,
+        lane_status=lane_status,
+        **extra,
+    )
 
 
 def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0, log=None) -> list[SweepResult]:
@@ -373,10 +424,29 @@ def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0, log=N
         lanes_p = fits.lane_patient == p
         if problems.short[p]:
             a = replace(a, notes=a.notes + (problems.short[p],))
-        results.append(SweepResult(
-            cfg=cfg, batch=problems.batch, meshes=meshes, aorta=a, c=problems.c[m], j=problems.j[m], q=best.q,
-            w=best.w, objective=best.objective, solver_objective=best.solver_objective, constraint=best.constraint,
-            status=best.status, start_kind=fits.start_kind[m], penetration=pen, n_outside=n_out,
-            n_past_end=n_past, scores=scores,
-            lane_status=fits.lane_status[lanes_p], timings_s=tp, n_lanes=int(lanes_p.sum()), points=points[m]))
+        results.append(
+            SweepResult(
+                cfg=cfg,
+                batch=problems.batch,
+                meshes=meshes,
+                aorta=a,
+                c=problems.c[m],
+                j=problems.j[m],
+                q=best.q,
+                w=best.w,
+                objective=best.objective,
+                solver_objective=best.solver_objective,
+                constraint=best.constraint,
+                status=best.status,
+                start_kind=fits.start_kind[m],
+                penetration=pen,
+                n_outside=n_out,
+                n_past_end=n_past,
+                scores=scores,
+                lane_status=fits.lane_status[lanes_p],
+                timings_s=tp,
+                n_lanes=int(lanes_p.sum()),
+                points=points[m],
+            )
+        )
     return results
