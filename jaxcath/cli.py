@@ -378,15 +378,13 @@ def _cmd_cohort(args: argparse.Namespace) -> int:
 
 
 def _cmd_centerline(args: argparse.Namespace) -> int:
-    import os
-    import tempfile
-
     import numpy as np
 
     from .anatomy.centerline import extract_centerline
     from .anatomy.load import anatomy_name, load_estimate, load_surface
     from .config import seed_point
     from .polyline import arc_length
+    from .runtime import atomic_path
 
     start = seed_point("--start", ",".join(args.start)) if args.start else None
     end = seed_point("--end", ",".join(args.end)) if args.end else None
@@ -410,14 +408,8 @@ def _cmd_centerline(args: argparse.Namespace) -> int:
     print(res.message)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", dir=out.parent)
-        try:
-            with os.fdopen(fd, "w") as fh:
-                np.savetxt(fh, res.points, delimiter=",", header="x,y,z", comments="", fmt="%.6f")
-            os.replace(tmp, out)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_path(out) as tmp:
+            np.savetxt(tmp, res.points, delimiter=",", header="x,y,z", comments="", fmt="%.6f")
     except OSError as exc:
         raise JaxcathError(f"-o {out}: cannot write: {exc.strerror}") from None
     print(

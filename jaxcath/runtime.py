@@ -1,4 +1,5 @@
-"""The JAX runtime jaxcath wants: XLA flags, host devices, and a self-repairing compile cache.
+"""The process's runtime: XLA flags, host devices, a self-repairing compile cache, and the two
+small host utilities every room may use (atomic file writes, stage timings).
 
 :func:`setup` is what the CLI calls first; scripts and notebooks call it before their first
 JAX computation (``import jaxcath.runtime; jaxcath.runtime.setup()``). It is idempotent.
@@ -14,16 +15,34 @@ JAX computation (``import jaxcath.runtime; jaxcath.runtime.setup()``). It is ide
   process killed mid-write leaves a truncated entry that every later run warns about and
   compiles around. :func:`repair_cache` finds such entries (they no longer decompress) and
   removes them, so the next compile writes them whole again.
+* **Atomic writes** (:func:`atomic_path`, :func:`write_bytes_atomic`): every file jaxcath
+  replaces in place is written beside it under one temporary-name scheme and renamed over it,
+  so a reader sees the old file or the new one, never half of one.
+* **Timings** (:func:`timed`): a stage's wall-clock seconds added into a timings dict.
 """
 
 from __future__ import annotations
 
+import contextlib
+import itertools
 import json
 import os
+import time
 import zlib
+from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["setup", "xla_flags", "default_cache_dir", "enable_cache", "repair_cache"]
+__all__ = [
+    "setup",
+    "xla_flags",
+    "default_cache_dir",
+    "enable_cache",
+    "repair_cache",
+    "atomic_path",
+    "write_bytes_atomic",
+    "fsync_paths",
+    "timed",
+]
 
 _CACHE_SUFFIX = "-cache"  # jax._src.lru_cache's entry suffix
 _VERIFIED = ".jaxcath-verified.json"
@@ -135,10 +154,64 @@ def repair_cache(folder: str | Path) -> list[str]:
                     pass
             removed.append(e.name)
     if seen != record:
-        tmp = record_path.with_name(f"{_VERIFIED}.{os.getpid()}")
-        try:
-            tmp.write_text(json.dumps(seen))
-            os.replace(tmp, record_path)
+        try:  # a cache of what was checked: not worth an fsync
+            write_bytes_atomic(record_path, json.dumps(seen).encode(), durable=False)
         except OSError:
             pass
     return removed
+
+
+_TMP_COUNT = itertools.count()  # with the pid: no two writers (processes, threads) share a name
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path, durable: bool = True) -> Iterator[Path]:
+    """A temporary path beside ``path`` to write to; renamed over ``path`` when the block ends.
+
+    The temporary name is ``.<name>.<pid>-<n>.part<suffix>``: hidden, unique to this writer,
+    and with ``path``'s suffix, so a writer that picks the format by suffix (trimesh's
+    ``export``) writes the right one. If the block fails (a full disk, Ctrl-C), the temporary
+    file is removed and ``path`` is left as it was. ``durable``: the file is fsynced before the
+    rename and its folder after, so a power cut leaves the old file or the new one, never a
+    truncated one.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}-{next(_TMP_COUNT)}.part{path.suffix}")
+    try:
+        yield tmp
+        if durable:
+            fsync_paths([tmp])
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    if durable:
+        fsync_paths([path.parent])
+
+
+def write_bytes_atomic(path: str | Path, data: bytes, durable: bool = True) -> None:
+    """Write ``data`` to ``path`` atomically (:func:`atomic_path`): a reader, or a resumed run
+    after SIGKILL or a power cut, sees the old file, the new one, or none, never half of one."""
+    with atomic_path(path, durable) as tmp, open(tmp, "wb") as fh:
+        fh.write(data)
+
+
+def fsync_paths(paths) -> None:
+    """fsync each file or folder of ``paths`` (a folder's fsync makes its new entries durable)."""
+    for p in paths:
+        fd = os.open(p, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+@contextlib.contextmanager
+def timed(timings: dict, name: str) -> Iterator[None]:
+    """Add the block's wall-clock seconds to ``timings[name]`` (starting from 0): a stage run
+    once gets its time, one run block by block the sum. Added also when the block fails."""
+    t0 = time.perf_counter()
+    try:
+        yield
+    finally:
+        timings[name] = timings.get(name, 0.0) + (time.perf_counter() - t0)

@@ -18,6 +18,7 @@ import numpy as np
 
 from ..errors import JaxcathError, one_line
 from ..meshes.vtk_xml import write_vtp
+from ..runtime import atomic_path
 from .staging import STAGING_PREFIX, is_live
 
 __all__ = ["export_mesh", "verify_run"]
@@ -215,20 +216,15 @@ def export_mesh(run: Path, name: str, position: int, output: Path) -> Path:
             "finite; nothing was written"
         )
     mesh = trimesh.Trimesh(verts, t.faces, process=False)
-    tmp = output.with_name(f".{output.name}.tmp{output.suffix}")
     try:
         output.parent.mkdir(parents=True, exist_ok=True)
-        if suffix == ".vtp":
-            write_vtp(tmp, verts, t.faces, encoding="appended", compress=True)
-        elif suffix == ".glb":
-            tmp.write_bytes(mesh.export(file_type="glb"))
-        else:
-            mesh.export(tmp)
-        tmp.replace(output)
+        with atomic_path(output) as tmp:
+            if suffix == ".vtp":
+                write_vtp(tmp, verts, t.faces, encoding="appended", compress=True)
+            elif suffix == ".glb":
+                tmp.write_bytes(mesh.export(file_type="glb"))
+            else:
+                mesh.export(tmp)
     except OSError as exc:
-        tmp.unlink(missing_ok=True)
         raise JaxcathError(f"-o {output}: cannot write: {exc.strerror or exc}") from None
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return output

@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import JaxcathError, one_line
+from ..runtime import fsync_paths, write_bytes_atomic
 from ..study.blocks import GRID_FIELDS, trailing_shape
 from .staging import RESUME_DIR, write_error
 
@@ -62,36 +63,8 @@ LAYOUT = "jaxcath-results/1"
 
 
 def write_json_atomic(path: Path, obj) -> None:
-    """Write JSON to ``path`` atomically and durably (:func:`write_bytes_atomic`)."""
+    """Write JSON to ``path`` atomically and durably (:func:`~jaxcath.runtime.write_bytes_atomic`)."""
     write_bytes_atomic(path, (json.dumps(obj, indent=1, sort_keys=True) + "\n").encode())
-
-
-def write_bytes_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file, fsynced, and a rename, then fsync the
-    folder: a reader (or a resumed run after SIGKILL or a power cut) sees the old file, the new
-    one, or none, never half of one; a failed write (a full disk) removes the temporary file."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".part")
-    try:
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    fsync_paths([path.parent])
-
-
-def fsync_paths(paths) -> None:
-    """fsync each file or folder of ``paths`` (a folder's fsync makes its new entries durable)."""
-    for p in paths:
-        fd = os.open(p, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
 
 
 def sweep_fingerprint(cfg, aorta) -> str:
