@@ -108,7 +108,7 @@ def main(argv):
             status=fits.best.status,
             starts_q=starts_q,
             starts_w=starts_w,
-            kind=fits.start_kind,
+            kind=fits.best.start_kind,
         )
     batch, cl = problems.batch, aorta.centerline
 

@@ -633,7 +633,7 @@ def cost(args, overrides) -> int:
         rows_c = np.nonzero(r.c == ci)[0]
         if len(rows_c):
             keep[rows_c[np.argmax(bend[rows_c])]] = True
-    sub = dataclasses.replace(r, c=r.c[keep], j=r.j[keep], q=r.q[keep], w=r.w[keep])
+    sub = dataclasses.replace(r, solutions=r.solutions.slice(keep))
     dp = design_parameters(r.batch, r.meshes, r.cfg.components, r.cfg.design)
     t0 = time.perf_counter()
     problem_jacobians(sub, dp, 64)

@@ -148,8 +148,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         # prints the size first; refuses one too large; streams each block into the staging folder
         with _cluster_blocks(args.cluster, cfg, aorta, folder.staging) as remote:
             result = run_sweep(cfg, aorta, log=print, store=open_store(folder.staging, cfg), remote=remote)
-        result.timings_s["aorta"] = t_aorta  # loading, repair and centre-line extraction
-        result.timings_s["total"] += t_aorta
+        result = result.with_load_time(t_aorta)  # loading, repair and centre-line extraction
         path = write_run(result, figures=cfg.output.figures, folder=folder, command=args.command_line)
     print(f"run folder: {path}")
     if result.resumed_blocks:

@@ -457,5 +457,5 @@ def test_any_subset_has_the_design_spaces_shapes(no_compile):
     assert [x.shape for x in one.data] == [x.shape for x in full.data]
     assert one.window == full.window
     pads = design_space_pads(load_config(None, []))
-    assert full.data.part_length.shape[0] == pads["C"] >= 110
+    assert full.data.part_length.shape[0] == pads.C >= 110
     assert one.batch.n_configs == 1 and one.batch.sample_part.shape[1] == full.batch.sample_part.shape[1]

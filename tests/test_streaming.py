@@ -394,18 +394,19 @@ def test_a_damaged_finished_block_is_solved_again(uninterrupted):
 
 def _toy_store(folder: Path, blocks: int = 3):
     """A store of ``blocks`` one-configuration blocks written with made-up values (no solving)."""
+    from jaxcath.fit.solution import GRID_FIELDS, trailing_shape
     from jaxcath.output.store import ResultStore
-    from jaxcath.study.blocks import GRID_FIELDS, trailing_shape
+    from jaxcath.study.blocks import BlockRecord
 
     store = ResultStore(folder, "fp", [f"c{k}" for k in range(blocks)], 3, 2, 1)
     rng = np.random.default_rng(0)
     for k in range(blocks):
         grids = {
-            n: (rng.random((1, 3) + trailing_shape(kind, 2)) * 9).astype(dtype)
-            for n, (dtype, _fill, kind) in GRID_FIELDS.items()
+            n: (rng.random((1, 3) + trailing_shape(col.kind, 2)) * 9).astype(col.dtype)
+            for n, col in GRID_FIELDS.items()
         }
         grids["n_outside"][:] = 0  # all fill values: Zarr writes no chunk file, recorded as None
-        store.write_block(k, grids, {"lanes": 1})
+        store.write_block(k, grids, BlockRecord(lanes=1))
     return store
 
 
@@ -444,6 +445,7 @@ def test_a_full_disk_while_a_block_is_written(tmp_path, monkeypatch):
     import errno
 
     from jaxcath.errors import WriteError
+    from jaxcath.study.blocks import BlockRecord
 
     store = _toy_store(tmp_path, 1)
     grids = store.read_block(0)
@@ -455,10 +457,10 @@ def test_a_full_disk_while_a_block_is_written(tmp_path, monkeypatch):
     store.n_blocks = 2  # pretend a second block follows
     store.rows = lambda k: slice(0, 1)
     with pytest.raises(WriteError, match="no space left on device") as exc:
-        store.write_block(1, grids, {"lanes": 1})
+        store.write_block(1, grids, BlockRecord(lanes=1))
     assert "\n" not in str(exc.value) and "finished blocks are kept" in str(exc.value)
     assert store.done(1) is None and store.done(0) is not None
-    assert not [p for p in tmp_path.rglob("*") if p.name.endswith((".part", ".partial"))]
+    assert not [p for p in tmp_path.rglob("*") if ".part" in p.name]  # runtime.atomic_path's temporary names
 
 
 def test_a_full_small_disk_is_one_line_and_the_same_command_resumes(uninterrupted, tmp_path):

@@ -1,9 +1,16 @@
-"""What the solver is told and what it returns: options, state, per-lane results, statuses.
+"""What the solver is told and what it returns: options, state, per-lane results, statuses,
+and the per-problem record every later stage passes on (:class:`Solutions`).
 
 Shared by the per-problem reference kernel (:mod:`~jaxcath.fit.reference`) and the lane-minor
 one (:mod:`~jaxcath.fit.lanes`). Static options (:class:`FitOptions`) are part of the compiled
 program; the iteration counts are not (they are traced arguments of the solve functions, so
 one program serves the first pass and the cheaper neighbour passes).
+
+:class:`LaneResult` is the kernels' per-lane output (several lanes per problem, one per start).
+Once the best start of each problem is kept, the host carries one :class:`Solutions` per
+problem, whole, from the stages (:mod:`jaxcath.study.stages`) through a sweep's blocks and its
+result store to :func:`~jaxcath.output.load.load_run`; :data:`GRID_FIELDS` says once how each
+of its fields is stored.
 """
 
 from __future__ import annotations
@@ -16,7 +23,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..catheter.kinematics import paper_eta, w_to_radius_eta
 from ..config import FitConfig
+from ..polyline import arc_length
 
 __all__ = [
     "Status",
@@ -28,6 +37,11 @@ __all__ = [
     "FitOptions",
     "SolverState",
     "LaneResult",
+    "Column",
+    "GRID_FIELDS",
+    "trailing_shape",
+    "Solutions",
+    "grid_slots",
     "usable",
     "status_code",
 ]
@@ -120,6 +134,161 @@ class LaneResult(NamedTuple):
     constraint: Any
     status: Any
     accepted: Any
+
+
+class Column(NamedTuple):
+    """How one (C, J, ...) grid array of a sweep's results is stored: ``dtype``, ``fill`` (where
+    no problem is), ``kind`` (its trailing shape: "" scalar, "4" quaternion, "K" per actuator,
+    "K2" bending vector; :func:`trailing_shape`) and ``field``, the :class:`Solutions` field it
+    holds ("": derived from the others when written, not read back)."""
+
+    dtype: str
+    fill: Any
+    kind: str
+    field: str
+
+
+#: The grid arrays of ``results.zarr`` and ``trajectories.npz``, in their file order.
+GRID_FIELDS = {
+    "position_index": Column("int64", -1, "", "j"),
+    "position_mm": Column("float64", np.nan, "", ""),  # arc length at position_index
+    "valid": Column("bool", False, "", ""),  # a problem in this slot
+    "objective": Column("float64", np.nan, "", "objective"),
+    "objective_solver": Column("float64", np.nan, "", "solver_objective"),
+    "penetration": Column("float64", np.nan, "", "penetration"),
+    "n_outside": Column("int64", 0, "", "n_outside"),
+    "n_past_end": Column("int64", 0, "", "n_past_end"),
+    "quaternion": Column("float64", np.nan, "4", "q"),
+    "radius": Column("float64", np.nan, "K", ""),  # of the bending vector
+    "eta": Column("float64", np.nan, "K", ""),  # the paper's bending angle
+    "bending_vector": Column("float64", np.nan, "K2", "w"),
+    "status": Column("int64", -1, "", "status"),
+    "start_kind": Column("int64", -1, "", "start_kind"),
+    "constraint": Column("float64", np.nan, "", "constraint"),
+}
+
+
+def trailing_shape(kind: str, K: int) -> tuple[int, ...]:
+    """A :class:`Column` ``kind``'s trailing shape with ``K`` actuator slots."""
+    return {"": (), "4": (4,), "K": (K,), "K2": (K, 2)}[kind]
+
+
+class Solutions(NamedTuple):
+    """The kept solution of each of N problems (numpy, host side), configuration-major in a sweep.
+
+    c, j : (N,) configuration and position (index into the patient's centre line); q : (N, 4);
+    w : (N, K, 2) 1/mm; objective : (N,) eq. (4) point-to-point as written, mm^2;
+    solver_objective : (N,) what the solver minimised and ranked its starts by, mm^2;
+    constraint : (N,); status : (N,) :class:`Status`; start_kind : (N,) index into
+    :data:`~jaxcath.fit.initial.START_KINDS`; penetration : (N,) eq. (10), mm^2; n_outside : (N,)
+    catheter vertices outside the wall; n_past_end : (N,) vertices past a vessel end (not
+    penetration). Eq. (10)'s fields hold their fill values until it is computed.
+
+    The stages keep the solver's dtypes; :meth:`stored` casts to the stored ones
+    (:data:`GRID_FIELDS`), which every block, store and run folder holds.
+    """
+
+    c: np.ndarray
+    j: np.ndarray
+    q: np.ndarray
+    w: np.ndarray
+    objective: np.ndarray
+    solver_objective: np.ndarray
+    constraint: np.ndarray
+    status: np.ndarray
+    start_kind: np.ndarray
+    penetration: np.ndarray
+    n_outside: np.ndarray
+    n_past_end: np.ndarray
+
+    @staticmethod
+    def column(field: str) -> Column:
+        """Field ``field``'s :class:`Column` (``c``, the grids' row, has none: int64, fill -1)."""
+        return _COLUMNS[field]
+
+    @classmethod
+    def empty(cls, n: int, K: int) -> Solutions:
+        """``n`` problems' fill values (stored dtypes)."""
+        return cls(
+            *(np.full((n,) + trailing_shape(col.kind, K), col.fill, col.dtype) for col in map(cls.column, cls._fields))
+        )
+
+    @classmethod
+    def from_lanes(cls, lanes: LaneResult, c, j, start_kind) -> Solutions:
+        """The problems ``c``, ``j`` (N,) solved by ``lanes`` (one kept lane each, the solver's
+        dtypes) from starts ``start_kind``; eq. (10)'s fields at their fill values."""
+        K = np.shape(lanes.w)[1]
+        same = {f: getattr(lanes, f) for f in LaneResult._fields if f in cls._fields}
+        return cls.empty(len(c), K)._replace(c=c, j=j, start_kind=start_kind, **same)
+
+    def stored(self) -> Solutions:
+        """Every field as its stored dtype (float64, int64)."""
+        return Solutions(*(np.asarray(x, self.column(f).dtype) for f, x in zip(self._fields, self)))
+
+    def slice(self, idx) -> Solutions:
+        """The problems ``idx`` (an index or mask array)."""
+        return Solutions(*(np.asarray(x)[idx] for x in self))
+
+    def where(self, pick: np.ndarray, other: Solutions) -> Solutions:
+        """Per problem, ``other``'s solution where ``pick`` (N,) bool, else this one's."""
+        sel = lambda a, b: np.where(pick.reshape((-1,) + (1,) * (np.ndim(a) - 1)), b, a)
+        return Solutions(*(sel(a, b) for a, b in zip(self, other)))
+
+    @classmethod
+    def concat(cls, parts, K: int) -> Solutions:
+        """One record of several, in order (``K`` actuator slots: the shape of none)."""
+        return cls(*(np.concatenate(x) for x in zip(*parts))) if parts else cls.empty(0, K)
+
+    def to_grids(self, batch, centerline: np.ndarray, rows: slice, J: int) -> dict[str, np.ndarray]:
+        """The :data:`GRID_FIELDS` arrays (rows, J, ...) of these problems of configurations
+        ``rows`` (of ``batch``, a :class:`~jaxcath.catheter.design.DesignBatch`) on ``centerline``
+        (M, 3) mm."""
+        C = rows.stop - rows.start
+        K = batch.actuator_length.shape[1]
+        local = self.c - rows.start
+        slot = grid_slots(local, C)
+        radius, _ = w_to_radius_eta(self.w)
+        mask = batch.actuator_mask[self.c]
+        derived = {
+            "position_mm": arc_length(np.asarray(centerline, float))[self.j],
+            "valid": np.ones(len(local), bool),
+            "radius": np.where(mask, radius, np.nan),
+            "eta": paper_eta(self.w, mask),
+        }
+        out = {}
+        for name, col in GRID_FIELDS.items():
+            g = np.full((C, J) + trailing_shape(col.kind, K), col.fill, col.dtype)
+            g[local, slot] = getattr(self, col.field) if col.field else derived[name]
+            out[name] = g
+        return out
+
+    @classmethod
+    def from_grids(cls, grids: dict[str, np.ndarray], rows: slice) -> Solutions:
+        """The problems of a block's grids (configuration-major, positions in order); a field an
+        older store lacks (``n_past_end``) at its fill value."""
+        v = np.asarray(grids["valid"])
+        n = int(v.sum())
+        c = (np.nonzero(v)[0] + rows.start).astype(np.int64)
+        by_field = {col.field: name for name, col in GRID_FIELDS.items() if col.field}
+
+        def field(f):
+            if by_field[f] in grids:
+                return np.asarray(grids[by_field[f]])[v]
+            col = cls.column(f)
+            return np.full(n, col.fill, col.dtype)
+
+        return cls(c, *(field(f) for f in cls._fields[1:]))
+
+
+#: Each :class:`Solutions` field's column; ``c`` is the grids' row.
+_COLUMNS = {"c": Column("int64", -1, "", "c"), **{col.field: col for col in GRID_FIELDS.values() if col.field}}
+
+
+def grid_slots(c: np.ndarray, C: int) -> np.ndarray:
+    """(N,) each problem's position slot in its configuration's row of a (C, J) grid (problems
+    configuration-major, positions in order)."""
+    counts = np.bincount(np.asarray(c, np.int64), minlength=C)
+    return np.concatenate([np.arange(n) for n in counts]) if len(c) else np.zeros(0, np.int64)
 
 
 def usable(objective, status):

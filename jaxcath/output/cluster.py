@@ -113,7 +113,7 @@ def _context(cfg, aorta, folder: Path):
     return _CONTEXT[key]
 
 
-def solve_block_task(cfg, aorta, folder: str, k: int) -> dict:
+def solve_block_task(cfg, aorta, folder: str, k: int):
     """A Dask task: block ``k`` of the sweep of ``cfg`` on ``aorta``, solved and written into the
     run folder ``folder`` (its ``results.zarr``, then its marker), unless its marker is there
     already (a retried task whose first try finished). Returns the block's record."""
@@ -133,10 +133,11 @@ def block_runner(client, cfg, aorta, folder, log=print):
     tasks on ``client`` (the anatomy sent once to every worker), writing into the staging run
     folder ``folder``; returns when every block is written, raising a task's error as the
     serial sweep would. It returns each block's record, so the driver does not depend on
-    seeing the workers' marker files at once (a network file system may cache their absence)."""
+    seeing the workers' marker files at once (a network file system may cache their absence).
+    A record is a :class:`~jaxcath.study.blocks.BlockRecord` (a NamedTuple: it pickles)."""
     where = Path(folder).resolve()  # a worker elsewhere resolves a relative path against its own directory
 
-    def run(todo: list[int], progress=None) -> dict[int, dict]:
+    def run(todo: list[int], progress=None) -> dict:
         from distributed import as_completed
 
         from .store import sweep_fingerprint
@@ -155,7 +156,7 @@ def block_runner(client, cfg, aorta, folder, log=print):
         for fut in as_completed(futs):
             records[futs[fut]] = record = fut.result()  # a task's error is raised here
             if progress is not None:
-                progress.update(record["lanes"])
+                progress.update(record.lanes)
         return records
 
     return run

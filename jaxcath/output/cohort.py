@@ -273,8 +273,7 @@ def solve_patient(
         load_s = time.perf_counter() - t0
     # a partial folder of another fingerprint restarts: the cohort's own state matched already
     result = run_sweep(pcfg, aorta, store=open_store(stage, pcfg, restart=True), allow_short=True)
-    result.timings_s["aorta"] = load_s  # loading, repair and centre line (issue 27: it was 0 for every patient)
-    result.timings_s["total"] = result.timings_s.get("total", 0.0) + load_s
+    result = result.with_load_time(load_s)  # loading, repair and centre line (issue 27: it was 0 for every patient)
     if kept is not None:
         kept.unlink(missing_ok=True)
     return PatientRun(name, result, stage, final)

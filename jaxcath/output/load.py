@@ -18,8 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import JaxcathError
-from ..fit.solution import STATUS_NAMES
-from ..study.blocks import concat_blocks, from_grids
+from ..fit.solution import STATUS_NAMES, Solutions
 from .rundir import status_key, verify_files
 from .staging import STAGING_PREFIX
 from .store import STORE_NAME, read_store
@@ -74,7 +73,7 @@ def load_run(folder: str | Path, verify: bool = True):
         raise JaxcathError(
             f"{folder}: config.toml's configurations are not those of {STORE_NAME}; the folder was edited or damaged"
         )
-    flat = concat_blocks([from_grids(grids, slice(0, len(batch.names)))], batch.actuator_length.shape[1])
+    flat = Solutions.from_grids(grids, slice(0, len(batch.names)))
     mesh = trimesh.load(folder / "aorta.ply", process=False, force="mesh")
     centerline = np.loadtxt(folder / "aorta_centerline.csv", delimiter=",", skiprows=1, ndmin=2)
     face_data = mesh.metadata.get("_ply_raw", {}).get("face", {}).get("data")

@@ -28,8 +28,8 @@ from ..catheter.design import Configuration
 from ..config import to_toml
 from ..errors import JaxcathError
 from ..fit.runner import default_workers
-from ..fit.solution import STATUS_NAMES
-from ..study.blocks import GRID_FIELDS, BlockResult, grid_slots, positions_padded, to_grids
+from ..fit.solution import GRID_FIELDS, STATUS_NAMES, grid_slots
+from ..study.blocks import BlockRecord, positions_padded
 from ..study.estimate import keeps_points
 from .staging import RunFolder, claim_run_folder, write_error
 from .store import STORE_NAME, ResultStore, sweep_fingerprint, tree_hash
@@ -66,8 +66,8 @@ def trajectory_arrays(result, points: bool = True) -> dict[str, np.ndarray]:
     batch = result.batch
     C = batch.actuator_length.shape[0]
     J = positions_padded(result.c, C)
-    blk = BlockResult(*(np.asarray(getattr(result, f)) for f in BlockResult._fields))
-    out = {"names": batch.names.astype(str), **to_grids(blk, batch, result.aorta.centerline, slice(0, C), J)}
+    sol = result.solutions.stored()  # a result computed in memory holds the solver's dtypes
+    out = {"names": batch.names.astype(str), **sol.to_grids(batch, result.aorta.centerline, slice(0, C), J)}
     if points:
         grid = np.full((C, J, batch.sample_part.shape[1], 3), np.nan)
         grid[result.c, grid_slots(result.c, C)] = result.catheter_points()
@@ -92,7 +92,7 @@ def write_result_store(result, folder: Path) -> None:
         attrs={"aorta": result.aorta.name},
     )
     for k, rows in enumerate(block_ranges(C, bc)):
-        store.write_block(k, {n: arrays[n][rows] for n in GRID_FIELDS}, {})
+        store.write_block(k, {n: arrays[n][rows] for n in GRID_FIELDS}, BlockRecord())
     store.finish()
 
 

@@ -6,7 +6,7 @@ records it; a run killed at any moment (SIGKILL included) keeps every marked blo
 same command with the same ``output.run_id`` continues from there (:class:`ResultStore`).
 
 Layout (readable without jaxcath: ``zarr.open_group(path, mode="r")``, or any Zarr v3 reader):
-one array per key of :data:`~jaxcath.study.blocks.GRID_FIELDS`, shape (C, J, ...) like ``trajectories.npz`` (C
+one array per key of :data:`~jaxcath.fit.solution.GRID_FIELDS`, shape (C, J, ...) like ``trajectories.npz`` (C
 configurations, J positions padded), chunked one block of configurations by all positions, so
 each block writes whole chunks exactly once. The group's attributes hold ``names`` (C,),
 ``block_configs``, ``layout`` (this module's :data:`LAYOUT`) and ``aorta``. Catheter points are
@@ -38,8 +38,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import JaxcathError, one_line
+from ..fit.solution import GRID_FIELDS, trailing_shape
 from ..runtime import fsync_paths, write_bytes_atomic
-from ..study.blocks import GRID_FIELDS, trailing_shape
+from ..study.blocks import BlockRecord
 from .staging import RESUME_DIR, write_error
 
 __all__ = [
@@ -277,9 +278,9 @@ class ResultStore:
         import zarr
 
         g = zarr.open_group(where, mode="w", attributes=attrs)
-        for name, (dtype, fill, kind) in GRID_FIELDS.items():
-            shape = (self.C, self.J) + trailing_shape(kind, self.K)
-            g.create_array(name, shape=shape, chunks=(self.bc,) + shape[1:], dtype=dtype, fill_value=fill)
+        for name, col in GRID_FIELDS.items():
+            shape = (self.C, self.J) + trailing_shape(col.kind, self.K)
+            g.create_array(name, shape=shape, chunks=(self.bc,) + shape[1:], dtype=col.dtype, fill_value=col.fill)
 
     def _repair_metadata(self, attrs: dict) -> None:
         """A resumed store's ``zarr.json`` files (the group's, each array's) rewritten where they
@@ -314,13 +315,14 @@ class ResultStore:
         """Configuration rows of block ``k``."""
         return slice(k * self.bc, min((k + 1) * self.bc, self.C))
 
-    def done(self, k: int) -> dict | None:
+    def done(self, k: int) -> BlockRecord | None:
         """Block ``k``'s record if it is complete, else None."""
-        return self.run_state.done(k)
+        record = self.run_state.done(k)
+        return None if record is None else BlockRecord.from_json(record)
 
-    def write_block(self, k: int, grids: dict[str, np.ndarray], record: dict) -> dict:
+    def write_block(self, k: int, grids: dict[str, np.ndarray], record: BlockRecord) -> BlockRecord:
         """Block ``k``'s arrays (rows :meth:`rows` ``(k)`` of each grid field), their chunk files
-        and folders fsynced, then its marker: ``record`` and the chunks' checksums
+        and folders fsynced, then its marker: ``record`` with the chunks' checksums
         (:meth:`checksums`) as ``chunks``, which it returns."""
         sl = self.rows(k)
         with self._writing():
@@ -330,8 +332,8 @@ class ResultStore:
             files = [self.path / rel for rel, h in sums.items() if h is not None]
             folders = {q for rel in sums for q in (self.path / rel).parents if q.is_relative_to(self.path)}
             fsync_paths(files + sorted(q for q in folders if q.is_dir()))
-            record = {**record, "chunks": sums}
-            self.run_state.mark(k, record)
+            record = record._replace(chunks=sums)
+            self.run_state.mark(k, record.to_json())
         return record
 
     def chunk_files(self, k: int) -> list[str]:
@@ -352,11 +354,11 @@ class ResultStore:
             rel: sha256_file(self.path / rel) if (self.path / rel).is_file() else None for rel in self.chunk_files(k)
         }
 
-    def verify(self, k: int, record: dict) -> str:
+    def verify(self, k: int, record: BlockRecord) -> str:
         """Why block ``k``'s chunk files are not those its marker ``record`` recorded, or ''."""
         from .rundir import sha256_file
 
-        want = record.get("chunks")
+        want = record.chunks
         if not isinstance(want, dict):
             return "its marker records no checksums (an older jaxcath wrote it)"
         files = self.chunk_files(k)

@@ -250,7 +250,7 @@ def optimize_lengths(
     start_names = np.array([design_named(t, x[i, : n_act[i]], cfg).name for i, t in enumerate(tops)])
     sdfs = [build_sdf(a.vertices, a.faces, end_faces=a.end_faces) for a in aortas]
     # every step the same shapes (the design space's longest member, at the surrogate's mesh)
-    pads = design_space_pads(cfg, cfg.optimize.mesh_resolution_mm)
+    pads = design_space_pads(cfg, cfg.optimize.mesh_resolution_mm)._asdict()  # with T, the window, below
     pads["T"] = window_size(float(pads["L"]), [a.centerline for a in aortas])
     steps = cfg.optimize.steps
     sched = optax.cosine_decay_schedule(cfg.optimize.learning_rate, steps, alpha=0.1)

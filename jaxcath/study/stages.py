@@ -11,8 +11,10 @@ chains its stages):
 7. :func:`score_patient` - eq. (11) for that patient.
 
 :func:`~jaxcath.study.sweep.run_study` is their chain; ``benchmarks/fit_vs_slsqp.py`` runs
-stages 1-4 on a sample. The start bookkeeping (:func:`select_best`, :func:`take`,
-:func:`merge`) works on :class:`~jaxcath.fit.solution.LaneResult` s of numpy arrays.
+stages 1-4 on a sample. The start bookkeeping (:func:`select_best`, :func:`take`) works on
+the solver's :class:`~jaxcath.fit.solution.LaneResult` s (several lanes per problem, numpy);
+what it keeps, one per problem, is a :class:`~jaxcath.fit.solution.Solutions` (:func:`merge`),
+which the later stages take and return whole.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from ..errors import JaxcathError
 from ..fit.initial import START_KINDS, geometric_starts, neighbour_starts, positions
 from ..fit.problem import SweepData, centerline_offsets, make_sweep_data, window_size
 from ..fit.runner import LaneSolver
-from ..fit.solution import FitOptions, LaneResult, usable
+from ..fit.solution import FitOptions, LaneResult, Solutions, usable
 from ..meshes.scene import Penetration, check_watertight
 from ..polyline import arc_length
 from .penetration import penetrate
@@ -42,6 +44,7 @@ from .score import Scores, failed_problems, score_configurations
 __all__ = [
     "Problems",
     "Fits",
+    "SpacePads",
     "build_problems",
     "design_space_pads",
     "make_solver",
@@ -98,14 +101,28 @@ class Problems(NamedTuple):
 
 
 class Fits(NamedTuple):
-    """The kept solution of every problem: ``best`` (a numpy :class:`LaneResult`, one row per
-    problem), ``start_kind`` (N,) index into :data:`~jaxcath.fit.initial.START_KINDS`,
-    ``lane_status`` (every lane's status, pass by pass) and ``lane_patient`` (its patient)."""
+    """The kept solution of every problem: ``best`` (:class:`~jaxcath.fit.solution.Solutions`,
+    the solver's dtypes, eq. (10) not yet computed), ``lane_status`` (every lane's status, pass
+    by pass) and ``lane_patient`` (its patient)."""
 
-    best: LaneResult
-    start_kind: np.ndarray
+    best: Solutions
     lane_status: np.ndarray
     lane_patient: np.ndarray
+
+
+class SpacePads(NamedTuple):
+    """Pad sizes that hold every configuration of a design space (:func:`design_space_pads`).
+
+    C : configurations (rounded up to a multiple of 64 below 100,000); P : catheter samples;
+    V : mesh vertices and R : mesh rings (at one mesh resolution); L : the longest catheter,
+    mm, rounded up.
+    """
+
+    C: int
+    P: int
+    V: int
+    R: int
+    L: int
 
 
 def fit_dtype(cfg: SweepConfig):
@@ -121,14 +138,14 @@ def fit_dtype(cfg: SweepConfig):
     return jnp.float64
 
 
-def sweep_designs(cfg: SweepConfig) -> tuple[list[Configuration], DesignBatch, dict]:
+def sweep_designs(cfg: SweepConfig) -> tuple[list[Configuration], DesignBatch, SpacePads]:
     """A sweep's configurations (``design.only`` applied), their padded topology as
     :func:`build_problems` packs it (to the design space's sizes) and those sizes
     (:func:`design_space_pads`)."""
     K = cfg.design.max_actuators
     space = design_space_pads(cfg)
     configs = enumerate_configurations(cfg.components, cfg.design)
-    return configs, pack_designs(configs, cfg.design, n_parts=3 * K + 3, n_actuators=K, n_points=space["P"]), space
+    return configs, pack_designs(configs, cfg.design, n_parts=3 * K + 3, n_actuators=K, n_points=space.P), space
 
 
 def build_problems(
@@ -150,8 +167,8 @@ def build_problems(
     K = cfg.design.max_actuators
     if configs is None:  # a sweep: shapes of the whole design space, whichever subset it holds
         configs, batch, space = sweep_designs(cfg)
-        n_configs, length = space["C"], float(space["L"])
-        if (n_points or 0) > space["P"]:
+        n_configs, length = space.C, float(space.L)
+        if (n_points or 0) > space.P:
             batch = pack_designs(configs, cfg.design, n_parts=3 * K + 3, n_actuators=K, n_points=n_points)
     else:
         n_configs, length = None, 0.0
@@ -247,11 +264,9 @@ def size_classes(cfg: SweepConfig, batch, centerlines, T: int, longest: float) -
     return tuple(classes), config_class
 
 
-def design_space_pads(cfg: SweepConfig, mesh_resolution_mm: float | None = None) -> dict:
-    """Pad sizes that hold every configuration of ``cfg``'s design space (``design.only``
-    ignored): ``C`` configurations (rounded up to a multiple of 64), ``P`` catheter samples,
-    ``V`` mesh vertices and ``R`` mesh rings (at ``mesh_resolution_mm``, default
-    ``design.mesh_resolution_mm``), and ``L`` the longest catheter (mm). Its longest member,
+def design_space_pads(cfg: SweepConfig, mesh_resolution_mm: float | None = None) -> SpacePads:
+    """The :class:`SpacePads` of ``cfg``'s design space (``design.only`` ignored), its mesh at
+    ``mesh_resolution_mm`` (default ``design.mesh_resolution_mm``). Its longest member,
     family 1 with every actuator at the longest length, has the most of each."""
     import dataclasses
     import math
@@ -266,13 +281,13 @@ def design_space_pads(cfg: SweepConfig, mesh_resolution_mm: float | None = None)
     longest = make_configuration(1, (d.length_max_mm,) * d.max_actuators, (), cfg.components)
     pk = pack_designs([longest], d)
     t = mesh_template(longest, mesh_resolution_mm or d.mesh_resolution_mm)
-    return {
-        "C": -(-n // 64) * 64 if n < 100_000 else n,
-        "P": pk.sample_part.shape[1],
-        "V": len(t.s),
-        "R": len(t.ring_s),
-        "L": math.ceil(longest.length_mm),
-    }
+    return SpacePads(
+        C=-(-n // 64) * 64 if n < 100_000 else n,
+        P=pk.sample_part.shape[1],
+        V=len(t.s),
+        R=len(t.ring_s),
+        L=math.ceil(longest.length_mm),
+    )
 
 
 def make_solver(cfg: SweepConfig, problems: Problems) -> LaneSolver:
@@ -308,15 +323,13 @@ def take(result: LaneResult, idx: np.ndarray, n_start: int) -> LaneResult:
     return LaneResult(*(np.asarray(x)[rows] for x in result))
 
 
-def merge(best: LaneResult, kind: np.ndarray, cand: LaneResult, cand_kind: np.ndarray) -> tuple[LaneResult, np.ndarray]:
+def merge(best: Solutions, cand: Solutions) -> Solutions:
     """Where the candidate is better (usable and lower solver objective), take it."""
 
     def key(r):
         return np.where(usable(r.solver_objective, r.status), r.solver_objective, np.inf)
 
-    better = key(cand) < key(best)
-    pick = lambda b, c: np.where(better.reshape((-1,) + (1,) * (np.ndim(b) - 1)), c, b)
-    return LaneResult(*(pick(b, c) for b, c in zip(best, cand))), np.where(better, cand_kind, kind)
+    return best.where(key(cand) < key(best), cand)
 
 
 def geometric_guesses(cfg: SweepConfig, problems: Problems) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -347,7 +360,8 @@ def solve_starts(cfg: SweepConfig, problems: Problems, solver: LaneSolver, progr
         progress,
     )
     idx = select_best(lanes, S)
-    return Fits(take(lanes, idx, S), kinds[idx].astype(np.int32), lanes.status, np.repeat(problems.patient, S))
+    best = Solutions.from_lanes(take(lanes, idx, S), problems.c, problems.j, kinds[idx].astype(np.int32))
+    return Fits(best, lanes.status, np.repeat(problems.patient, S))
 
 
 def neighbour_guesses(problems: Problems, fits: Fits) -> tuple[np.ndarray, np.ndarray]:
@@ -381,10 +395,9 @@ def neighbour_pass(
     )
     idx = select_best(lanes, 2)
     kind = START_KINDS.index("previous") + idx.astype(np.int32)
-    best, kind = merge(fits.best, fits.start_kind, take(lanes, idx, 2), kind)
+    best = merge(fits.best, Solutions.from_lanes(take(lanes, idx, 2), problems.c, problems.j, kind))
     return Fits(
         best,
-        kind,
         np.concatenate([fits.lane_status, lanes.status]),
         np.concatenate([fits.lane_patient, np.repeat(problems.patient, 2)]),
     )
@@ -395,7 +408,7 @@ def _canonical(q, w, actuator_length):
     return jax.vmap(canonical_roll)(q, w, actuator_length)
 
 
-def fix_roll(problems: Problems, best: LaneResult) -> LaneResult:
+def fix_roll(problems: Problems, best: Solutions) -> Solutions:
     """Stage 4b: every kept solution moved to its canonical roll
     (:func:`~jaxcath.catheter.kinematics.canonical_roll`): the same centre line and objective,
     but the mesh of eq. (10) no longer depends on where the solver drifted along eq. (4)'s flat
@@ -411,7 +424,7 @@ def _centerlines(q, origin, w, part_length, part_actuator, sample_part, sample_s
     return jax.vmap(chain_points)(q, origin, w, part_length, part_actuator, sample_part, sample_s)
 
 
-def pose_centerlines(problems: Problems, best: LaneResult) -> np.ndarray:
+def pose_centerlines(problems: Problems, best: Solutions) -> np.ndarray:
     """Stage 5: (N, P, 3) float64 mm, every kept solution's catheter centre line (NaN padding)."""
     d, c, dt = problems.data, problems.c, problems.dtype
     origin = np.asarray(d.aorta, np.float64)[problems.jg]
@@ -433,7 +446,7 @@ def pose_centerlines(problems: Problems, best: LaneResult) -> np.ndarray:
 
 
 def penetrate_patient(
-    cfg: SweepConfig, problems: Problems, meshes: MeshBatch, aorta: Aorta, p: int, best: LaneResult
+    cfg: SweepConfig, problems: Problems, meshes: MeshBatch, aorta: Aorta, p: int, best: Solutions
 ) -> Penetration:
     """Stage 6, for patient ``p`` (``best`` holds that patient's problems): eq. (10) per problem
     on its wall. Returns the penetration (N_p,) mm^2, the vertices outside the wall (N_p,) and
@@ -445,7 +458,7 @@ def penetrate_patient(
     )
 
 
-def score_patient(cfg: SweepConfig, problems: Problems, p: int, best: LaneResult, penetration: np.ndarray) -> Scores:
+def score_patient(cfg: SweepConfig, problems: Problems, p: int, best: Solutions, penetration: np.ndarray) -> Scores:
     """Stage 7: eq. (11) per configuration for patient ``p``, its failed fits left unranked."""
     failed = failed_problems(best.status, best.objective, penetration)
     return score_configurations(

@@ -11,6 +11,7 @@ optimize`` uses it). The result is a :class:`SweepResult` per anatomy; writing i
 from __future__ import annotations
 
 import contextlib
+import functools
 import time
 from dataclasses import dataclass, field, replace
 from typing import NamedTuple
@@ -25,20 +26,14 @@ from ..catheter.mesh import MeshBatch, pack_meshes
 from ..config import SweepConfig
 from ..errors import JaxcathError
 from ..fit.runner import LaneSolver
-from ..fit.solution import STATUS_NAMES
-from .blocks import (
-    block_ranges,
-    catheter_points,
-    concat_blocks,
-    from_grids,
-    positions_padded,
-    solve_block,
-    to_grids,
-)
+from ..fit.solution import STATUS_NAMES, Solutions
+from ..runtime import timed
+from .blocks import BlockRecord, block_ranges, catheter_points, positions_padded, solve_block
 from .estimate import check_budget, estimate_study
 from .score import Scores, failed_problems, score_configurations
 from .stages import (
     Problems,
+    SpacePads,
     build_problems,
     design_space_pads,
     fix_roll,
@@ -62,39 +57,26 @@ __all__ = [
 ]
 
 
-@dataclass
+@dataclass(frozen=True)
 class SweepResult:
-    """Everything a sweep computed on one anatomy (numpy arrays, host side).
+    """Everything a sweep computed on one anatomy (numpy arrays, host side); frozen: a changed
+    copy is ``dataclasses.replace(result, ...)``.
 
-    Per problem (N = all configuration x position pairs, configuration-major): ``c`` (N,)
-    configuration index, ``j`` (N,) aorta position index, ``q`` (N, 4), ``w`` (N, K, 2) 1/mm,
-    ``objective`` (N,) eq. (4) point-to-point as written, mm^2, ``solver_objective`` (N,) what
-    the solver minimised and ranked its starts by, mm^2, ``constraint`` (N,), ``status`` (N,),
-    ``start_kind`` (N,), ``penetration`` (N,) mm^2, ``n_outside`` (N,) catheter vertices outside
-    the wall, ``n_past_end`` (N,) vertices past a vessel end (not penetration). Per configuration:
-    ``scores``. Per lane: ``lane_status``. ``points`` (N, P, 3) mm, the catheters' centre lines,
-    only where a stage kept them; :meth:`catheter_points` recomputes them otherwise.
-    ``blocks`` and ``resumed_blocks``: how many blocks the sweep had, and how many a resumed
-    run read back from its store instead of solving; ``recomputed_blocks``: the finished blocks
-    (indices) a resumed run solved again because their chunk files failed their checksums.
+    ``solutions``: every problem's :class:`~jaxcath.fit.solution.Solutions` (N = all
+    configuration x position pairs, configuration-major); its fields read through, so
+    ``result.c`` is ``result.solutions.c``. Per configuration: ``scores``. Per lane:
+    ``lane_status``. ``points`` (N, P, 3) mm, the catheters' centre lines, only where a stage
+    kept them; :meth:`catheter_points` recomputes them otherwise. ``blocks`` and
+    ``resumed_blocks``: how many blocks the sweep had, and how many a resumed run read back
+    from its store instead of solving; ``recomputed_blocks``: the finished blocks (indices) a
+    resumed run solved again because their chunk files failed their checksums.
     """
 
     cfg: SweepConfig
     batch: DesignBatch
     meshes: MeshBatch | None
     aorta: Aorta
-    c: np.ndarray
-    j: np.ndarray
-    q: np.ndarray
-    w: np.ndarray
-    objective: np.ndarray
-    solver_objective: np.ndarray
-    constraint: np.ndarray
-    status: np.ndarray
-    start_kind: np.ndarray
-    penetration: np.ndarray
-    n_outside: np.ndarray
-    n_past_end: np.ndarray
+    solutions: Solutions
     scores: Scores
     lane_status: np.ndarray
     timings_s: dict = field(default_factory=dict)
@@ -104,27 +86,37 @@ class SweepResult:
     resumed_blocks: int = 0
     recomputed_blocks: tuple = ()
 
+    def __getattr__(self, name: str):
+        # only for names not found otherwise: the per-problem fields of ``solutions``
+        if name in Solutions._fields:
+            return getattr(self.solutions, name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
     @property
     def n_problems(self) -> int:
-        return len(self.c)
+        return len(self.solutions.c)
+
+    def with_load_time(self, seconds: float) -> SweepResult:
+        """This result with ``seconds`` of anatomy loading (units, repair, centre line), timed by
+        the caller (the CLI, a cohort's patient), as ``timings_s["aorta"]`` and in its total."""
+        t = self.timings_s
+        return replace(self, timings_s={**t, "aorta": seconds, "total": t.get("total", 0.0) + seconds})
 
     def mesh_batch(self, rows=None) -> MeshBatch:
         """The configurations' mesh templates (padded to the design space's sizes), packed on
         first use when the sweep did not keep them; ``rows`` (sorted configuration indices):
         only those configurations' templates, in that order (not kept)."""
-        if rows is not None or self.meshes is None:
-            pads = design_space_pads(self.cfg)
-            configs = list(self.batch.configurations)
-            meshes = pack_meshes(
-                configs if rows is None else [configs[i] for i in rows],
-                self.cfg.design.mesh_resolution_mm,
-                n_vertices=pads["V"],
-                n_rings=pads["R"],
-            )
-            if rows is not None:
-                return meshes
-            self.meshes = meshes
-        return self.meshes
+        if rows is not None:
+            return self._pack_meshes([list(self.batch.configurations)[i] for i in rows])
+        return self.meshes if self.meshes is not None else self._all_meshes
+
+    @functools.cached_property
+    def _all_meshes(self) -> MeshBatch:  # cached in the instance's __dict__: frozen fields untouched
+        return self._pack_meshes(list(self.batch.configurations))
+
+    def _pack_meshes(self, configs) -> MeshBatch:
+        pads = design_space_pads(self.cfg)
+        return pack_meshes(configs, self.cfg.design.mesh_resolution_mm, n_vertices=pads.V, n_rings=pads.R)
 
     def catheter_points(self, idx=None) -> np.ndarray:
         """(n, P, 3) float64 mm: the catheter centre lines of problems ``idx`` (default all),
@@ -133,9 +125,8 @@ class SweepResult:
         if self.points is not None:
             return self.points[idx]
         dtype = jnp.float64 if self.cfg.fit.dtype == "float64" else jnp.float32
-        return catheter_points(
-            self.batch, self.aorta.centerline, self.c[idx], self.j[idx], self.q[idx], self.w[idx], dtype
-        )
+        sol = self.solutions
+        return catheter_points(self.batch, self.aorta.centerline, sol.c[idx], sol.j[idx], sol.q[idx], sol.w[idx], dtype)
 
 
 def load_aorta(cfg: SweepConfig) -> Aorta:
@@ -174,12 +165,13 @@ def _progress(total: int, desc: str, enabled: bool, unit: str = "lane"):
 class SweepPlan(NamedTuple):
     """What every block of one anatomy's sweep shares, in the process that solves them:
     ``problems`` (:class:`~.stages.Problems`), ``solver`` (its chunk program, compiled on first
-    use), ``pads`` (the design space's mesh sizes: one posing program for any subset), ``J``
+    use), ``pads`` (the design space's sizes, :class:`~.stages.SpacePads`: one posing program
+    for any subset), ``J``
     (positions per configuration, padded) and ``ranges`` (each block's configuration rows)."""
 
     problems: Problems
     solver: LaneSolver
-    pads: dict
+    pads: SpacePads
     J: int
     ranges: list
 
@@ -200,12 +192,12 @@ def plan_sweep(cfg: SweepConfig, aorta: Aorta, allow_short: bool = False) -> Swe
 
 def solve_stored_block(
     cfg: SweepConfig, plan: SweepPlan, scene, aorta: Aorta, k: int, sink=None, progress=None
-) -> tuple[dict, dict]:
+) -> tuple[dict, BlockRecord]:
     """Block ``k`` of ``plan`` solved (:func:`~.blocks.solve_block`, eq. (10) against ``scene``)
     and, given a store ``sink``, written into it. Returns its grids and its record."""
     rows = plan.ranges[k]
-    blk, record = solve_block(cfg, plan.problems, plan.solver, scene, rows, plan.pads, progress)
-    grids = to_grids(blk, plan.problems.batch, aorta.centerline, rows, plan.J)
+    sol, record = solve_block(cfg, plan.problems, plan.solver, scene, rows, plan.pads, progress)
+    grids = sol.to_grids(plan.problems.batch, aorta.centerline, rows, plan.J)
     if sink is not None:
         record = sink.write_block(k, grids, record)  # with its chunks' checksums
     return grids, record
@@ -238,20 +230,21 @@ def run_sweep(
         process then neither compiles the solver nor builds the ray-casting scene.
     """
     t_start = time.perf_counter()
-    aorta = aorta if aorta is not None else load_aorta(cfg)
-    t_aorta = time.perf_counter() - t_start
+    timings: dict[str, float] = {}
+    with timed(timings, "aorta"):
+        aorta = aorta if aorta is not None else load_aorta(cfg)
     size = estimate_study(cfg, [aorta.centerline])  # before enumerating anything
     if log is not None:
         log(f"size: {size.describe()}")
     check_budget(cfg, size)
     if remote is not None and store is None:
         raise ValueError("run_sweep: remote blocks need a store to be written into")
-    t0 = time.perf_counter()
-    plan = plan_sweep(cfg, aorta, allow_short)
+    with timed(timings, "problems"):
+        plan = plan_sweep(cfg, aorta, allow_short)
     problems = plan.problems
     if problems.short[0]:
         aorta = replace(aorta, notes=aorta.notes + (problems.short[0],))
-    timings: dict[str, float] = {"aorta": t_aorta, "problems": time.perf_counter() - t0, "compile": 0.0}
+    timings["compile"] = 0.0
     if remote is None:
         with stage_progress("compiling the solver (cached after the first run)", cfg.output.progress):
             timings["compile"] = plan.solver.compile()
@@ -264,11 +257,12 @@ def run_sweep(
     scene = aorta.scene() if remote is None else None
     n_lanes = problems.n * (len(cfg.fit.start_kinds) + 2 * cfg.fit.neighbour_passes)
     bar = _progress(n_lanes, "fit", cfg.output.progress)
-    parts, records, resumed = [], [], 0
-    for name in ("fit", "meshes", "penetration"):
-        timings[name] = 0.0
+    parts: list[Solutions] = []
+    records: list[BlockRecord] = []
+    resumed = 0
+    timings.update(fit=0.0, meshes=0.0, penetration=0.0)  # the blocks' sums
     try:
-        elsewhere: dict[int, dict] = {}  # blocks solved just now by other processes: their records
+        elsewhere: dict[int, BlockRecord] = {}  # blocks solved just now by other processes: their records
         if remote is not None and problems.n:
             todo = [k for k in range(len(ranges)) if sink.done(k) is None]
             elsewhere = remote(todo, bar) if todo else {}
@@ -277,49 +271,47 @@ def run_sweep(
                     f"run_sweep: the remote runner returned no record of blocks {sorted(set(todo) - set(elsewhere))}"
                 )
         for k, rows in enumerate(ranges):
+            solved_here = False
             if problems.n == 0:  # a short patient: nothing to solve, nothing to store
-                grids, record = to_grids(concat_blocks([], K), batch, aorta.centerline, rows, plan.J), {"lanes": 0}
+                grids, record = Solutions.empty(0, K).to_grids(batch, aorta.centerline, rows, plan.J), BlockRecord()
             elif k in elsewhere:  # read back; its marker may not be visible here yet, the task's record is
                 if why := sink.verify(k, elsewhere[k]):
                     raise JaxcathError(
                         f"block {k}, as a Dask worker wrote it, fails its checksums ({why}); run the "
                         "same command again: it solves that block again"
                     )
-                grids, record = sink.read_block(k), elsewhere[k]
-                for name, v in record["timings_s"].items():
-                    timings[name] += v
+                grids, record, solved_here = sink.read_block(k), elsewhere[k], True
             elif (record := sink.done(k) if sink is not None else None) is not None:  # finished before
                 grids, resumed = sink.read_block(k), resumed + 1
                 if bar is not None:
-                    bar.update(record["lanes"])
+                    bar.update(record.lanes)
             else:
                 if bar is not None:
                     bar.set_description(f"block {k + 1}/{len(ranges)}: fit, then eq. (10)")
                 grids, record = solve_stored_block(cfg, plan, scene, aorta, k, sink, bar)
-                for name, v in record["timings_s"].items():
+                solved_here = True
+            if solved_here:  # this sweep's work (a resumed block's was an earlier run's)
+                for name, v in record.timings_s.items():
                     timings[name] += v
-            parts.append(from_grids(grids, rows))  # the stored values, also without a store: one path
+            parts.append(Solutions.from_grids(grids, rows))  # the stored values, also without a store: one path
             records.append(record)
     finally:
         if bar is not None:
             bar.close()
-    t0 = time.perf_counter()
-    counts = {k: sum(r.get("lane_status_counts", {}).get(str(k), 0) for r in records) for k in STATUS_NAMES}
-    result = result_from_blocks(
-        cfg,
-        batch,
-        aorta,
-        concat_blocks(parts, K),
-        counts,
-        timings_s=timings,
-        n_lanes=int(sum(r["lanes"] for r in records)),
-        blocks=len(ranges),
-        resumed_blocks=resumed,
-        recomputed_blocks=tuple(sorted(damaged)),
-    )
-    timings["score"] = time.perf_counter() - t0
-    timings["total"] = time.perf_counter() - t_start
-    return result
+    with timed(timings, "score"):
+        counts = {k: sum(r.lane_status_counts.get(str(k), 0) for r in records) for k in STATUS_NAMES}
+        result = result_from_blocks(
+            cfg,
+            batch,
+            aorta,
+            Solutions.concat(parts, K),
+            counts,
+            n_lanes=int(sum(r.lanes for r in records)),
+            blocks=len(ranges),
+            resumed_blocks=resumed,
+            recomputed_blocks=tuple(sorted(damaged)),
+        )
+    return replace(result, timings_s={**timings, "total": time.perf_counter() - t_start})
 
 
 def _damaged_note(damaged: dict[int, str], n_blocks: int) -> str:
@@ -333,36 +325,16 @@ def _damaged_note(damaged: dict[int, str], n_blocks: int) -> str:
 
 
 def result_from_blocks(
-    cfg: SweepConfig, batch: DesignBatch, aorta: Aorta, flat, lane_counts: dict, **extra
+    cfg: SweepConfig, batch: DesignBatch, aorta: Aorta, flat: Solutions, lane_counts: dict, **extra
 ) -> SweepResult:
-    """A :class:`SweepResult` of flat per-problem results (a :class:`~.blocks.BlockResult`,
-    configuration-major), scored by eq. (11) with the failed fits unranked; ``lane_counts``
-    maps each status code to its number of lanes. A sweep and a run folder read back
-    (:func:`~jaxcath.output.load.load_run`) go through here, so their scores are the same bits."""
+    """A :class:`SweepResult` of every problem's solutions (``flat``, configuration-major), scored
+    by eq. (11) with the failed fits unranked; ``lane_counts`` maps each status code to its
+    number of lanes. A sweep and a run folder read back (:func:`~jaxcath.output.load.load_run`)
+    go through here, so their scores are the same bits."""
     failed = failed_problems(flat.status, flat.objective, flat.penetration)
     scores = score_configurations(batch, flat.c, flat.penetration, flat.w, cfg.score.alpha, cfg.score.beta, failed)
     lane_status = np.repeat(np.array(list(lane_counts), np.int32), list(lane_counts.values()))
-    return SweepResult(
-        cfg=cfg,
-        batch=batch,
-        meshes=None,
-        aorta=aorta,
-        c=flat.c,
-        j=flat.j,
-        q=flat.q,
-        w=flat.w,
-        objective=flat.objective,
-        solver_objective=flat.solver_objective,
-        constraint=flat.constraint,
-        status=flat.status,
-        start_kind=flat.start_kind,
-        penetration=flat.penetration,
-        n_outside=flat.n_outside,
-        n_past_end=flat.n_past_end,
-        scores=scores,
-        lane_status=lane_status,
-        **extra,
-    )
+    return SweepResult(cfg, batch, None, aorta, flat, scores, lane_status, **extra)
 
 
 def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0, log=None) -> list[SweepResult]:
@@ -388,38 +360,34 @@ def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0, log=N
     solver = make_solver(cfg, problems)
     timings["compile"] = solver.compile()
 
-    t0 = time.perf_counter()
-    n_lanes = problems.n * (len(cfg.fit.start_kinds) + 2 * cfg.fit.neighbour_passes)
-    bar = _progress(n_lanes, "fit", cfg.output.progress)
-    try:
-        fits = solve_starts(cfg, problems, solver, bar)
-        for _ in range(cfg.fit.neighbour_passes):
-            fits = neighbour_pass(cfg, problems, solver, fits, bar)
-    finally:
-        if bar is not None:
-            bar.close()
-    fits = fits._replace(best=fix_roll(problems, fits.best))
-    timings["fit"] = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    points = pose_centerlines(problems, fits.best)
-    timings["centerlines"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    pads = design_space_pads(cfg)  # the design space's mesh sizes: one posing program for any subset
-    meshes = pack_meshes(problems.configs, cfg.design.mesh_resolution_mm, n_vertices=pads["V"], n_rings=pads["R"])
-    timings["meshes"] = time.perf_counter() - t0
+    with timed(timings, "fit"):
+        n_lanes = problems.n * (len(cfg.fit.start_kinds) + 2 * cfg.fit.neighbour_passes)
+        bar = _progress(n_lanes, "fit", cfg.output.progress)
+        try:
+            fits = solve_starts(cfg, problems, solver, bar)
+            for _ in range(cfg.fit.neighbour_passes):
+                fits = neighbour_pass(cfg, problems, solver, fits, bar)
+        finally:
+            if bar is not None:
+                bar.close()
+        fits = fits._replace(best=fix_roll(problems, fits.best))
+    with timed(timings, "centerlines"):
+        points = pose_centerlines(problems, fits.best)
+    with timed(timings, "meshes"):
+        pads = design_space_pads(cfg)  # the design space's mesh sizes: one posing program for any subset
+        meshes = pack_meshes(problems.configs, cfg.design.mesh_resolution_mm, n_vertices=pads.V, n_rings=pads.R)
     shared = time.perf_counter() - t_start
 
     results = []
     for p, a in enumerate(aortas):
         t_p = time.perf_counter()
-        m = problems.patient == p
-        best = type(fits.best)(*(x[m] for x in fits.best))
-        pen, n_out, n_past = penetrate_patient(cfg, problems, meshes, a, p, best)
-        tp = dict(timings, penetration=time.perf_counter() - t_p)
-        t0 = time.perf_counter()
-        scores = score_patient(cfg, problems, p, best, pen)
-        tp["score"] = time.perf_counter() - t0
+        tp = dict(timings)
+        with timed(tp, "penetration"):
+            m = problems.patient == p
+            best = fits.best.slice(m)
+            pen, n_out, n_past = penetrate_patient(cfg, problems, meshes, a, p, best)
+        with timed(tp, "score"):
+            scores = score_patient(cfg, problems, p, best, pen)
         tp["total"] = shared + t_aorta + (time.perf_counter() - t_p)
         lanes_p = fits.lane_patient == p
         if problems.short[p]:
@@ -430,18 +398,7 @@ def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0, log=N
                 batch=problems.batch,
                 meshes=meshes,
                 aorta=a,
-                c=problems.c[m],
-                j=problems.j[m],
-                q=best.q,
-                w=best.w,
-                objective=best.objective,
-                solver_objective=best.solver_objective,
-                constraint=best.constraint,
-                status=best.status,
-                start_kind=fits.start_kind[m],
-                penetration=pen,
-                n_outside=n_out,
-                n_past_end=n_past,
+                solutions=best._replace(penetration=pen, n_outside=n_out, n_past_end=n_past),
                 scores=scores,
                 lane_status=fits.lane_status[lanes_p],
                 timings_s=tp,
