@@ -208,10 +208,10 @@ def fsync_paths(paths) -> None:
 
 @contextlib.contextmanager
 def timed(timings: dict, name: str) -> Iterator[None]:
-    """Add the block's wall-clock seconds to ``timings[name]`` (starting from 0): a stage run
-    once gets its time, one run block by block the sum. Added also when the block fails."""
+    """Set ``timings[name]`` to the block's wall-clock seconds (also when it fails), replacing
+    any earlier value (a run folder written again from a loaded result times its own writing)."""
     t0 = time.perf_counter()
     try:
         yield
     finally:
-        timings[name] = timings.get(name, 0.0) + (time.perf_counter() - t0)
+        timings[name] = time.perf_counter() - t0

@@ -10,7 +10,17 @@ from .lanes import Lanes, solve_lanes
 from .problem import Problem, SweepData, centerline_offsets, gather_lanes, gather_problem, make_sweep_data, window_size
 from .reference import residuals_and_jacobian, solve_problem
 from .runner import LaneSolver, default_workers, solver_compiler_options
-from .solution import CONVERGED, INFEASIBLE, ITERATION_LIMIT, NON_FINITE, STATUS_NAMES, FitOptions, LaneResult
+from .solution import (
+    CONVERGED,
+    GRID_FIELDS,
+    INFEASIBLE,
+    ITERATION_LIMIT,
+    NON_FINITE,
+    STATUS_NAMES,
+    FitOptions,
+    LaneResult,
+    Solutions,
+)
 
 __all__ = [
     "START_KINDS",
@@ -38,4 +48,6 @@ __all__ = [
     "STATUS_NAMES",
     "FitOptions",
     "LaneResult",
+    "Solutions",
+    "GRID_FIELDS",
 ]

@@ -29,6 +29,7 @@ from ..config import to_toml
 from ..errors import JaxcathError
 from ..fit.runner import default_workers
 from ..fit.solution import GRID_FIELDS, STATUS_NAMES, grid_slots
+from ..runtime import timed
 from ..study.blocks import BlockRecord, positions_padded
 from ..study.estimate import keeps_points
 from .staging import RunFolder, claim_run_folder, write_error
@@ -216,39 +217,32 @@ def write_contents(result, tmp: Path, run_id: str, figures: bool, command: str =
     import trimesh
 
     t0 = time.perf_counter()
-    write_scores(result, tmp / "scores.csv")
-    if not (tmp / STORE_NAME).is_dir():  # a streamed sweep wrote it already, block by block
-        write_result_store(result, tmp)
-    if keeps_trajectories(result, patients):
-        save_npz(tmp / "trajectories.npz", trajectory_arrays(result))
-    np.savetxt(
-        tmp / "aorta_centerline.csv", result.aorta.centerline, delimiter=",", header="x,y,z", comments="", fmt="%.6f"
-    )
-    surface = trimesh.Trimesh(result.aorta.vertices, result.aorta.faces, process=False)
-    if result.aorta.end_faces is not None:  # which faces close the vessel's ends (not wall), for load_run
-        surface.face_attributes["vessel_end"] = np.isin(np.arange(len(surface.faces)), result.aorta.end_faces).astype(
-            np.uint8
-        )
-    surface.export(tmp / "aorta.ply")
-    t_vtk = time.perf_counter()
-    write_vtk_files(result, tmp)  # aorta.vtp, centerline.vtp, catheters/ (ParaView, 3D Slicer)
-    t_vtk = time.perf_counter() - t_vtk
-    (tmp / "config.toml").write_text(to_toml(result.cfg))
     timings = dict(result.timings_s)
-    timings["vtk"] = t_vtk
-    timings["write"] = time.perf_counter() - t0
+    with timed(timings, "write"):
+        write_scores(result, tmp / "scores.csv")
+        if not (tmp / STORE_NAME).is_dir():  # a streamed sweep wrote it already, block by block
+            write_result_store(result, tmp)
+        if keeps_trajectories(result, patients):
+            save_npz(tmp / "trajectories.npz", trajectory_arrays(result))
+        cl = result.aorta.centerline
+        np.savetxt(tmp / "aorta_centerline.csv", cl, delimiter=",", header="x,y,z", comments="", fmt="%.6f")
+        surface = trimesh.Trimesh(result.aorta.vertices, result.aorta.faces, process=False)
+        if result.aorta.end_faces is not None:  # which faces close the vessel's ends (not wall), for load_run
+            ends = np.isin(np.arange(len(surface.faces)), result.aorta.end_faces)
+            surface.face_attributes["vessel_end"] = ends.astype(np.uint8)
+        surface.export(tmp / "aorta.ply")
+        with timed(timings, "vtk"):
+            write_vtk_files(result, tmp)  # aorta.vtp, centerline.vtp, catheters/ (ParaView, 3D Slicer)
+        (tmp / "config.toml").write_text(to_toml(result.cfg))
     if figures:
-        t1 = time.perf_counter()
         from .report import make_figures
-
-        make_figures(result, tmp, top=result.cfg.output.top)
-        timings["figures"] = time.perf_counter() - t1
-        t1 = time.perf_counter()
         from .report_html import write_report
 
-        stages = {**{k: v for k, v in timings.items() if k != "total"}, "sweep": result.timings_s["total"]}
-        write_report(result, tmp, timings=stages)  # report.html: one self-contained page, offline
-        timings["report"] = time.perf_counter() - t1
+        with timed(timings, "figures"):
+            make_figures(result, tmp, top=result.cfg.output.top)
+        with timed(timings, "report"):
+            stages = {**{k: v for k, v in timings.items() if k != "total"}, "sweep": result.timings_s["total"]}
+            write_report(result, tmp, timings=stages)  # report.html: one self-contained page, offline
     timings["sweep"] = result.timings_s["total"]
     timings["total"] = result.timings_s["total"] + (time.perf_counter() - t0)
     s = result.scores
