@@ -148,8 +148,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         # prints the size first; refuses one too large; streams each block into the staging folder
         with _cluster_blocks(args.cluster, cfg, aorta, folder.staging) as remote:
             result = run_sweep(cfg, aorta, log=print, store=open_store(folder.staging, cfg), remote=remote)
-        result.timings_s["aorta"] = t_aorta  # loading, repair and centre-line extraction
-        result.timings_s["total"] += t_aorta
+        result = result.with_load_time(t_aorta)  # loading, repair and centre-line extraction
         path = write_run(result, figures=cfg.output.figures, folder=folder, command=args.command_line)
     print(f"run folder: {path}")
     if result.resumed_blocks:
@@ -378,15 +377,13 @@ def _cmd_cohort(args: argparse.Namespace) -> int:
 
 
 def _cmd_centerline(args: argparse.Namespace) -> int:
-    import os
-    import tempfile
-
     import numpy as np
 
     from .anatomy.centerline import extract_centerline
     from .anatomy.load import anatomy_name, load_estimate, load_surface
     from .config import seed_point
     from .polyline import arc_length
+    from .runtime import atomic_path
 
     start = seed_point("--start", ",".join(args.start)) if args.start else None
     end = seed_point("--end", ",".join(args.end)) if args.end else None
@@ -410,14 +407,8 @@ def _cmd_centerline(args: argparse.Namespace) -> int:
     print(res.message)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", dir=out.parent)
-        try:
-            with os.fdopen(fd, "w") as fh:
-                np.savetxt(fh, res.points, delimiter=",", header="x,y,z", comments="", fmt="%.6f")
-            os.replace(tmp, out)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_path(out) as tmp:
+            np.savetxt(tmp, res.points, delimiter=",", header="x,y,z", comments="", fmt="%.6f")
     except OSError as exc:
         raise JaxcathError(f"-o {out}: cannot write: {exc.strerror}") from None
     print(

@@ -6,7 +6,7 @@ records it; a run killed at any moment (SIGKILL included) keeps every marked blo
 same command with the same ``output.run_id`` continues from there (:class:`ResultStore`).
 
 Layout (readable without jaxcath: ``zarr.open_group(path, mode="r")``, or any Zarr v3 reader):
-one array per key of :data:`~jaxcath.study.blocks.GRID_FIELDS`, shape (C, J, ...) like ``trajectories.npz`` (C
+one array per key of :data:`~jaxcath.fit.solution.GRID_FIELDS`, shape (C, J, ...) like ``trajectories.npz`` (C
 configurations, J positions padded), chunked one block of configurations by all positions, so
 each block writes whole chunks exactly once. The group's attributes hold ``names`` (C,),
 ``block_configs``, ``layout`` (this module's :data:`LAYOUT`) and ``aorta``. Catheter points are
@@ -38,7 +38,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import JaxcathError, one_line
-from ..study.blocks import GRID_FIELDS, trailing_shape
+from ..fit.solution import GRID_FIELDS, trailing_shape
+from ..runtime import fsync_paths, write_bytes_atomic
+from ..study.blocks import BlockRecord
 from .staging import RESUME_DIR, write_error
 
 __all__ = [
@@ -62,36 +64,8 @@ LAYOUT = "jaxcath-results/1"
 
 
 def write_json_atomic(path: Path, obj) -> None:
-    """Write JSON to ``path`` atomically and durably (:func:`write_bytes_atomic`)."""
+    """Write JSON to ``path`` atomically and durably (:func:`~jaxcath.runtime.write_bytes_atomic`)."""
     write_bytes_atomic(path, (json.dumps(obj, indent=1, sort_keys=True) + "\n").encode())
-
-
-def write_bytes_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file, fsynced, and a rename, then fsync the
-    folder: a reader (or a resumed run after SIGKILL or a power cut) sees the old file, the new
-    one, or none, never half of one; a failed write (a full disk) removes the temporary file."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".part")
-    try:
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    fsync_paths([path.parent])
-
-
-def fsync_paths(paths) -> None:
-    """fsync each file or folder of ``paths`` (a folder's fsync makes its new entries durable)."""
-    for p in paths:
-        fd = os.open(p, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
 
 
 def sweep_fingerprint(cfg, aorta) -> str:
@@ -304,9 +278,9 @@ class ResultStore:
         import zarr
 
         g = zarr.open_group(where, mode="w", attributes=attrs)
-        for name, (dtype, fill, kind) in GRID_FIELDS.items():
-            shape = (self.C, self.J) + trailing_shape(kind, self.K)
-            g.create_array(name, shape=shape, chunks=(self.bc,) + shape[1:], dtype=dtype, fill_value=fill)
+        for name, col in GRID_FIELDS.items():
+            shape = (self.C, self.J) + trailing_shape(col.kind, self.K)
+            g.create_array(name, shape=shape, chunks=(self.bc,) + shape[1:], dtype=col.dtype, fill_value=col.fill)
 
     def _repair_metadata(self, attrs: dict) -> None:
         """A resumed store's ``zarr.json`` files (the group's, each array's) rewritten where they
@@ -341,13 +315,14 @@ class ResultStore:
         """Configuration rows of block ``k``."""
         return slice(k * self.bc, min((k + 1) * self.bc, self.C))
 
-    def done(self, k: int) -> dict | None:
+    def done(self, k: int) -> BlockRecord | None:
         """Block ``k``'s record if it is complete, else None."""
-        return self.run_state.done(k)
+        record = self.run_state.done(k)
+        return None if record is None else BlockRecord.from_json(record)
 
-    def write_block(self, k: int, grids: dict[str, np.ndarray], record: dict) -> dict:
+    def write_block(self, k: int, grids: dict[str, np.ndarray], record: BlockRecord) -> BlockRecord:
         """Block ``k``'s arrays (rows :meth:`rows` ``(k)`` of each grid field), their chunk files
-        and folders fsynced, then its marker: ``record`` and the chunks' checksums
+        and folders fsynced, then its marker: ``record`` with the chunks' checksums
         (:meth:`checksums`) as ``chunks``, which it returns."""
         sl = self.rows(k)
         with self._writing():
@@ -357,8 +332,8 @@ class ResultStore:
             files = [self.path / rel for rel, h in sums.items() if h is not None]
             folders = {q for rel in sums for q in (self.path / rel).parents if q.is_relative_to(self.path)}
             fsync_paths(files + sorted(q for q in folders if q.is_dir()))
-            record = {**record, "chunks": sums}
-            self.run_state.mark(k, record)
+            record = record._replace(chunks=sums)
+            self.run_state.mark(k, record.to_json())
         return record
 
     def chunk_files(self, k: int) -> list[str]:
@@ -379,11 +354,11 @@ class ResultStore:
             rel: sha256_file(self.path / rel) if (self.path / rel).is_file() else None for rel in self.chunk_files(k)
         }
 
-    def verify(self, k: int, record: dict) -> str:
+    def verify(self, k: int, record: BlockRecord) -> str:
         """Why block ``k``'s chunk files are not those its marker ``record`` recorded, or ''."""
         from .rundir import sha256_file
 
-        want = record.get("chunks")
+        want = record.chunks
         if not isinstance(want, dict):
             return "its marker records no checksums (an older jaxcath wrote it)"
         files = self.chunk_files(k)
