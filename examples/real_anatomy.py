@@ -50,7 +50,7 @@ def plot_centerlines(vertices, faces, lines, path, title):
     import matplotlib.pyplot as plt
     from matplotlib.collections import PolyCollection
 
-    from jaxcath.output.figures import decimate_mesh
+    from jaxcath.report.figures import decimate_mesh
 
     v, f = decimate_mesh(vertices, faces, max_faces=12000)
     fig, axes = plt.subplots(1, 3, figsize=(13, 4.8))
@@ -157,8 +157,8 @@ def main(argv=None) -> int:
 
     if args.no_study:
         return 0
+    from jaxcath.commands.cohort_folder import write_cohort
     from jaxcath.config import load_config
-    from jaxcath.output.cohort import write_cohort
     from jaxcath.study.cohort import cohort_table, run_cohort
 
     cfg = load_config(ROOT / "configs" / "default.toml", ["output.progress=false", *args.overrides])

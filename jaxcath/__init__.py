@@ -24,11 +24,12 @@ Importing jaxcath changes no global state: no XLA flags, no matplotlib backend, 
 from . import runtime
 from .anatomy import Aorta, builtin_aorta, extract_centerline, load_anatomy, read_synthaorta
 from .catheter import Configuration, arc_transform, chain_points, enumerate_configurations, pack_designs
+from .commands import write_cohort
 from .config import SweepConfig, load_config
 from .errors import JaxcathError
 from .fit import FitOptions, LaneSolver, gather_lanes, solve_lanes, solve_problem
 from .meshes import detect_units, load_mesh, read_centerline, read_mesh, repair_mesh
-from .output import load_run, write_cohort, write_run
+from .output import load_run, write_run
 from .polyline import resample_polyline
 from .study import (
     SweepResult,

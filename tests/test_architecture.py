@@ -1,5 +1,7 @@
-"""The package's structure (docs/architecture.md): rooms import one way, importing changes no
-global state, no module is over 500 lines, benchmarks use only public names."""
+"""The package's structure (docs/architecture.md): rooms import one way, no module imports
+itself back through others (no import cycles), jaxcath modules are imported at the top of a
+module (a short list of exceptions, each with its reason), importing changes no global state,
+no module is over 500 lines, benchmarks use only public names."""
 
 from __future__ import annotations
 
@@ -20,17 +22,28 @@ RANK = {
     "polyline": 0,
     "runtime": 0,
     "config": 1,
+    "execute": 1,
     "meshes": 2,
     "catheter": 3,
     "anatomy": 3,
     "fit": 4,
     "study": 5,
-    "output": 6,
-    "cli": 7,
-    "__init__": 8,
+    "report": 6,
+    "output": 7,
+    "commands": 8,
+    "cli": 9,
+    "__init__": 10,
 }
 TOP_LEVEL = {"__init__.py", "cli.py", "errors.py", "polyline.py", "runtime.py", "py.typed"}
-ROOMS = {"config", "meshes", "anatomy", "catheter", "fit", "study", "output"}
+ROOMS = {"config", "execute", "meshes", "anatomy", "catheter", "fit", "study", "report", "output", "commands"}
+
+#: The imports of jaxcath modules inside functions, each with why it cannot be at the top
+#: (module path relative to jaxcath/, imported module): everything else is imported at the top,
+#: so a module's dependencies are read in its first lines and import cycles cannot hide.
+FUNCTION_IMPORTS = {
+    ("output/rundir.py", "jaxcath.report.run_figures"): "the PNG figures load matplotlib (about 1 s): "
+    "only when a folder's figures are drawn, so import jaxcath does not",
+}
 
 
 def _modules():
@@ -79,6 +92,82 @@ def test_rooms_import_one_way(path):
     for other in _imported_rooms(path) - {room}:
         assert other in RANK, f"{path}: imports unknown room {other!r}"
         assert RANK[other] < RANK[room], f"{path.relative_to(PKG)} ({room}) imports {other}: against the direction"
+
+
+def _module_name(path: Path) -> str:
+    rel = path.relative_to(ROOT).with_suffix("")
+    parts = rel.parts[:-1] if rel.name == "__init__" else rel.parts
+    return ".".join(parts)
+
+
+def _is_module(name: str) -> bool:
+    base = ROOT.joinpath(*name.split("."))
+    return base.with_suffix(".py").is_file() or (base / "__init__.py").is_file()
+
+
+def _jaxcath_imports(path: Path):
+    """Every import of a jaxcath module in ``path`` (top level and inside functions), as
+    ``(node, module name, inside a function)``: ``from a import b`` names ``a.b`` when ``b`` is a
+    module, else ``a``."""
+    tree = ast.parse(path.read_text())
+    here = _module_name(path).split(".")
+    package = here if path.name == "__init__.py" else here[:-1]
+    in_function = set()
+    for fn in ast.walk(tree):
+        if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            in_function |= {id(n) for n in ast.walk(fn)}
+    for node in ast.walk(tree):
+        names = []
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package[: len(package) - (node.level - 1)] + (node.module.split(".") if node.module else [])
+            else:
+                base = (node.module or "").split(".")
+            if base[0] != "jaxcath":
+                continue
+            base = ".".join(base)
+            names = [f"{base}.{a.name}" if _is_module(f"{base}.{a.name}") else base for a in node.names]
+        elif isinstance(node, ast.Import):
+            names = [a.name for a in node.names if a.name.split(".")[0] == "jaxcath"]
+        for name in dict.fromkeys(names):
+            yield node, name, id(node) in in_function
+
+
+def test_no_import_cycles_between_modules():
+    """The graph of every jaxcath-to-jaxcath import (function-level ones too) has no cycle."""
+    graph = {_module_name(p): set() for p in _modules()}
+    for p in _modules():
+        graph[_module_name(p)] |= {name for _, name, _ in _jaxcath_imports(p)} - {_module_name(p)}
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+    path: list[str] = []
+
+    def visit(m: str) -> None:
+        state[m] = 1
+        path.append(m)
+        for n in sorted(graph.get(m, ())):
+            if state.get(n) == 1:
+                raise AssertionError("import cycle: " + " -> ".join(path[path.index(n) :] + [n]))
+            if n not in state:
+                visit(n)
+        path.pop()
+        state[m] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m)
+
+
+def test_jaxcath_modules_are_imported_at_the_top():
+    """No function imports a jaxcath module, except :data:`FUNCTION_IMPORTS` (each with its reason,
+    at the place in a comment)."""
+    found = set()
+    for p in _modules():
+        rel = str(p.relative_to(PKG))
+        for node, name, inside in _jaxcath_imports(p):
+            if inside:
+                found.add((rel, name))
+                assert (rel, name) in FUNCTION_IMPORTS, f"{rel}:{node.lineno} imports {name} inside a function"
+    assert found == set(FUNCTION_IMPORTS), set(FUNCTION_IMPORTS) - found  # a stale exception goes too
 
 
 @pytest.mark.parametrize("path", _modules(), ids=lambda p: str(p.relative_to(PKG)))

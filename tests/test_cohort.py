@@ -194,8 +194,8 @@ def _short_aorta():
 def test_a_short_patient_gets_empty_scores_and_the_cohort_goes_on(tmp_path, small_run):
     """Issue 12, item 4: no positions for a patient is a note, not the end of the cohort."""
     from jaxcath.anatomy import builtin_aorta
+    from jaxcath.commands.cohort_folder import write_cohort
     from jaxcath.config import load_config
-    from jaxcath.output.cohort import write_cohort
     from jaxcath.study.sweep import run_study
 
     cfg = load_config(None, list(SMALL_OVERRIDES))

@@ -1,4 +1,4 @@
-"""Tests of jaxcath.output.figures: each figure writes a readable PNG, fast."""
+"""Tests of jaxcath.report.figures: each figure writes a readable PNG, fast."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from jaxcath.output import figures
+from jaxcath.report import figures
 
 
 def _read_png(path):

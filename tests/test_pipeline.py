@@ -297,12 +297,12 @@ def test_write_run_refuses_existing_run_id(small_run):
 
 
 def test_write_run_failure_leaves_nothing(small_run, tmp_path, monkeypatch):
-    import jaxcath.output.report
+    import jaxcath.report.run_figures
 
     def boom(*a, **k):
         raise RuntimeError("figure failure")
 
-    monkeypatch.setattr(jaxcath.output.report, "make_figures", boom)
+    monkeypatch.setattr(jaxcath.report.run_figures, "make_figures", boom)
     with pytest.raises(RuntimeError, match="figure failure"):
         write_run(small_run.result, tmp_path / "out", "x", figures=True)
     assert not (tmp_path / "out").exists()  # neither the run folder nor .tmp-x, nor the root it made

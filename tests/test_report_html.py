@@ -15,7 +15,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from jaxcath.output.report_html import (
+from jaxcath.report.html import (
     COHORT_REPORT_NAME,
     REPORT_NAME,
     TABLE_ROWS,
@@ -143,7 +143,7 @@ def test_write_report_again_gives_the_same_page(small_run, tmp_path):
 
 
 def test_score_chart_of_a_large_sweep_shows_the_best_40_and_a_box_per_family():
-    from jaxcath.output.report_html import _score_figure
+    from jaxcath.report.html_figures import _score_figure
 
     C = 200
     rng = np.random.default_rng(0)

@@ -149,8 +149,8 @@ def _self_signal(monkeypatch, module, attr, sig=signal.SIGTERM):
 
 def _stages():
     import jaxcath.fit
-    import jaxcath.output.report
     import jaxcath.output.rundir
+    import jaxcath.report.run_figures
     import jaxcath.study.blocks
     import jaxcath.study.sweep
 
@@ -160,7 +160,7 @@ def _stages():
         "fit": (jaxcath.fit.LaneSolver, "solve"),
         "penetration": (jaxcath.study.blocks, "penetrate"),
         "writing": (jaxcath.output.rundir, "trajectory_arrays"),
-        "figures": (jaxcath.output.report, "make_figures"),
+        "figures": (jaxcath.report.run_figures, "make_figures"),
     }
 
 

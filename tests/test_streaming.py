@@ -275,8 +275,8 @@ def test_a_large_run_without_trajectories_still_exports(small_run, tmp_path, cap
 def test_a_resumed_cohort_keeps_its_patients_when_the_list_changes(small_run, tmp_path):
     """Interrupted after two patients, resumed with one of them replaced: the kept patient is
     not recomputed (the same bytes), the dropped one leaves no trace, the new one is solved."""
+    from jaxcath.commands.cohort_run import run_cohort_folder
     from jaxcath.config import load_config
-    from jaxcath.output.cohort import run_cohort_folder
     from jaxcath.output.staging import claim_run_folder
 
     cfg = load_config(None, [*SMALL_OVERRIDES, "output.figures=false"])
@@ -316,8 +316,8 @@ def test_a_large_cohort_keeps_solutions_not_points():
 def test_a_cohort_patient_solved_for_another_config_restarts(tmp_path):
     """A patient's partial folder whose blocks were solved under another fingerprint (its spec,
     or the cohort's resolved settings, changed) is emptied and solved afresh, not refused."""
+    from jaxcath.commands.cohort_run import run_patient
     from jaxcath.config import load_config
-    from jaxcath.output.cohort import run_patient
 
     stage = tmp_path / ".tmp-builtin-0"
     (stage / ".resume").mkdir(parents=True)
@@ -344,8 +344,8 @@ def test_a_resumed_cohort_redoes_patients_solved_with_other_size_classes(tmp_pat
     """A finished patient counts only when its spec and its size classes are the cohort's now:
     a cohort that grew past 1,000 configuration-patient pairs solves its earlier patients
     again with the new classes, so every patient of its table was solved alike."""
+    from jaxcath.commands.cohort_run import _drop_other_patients, _finished, _record
     from jaxcath.config import load_config
-    from jaxcath.output.cohort import _drop_other_patients, _finished, _record
     from jaxcath.output.store import RunState
 
     state = RunState(tmp_path, {"fingerprint": "f"})
@@ -363,9 +363,9 @@ def test_a_dask_worker_that_cannot_see_the_run_folder_says_so(tmp_path):
     """A block task on a worker whose file system lacks the run folder (the driver's store) is
     one line naming the folder, not a store of its own somewhere else."""
     from jaxcath.anatomy.builtin import builtin_aorta
+    from jaxcath.commands.sweep import solve_block_task
     from jaxcath.config import load_config
     from jaxcath.errors import JaxcathError
-    from jaxcath.output.cluster import solve_block_task
 
     with pytest.raises(JaxcathError, match="not visible from this Dask worker"):
         solve_block_task(load_config(None, list(BASE)), builtin_aorta(), str(tmp_path / "elsewhere"), 0)

@@ -24,8 +24,8 @@ from vtkmodules.vtkIOXML import vtkXMLPolyDataReader, vtkXMLPolyDataWriter
 from jaxcath import cli
 from jaxcath.meshes.scene import AortaScene
 from jaxcath.meshes.vtk_xml import parse_vtp, write_vtp
-from jaxcath.output.vtk_files import centerline_frame, contact_map, top_configurations, write_vtk_files
 from jaxcath.polyline import arc_length
+from jaxcath.report.vtk_files import centerline_frame, contact_map, top_configurations, write_vtk_files
 
 # --------------------------------------------------------------------------------------------
 # helpers: VTK's reader and writer

@@ -10,6 +10,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..meshes.geometry import point_triangle_distance
+from ..meshes.scene import AortaScene
+
 __all__ = ["Aorta"]
 
 
@@ -76,8 +79,6 @@ class Aorta:
     def scene(self):
         """The ray-casting :class:`~jaxcath.meshes.scene.AortaScene` of this surface, with its
         end faces marked (so eq. 10 and the contact map count only the wall)."""
-        from ..meshes.scene import AortaScene  # Open3D: imported on first use only
-
         return AortaScene(self.vertices, self.faces, self.end_faces)
 
     def end_clearance(self, points: np.ndarray | None = None) -> np.ndarray:
@@ -86,7 +87,6 @@ class Aorta:
         pts = self.centerline if points is None else np.asarray(points, np.float64)
         if self.end_faces is None or len(self.end_faces) == 0:
             return np.full(len(pts), np.inf)
-        from ..meshes.geometry import point_triangle_distance
 
         return point_triangle_distance(pts, self.vertices[self.faces[self.end_faces]])
 

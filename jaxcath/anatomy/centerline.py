@@ -56,6 +56,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..errors import JaxcathError
+from ..meshes.scene import check_watertight
 from ..polyline import arc_length, resample_polyline
 from .lumen_grid import LumenGrid, voxel_size
 from .valve_end import arch_apex, valve_votes
@@ -287,8 +288,6 @@ def extract_centerline(
         lumen.
     """
     from scipy.sparse.csgraph import dijkstra
-
-    from ..meshes.scene import check_watertight
 
     v = np.asarray(vertices, np.float64)
     f = np.asarray(faces, np.int64)

@@ -18,9 +18,14 @@ import numpy as np
 
 from ..config import AortaConfig, seed_point
 from ..errors import JaxcathError
+from ..meshes.io import detect_units, read_centerline
+from ..meshes.repair import load_mesh_scaled
+from ..meshes.scene import AortaScene
 from ..polyline import arc_length, resample_polyline
 from .aorta import Aorta
 from .builtin import builtin_aorta
+from .centerline import extract_centerline, valve_votes, width_near_start
+from .synthaorta import parse_spec, read_synthaorta
 from .transform import transform_anatomy
 from .vessel_ends import end_faces
 
@@ -77,11 +82,7 @@ class Surface:
 
 def load_surface(spec: str, units: str = "auto") -> Surface:
     """Read a mesh file or ``synthaorta:PATH#N`` into a repaired surface in mm."""
-    from ..meshes.io import detect_units
-
     if spec.startswith("synthaorta:"):
-        from .synthaorta import parse_spec, read_synthaorta
-
         folder, case = parse_spec(spec)
         sa = read_synthaorta(folder, case)
         scale, _, units_msg = detect_units(sa.vertices, units, sa.name)  # the dataset is in mm
@@ -94,7 +95,6 @@ def load_surface(spec: str, units: str = "auto") -> Surface:
             sa.main_path * scale,
             (f"{spec}: SynthAorta case {case}, {len(sa.vertices):,} vertices, {len(sa.faces):,} triangles", units_msg),
         )
-    from ..meshes.repair import load_mesh_scaled
 
     vertices, faces, report, units_msg, scale = load_mesh_scaled(spec, units)
     return Surface(
@@ -178,7 +178,6 @@ def _load(acfg: AortaConfig, mesh: str | None) -> Aorta:
             if spec == "builtin"
             else replace(a, name=anatomy_name(spec), source=spec, notes=(f"built-in aorta, seed {seed}",))
         )
-    from ..meshes.scene import AortaScene
 
     surf = load_surface(spec, acfg.units)
     scene = AortaScene(surf.vertices, surf.faces)  # one ray-casting scene for both checks below
@@ -186,8 +185,6 @@ def _load(acfg: AortaConfig, mesh: str | None) -> Aorta:
     start, end = seed_point("aorta.start", acfg.start), seed_point("aorta.end", acfg.end)
     ends = None  # the vessel ends, where the centre-line search has found them already
     if acfg.centerline:
-        from ..meshes.io import read_centerline
-
         raw = read_centerline(acfg.centerline)
         cl = raw * surf.scale  # the mesh's units, as decided or given (meshes.io.UNIT_MM)
         if arc_length(cl)[-1] < 10.0:
@@ -204,8 +201,6 @@ def _load(acfg: AortaConfig, mesh: str | None) -> Aorta:
             "end -> root), interpolated by a cubic spline"
         )
     else:
-        from .centerline import extract_centerline
-
         res = extract_centerline(
             surf.vertices, surf.faces, start=start, end=end, spacing_mm=acfg.spacing_mm, name=surf.name, caps=surf.caps
         )
@@ -243,8 +238,6 @@ def orient_centerline(scene, centerline: np.ndarray) -> tuple[np.ndarray, str]:
     how : str
         What was decided and why, for the notes.
     """
-    from .centerline import valve_votes, width_near_start
-
     dense = resample_polyline(centerline, 1.0)
     s = arc_length(dense)
     r = scene.inscribed_radius(dense)

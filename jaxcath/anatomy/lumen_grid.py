@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..meshes.scene import AortaScene
+
 __all__ = ["LumenGrid", "voxel_size"]
 
 _MAX_VOXELS = 4_000_000  # keeps occupancy + Dijkstra within a few seconds on 2 cores
@@ -50,8 +52,6 @@ class LumenGrid:
 
     def __init__(self, vertices, faces, cap_faces, h: float):
         import open3d as o3d
-
-        from ..meshes.scene import AortaScene
 
         self._o3d = o3d
         self.scene = AortaScene(vertices, faces)

@@ -26,6 +26,7 @@ import numpy as np
 
 from ..errors import JaxcathError
 from ..meshes.geometry import signed_volume
+from ..meshes.scene import check_watertight
 from ..polyline import arc_length
 
 __all__ = [
@@ -344,8 +345,6 @@ def read_synthaorta(path, case: int, refinement: int = 8, check: bool = True) ->
     main, _ = main_skeleton_path(sk, sr, edges, name)
 
     if check:
-        from ..meshes.scene import check_watertight
-
         check_watertight(vertices, faces, name)
     return SynthAortaCase(
         name=name,

@@ -1,20 +1,31 @@
-"""The run folder of ``jaxcath optimize``: ``optimized.csv``, ``optimized.png``, the grid sweep's
-``scores.csv`` (the first patient's), ``config.toml`` and ``manifest.json`` (see
-``outputs/README.md``). Complete or absent, like every run folder."""
+"""``jaxcath optimize``: actuator lengths optimised continuously per topology (optax), re-evaluated
+exactly beside the best grid designs, and its run folder: ``optimized.csv``, ``optimized.png``,
+the grid sweep's ``scores.csv`` (the first patient's), ``config.toml`` and ``manifest.json``
+(see ``outputs/README.md``). Complete or absent, like every run folder."""
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import datetime as _dt
 import json
+import shlex
 from pathlib import Path
 
 import numpy as np
 
+from .. import runtime
+from ..anatomy.load import load_anatomy
 from ..config import to_toml
-from .rundir import file_hashes, fmt_number, platform_info, versions, write_csv, write_scores
-from .staging import RunFolder
+from ..output.rundir import file_hashes, fmt_number, platform_info, provenance, write_csv, write_scores
+from ..output.staging import RunFolder, claim_run_folder
+from ..report.command_figures import plot_optimized
+from ..report.notes import versions
+from ..study.cohort import expand_patients, patient_names
+from ..study.optimize import run_optimize
+from .common import check_patients, config_arguments, gradient_config, load
 
-__all__ = ["OPTIMIZED_COLUMNS", "write_optimized", "plot_optimized"]
+__all__ = ["OPTIMIZED_COLUMNS", "write_optimized", "add_parser", "run"]
 
 OPTIMIZED_COLUMNS = [
     "topology",
@@ -29,34 +40,6 @@ OPTIMIZED_COLUMNS = [
     "grid_objective",
     "note",
 ]
-
-
-def plot_optimized(trace, grid_objective: dict, final_objective: dict, path: Path) -> None:
-    """Surrogate objective against iteration, one panel per topology (a line per start), with
-    the exact objective of the topology's best grid design (dashed) and of the optimised
-    design after re-evaluation (star)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    tops = list(dict.fromkeys(trace.topology.tolist()))
-    fig = Figure(figsize=(4.0 * len(tops), 3.4), layout="constrained")
-    FigureCanvasAgg(fig)
-    steps = np.arange(trace.objective.shape[0])
-    for n, top in enumerate(tops):
-        ax = fig.add_subplot(1, len(tops), n + 1)
-        for s in np.nonzero(trace.topology == top)[0]:
-            ax.plot(steps, trace.objective[:, s], lw=1.2, label=f"from {trace.start_name[s]}")
-        if top in grid_objective and np.isfinite(grid_objective[top]):
-            ax.axhline(grid_objective[top], color="k", ls="--", lw=1, label="best grid design (exact)")
-        if top in final_objective and np.isfinite(final_objective[top]):
-            ax.plot([steps[-1]], [final_objective[top]], "*", ms=12, color="#c0392b", label="optimised (exact)")
-        ax.set_title(top, fontsize=10)
-        ax.set_xlabel("iteration", fontsize=8)
-        ax.set_ylabel("objective (surrogate; exact marked)", fontsize=8)
-        ax.tick_params(labelsize=7)
-        ax.legend(fontsize=6)
-    fig.suptitle("Continuous actuator lengths: alpha d_p/d_ref + beta theta/theta_ref, normalisers fixed", fontsize=10)
-    fig.savefig(path, dpi=110)
 
 
 def write_optimized(
@@ -97,3 +80,79 @@ def write_optimized(
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2, default=float) + "\n")
 
     return folder.fill(fill)
+
+
+def add_parser(sub) -> None:
+    op = sub.add_parser(
+        "optimize",
+        help="optimise actuator lengths continuously per topology (optax), "
+        "re-evaluated exactly beside the best grid designs",
+    )
+    config_arguments(op, "optimize.steps=20")
+    op.add_argument(
+        "--patients",
+        nargs="+",
+        metavar="SPEC",
+        help="optimise over these patients (as cohort's), their worst case or mean (optimize.aggregate)",
+    )
+    op.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    notes: list[str] = []
+    cfg = gradient_config(load(args), notes, converge=False)
+    check_patients(args.patients or [])
+    for line in notes:
+        print(f"optimize: {line}")
+    runtime.enable_cache()
+    with claim_run_folder(cfg.output.root, cfg.output.run_id, prefix="optimize-") as folder:
+        if args.patients:
+            specs = expand_patients(args.patients)
+            aortas = [
+                dataclasses.replace(load_anatomy(cfg.aorta, mesh=s), name=n)
+                for s, n in zip(specs, patient_names(specs))
+            ]
+        else:
+            aortas = [load_anatomy(cfg.aorta)]
+        for a in aortas:
+            for line in a.notes:
+                print(f"aorta {a.name}: {line}")
+        result = run_optimize(cfg, aortas, log=print)
+        o = cfg.optimize
+        prov = provenance(aortas[0].source, cfg, args.command_line)
+        for a in aortas[1:]:  # every patient's input files
+            prov["inputs"].update(provenance(a.source)["inputs"])
+        extra = {
+            "command": shlex.split(args.command_line),
+            "provenance": prov,
+            "patients": [a.name for a in aortas],
+            "d_ref_mm": [r[0] for r in result.refs],
+            "theta_ref_rad": [r[1] for r in result.refs],
+            "alpha": cfg.score.alpha,
+            "beta": cfg.score.beta,
+            "aggregate": o.aggregate,
+            "steps": o.steps,
+            "learning_rate_mm": o.learning_rate,
+            "starts": o.starts,
+            "sharpness_per_mm": o.sharpness,
+            "smooth_max_rad": o.smooth_max,
+            "surrogate_mesh_resolution_mm": o.mesh_resolution_mm,
+            "penetration_distance": cfg.penetration.distance,
+            "notes": notes,
+            "timings_s": {k: round(float(v), 3) for k, v in result.timings_s.items()},
+        }
+        path = write_optimized(
+            result.rows, result.grid[0], result.trace, result.grid_objective, result.final_objective, folder, extra
+        )
+    print(f"run folder: {path}")
+    print(f"{'topology':<8} {'optimised':<18} {'objective':>9}   {'grid':<14} {'objective':>9}")
+    for r in result.rows:
+        print(
+            f"{r['topology']:<8} {r['name']:<18} {r['objective']:9.4f}   {r['grid_name']:<14} "
+            f"{r['grid_objective']:9.4f}  {r['note']}"
+        )
+    print(
+        f"total {result.timings_s['total']:.1f} s (grid sweep {result.timings_s['grid_sweep']:.1f} s, optimisation "
+        f"{result.timings_s['optimize']:.1f} s, re-evaluation {result.timings_s['re_evaluate']:.1f} s)"
+    )
+    return 0

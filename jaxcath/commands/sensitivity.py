@@ -1,9 +1,12 @@
-"""The run folder of ``jaxcath sensitivity``: ``sensitivity.csv``, ``sensitivity.png`` (a tornado
-chart), the sweep's ``scores.csv``, ``config.toml`` and ``manifest.json`` (see
-``outputs/README.md``). Complete or absent, like every run folder."""
+"""``jaxcath sensitivity``: gradients of d_p, theta and the score with respect to the design and
+the anatomy, by implicit differentiation through the fit, and its run folder:
+``sensitivity.csv``, ``sensitivity.png`` (a tornado chart), the sweep's ``scores.csv``,
+``config.toml`` and ``manifest.json`` (see ``outputs/README.md``). Complete or absent, like
+every run folder."""
 
 from __future__ import annotations
 
+import argparse
 import datetime as _dt
 import json
 import shlex
@@ -12,11 +15,17 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import runtime
 from ..config import to_toml
-from .rundir import file_hashes, fmt_number, platform_info, provenance, versions, write_csv, write_scores
-from .staging import RunFolder
+from ..output.rundir import file_hashes, fmt_number, platform_info, provenance, write_csv, write_scores
+from ..output.staging import RunFolder, claim_run_folder
+from ..report.command_figures import plot_tornado
+from ..report.notes import versions
+from ..study import sweep  # load_aorta, run_sweep through the module: tests replace them
+from ..study.sensitivity import sensitivities
+from .common import config_arguments, gradient_config, load, trust
 
-__all__ = ["SENSITIVITY_COLUMNS", "sensitivity_rows", "write_sensitivity", "plot_tornado"]
+__all__ = ["SENSITIVITY_COLUMNS", "sensitivity_rows", "write_sensitivity", "add_parser", "run"]
 
 SENSITIVITY_COLUMNS = [
     "name",
@@ -55,32 +64,6 @@ def sensitivity_rows(sens) -> list[dict]:
                 }
             )
     return rows
-
-
-def plot_tornado(sens, order: np.ndarray, path: Path, top: int = 8) -> None:
-    """Horizontal bars of each parameter's elasticity of the score, one panel per configuration
-    (the ``top`` first of ``order``), largest magnitude at the top."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    picks = [int(i) for i in order[:top]]
-    ncol = min(4, max(1, len(picks)))
-    nrow = -(-len(picks) // ncol)
-    fig = Figure(figsize=(4.2 * ncol, 3.6 * nrow), layout="constrained")
-    FigureCanvasAgg(fig)
-    for n, c in enumerate(picks):
-        ax = fig.add_subplot(nrow, ncol, n + 1)
-        e = np.where(sens.present[c], np.nan_to_num(sens.elasticity_score[c]), 0.0)
-        idx = [k for k in np.argsort(-np.abs(e)) if sens.present[c, k]][:8][::-1]
-        labels = [sens.parameters[k].replace("components.", "").replace("_mm", "") for k in idx]
-        ax.barh(range(len(idx)), e[idx], color=["#c0392b" if v > 0 else "#2471a3" for v in e[idx]])
-        ax.set_yticks(range(len(idx)), labels, fontsize=7)
-        ax.axvline(0, color="k", lw=0.6)
-        ax.set_title(f"{sens.names[c]}  (score {sens.score[c]:.3f})", fontsize=9)
-        ax.set_xlabel("elasticity of the score, (p/S) dS/dp", fontsize=7)
-        ax.tick_params(axis="x", labelsize=7)
-    fig.suptitle("Sensitivity of eq. (11)'s score (normalisers fixed); red: increasing p worsens it", fontsize=10)
-    fig.savefig(path, dpi=110)
 
 
 def write_sensitivity(result, sens, folder: RunFolder, argv: list[str], notes: list[str]) -> Path:
@@ -123,3 +106,44 @@ def write_sensitivity(result, sens, folder: RunFolder, argv: list[str], notes: l
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
 
     return folder.fill(fill)
+
+
+def add_parser(sub) -> None:
+    se = sub.add_parser(
+        "sensitivity",
+        help="gradients of d_p, theta and the score with respect to the design "
+        "and the anatomy, by implicit differentiation through the fit",
+    )
+    config_arguments(se, "design.only=mvmif-20-10")
+    se.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    notes: list[str] = []
+    cfg = gradient_config(load(args), notes)
+    for line in notes:
+        print(f"sensitivity: {line}")
+    runtime.enable_cache()
+    with claim_run_folder(cfg.output.root, cfg.output.run_id, prefix="sensitivity-") as folder:
+        aorta = sweep.load_aorta(cfg)
+        for line in aorta.notes:
+            print(f"aorta: {line}")
+        result = sweep.run_sweep(cfg, aorta, log=print)
+        sens = sensitivities(result)
+        path = write_sensitivity(result, sens, folder, shlex.split(args.command_line), notes)
+    print(f"run folder: {path}")
+    print(
+        f"gradients of {len(sens.names)} configurations x {len(sens.parameters)} parameters in "
+        f"{sens.seconds:.1f} s (fit {result.timings_s['fit']:.1f} s); d_ref {sens.d_ref:.3f} mm, "
+        f"theta_ref {sens.theta_ref:.3f} rad"
+    )
+    order = np.argsort(np.where(np.isfinite(sens.score), sens.score, np.inf), kind="stable")
+    print(f"{'name':<16} {'score':>7}  largest elasticities of the score")
+    for c in order[:10]:
+        e = np.where(sens.present[c], np.nan_to_num(sens.elasticity_score[c]), 0.0)
+        top = np.argsort(-np.abs(e))[:3]
+        print(
+            f"{sens.names[c]:<16} {sens.score[c]:7.4f}  "
+            + ", ".join(f"{sens.parameters[k].replace('components.', '')} {e[k]:+.2f}" for k in top)
+        )
+    return trust([result])

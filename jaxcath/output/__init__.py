@@ -1,19 +1,16 @@
-"""What a study leaves behind: claimed run folders written block by block (the result store),
-cohort folders, figures, VTK files, the catheter mesh export, and reading a run back.
+"""What a study leaves on disk: claimed run folders (staging, then renamed into place), the
+result store written block by block, a run folder's files and manifest, reading a run back,
+and the catheter mesh export. The drawings in them are :mod:`jaxcath.report`'s; the per-command
+folders (cohort, sensitivity, optimize) are written next to their commands (:mod:`jaxcath.commands`).
 """
 
-from .cohort import plot_cohort, run_cohort_folder, write_cohort
 from .export import export_mesh, verify_run
 from .load import load_run
 from .rundir import trajectory_arrays, write_run
 from .staging import RunFolder, claim_run_folder, new_run_id
 from .store import ResultStore, open_store
-from .vtk_files import write_vtk_files
 
 __all__ = [
-    "plot_cohort",
-    "run_cohort_folder",
-    "write_cohort",
     "export_mesh",
     "verify_run",
     "load_run",
@@ -24,5 +21,4 @@ __all__ = [
     "new_run_id",
     "ResultStore",
     "open_store",
-    "write_vtk_files",
 ]

@@ -10,15 +10,22 @@ is one line; nothing is written.
 
 from __future__ import annotations
 
+import difflib
 import json
 import zipfile
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 
+from ..catheter.design import enumerate_configurations, pack_designs
+from ..catheter.mesh import mesh_template, pose_mesh
+from ..config import load_config
 from ..errors import JaxcathError, one_line
 from ..meshes.vtk_xml import write_vtp
+from .rundir import verify_files
 from .staging import STAGING_PREFIX, is_live
+from .store import read_store
 
 __all__ = ["export_mesh", "verify_run"]
 
@@ -42,8 +49,6 @@ EXPORT_SUFFIXES = (".ply", ".stl", ".vtp", ".glb")
 def verify_run(run: Path) -> dict:
     """Check that ``run`` is a finished run folder whose files match its manifest; return the
     manifest. Raises a one-line :class:`JaxcathError` otherwise."""
-    from .rundir import verify_files
-
     run = Path(run)
     if not run.is_dir():
         raise JaxcathError(f"'{run}' is not a run folder (no such folder)")
@@ -100,8 +105,6 @@ def _load_arrays(traj: Path) -> dict[str, np.ndarray]:
 def _load_store(run: Path) -> dict[str, np.ndarray]:
     """The arrays export needs from a run without ``trajectories.npz``: ``results.zarr`` and the
     centre line (a catheter's proximal end is its position's centre-line point)."""
-    from .store import read_store
-
     attrs, grids = read_store(run / "results.zarr")
     try:
         cl = np.loadtxt(run / "aorta_centerline.csv", delimiter=",", skiprows=1, ndmin=2)
@@ -141,12 +144,7 @@ def export_mesh(run: Path, name: str, position: int, output: Path) -> Path:
         ``.ply``, ``.stl``, ``.vtp`` (VTK XML PolyData, for ParaView and 3D Slicer) or ``.glb``
         (binary glTF) file.
     """
-    import jax.numpy as jnp
-    import trimesh
-
-    from ..catheter.design import enumerate_configurations, pack_designs
-    from ..catheter.mesh import mesh_template, pose_mesh
-    from ..config import load_config
+    import trimesh  # heavy: imported when a mesh is exported (import jaxcath does not load it)
 
     run, output = Path(run), Path(output)
     suffix = output.suffix.lower()
@@ -159,8 +157,6 @@ def export_mesh(run: Path, name: str, position: int, output: Path) -> Path:
     z = _load_arrays(run / "trajectories.npz") if (run / "trajectories.npz").is_file() else _load_store(run)
     names = [str(n) for n in z["names"]]
     if name not in names:
-        import difflib
-
         hint = difflib.get_close_matches(name, names, n=1)
         raise JaxcathError(
             f"--name: no configuration '{name}' in {run}" + (f" (did you mean '{hint[0]}'?)" if hint else "")

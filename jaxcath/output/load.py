@@ -17,9 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ..anatomy.aorta import Aorta
+from ..config import load_config
 from ..errors import JaxcathError
 from ..fit.solution import STATUS_NAMES
 from ..study.blocks import concat_blocks, from_grids
+from ..study.stages import sweep_designs
+from ..study.sweep import result_from_blocks
 from .rundir import status_key, verify_files
 from .staging import STAGING_PREFIX
 from .store import STORE_NAME, read_store
@@ -46,12 +50,7 @@ def load_run(folder: str | Path, verify: bool = True):
         ``cfg``, ``batch``, ``aorta``, every problem's solution and status, ``scores``;
         ``timings_s`` and the lane counts from ``manifest.json``.
     """
-    import trimesh
-
-    from ..anatomy.aorta import Aorta
-    from ..config import load_config
-    from ..study.stages import sweep_designs
-    from ..study.sweep import result_from_blocks
+    import trimesh  # heavy: imported when a run is read back (import jaxcath does not load it)
 
     folder = Path(folder)
     if folder.name.startswith(STAGING_PREFIX):

@@ -13,27 +13,31 @@ from __future__ import annotations
 import csv
 import datetime as _dt
 import functools
-import hashlib
 import json
 import os
 import platform
 import shutil
+import subprocess
 import time
-from importlib import metadata
+import zipfile
 from pathlib import Path
 
+import jax
 import numpy as np
 
+from ..anatomy.synthaorta import parse_spec
 from ..catheter.design import Configuration
 from ..config import to_toml
 from ..errors import JaxcathError
 from ..fit.runner import default_workers
 from ..fit.solution import STATUS_NAMES
-from ..study.blocks import GRID_FIELDS, BlockResult, grid_slots, positions_padded, to_grids
-from ..study.estimate import keeps_points
+from ..report import html
+from ..report.notes import trust_note, versions
+from ..report.vtk_files import write_vtk_files
+from ..study.blocks import GRID_FIELDS, BlockResult, block_ranges, grid_slots, positions_padded, to_grids
+from ..study.estimate import estimate_run_folder, keeps_points
 from .staging import RunFolder, claim_run_folder, write_error
-from .store import STORE_NAME, ResultStore, sweep_fingerprint, tree_hash
-from .vtk_files import write_vtk_files
+from .store import STORE_NAME, ResultStore, sha256_file, sweep_fingerprint, tree_hash
 
 SCORE_COLUMNS = [
     "rank",
@@ -48,16 +52,6 @@ SCORE_COLUMNS = [
     "problems_failed",
     "note",
 ]
-
-
-def versions() -> dict[str, str]:
-    out = {"python": platform.python_version()}
-    for pkg in ("jaxcath", "jax", "jaxlib", "numpy", "scipy", "trimesh", "open3d", "matplotlib", "optax"):
-        try:
-            out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            pass
-    return out
 
 
 def trajectory_arrays(result, points: bool = True) -> dict[str, np.ndarray]:
@@ -78,8 +72,6 @@ def trajectory_arrays(result, points: bool = True) -> dict[str, np.ndarray]:
 def write_result_store(result, folder: Path) -> None:
     """``results.zarr`` of a result computed in memory (a library call of ``run_sweep`` without
     a store), block by block as a streamed sweep writes it."""
-    from ..study.blocks import block_ranges
-
     arrays = trajectory_arrays(result, points=False)
     bc, (C, K) = result.cfg.output.block_configs, result.batch.actuator_length.shape
     store = ResultStore(
@@ -99,8 +91,6 @@ def write_result_store(result, folder: Path) -> None:
 def save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
     """``numpy.savez_compressed`` with fixed member dates: the same arrays give the same bytes
     (numpy stamps each member with the current time), so runs can be compared file by file."""
-    import zipfile
-
     with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, allowZip64=True) as zf:
         for name, a in arrays.items():
             info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
@@ -177,8 +167,6 @@ def write_run(
     try:
         return folder.fill(lambda staging, name: write_contents(result, staging, name, figures, command))
     except OSError as exc:  # a full disk, a lost permission: one line (the folder is discarded or kept)
-        from ..study.estimate import estimate_run_folder
-
         err = write_error(exc, folder.staging, estimate_run_folder(result.cfg, result.aorta))
         if err is None:
             raise
@@ -213,7 +201,7 @@ def _removed_on_failure(write):
 def write_contents(result, tmp: Path, run_id: str, figures: bool, command: str = "", patients: int = 1) -> None:
     """Everything of a run folder into ``tmp`` (not committed: :func:`write_run` does that);
     ``patients``: the size of the cohort this folder is one patient of (:func:`keeps_trajectories`)."""
-    import trimesh
+    import trimesh  # heavy: imported when the folder is written (import jaxcath does not load it)
 
     t0 = time.perf_counter()
     write_scores(result, tmp / "scores.csv")
@@ -239,15 +227,14 @@ def write_contents(result, tmp: Path, run_id: str, figures: bool, command: str =
     timings["write"] = time.perf_counter() - t0
     if figures:
         t1 = time.perf_counter()
-        from .report import make_figures
+        # matplotlib (about 1 s to import) loads only when a folder's PNGs are drawn
+        from ..report import run_figures
 
-        make_figures(result, tmp, top=result.cfg.output.top)
+        run_figures.make_figures(result, tmp, top=result.cfg.output.top)
         timings["figures"] = time.perf_counter() - t1
         t1 = time.perf_counter()
-        from .report_html import write_report
-
         stages = {**{k: v for k, v in timings.items() if k != "total"}, "sweep": result.timings_s["total"]}
-        write_report(result, tmp, timings=stages)  # report.html: one self-contained page, offline
+        html.write_report(result, tmp, timings=stages)  # report.html: one self-contained page, offline
         timings["report"] = time.perf_counter() - t1
     timings["sweep"] = result.timings_s["total"]
     timings["total"] = result.timings_s["total"] + (time.perf_counter() - t0)
@@ -284,20 +271,6 @@ def write_contents(result, tmp: Path, run_id: str, figures: bool, command: str =
 
 def status_key(status_name: str) -> str:  # "iteration limit" -> "iteration_limit"
     return status_name.replace(" ", "_").replace("-", "_")
-
-
-def trust_note(result) -> str:
-    """One line on whether the ranking can be trusted (empty when it can): configurations with
-    non-finite or infeasible fits are not ranked (see :func:`~jaxcath.study.score.score_configurations`)."""
-    s = result.scores
-    bad = np.nonzero(s.problems_failed > 0)[0]
-    if len(bad) == 0:
-        return ""
-    names = ", ".join(str(result.batch.names[i]) for i in bad[:3]) + (", ..." if len(bad) > 3 else "")
-    return (
-        f"{len(bad)} of {result.batch.n_configs} configurations ({names}) have non-finite or infeasible "
-        f"fits ({int(s.problems_failed.sum())} problems) and are not ranked"
-    )
 
 
 def write_csv(path: Path, columns: list[str], rows: list[dict]) -> None:
@@ -359,22 +332,11 @@ def fmt_number(x) -> str:
     return f"{float(x):.6g}" if np.isfinite(x) else "nan"
 
 
-def sha256_file(path: Path) -> str:
-    """Hex SHA-256 of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def input_files(source: str, cfg=None) -> list[Path]:
     """The files an anatomy was read from: a mesh file (and ``aorta.centerline``'s file), or a
     SynthAorta case's node, skeleton and connectivity files; none for the built-in aorta."""
     files: list[Path] = []
     if source.startswith("synthaorta:"):
-        from ..anatomy.synthaorta import parse_spec
-
         try:
             folder, n = parse_spec(source)
         except Exception:  # a spec the loader took has parsed before; never fail a finished run on this
@@ -404,8 +366,6 @@ def provenance(source: str, cfg=None, command: str = "") -> dict:
 
 
 def _git_commit() -> dict:
-    import subprocess
-
     src = Path(__file__).resolve().parents[2]
     if not (src / ".git").exists():
         return {}
@@ -437,12 +397,8 @@ def platform_info(cfg) -> dict:
 
 
 def _device_count() -> int:
-    import jax
-
     return len(jax.local_devices())
 
 
 def _backend() -> str:
-    import jax
-
     return jax.default_backend()

@@ -29,6 +29,7 @@ Writing the store or a marker into a full disk (or one that lost its permission)
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import itertools
 import json
@@ -37,8 +38,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import to_toml
 from ..errors import JaxcathError, one_line
 from ..study.blocks import GRID_FIELDS, trailing_shape
+from ..study.estimate import estimate_run_folder
 from .staging import RESUME_DIR, write_error
 
 __all__ = [
@@ -97,10 +100,6 @@ def fsync_paths(paths) -> None:
 def sweep_fingerprint(cfg, aorta) -> str:
     """SHA-256 of what decides a sweep's results: the resolved configuration without its
     ``output`` table (where results go, figures, progress bars) and the anatomy's arrays."""
-    import dataclasses
-
-    from ..config import to_toml
-
     h = hashlib.sha256(to_toml(dataclasses.replace(cfg, output=type(cfg.output)())).encode())
     _hash_anatomy(h, aorta)
     return h.hexdigest()
@@ -125,7 +124,6 @@ def open_store(folder: Path, cfg, key: str = "output.run_id", restart: bool = Fa
     """The ``store`` argument of :func:`~jaxcath.study.sweep.run_sweep` for a run folder being
     written: it opens (or, resuming, reopens) ``folder/results.zarr``; ``restart``: a store of
     another sweep there starts afresh instead of being refused (:class:`RunState`)."""
-    from ..study.estimate import estimate_run_folder
 
     def make(aorta, names, J, K, block_configs):
         return ResultStore(
@@ -145,10 +143,17 @@ def open_store(folder: Path, cfg, key: str = "output.run_id", restart: bool = Fa
     return make
 
 
+def sha256_file(path: Path) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
 def tree_hash(folder: Path) -> str:
     """SHA-256 over a folder's files (relative path and content, sorted): one hash for a Zarr store."""
-    from .rundir import sha256_file
-
     h = hashlib.sha256()
     for f in sorted(p for p in Path(folder).rglob("*") if p.is_file()):
         h.update(f.relative_to(folder).as_posix().encode() + b"\0" + sha256_file(f).encode() + b"\n")
@@ -373,16 +378,12 @@ class ResultStore:
 
     def checksums(self, k: int) -> dict[str, str | None]:
         """SHA-256 of each of block ``k``'s chunk files (None: no file, a chunk of fill values)."""
-        from .rundir import sha256_file
-
         return {
             rel: sha256_file(self.path / rel) if (self.path / rel).is_file() else None for rel in self.chunk_files(k)
         }
 
     def verify(self, k: int, record: dict) -> str:
         """Why block ``k``'s chunk files are not those its marker ``record`` recorded, or ''."""
-        from .rundir import sha256_file
-
         want = record.get("chunks")
         if not isinstance(want, dict):
             return "its marker records no checksums (an older jaxcath wrote it)"

@@ -26,9 +26,11 @@ import matplotlib
 import numpy as np
 from matplotlib.figure import Figure  # no pyplot: drawing changes no backend (a notebook's stays)
 from matplotlib.lines import Line2D
-from matplotlib.patches import Patch
 from matplotlib.ticker import MaxNLocator
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+from .families import _FAMILY_COLORS, _OTHER_COLOR, FAMILY_LABELS, LABELLED_MAX, family_handles, score_order
+from .score_chart import plot_scores_large
 
 __all__ = [
     "FAMILY_LABELS",
@@ -39,14 +41,6 @@ __all__ = [
     "plot_aorta_3d",
     "plot_profiles",
 ]
-
-#: Legend text of each configuration family.
-FAMILY_LABELS = {
-    1: "family 1: f-i-v-actuators",
-    2: "family 2: f-i-actuators-v-actuators",
-}
-_FAMILY_COLORS = {1: "tab:blue", 2: "tab:orange"}
-_OTHER_COLOR = "tab:gray"
 
 #: Projected size of one unit of a normalised Axes3D box (elev=0, ortho),
 #: times the box-aspect norm, as a fraction of the axes side (matplotlib 3.8+).
@@ -61,42 +55,6 @@ def _prepare_path(path: str | os.PathLike) -> Path:
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     return p
-
-
-def family_handles(families) -> list:
-    """Legend patches for the families present (one ``other`` patch for any unknown family)."""
-    present = sorted({int(f) for f in np.asarray(families).reshape(-1).tolist()})
-    handles = [Patch(color=_FAMILY_COLORS[f], label=FAMILY_LABELS[f]) for f in present if f in FAMILY_LABELS]
-    if any(f not in FAMILY_LABELS for f in present):
-        handles.append(Patch(color=_OTHER_COLOR, label="other"))
-    return handles
-
-
-def _labelled_max() -> int:
-    from .score_chart import LABELLED_MAX
-
-    return LABELLED_MAX
-
-
-def score_order(scores: Sequence[float]) -> np.ndarray:
-    """Order in which configurations are drawn: ascending score, NaN last.
-
-    Parameters
-    ----------
-    scores : array_like, shape (C,)
-        Score of each configuration (lower is better). NaN marks a
-        configuration without a valid score.
-
-    Returns
-    -------
-    numpy.ndarray, shape (C,), int
-        Indices into ``scores``, best (lowest) first; NaN entries come last in
-        their original order. The sort is stable, so ties keep input order.
-    """
-    s = np.asarray(scores, dtype=float).reshape(-1)
-    key = np.where(np.isnan(s), np.inf, s)
-    # Stable sort on (isnan, value) so that +inf scores still precede NaN.
-    return np.lexsort((key, np.isnan(s))).astype(int)
 
 
 def plot_scores(
@@ -128,7 +86,7 @@ def plot_scores(
     The figure is 22 x 6 in at 150 dpi so that about 110 rotated tick labels
     remain legible. Beyond 150 configurations the best 40 get labelled bars and
     the rest are drawn as a distribution per family
-    (:func:`~jaxcath.output.score_chart.plot_scores_large`).
+    (:func:`~jaxcath.report.score_chart.plot_scores_large`).
     """
     names = [str(n) for n in names]
     fam = np.asarray(families).reshape(-1)
@@ -138,9 +96,7 @@ def plot_scores(
             f"names, families and scores must have the same length, got {len(names)}, {fam.size}, {s.size}"
         )
     out = _prepare_path(path)
-    if s.size > _labelled_max():
-        from .score_chart import plot_scores_large
-
+    if s.size > LABELLED_MAX:
         plot_scores_large(names, fam, s, out, title)
         return
     order = score_order(s)

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..polyline import arc_length
 from .figures import plot_aorta_3d, plot_profiles, plot_scores
+from .profiles import positions_mm, problem_bending
 
 #: File names of the figures in a run folder.
 FIGURES = ("scores.png", "aorta_3d.png", "profiles.png")
@@ -20,22 +20,6 @@ def _catheters_at(result, ci: int, label: str, color: str, n: int = 4) -> list[d
     picks = rows[np.unique(np.linspace(0, len(rows) - 1, n).round().astype(int))]
     # same label: the legend shows it once; points recomputed from the solutions
     return [{"label": label, "color": color, "points": p} for p in result.catheter_points(picks)]
-
-
-def problem_bending(result) -> np.ndarray:
-    """(N,) rad: the bending each problem needs, ``max_k |w_k| L_k`` over its actuators
-    (``w`` (N, K, 2) in 1/mm, ``L`` (C, K) mm; 0 for a catheter without actuators)."""
-    w = np.asarray(result.w, float)
-    if w.size == 0:
-        return np.zeros(len(result.c))
-    kappa = np.nan_to_num(np.hypot(w[..., 0], w[..., 1]))
-    return np.max(kappa * np.asarray(result.batch.actuator_length, float)[result.c], axis=1, initial=0.0)
-
-
-def positions_mm(result) -> np.ndarray:
-    """(N,) mm: arc length of each problem's proximal end q_j along the centre line."""
-    s = arc_length(np.asarray(result.aorta.centerline, float))
-    return s[np.asarray(result.j, int)] if len(result.j) else np.zeros(0)
 
 
 def make_figures(result, folder: Path, top: int = 5) -> list[Path]:

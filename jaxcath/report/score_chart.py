@@ -1,7 +1,7 @@
 """The score chart of a large sweep: the best configurations labelled, the rest as a distribution.
 
 Beyond about 150 configurations one labelled bar per configuration is unreadable (1,001 labels
-overlap), so :func:`~jaxcath.output.figures.plot_scores` hands large sweeps here: the ``top``
+overlap), so :func:`~jaxcath.report.figures.plot_scores` hands large sweeps here: the ``top``
 best as labelled bars, and every ranked configuration's score as a distribution per family
 (a box with its quartiles and a strip of points), with the counts and the unscored ones named.
 """
@@ -11,12 +11,9 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
-from .figures import _FAMILY_COLORS, _OTHER_COLOR, family_handles, score_order
+from .families import _FAMILY_COLORS, _OTHER_COLOR, LABELLED_MAX, family_handles, score_order
 
 __all__ = ["LABELLED_MAX", "plot_scores_large"]
-
-#: Up to this many configurations every one gets a labelled bar.
-LABELLED_MAX = 150
 
 
 def plot_scores_large(
@@ -25,7 +22,7 @@ def plot_scores_large(
     """Two panels: the ``top`` best configurations as labelled bars, and the scores of all of
     them per family (box and strip); NaN scores are counted in the panel's title.
 
-    Parameters as :func:`~jaxcath.output.figures.plot_scores` (already checked), ``out`` a Path.
+    Parameters as :func:`~jaxcath.report.figures.plot_scores` (already checked), ``out`` a Path.
     """
     order = score_order(s)
     finite = np.isfinite(s)

@@ -29,9 +29,12 @@ from pathlib import Path
 import numpy as np
 
 from ..anatomy.load import anatomy_name, load_anatomy
+from ..anatomy.synthaorta import available_cases, resolve_dataset
 from ..config import SweepConfig
-from ..errors import JaxcathError
+from ..errors import JaxcathError, one_line
 from ..meshes.io import MESH_EXTENSIONS as MESH_SUFFIXES
+from .stages import auto_size_classes
+from .sweep import run_sweep, stage_progress
 
 __all__ = [
     "CohortTable",
@@ -66,8 +69,6 @@ def expand_patients(specs: list[str]) -> list[str]:
     out: list[str] = []
     for spec in specs:
         if spec.startswith("synthaorta:") and not re.search(r"#\s*\d+\s*$", spec):
-            from ..anatomy.synthaorta import available_cases, resolve_dataset
-
             folder = resolve_dataset(spec[len("synthaorta:") :])
             cases = available_cases(folder)
             if not cases:
@@ -118,8 +119,6 @@ def cohort_config(cfg: SweepConfig, n_patients: int) -> SweepConfig:
     """The configuration each of a cohort's patients runs: ``fit.size_classes=0`` resolved for
     the whole cohort (:func:`~jaxcath.study.stages.auto_size_classes`), so every patient of a
     large cohort gets the faster classes and its folder's ``config.toml`` says which."""
-    from .stages import auto_size_classes
-
     if cfg.fit.size_classes:
         return cfg
     return dataclasses.replace(cfg, fit=dataclasses.replace(cfg.fit, size_classes=auto_size_classes(cfg, n_patients)))
@@ -152,8 +151,6 @@ def load_patient(cfg: SweepConfig, spec: str, name: str, progress: bool | None =
     """Patient ``spec``'s anatomy named ``name``, and the configuration that reruns that
     patient alone (:func:`patient_config`). ``progress``: a one-step bar (default
     ``output.progress``)."""
-    from .sweep import stage_progress
-
     with stage_progress(
         f"{name}: loading the anatomy (units, repair, centre line)",
         cfg.output.progress if progress is None else progress,
@@ -165,8 +162,6 @@ def load_patient(cfg: SweepConfig, spec: str, name: str, progress: bool | None =
 def load_failure(exc: Exception) -> str:
     """The one-line reason a patient's anatomy could not be loaded: a
     :class:`~jaxcath.errors.JaxcathError`'s message, or an unexpected error named as such."""
-    from ..errors import one_line
-
     if isinstance(exc, JaxcathError):
         return str(exc)
     return f"unexpected {type(exc).__name__} while loading it ({one_line(exc, 160)}); please report it"
@@ -233,8 +228,6 @@ def run_cohort(cfg: SweepConfig, specs: list[str], log=print):
     Returns the list of :class:`~jaxcath.study.sweep.SweepResult` (one per patient, in order), with
     unique patient names.
     """
-    from .sweep import run_sweep
-
     check_cohort_config(cfg, len(specs))
     cfg = cohort_config(cfg, len(specs))
     loaded: list = []

@@ -48,6 +48,7 @@ from .score import normalisers
 from .sdf import build_sdf, sdf_penetration
 from .sensitivity import config_rows, gather_problems, pose_through_fit, segment_distance
 from .stages import build_problems, design_space_pads, fix_roll, make_solver, neighbour_pass, solve_starts
+from .sweep import run_study
 
 __all__ = [
     "topology",
@@ -335,8 +336,6 @@ def run_optimize(cfg: SweepConfig, aortas: list[Aorta], log=print) -> OptimizeRu
     """The grid sweep, the continuous optimisation of every topology, and the exact
     re-evaluation of the optimised designs beside each topology's best grid design."""
     import dataclasses
-
-    from .sweep import run_study
 
     t0 = time.perf_counter()
     timings = {}

@@ -25,9 +25,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..anatomy.aorta import Aorta
-from ..catheter.design import Configuration, DesignBatch, enumerate_configurations, pack_designs
+from ..catheter.design import Configuration, DesignBatch, enumerate_configurations, make_configuration, pack_designs
 from ..catheter.kinematics import canonical_roll, chain_points
-from ..catheter.mesh import MeshBatch
+from ..catheter.mesh import MeshBatch, mesh_template
 from ..config import SweepConfig
 from ..errors import JaxcathError
 from ..fit.initial import START_KINDS, geometric_starts, neighbour_starts, positions
@@ -36,6 +36,7 @@ from ..fit.runner import LaneSolver
 from ..fit.solution import FitOptions, LaneResult, usable
 from ..meshes.scene import Penetration, check_watertight
 from ..polyline import arc_length
+from .estimate import count_configurations, design_lengths
 from .penetration import penetrate
 from .score import Scores, failed_problems, score_configurations
 
@@ -206,8 +207,6 @@ def auto_size_classes(cfg: SweepConfig, patients: int = 1) -> int:
     ignored) times the patients holds 1,000 configurations or more, else 1 (each class costs
     one compile, about 12-25 s cold, 3-4 s cached; on the paper's study 3 classes make the fit
     1.24x faster, on 1,001 three-actuator configurations 1.6x)."""
-    from .estimate import count_configurations
-
     n = count_configurations(cfg.components, replace(cfg.design, only=""))
     return 3 if n * max(1, patients) >= 1000 else 1
 
@@ -225,8 +224,6 @@ def size_classes(cfg: SweepConfig, batch, centerlines, T: int, longest: float) -
     runs in the same program, with the same bits, whichever subset a sweep holds. Shorter
     catheters then skip most padding: each (point, window point) pair costs the same.
     """
-    from .estimate import design_lengths
-
     d = cfg.design
     n = cfg.fit.size_classes or auto_size_classes(cfg)
     P_full = batch.sample_part.shape[1]
@@ -255,10 +252,6 @@ def design_space_pads(cfg: SweepConfig, mesh_resolution_mm: float | None = None)
     family 1 with every actuator at the longest length, has the most of each."""
     import dataclasses
     import math
-
-    from ..catheter.design import make_configuration
-    from ..catheter.mesh import mesh_template
-    from .estimate import count_configurations
 
     d = cfg.design
     space = dataclasses.replace(d, only="")
