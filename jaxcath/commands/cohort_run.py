@@ -79,7 +79,7 @@ def solve_patient(
     cfg, spec: str, name: str, root: str | Path, anatomy: str = "", load_s: float = 0.0
 ) -> PatientRun | None:
     """Patient ``spec``'s sweep, streamed block by block into ``root/.tmp-<name>``
-    (:mod:`.store`, resumable); ``None`` when its folder ``root/<name>`` is complete already.
+    (:mod:`jaxcath.output.store`, resumable); ``None`` when its folder ``root/<name>`` is complete already.
 
     ``anatomy``: the
     file :func:`check_patient` kept the loaded anatomy in (read, and removed once solved; loaded

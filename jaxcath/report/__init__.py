@@ -3,9 +3,9 @@ self-contained HTML reports, the VTK files for ParaView and 3D Slicer, and the f
 cohort, sensitivity and optimize folders. Every function draws from a result into a folder it
 is given; claiming, staging and committing that folder is :mod:`jaxcath.output`'s job.
 
-The PNG modules (:mod:`.figures`, :mod:`.run_figures`, :mod:`.score_chart`,
-:mod:`.families`) import matplotlib (about 1 s) at their top: import them by name when drawing;
-this package does not, so ``import jaxcath`` does not load matplotlib.
+The PNG modules (:mod:`.figures`, :mod:`.run_figures`, :mod:`.score_chart`) import matplotlib
+(about 1 s) at their top: import them by name when drawing; this package does not, so
+``import jaxcath`` does not load matplotlib.
 """
 
 from .command_figures import plot_cohort, plot_optimized, plot_tornado

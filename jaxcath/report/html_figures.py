@@ -149,7 +149,7 @@ def decimate_surface(vertices: np.ndarray, faces: np.ndarray, max_faces: int = M
 
 
 #: Catheter points are recomputed in batches of this many problems: the shape the PNG figures
-#: ask for (:func:`~jaxcath.output.report.make_figures`, 4 positions a configuration), so the
+#: ask for (:func:`~jaxcath.report.run_figures.make_figures`, 4 positions a configuration), so the
 #: compiled program is shared (a new batch size compiles again, about 2 s).
 _POINTS_BATCH = 4
 

@@ -297,7 +297,7 @@ def exact_objective(results, refs, alpha: float, beta: float, how: str) -> tuple
 class OptimizeRun(NamedTuple):
     """What ``jaxcath optimize`` found: ``grid`` (the grid sweep's results, one per patient),
     ``refs`` per patient (d_ref mm, theta_ref rad), ``trace`` (:class:`Trace`), ``rows`` (one
-    dict per topology, :data:`~jaxcath.output.optimized.OPTIMIZED_COLUMNS`), ``grid_objective``
+    dict per topology, :data:`~jaxcath.commands.optimize.OPTIMIZED_COLUMNS`), ``grid_objective``
     and ``final_objective`` per topology (exact), ``timings_s``."""
 
     grid: list

@@ -234,8 +234,9 @@ def run_sweep(
     remote : callable, optional
         ``remote(todo, progress)`` has the blocks ``todo`` (indices) solved elsewhere and written
         into the store, and returns their records ``{k: record}`` when all are
-        (:func:`jaxcath.output.cluster.block_runner`: Dask tasks); they are then read back. Needs ``store``. This
-        process then neither compiles the solver nor builds the ray-casting scene.
+        (:func:`jaxcath.commands.sweep.block_runner`: tasks on an :class:`~jaxcath.execute.Executor`,
+        a Dask cluster); they are then read back. Needs ``store``. This process then neither
+        compiles the solver nor builds the ray-casting scene.
     """
     t_start = time.perf_counter()
     aorta = aorta if aorta is not None else load_aorta(cfg)
