@@ -2,10 +2,10 @@
 
 :func:`run_cohort` runs the study on each patient (:func:`~jaxcath.study.sweep.run_sweep`,
 the same compiled program for every patient of a size class), and
-:func:`~jaxcath.commands.cohort_folder.write_cohort` writes one folder holding each patient's complete run folder and the
-cohort table ``cohort.csv``: each configuration's eq. (11) score per patient, its mean and its
-worst case, and the configuration a manufacturer would pick for the whole group
-(:mod:`jaxcath.commands.cohort_folder` writes it).
+:func:`~jaxcath.commands.cohort_folder.write_cohort` writes one folder holding each patient's
+complete run folder and the cohort table ``cohort.csv``: each configuration's eq. (11) score
+per patient, its mean and its worst case, and the configuration a manufacturer would pick for
+the whole group.
 
 The pick is the configuration with the best (lowest) worst-case score over the patients that
 every patient can take (a score in each), ties broken by the mean: one catheter that is
