@@ -120,7 +120,7 @@ def _branch_openings(lumen: LumenGrid, main: np.ndarray, branch_paths: list[np.n
     up to the junction; it is taken to leave where it first lies farther from the main path
     than the local main radius.
     """
-    from scipy.spatial import cKDTree
+    from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]  (compiled, no stub)
 
     p = lumen.centres[main]
     s = arc_length(_smooth(p, 2.0))  # smoothed: a raw voxel path is ~8% longer (staircase)

@@ -51,17 +51,16 @@ class LumenGrid:
     def __init__(self, vertices, faces, cap_faces, h: float):
         import open3d as o3d
 
-        from ..meshes.scene import AortaScene
+        from ..meshes.scene import AortaScene, o3d_tensor
 
-        self._o3d = o3d
         self.scene = AortaScene(vertices, faces)
         wall = np.ones(len(faces), bool)
         wall[cap_faces] = False
         if not wall.any():
             wall[:] = True
         mesh = o3d.t.geometry.TriangleMesh()
-        mesh.vertex.positions = o3d.core.Tensor(np.asarray(vertices, np.float32))
-        mesh.triangle.indices = o3d.core.Tensor(np.asarray(faces, np.int32)[wall])
+        mesh.vertex.positions = o3d_tensor(np.asarray(vertices, np.float32))
+        mesh.triangle.indices = o3d_tensor(np.asarray(faces, np.int32)[wall])
         self.wall = o3d.t.geometry.RaycastingScene()
         self.wall.add_triangles(mesh)
 
@@ -81,7 +80,9 @@ class LumenGrid:
         """(n,) distance (mm) from points (n, 3) mm to the nearest wall triangle."""
         if len(points) == 0:
             return np.zeros(0)
-        pts = self._o3d.core.Tensor(np.ascontiguousarray(points, np.float32))
+        from ..meshes.scene import o3d_tensor
+
+        pts = o3d_tensor(np.ascontiguousarray(points, np.float32))
         return self.wall.compute_distance(pts).numpy().astype(np.float64)
 
     def graph(self, power: float = 2.0):

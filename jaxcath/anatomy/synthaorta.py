@@ -259,6 +259,8 @@ def main_skeleton_path(
                 best = (score, p, length)
             if best_len is None or length > best_len[0]:
                 best_len = (length, p)
+    if best is None or best_len is None:  # a single node: no leaf-to-leaf path at all
+        raise JaxcathError(f"{name}: the skeleton has fewer than two leaves ({k} nodes)")
     _, p, length = best
     longest = {best_len[1][0], best_len[1][-1]} == {p[0], p[-1]}
     s = arc_length(points[p])

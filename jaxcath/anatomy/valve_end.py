@@ -53,11 +53,11 @@ def arch_apex(path: np.ndarray, half_window_mm: float = 40.0) -> tuple[float, fl
 
 def valve_votes(
     r0: float, r1: float, s_open: np.ndarray, length: float, n_other: int = 0, path: np.ndarray | None = None
-) -> tuple[dict, list]:
+) -> tuple[dict[str, int | None], list[str]]:
     """The three cues of :func:`choose_valve`: ``{"branches"|"arch"|"width": 0, 1 or None}``
     (which end each takes as the valve; None = cannot tell) and one phrase per cue."""
     votes: dict[str, int | None] = {}
-    words = []
+    words: list[str] = []
     if len(s_open):
         d0, d1 = float(s_open.min()), float(length - s_open.max())
         clear = max(d0, d1) / max(min(d0, d1), 1e-9) >= _RATIO_CLEAR
@@ -128,6 +128,6 @@ def choose_valve(
     if n0 != n1:
         choice = 0 if n0 > n1 else 1
     else:
-        choice = cast.get("arch", cast.get("branches"))
+        choice = cast["arch"] if "arch" in cast else cast["branches"]  # 1-1: arch, else branches
     agree = [k for k, v in cast.items() if v == choice]
     return choice, f"valve by {' + '.join(agree)} ({len(agree)} of {len(votes)} cues): " + "; ".join(words)

@@ -247,13 +247,13 @@ def _unit(x) -> np.ndarray:
 def _cap_groups_from_order(v, f, caps) -> list[np.ndarray] | None:
     """Face indices of each cap, read from the tail of the face list (repair's order), or None
     if the caps lack ``n_boundary`` or any group fails the disc check."""
-    nb = [getattr(c, "n_boundary", None) for c in caps]
-    if not caps or any(b is None for b in nb):
+    nb = [int(b) for c in caps if (b := getattr(c, "n_boundary", None)) is not None]
+    if not caps or len(nb) != len(caps):
         return None
-    groups = [None] * len(caps)
+    groups: list[np.ndarray] = []  # last cap first
     stop = len(f)
     for k in range(len(caps) - 1, -1, -1):  # walk back from the last cap
-        b = int(nb[k])
+        b = nb[k]
         fan_ok = False
         if stop - b >= 0 and b >= 3:  # a fan: b triangles sharing the centre vertex
             t = f[stop - b : stop]
@@ -264,9 +264,9 @@ def _cap_groups_from_order(v, f, caps) -> list[np.ndarray] | None:
         ids = np.arange(stop - size, stop)
         if stop - size < 0 or _boundary_edge_count(f[ids], len(v)) != b:
             return None
-        groups[k] = ids
+        groups.append(ids)
         stop -= size
-    return groups
+    return groups[::-1]
 
 
 def _boundary_edge_count(t: np.ndarray, n_vertices: int) -> int:

@@ -17,6 +17,11 @@ from pathlib import Path
 from ..errors import JaxcathError
 from .schema import SweepConfig
 
+if typing.TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+_D = typing.TypeVar("_D", bound="DataclassInstance")
+
 __all__ = ["load_config", "parse_overrides", "to_toml"]
 
 
@@ -94,7 +99,7 @@ def _coerce(key: str, value: object, typ: object) -> object:
     raise TypeError(f"unsupported config type {typ!r} for {key}")  # a bug, not user input
 
 
-def _build(cls: type, data: dict, prefix: str, base: object | None = None) -> object:
+def _build(cls: type[_D], data: dict, prefix: str, base: _D | None = None) -> _D:
     """Build dataclass ``cls`` from nested ``data``, starting from ``base`` (or defaults)."""
     hints = typing.get_type_hints(cls)
     names = [f.name for f in dataclasses.fields(cls)]
@@ -112,7 +117,7 @@ def _build(cls: type, data: dict, prefix: str, base: object | None = None) -> ob
             values[name] = current
             continue
         value = data[name]
-        if dataclasses.is_dataclass(typ):
+        if isinstance(typ, type) and dataclasses.is_dataclass(typ):  # a table (not a Literal or scalar)
             if not isinstance(value, dict):
                 raise JaxcathError(f"{prefix}{name} is a table; set its keys, e.g. {prefix}{name}.<key>=...")
             values[name] = _build(typ, value, f"{prefix}{name}.", current)
@@ -126,7 +131,7 @@ def _all_keys(cls: type, prefix: str = "") -> list[str]:
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
         typ = hints[f.name]
-        if dataclasses.is_dataclass(typ):
+        if isinstance(typ, type) and dataclasses.is_dataclass(typ):  # a table (not a Literal or scalar)
             out += _all_keys(typ, f"{prefix}{f.name}.")
         else:
             out.append(f"{prefix}{f.name}")
@@ -190,7 +195,7 @@ def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] 
     return cfg
 
 
-def to_toml(cfg: object, prefix: str = "") -> str:
+def to_toml(cfg: DataclassInstance, prefix: str = "") -> str:
     """Write a config dataclass as TOML (the resolved config of a run)."""
     scalars, tables = [], []
     for f in dataclasses.fields(cfg):

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .scene import o3d_tensor
 from .topology import edge_keys
 
 __all__ = ["self_intersections", "MAX_EDGES"]
@@ -60,14 +61,12 @@ def self_intersections(v: np.ndarray, f: np.ndarray, max_edges: int = MAX_EDGES)
     if len(keys) == 0:
         return 0, 0, n_edges, None
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(
-        o3d.core.Tensor(np.ascontiguousarray(v, np.float32)), o3d.core.Tensor(np.ascontiguousarray(f, np.uint32))
-    )
+    scene.add_triangles(o3d_tensor(np.ascontiguousarray(v, np.float32)), o3d_tensor(np.ascontiguousarray(f, np.uint32)))
     d = v[b] - v[a]
     # from just past a, the first face hit before b: the two faces on the edge lie along the ray
     # (parallel, not hit); a face through a vertex of the edge is a neighbour, not a crossing
     rays = np.concatenate([v[a] + _T_MARGIN * d, d], axis=1).astype(np.float32)
-    hits = scene.cast_rays(o3d.core.Tensor(rays))
+    hits = scene.cast_rays(o3d_tensor(rays))
     t = hits["t_hit"].numpy().astype(np.float64) + _T_MARGIN  # share of the edge from a
     ray = np.flatnonzero(t < 1.0 - _T_MARGIN)
     face = hits["primitive_ids"].numpy().astype(np.int64)[ray]

@@ -64,7 +64,7 @@ def split_nonmanifold(v: np.ndarray, f: np.ndarray):
     for edge in nm:
         hs = e.order[e.start[edge] : e.start[edge] + e.count[edge]]
         pa, pb = _pairs_around(v, src, dst, third, hs)
-        if pa is None:  # not alternating: keep the faces joined, for the sheet rule
+        if pa is None or pb is None:  # not alternating: keep the faces joined, for the sheet rule
             join_a.append(np.full(len(hs) - 1, hs[0]))
             join_b.append(hs[1:])
             continue

@@ -19,7 +19,19 @@ import numpy as np
 
 from ..errors import JaxcathError
 
-__all__ = ["AortaScene", "Penetration", "check_watertight"]
+__all__ = ["AortaScene", "Penetration", "check_watertight", "o3d_tensor"]
+
+
+def o3d_tensor(array: np.ndarray):
+    """An ``open3d.core.Tensor`` copy of ``array`` (its dtype and shape).
+
+    Why a function: Open3D's stub declares ``Tensor(np_array, dtype, device)`` with no defaults,
+    while the binding has them (the array's dtype, the CPU); the one type-checker exception for
+    that stub lives here instead of at every call.
+    """
+    import open3d as o3d
+
+    return o3d.core.Tensor(array)  # pyright: ignore[reportCallIssue]  (the stub lacks the defaults)
 
 
 class Penetration(NamedTuple):
@@ -46,13 +58,12 @@ class AortaScene:
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, end_faces: np.ndarray | None = None):
         import open3d as o3d
-        from scipy.spatial import cKDTree
+        from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]  (compiled, no stub)
 
         self.vertices = np.asarray(vertices, np.float64)
         mesh = o3d.t.geometry.TriangleMesh()
-        mesh.vertex.positions = o3d.core.Tensor(self.vertices.astype(np.float32))
-        mesh.triangle.indices = o3d.core.Tensor(np.asarray(faces, np.int32))
-        self._o3d = o3d
+        mesh.vertex.positions = o3d_tensor(self.vertices.astype(np.float32))
+        mesh.triangle.indices = o3d_tensor(np.asarray(faces, np.int32))
         self.scene = o3d.t.geometry.RaycastingScene()
         self.scene.add_triangles(mesh)
         self.tree = cKDTree(self.vertices)
@@ -74,13 +85,13 @@ class AortaScene:
         # triangle query: an end is at least (distance to its bounding sphere) away, and the
         # surface at most as far as the nearest mesh vertex
         if to_vertex is None:
-            to_vertex, _ = self.tree.query(points, workers=-1)
+            to_vertex = np.asarray(self.tree.query(points, workers=-1)[0])
         to_end = np.full(len(points), np.inf)
         for c, r in zip(self._end_centre, self._end_radius):  # a few vessel ends
             to_end = np.minimum(to_end, np.linalg.norm(points - c, axis=1) - r)
         near = np.flatnonzero(to_end <= to_vertex + 1e-6)
         if len(near):
-            pts = self._o3d.core.Tensor(np.ascontiguousarray(points[near], np.float32))
+            pts = o3d_tensor(np.ascontiguousarray(points[near], np.float32))
             past[near] = self.is_end[self.scene.compute_closest_points(pts)["primitive_ids"].numpy().astype(np.int64)]
         return past
 
@@ -99,7 +110,7 @@ class AortaScene:
         vertex of the surface gets the parity wrong now and then (seen on the built-in aorta:
         catheter vertices 7-8 mm inside the lumen reported outside, each adding ~60 mm^2).
         """
-        pts = self._o3d.core.Tensor(np.ascontiguousarray(points, np.float32))
+        pts = o3d_tensor(np.ascontiguousarray(points, np.float32))
         return self.scene.compute_occupancy(pts, nsamples=nsamples).numpy() == 0
 
     def nearest_sq(self, points: np.ndarray) -> np.ndarray:
@@ -112,7 +123,7 @@ class AortaScene:
     def inscribed_radius(self, points: np.ndarray) -> np.ndarray:
         """(n,) radius of the largest ball around each point that lies inside the surface, mm
         (0 for points outside): the distance to the nearest point of any triangle."""
-        pts = self._o3d.core.Tensor(np.ascontiguousarray(points, np.float32))
+        pts = o3d_tensor(np.ascontiguousarray(points, np.float32))
         d = self.scene.compute_distance(pts).numpy().astype(np.float64)
         return np.where(self.outside(points), 0.0, d)
 
@@ -122,7 +133,7 @@ class AortaScene:
         if len(points) == 0:
             return np.zeros((0, 3))
         if distance == "surface":
-            pts = self._o3d.core.Tensor(np.ascontiguousarray(points, np.float32))
+            pts = o3d_tensor(np.ascontiguousarray(points, np.float32))
             return self.scene.compute_closest_points(pts)["points"].numpy().astype(np.float64)
         _, i = self.tree.query(points, workers=-1)
         return self.vertices[i]

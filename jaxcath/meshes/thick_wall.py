@@ -14,6 +14,7 @@ import numpy as np
 
 from .caps import boundary_loops, cap_records
 from .geometry import face_geometry
+from .scene import o3d_tensor
 from .topology import edge_table, euler_characteristic
 
 __all__ = ["lumen_of_wall"]
@@ -37,18 +38,14 @@ def _ray_scene(v: np.ndarray, f: np.ndarray):
     import open3d as o3d
 
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(
-        o3d.core.Tensor(np.ascontiguousarray(v, np.float32)), o3d.core.Tensor(np.ascontiguousarray(f, np.uint32))
-    )
+    scene.add_triangles(o3d_tensor(np.ascontiguousarray(v, np.float32)), o3d_tensor(np.ascontiguousarray(f, np.uint32)))
     return scene
 
 
 def _cast(scene, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
     """(n,) hit distance (inf for a miss) of rays (n, 3) + (n, 3)."""
-    import open3d as o3d
-
     rays = np.concatenate([origins, dirs], axis=-1).reshape(-1, 6).astype(np.float32)
-    return scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().astype(np.float64)
+    return scene.cast_rays(o3d_tensor(rays))["t_hit"].numpy().astype(np.float64)
 
 
 def _escape_fraction(scene, centre: np.ndarray, nrm: np.ndarray, eps: float, n_rays: int = _WALL_RAYS) -> np.ndarray:

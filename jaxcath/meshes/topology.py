@@ -186,7 +186,7 @@ def merge_vertices(v: np.ndarray, f: np.ndarray, tol: float):
     """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
-    from scipy.spatial import cKDTree
+    from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]  (compiled, no stub)
 
     # Exact duplicates first (cheap, and most STL soups have only those); + 0.0 makes -0.0
     # and 0.0 the same bytes.

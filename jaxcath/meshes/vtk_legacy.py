@@ -88,11 +88,15 @@ class _LegacyCursor:
         self.pos = m.end()
         return m.group(1).decode("latin-1")
 
-    def int_word(self) -> int:
+    def need_word(self) -> str:
+        """The next word, which must be there (a section header's type or keyword)."""
         w = self.word()
         if w is None:
             raise ValueError("the file ends in the middle of a section header")
-        return int(w)
+        return w
+
+    def int_word(self) -> int:
+        return int(self.need_word())
 
     def values(self, n: int, typ: str) -> np.ndarray:
         """The next ``n`` values of legacy type ``typ`` (float64 or int64)."""
@@ -129,10 +133,10 @@ class _LegacyCursor:
         save = self.pos
         w = self.word()
         if w is not None and w.upper() == "OFFSETS":
-            offs = self.values(n_cells, self.word())
-            if self.word().upper() != "CONNECTIVITY":
+            offs = self.values(n_cells, self.need_word())
+            if self.need_word().upper() != "CONNECTIVITY":
                 raise ValueError("OFFSETS block not followed by CONNECTIVITY")
-            conn = self.values(size, self.word())
+            conn = self.values(size, self.need_word())
             return conn, offs[1:]
         self.pos = save
         # ``size`` counts every integer of the section, the per-cell counts included.
@@ -170,10 +174,10 @@ def _parse_legacy(data: bytes, name: str) -> dict:
                 break
             key = w.upper()
             if key == "DATASET":
-                out["dataset"] = cur.word().upper()
+                out["dataset"] = cur.need_word().upper()
             elif key == "POINTS":
                 n = cur.int_word()
-                out["points"] = cur.values(3 * n, cur.word()).reshape(n, 3)
+                out["points"] = cur.values(3 * n, cur.need_word()).reshape(n, 3)
             elif key in ("POLYGONS", "TRIANGLE_STRIPS", "LINES", "VERTICES", "CELLS"):
                 n, size = cur.int_word(), cur.int_word()
                 conn, offs = cur.cells(n, size)

@@ -73,7 +73,7 @@ def _typed(name: str, values, what: str) -> tuple[np.ndarray, str, int]:
     Floats are written as Float64, integers as Int64, booleans as UInt8; a 1-D array has one
     component, a 2-D array (n, k) has k, a scalar is one tuple.
     """
-    a = np.asarray(values)
+    a: np.ndarray = np.asarray(values)
     if a.ndim == 0:
         a = a.reshape(1)
     if a.ndim > 2:
