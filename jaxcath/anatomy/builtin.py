@@ -268,16 +268,21 @@ def builtin_aorta(seed: int = 0, spacing_mm: float = 3.97, mesh_spacing_mm: floa
     s_isth = marks["isthmus"] * s0[-1]
     weight = 1.0 - 0.75 * _smoothstep((s0 - (s_isth - 40.0)) / 40.0)
     weight *= _smoothstep((s0[-1] - s0) / 30.0)  # keep the aortic root in place
-    gain = 1.0
-    for _ in range(20):
+
+    def bent(gain: float):
         pts = base + gain * weight[:, None] * (modes[0][:, None] * e1 + modes[1][:, None] * e2)
         s = arc_length(pts)
         pts = (pts - pts[0]) * (_TARGET_LENGTH_MM / s[-1])  # exact length, start at origin
         s = arc_length(pts)
-        tangent, kappa = _curvature(pts, s)
+        return (pts, s, *_curvature(pts, s))
+
+    gain = 1.0
+    pts, s, tangent, kappa = bent(gain)
+    for _ in range(19):  # soften the modes until the tightest bend is wide enough (20 tries in all)
         if 1.0 / kappa.max() >= _MIN_ROC_MM:
             break
         gain *= 0.8
+        pts, s, tangent, kappa = bent(gain)
     length = s[-1]
     s_hiatus, s_isthmus = marks["hiatus"] * length, marks["isthmus"] * length
 

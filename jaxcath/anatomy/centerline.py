@@ -366,7 +366,7 @@ def _suggest(v: np.ndarray, f: np.ndarray, name: str) -> str:
     if len(lumen.index) < 2:
         return ""
     graph = lumen.graph(power=0.0)  # plain lengths: the geodesic extremes
-    a = int(np.argmax(lumen.r))
+    a = b = int(np.argmax(lumen.r))
     for _ in range(2):
         d = dijkstra(graph, directed=False, indices=a)
         d[~np.isfinite(d)] = -1.0

@@ -174,6 +174,7 @@ def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] 
         path = Path(path)
         if not path.is_file():
             raise JaxcathError(f"config file '{path}' not found")
+        text = ""
         try:
             text = path.read_text(encoding="utf-8-sig")  # a byte-order mark (Windows editors) is not TOML's
             data = tomllib.loads(text)
