@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# The test suite: set up .venv/ if needed, run the linter (ruff), then pytest. Extra arguments go to pytest
-# in one process instead of the two groups below, e.g. `bash scripts/test.sh -m "not slow"`: the fast
-# subset (docs/testing.md; the `slow` marker is registered in pyproject.toml).
+# The test suite: set up .venv/ if needed, run the static checks (ruff check, ruff format --check,
+# basedpyright on jaxcath/), then pytest. Extra arguments go to pytest in one process instead of
+# the two groups below, e.g. `bash scripts/test.sh -m "not slow"`: the fast subset
+# (docs/testing.md; the `slow` marker is registered in pyproject.toml).
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/setup.sh"
 # Headless Chromium for the report's browser test (Debian's chromium; optional: without it that
@@ -11,8 +12,16 @@ if ! command -v chromium >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1 &
   { apt-get install -y -qq chromium || { apt-get update -qq && apt-get install -y -qq chromium; }; } >/dev/null 2>&1 \
     || echo "setup: could not install chromium; the browser test will be skipped"
 fi
-# the linter first (pyproject.toml's [tool.ruff]): CI enforces it as it enforces the tests
-.venv/bin/ruff check --quiet jaxcath benchmarks tests examples
+# The static checks first, each ending the run with one line saying how to fix it: CI enforces
+# them as it enforces the tests. Lint and formatting: pyproject.toml's [tool.ruff], the whole
+# repository (.gitignore'd paths skipped); types: [tool.basedpyright], jaxcath/ only (~30 s).
+echo "test: ruff check, ruff format --check, basedpyright (jaxcath/), then pytest"
+.venv/bin/ruff check --quiet . \
+  || { echo "test: ruff check failed (above); fix those lines (many: .venv/bin/ruff check --fix .)" >&2; exit 1; }
+.venv/bin/ruff format --check --quiet . \
+  || { echo "test: the files above are not formatted; run: .venv/bin/ruff format ." >&2; exit 1; }
+.venv/bin/basedpyright \
+  || { echo "test: basedpyright found type errors in jaxcath/ (above); fix the types, or where a stub is wrong: # pyright: ignore[rule] with the reason" >&2; exit 1; }
 if [ "$#" -gt 0 ]; then
     exec .venv/bin/python -m pytest "$@"
 fi
