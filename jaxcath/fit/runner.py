@@ -69,10 +69,8 @@ def default_workers() -> int:
     """Host threads that feed the solver: two per core this process may use, at most 16.
 
     Two per core, because each call also has host work (padding, transfers) that holds the GIL:
-    while one thread's chunk runs in XLA, another prepares its own. On 2 cores, with 256-lane
-    chunks, the default sweep's fit took 5.8 s with 2 threads and 4.7 s with 3, 4 or 6 (the
-    old ``shard_map`` over 2 devices: 5.0 s, same session); 128-lane chunks with 4 threads
-    were as fast or faster (``benchmarks/README.md``)."""
+    while one thread's chunk runs in XLA, another prepares its own. Measured on 2 cores: 2
+    threads were slower than 3, 4 or 6, which tied (``benchmarks/README.md``)."""
     try:
         n = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):

@@ -6,9 +6,9 @@ other, so :func:`self_intersections` casts a ray along every edge (a regular sam
 edges whose first hit is a face sharing no vertex with them, well inside the edge (``t`` in
 0.001-0.999 of its length) and at more than 0.6 degrees to the face's plane, so that round-off
 on coplanar neighbours is not counted. A crossing hidden behind a spurious first hit is missed
-on that edge; a real intersection crosses many edges. About 1 s for 200,000 edges on 2 cores,
-on any surface size; Open3D's ``TriangleMesh.is_self_intersecting`` took 291 s on a 0.2 M-face
-tube.
+on that edge; a real intersection crosses many edges. The cost is set by ``max_edges``, not
+by the surface's size, unlike Open3D's ``TriangleMesh.is_self_intersecting`` (timings:
+``benchmarks/README.md``).
 Host-side numpy / Open3D.
 """
 
@@ -21,7 +21,7 @@ from .topology import edge_keys
 
 __all__ = ["self_intersections", "MAX_EDGES"]
 
-MAX_EDGES = 200_000  # edges tested at most (a regular sample beyond): about 1 s on 2 cores
+MAX_EDGES = 200_000  # edges tested at most (a regular sample beyond): bounds the check's time
 _T_MARGIN = 1e-3  # a crossing must lie this far (share of the edge) from both ends
 _MIN_SIN = 0.01  # and the edge must meet the face's plane at over ~0.6 degrees
 

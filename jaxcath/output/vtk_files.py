@@ -228,7 +228,7 @@ def _write_centerline(result, path: Path) -> Path:
 def _catheter_points(result, idx: np.ndarray) -> np.ndarray:
     """``result.catheter_points(idx)`` (n, P, 3) mm, asked for in a batch of the size the run
     folder's ``trajectories.npz`` already used (``min(4096, N)`` problems, padded with the
-    first), so no new program is compiled (about 2 s on a small CPU)."""
+    first), so no new program is compiled."""
     B = min(_POINTS_CHUNK, result.n_problems)
     if result.points is not None or len(idx) == 0 or len(idx) >= B:
         return result.catheter_points(idx)

@@ -52,8 +52,8 @@ MEM_PER_PROBLEM_GIB = 1.5e-6
 MEM_POINTS_PER_PROBLEM_GIB = 28.5e-6
 POINTS_MAX_PROBLEMS = 50_000
 #: Time model (s per problem: the fit on one core, eq. (10) in all); compilation when not
-#: cached. Measured on 2 cores (ninth session): the paper's study 4.9 s and 1.8 s, three
-#: actuators at 5 mm 317 s and 87 s (benchmarks/large.py).
+#: cached. Fitted to benchmarks/large.py on 2 cores (docs/large-sweeps.md): the paper's study
+#: 4.9 s and 1.8 s, three actuators at 5 mm 317 s and 87 s.
 FIT_S_PER_PROBLEM_CORE = 1.2e-3
 PENETRATION_S_PER_PROBLEM = 0.25e-3
 COMPILE_S = 20.0

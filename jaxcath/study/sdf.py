@@ -4,8 +4,8 @@
 to the wall surface (its triangles), negative inside. Only the voxels within a band around the
 wall get the exact distance; farther out the field is the Euclidean distance transform of the
 inside/outside mask, which is all a catheter that strays that far needs (a gradient that
-points back to the wall). On the built-in aorta at 1 mm this takes 2-3 s on 2 CPU cores,
-against 30 s for the exact distance at every voxel (``benchmarks/README.md``).
+points back to the wall). The band is what makes the build cheap: an exact distance at every
+voxel costs about ten times as much (``benchmarks/README.md``).
 
 :func:`sample_sdf` interpolates the grid trilinearly in JAX, and :func:`sdf_penetration` is
 the differentiable surrogate of eq. (10) built on it: ``sum max(sdf, 0)^2`` over a posed

@@ -203,9 +203,8 @@ def first_position(aorta: Aorta, components) -> int:
 
 def auto_size_classes(cfg: SweepConfig, patients: int = 1) -> int:
     """``fit.size_classes=0``'s choice: 3 classes when the design space (``design.only``
-    ignored) times the patients holds 1,000 configurations or more, else 1 (each class costs
-    one compile, about 12-25 s cold, 3-4 s cached; on the paper's study 3 classes make the fit
-    1.24x faster, on 1,001 three-actuator configurations 1.6x)."""
+    ignored) times the patients holds 1,000 configurations or more, else 1: each class costs
+    one more compile, which pays only on large studies (measured in ``docs/large-sweeps.md``)."""
     from .estimate import count_configurations
 
     n = count_configurations(cfg.components, replace(cfg.design, only=""))
