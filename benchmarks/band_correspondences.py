@@ -9,7 +9,8 @@ prints the time of each kernel and whether the banded argmins equal the full one
 """
 
 import os
-import time
+
+from _common import best_of, print_header
 
 os.environ["XLA_FLAGS"] = "--xla_cpu_experimental_ynn_fusion_type=-reduce"
 import jax
@@ -47,12 +48,10 @@ def banded(p, q):
 
 band = jax.jit(jax.vmap(banded))
 dense_only = jax.jit(jax.vmap(lambda p, q: (jnp.argmin(pairwise_sq(p, q), 1), jnp.argmin(pairwise_sq(p, q), 0))))
+print_header()
 for name, f in [("full (with segment refine)", full), ("dense argmins only", dense_only), ("banded argmins", band)]:
-    jax.block_until_ready(f(ps, qs))
-    t = time.perf_counter()
-    for _ in range(20):
-        jax.block_until_ready(f(ps, qs))
-    print(f"{name}: {(time.perf_counter() - t) / 20 * 1e3:.2f} ms / {B} lanes")
+    _, times, _ = best_of(lambda: f(ps, qs), 20, warmup=1)
+    print(f"{name}: {sum(times) / len(times) * 1e3:.2f} ms / {B} lanes (mean of 20, best {min(times) * 1e3:.2f})")
 a = dense_only(ps, qs)
 b = band(ps, qs)
 print("same argmins:", bool(jnp.all(a[0] == b[0])), bool(jnp.all(a[1] == b[1])))

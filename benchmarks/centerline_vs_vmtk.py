@@ -36,10 +36,10 @@ import shutil
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
+from _common import print_header, timed
 
 from jaxcath.anatomy.centerline import extract_centerline
 from jaxcath.anatomy.load import spline_through
@@ -174,6 +174,7 @@ def main() -> int:
     if not (DATA / "synthaorta" / "SynthAortaDataset").is_dir():
         print(f"skipped: SynthAorta data not found at {DATA / 'synthaorta'}")
         return 0
+    print_header()
     print(f"VMTK: {why}; jaxcath: this environment ({sys.version.split()[0]})")
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -197,9 +198,9 @@ def main() -> int:
             vm, t_vm = run_vmtk(python, path, start, end, tmp / "vmtk.npz", cap=bool(rep.caps))
             rows.append((label, "VMTK", t_vm, None, describe(vm, scene, skel)))
             for how, kw in (("jaxcath seeds", dict(start=start, end=end)), ("jaxcath auto", {})):
-                t0 = time.perf_counter()
-                res = extract_centerline(v, f, caps=rep.caps, name=path.name, spacing_mm=0.5, **kw)
-                t = time.perf_counter() - t0
+                with timed() as t_ours:
+                    res = extract_centerline(v, f, caps=rep.caps, name=path.name, spacing_mm=0.5, **kw)
+                t = t_ours.s
                 rows.append((label, how, t, compare(res.points, vm), describe(res.points, scene, skel)))
     _print(rows)
     return 0

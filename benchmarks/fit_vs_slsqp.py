@@ -20,13 +20,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import platform
 import sys
-import time
 
 import numpy as np
-
-sys.path.insert(0, os.path.dirname(__file__))
+from _common import best_of, print_header, timed
 
 
 def main(argv):
@@ -42,7 +39,7 @@ def main(argv):
     from jaxcath.fit.runner import default_workers
 
     runtime.xla_flags()
-    import jax
+    import jax  # noqa: F401  (after the XLA flags; the header reports it)
     import slsqp_reference as ref
 
     from jaxcath import load_config
@@ -60,6 +57,7 @@ def main(argv):
     cfg = load_config(
         os.path.join(os.path.dirname(__file__), "..", "configs", "default.toml"), ["output.progress=false"]
     )
+    print_header(solver_threads=default_workers())
     aorta = load_aorta(cfg)
     problems = build_problems(cfg, [aorta])  # the sweep's own stage: every problem of the study
     rng = np.random.default_rng(args.seed)
@@ -94,11 +92,10 @@ def main(argv):
         # fit.iterations, the neighbour starts with fit.neighbour_iterations. The sample's fit
         # takes a fraction of a second: timed args.repeats times, the median reported (the
         # results are the same every time)
-        fit_runs = []
-        for _ in range(args.repeats):
-            t0 = time.perf_counter()
-            fits = neighbour_pass(mode_cfg, sub_s, solver, solve_starts(mode_cfg, sub_s, solver), guesses=(qn, wn))
-            fit_runs.append(time.perf_counter() - t0)
+        _, fit_runs, fits = best_of(
+            lambda: neighbour_pass(mode_cfg, sub_s, solver, solve_starts(mode_cfg, sub_s, solver), guesses=(qn, wn)),
+            args.repeats,
+        )
         fit_s = float(np.median(fit_runs))
         results[mode] = dict(
             compile=compile_s,
@@ -113,28 +110,24 @@ def main(argv):
     batch, cl = problems.batch, aorta.centerline
 
     # SLSQP, one problem and one start at a time, from the same starts
-    t0 = time.perf_counter()
     F_ref = np.empty(N)
     nit = []
     viol = 0
     sq, sw = results["segment"]["starts_q"], results["segment"]["starts_w"]
-    for n in range(N):
-        pb = ref.Problem(batch, int(sc[n]), cl, int(sj[n]))
-        best = np.inf
-        for k in range(sq.shape[1]):
-            x, F, res = pb.solve(sq[n, k], sw[n, k], maxiter=args.maxiter)
-            nit.append(res.nit)
-            feasible = abs(x[:4] @ x[:4] - 1) < 1e-3 and ref.quat_matrix(x[:4])[:, 0] @ pb.direction > -1e-3
-            if feasible and F < best:
-                best = F
-            viol += not feasible
-        F_ref[n] = best
-    slsqp_s = time.perf_counter() - t0
+    with timed() as t_ref:
+        for n in range(N):
+            pb = ref.Problem(batch, int(sc[n]), cl, int(sj[n]))
+            best = np.inf
+            for k in range(sq.shape[1]):
+                x, F, res = pb.solve(sq[n, k], sw[n, k], maxiter=args.maxiter)
+                nit.append(res.nit)
+                feasible = abs(x[:4] @ x[:4] - 1) < 1e-3 and ref.quat_matrix(x[:4])[:, 0] @ pb.direction > -1e-3
+                if feasible and F < best:
+                    best = F
+                viol += not feasible
+            F_ref[n] = best
+    slsqp_s = t_ref.s
 
-    print(
-        f"machine: {platform.machine()}, {os.cpu_count()} cores; jax {jax.__version__} "
-        f"({jax.default_backend()}, {default_workers()} solver threads)"
-    )
     print(
         f"sample: {N} problems over {len(set(sc.tolist()))} configurations, {sq.shape[1]} starts each "
         f"(seed {args.seed}); SLSQP maxiter {args.maxiter}, {np.mean(nit):.1f} iterations on average, "

@@ -5,11 +5,11 @@ Run on a machine with a GPU and a CUDA jaxlib (``pip install -U "jax[cuda12]"`` 
 
     .venv/bin/python benchmarks/gpu.py [--cases default,sweep3] [key=value ...]
 
-It prints JAX's backend and devices, then the same cases as ``benchmarks/large.py`` (each a
-``jaxcath sweep`` child process; the stage split from its manifest). On a CPU-only machine it
-says so and runs them on the CPU, so the script itself is checked anywhere. The solver's chunk
-size suits a CPU (256 lanes); on a GPU pass ``fit.chunk_size=8192`` (or larger) as well, since
-one call then fills the device.
+It prints the machine header (nvidia-smi's GPUs, JAX's backend and devices), then the same
+cases as ``benchmarks/large.py`` (each a ``jaxcath sweep`` child process; the stage split from
+its manifest). On a CPU-only machine it says so and runs them on the CPU, so the script itself
+is checked anywhere. The solver's chunk size suits a CPU (256 lanes); on a GPU pass
+``fit.chunk_size=8192`` (or larger) as well, since one call then fills the device.
 """
 
 from __future__ import annotations
@@ -33,11 +33,9 @@ def main(argv: list[str]) -> int:
             cases = a.split("=", 1)[1].split(",")
         else:
             rest.append(a)
-    devs = jax.devices()
-    print(f"backend {jax.default_backend()}: {len(devs)} device(s): {', '.join(d.device_kind for d in devs)}")
+    large.header()  # the machine, nvidia-smi's GPUs and JAX's backend and devices
     if jax.default_backend() == "cpu":
         print("no accelerator here: the cases run on the CPU (compare them with benchmarks/large.py)")
-    large.header()
     for case in cases:
         with tempfile.TemporaryDirectory() as tmp:
             if case == "default":

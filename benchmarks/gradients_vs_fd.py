@@ -50,12 +50,10 @@ differences of full re-sweeps, and their cost against the forward fit (issue 13'
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import sys
-import time
 
 import numpy as np
+from _common import print_header, timed
 
 #: Configurations of different topologies: family 1 with one and two actuators, family 2; in
 #: contact (d_p > 0) and not (vmif-20 and mvmif-20-10 touch no wall: only their theta is tested).
@@ -116,7 +114,7 @@ class View:
         self.ci = ci
         self.d_p, self.theta = float(r.scores.d_p[ci]), float(r.scores.theta[ci])
         self.samples = int(r.batch.sample_mask[ci].sum())
-        self.verts = int(r.meshes.mask[ci].sum())
+        self.verts = int(r.mesh_batch().mask[ci].sum())
         j = r.j[rows]
         key = j.tolist()
         self.pen = dict(zip(key, r.penetration[rows].tolist()))
@@ -249,7 +247,6 @@ def _reasons(views, out: str, h: float, fd: float, floor: float, pieces: dict) -
 
 
 def accuracy(args, overrides) -> int:
-    import jax
 
     from jaxcath import load_config, run_sweep
     from jaxcath.catheter.design import configuration_from_name
@@ -270,19 +267,15 @@ def accuracy(args, overrides) -> int:
     def sweep(extra, only):
         return run_sweep(load_config(None, base + extra + ["design.only=" + ",".join(only)]))
 
-    t0 = time.perf_counter()
-    r0 = sweep([], names)
-    base_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    sens = sensitivities(r0)
-    grad_s = time.perf_counter() - t0
-    dp = design_parameters(r0.batch, r0.meshes, r0.cfg.components, r0.cfg.design)
+    with timed() as t_base:
+        r0 = sweep([], names)
+    base_s = t_base.s
+    with timed() as t_grad:
+        sens = sensitivities(r0)
+    grad_s = t_grad.s
+    dp = design_parameters(r0.batch, r0.mesh_batch(), r0.cfg.components, r0.cfg.design)
     _, pen_j, _, jpen, jbend = problem_jacobians(r0, dp, 64)  # per problem, for the pieces and explanations
     col = {p: i for i, p in enumerate(sens.parameters)}
-    print(
-        f"machine: {platform.machine()}, {os.cpu_count()} cores; jax {jax.__version__} ({jax.default_backend()}, "
-        f"x64 {jax.config.jax_enable_x64})"
-    )
     print(f"overrides: {' '.join(base)}")
     print(
         f"base sweep: {len(names)} configurations ({', '.join(names)}), {r0.n_problems} problems; "
@@ -308,63 +301,63 @@ def accuracy(args, overrides) -> int:
     views0 = {n: View(r0, n) for n in names}
     rows = []
     sweeps = 1
-    t_fd = time.perf_counter()
-    for par in params:
-        if par.startswith("actuator_"):
-            k = int(par.split("_")[1]) - 1
-            only = [n for n in names if len(confs[n].actuator_lengths_mm) > k]
-            if not only:
-                continue
-            side = {}
-            for sgn in (-1, 1):
-                renamed, vals = {}, {}
-                for n in only:
-                    c = confs[n]
-                    L = list(c.actuator_lengths_mm)
-                    L[k] = round(L[k] + sgn * args.h_mm, 10)
-                    new = configuration_from_name(
-                        f"{n.split('-')[0]}-" + "-".join(f"{x:g}" for x in L), probe.components, probe.design
-                    )
-                    renamed[n], vals[n] = new.name, new.actuator_lengths_mm[k]
-                side[sgn] = (sweep([], [renamed[n] for n in only]), renamed, vals)
-        else:
-            only = names
-            if par in ANATOMY_PARAMETERS:
-                step, x0 = args.h_scale, getattr(probe.aorta, par.split(".")[1])
-            elif par == "design.delta_mm":
-                step, x0 = args.h_mm, probe.design.delta_mm
+    with timed() as t_fd:
+        for par in params:
+            if par.startswith("actuator_"):
+                k = int(par.split("_")[1]) - 1
+                only = [n for n in names if len(confs[n].actuator_lengths_mm) > k]
+                if not only:
+                    continue
+                side = {}
+                for sgn in (-1, 1):
+                    renamed, vals = {}, {}
+                    for n in only:
+                        c = confs[n]
+                        L = list(c.actuator_lengths_mm)
+                        L[k] = round(L[k] + sgn * args.h_mm, 10)
+                        new = configuration_from_name(
+                            f"{n.split('-')[0]}-" + "-".join(f"{x:g}" for x in L), probe.components, probe.design
+                        )
+                        renamed[n], vals[n] = new.name, new.actuator_lengths_mm[k]
+                    side[sgn] = (sweep([], [renamed[n] for n in only]), renamed, vals)
             else:
-                _, comp, q = par.split(".")
-                step, x0 = args.h_mm, getattr(getattr(probe.components, comp), q)
-            side = {}
-            for sgn in (-1, 1):
-                x = x0 + sgn * step
-                side[sgn] = (sweep([f"{par}={x!r}"], names), {n: n for n in names}, {n: x for n in names})
-        sweeps += 2
-        for n in only:
-            (rm, nm, xm), (rp, np_, xp) = side[-1], side[1]
-            views = (View(rm, nm[n]), views0[n], View(rp, np_[n]))
-            width = xp[n] - xm[n]
-            c0 = views0[n].ci
-            pieces = _pieces(views)
-            for out, grad in (("d_p", sens.grad_d_p), ("theta", sens.grad_theta)):
-                g = float(grad[c0, col[par]])
-                fd = (getattr(views[2], out) - getattr(views[0], out)) / width
-                rows.append(
-                    dict(
-                        config=n,
-                        par=par,
-                        out=out,
-                        g=g,
-                        fd=fd,
-                        h=0.5 * width,
-                        views=views,
-                        col=col[par],
-                        pieces=pieces,
-                        c0=c0,
+                only = names
+                if par in ANATOMY_PARAMETERS:
+                    step, x0 = args.h_scale, getattr(probe.aorta, par.split(".")[1])
+                elif par == "design.delta_mm":
+                    step, x0 = args.h_mm, probe.design.delta_mm
+                else:
+                    _, comp, q = par.split(".")
+                    step, x0 = args.h_mm, getattr(getattr(probe.components, comp), q)
+                side = {}
+                for sgn in (-1, 1):
+                    x = x0 + sgn * step
+                    side[sgn] = (sweep([f"{par}={x!r}"], names), {n: n for n in names}, {n: x for n in names})
+            sweeps += 2
+            for n in only:
+                (rm, nm, xm), (rp, np_, xp) = side[-1], side[1]
+                views = (View(rm, nm[n]), views0[n], View(rp, np_[n]))
+                width = xp[n] - xm[n]
+                c0 = views0[n].ci
+                pieces = _pieces(views)
+                for out, grad in (("d_p", sens.grad_d_p), ("theta", sens.grad_theta)):
+                    g = float(grad[c0, col[par]])
+                    fd = (getattr(views[2], out) - getattr(views[0], out)) / width
+                    rows.append(
+                        dict(
+                            config=n,
+                            par=par,
+                            out=out,
+                            g=g,
+                            fd=fd,
+                            h=0.5 * width,
+                            views=views,
+                            col=col[par],
+                            pieces=pieces,
+                            c0=c0,
+                        )
                     )
-                )
-    fd_s = time.perf_counter() - t_fd
+    fd_s = t_fd.s
 
     # the floor: 1e-3 of the median |fd| of the same output over the parameters of the same unit
     unit = lambda par: "1" if par in ANATOMY_PARAMETERS else "mm"
@@ -541,11 +534,10 @@ class _Clock:
         import jax
 
         def inner(*a, **k):
-            t0 = time.perf_counter()
-            out = fn(*a, **k)
-            if block:
-                out = jax.block_until_ready(out)
-            self.t[key] = self.t.get(key, 0.0) + time.perf_counter() - t0
+            with timed(self.t, key):
+                out = fn(*a, **k)
+                if block:
+                    out = jax.block_until_ready(out)
             return out
 
         return inner
@@ -558,9 +550,9 @@ def cost(args, overrides) -> int:
     from jaxcath import load_config, run_sweep
 
     cfg = load_config(None, ["output.progress=false", "fit.distance=segment", "fit.polish_iterations=0"] + overrides)
-    t0 = time.perf_counter()
-    r = run_sweep(cfg)
-    sweep_s = time.perf_counter() - t0
+    with timed() as t_sweep:
+        r = run_sweep(cfg)
+    sweep_s = t_sweep.s
     fit, comp = r.timings_s["fit"], r.timings_s["compile"]
     print(
         f"\ncost: the default study as `jaxcath sensitivity` sweeps it (fit.distance=segment "
@@ -581,9 +573,9 @@ def cost(args, overrides) -> int:
         + f"; problems with an actuator on its curvature bound: {nb} ({nbi} at the iteration limit); in contact: "
         f"{int(np.sum(r.n_outside > 0))}"
     )
-    t0 = time.perf_counter()
-    s1 = S.sensitivities(r)
-    first = time.perf_counter() - t0
+    with timed() as t_first:
+        s1 = S.sensitivities(r)
+    first = t_first.s
     # the second call instrumented: host contacts (Open3D), the centre-line feet, the Jacobians
     clock = _Clock()
     saved = (S.AortaScene, S.wall_feet, S._jacobians)
@@ -594,9 +586,9 @@ def cost(args, overrides) -> int:
     S.AortaScene, S.wall_feet = Scene, clock.wrap("wall feet (numpy, host)", S.wall_feet)
     S._jacobians = clock.wrap("Jacobians (jacfwd through the implicit solve)", S._jacobians, block=True)
     try:
-        t0 = time.perf_counter()
-        s2 = S.sensitivities(r)
-        second = time.perf_counter() - t0
+        with timed() as t_second:
+            s2 = S.sensitivities(r)
+        second = t_second.s
     finally:
         S.AortaScene, S.wall_feet, S._jacobians = saved
     same = np.allclose(np.nan_to_num(s1.grad_score), np.nan_to_num(s2.grad_score), rtol=1e-9, atol=1e-12)
@@ -610,7 +602,7 @@ def cost(args, overrides) -> int:
         print(f"    {k:<52} {v:7.2f} s  {v / second:5.1%}")
     print(
         f"    (the contacts test every real mesh vertex of the {r.n_problems} problems, "
-        f"{int(r.meshes.mask[r.c].sum()):,} vertices, {int(r.n_outside.sum()):,} outside; the sweep's "
+        f"{int(r.mesh_batch().mask[r.c].sum()):,} vertices, {int(r.n_outside.sum()):,} outside; the sweep's "
         f"penetration stage screens most of them inside first)"
     )
     print(
@@ -634,21 +626,21 @@ def cost(args, overrides) -> int:
         if len(rows_c):
             keep[rows_c[np.argmax(bend[rows_c])]] = True
     sub = dataclasses.replace(r, c=r.c[keep], j=r.j[keep], q=r.q[keep], w=r.w[keep])
-    dp = design_parameters(r.batch, r.meshes, r.cfg.components, r.cfg.design)
-    t0 = time.perf_counter()
-    problem_jacobians(sub, dp, 64)
-    only = time.perf_counter() - t0
+    dp = design_parameters(r.batch, r.mesh_batch(), r.cfg.components, r.cfg.design)
+    with timed() as t_only:
+        problem_jacobians(sub, dp, 64)
+    only = t_only.s
     print(
         f"  what-if, the same per-problem pass over only the {int(np.sum(r.n_outside > 0))} problems in contact and "
         f"the theta maximisers ({int(keep.sum())} of {r.n_problems}): {only:.1f} s (ratio {only / fit:.2f})"
     )
     for chunk in args.chunks:
-        t0 = time.perf_counter()
-        S.sensitivities(r, chunk=chunk)
-        a = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        S.sensitivities(r, chunk=chunk)
-        b = time.perf_counter() - t0
+        with timed() as t_a:
+            S.sensitivities(r, chunk=chunk)
+        a = t_a.s
+        with timed() as t_b:
+            S.sensitivities(r, chunk=chunk)
+        b = t_b.s
         print(f"  chunk {chunk}: first {a:.1f} s, second {b:.1f} s (ratio {b / fit:.2f})")
     return 0
 
@@ -676,6 +668,7 @@ def main(argv: list[str]) -> int:
     from jaxcath import runtime
 
     runtime.setup()
+    print_header()  # its JAX line says x64 is on
     if not args.cost_only:
         accuracy(args, overrides)
     if not args.no_cost:

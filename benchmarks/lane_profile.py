@@ -10,7 +10,8 @@ One segment iteration is "normal equations" plus one "trial" (points, correspond
 
 import os
 import sys
-import time
+
+from _common import best_of, print_header
 
 os.environ["XLA_FLAGS"] = "--xla_cpu_experimental_ynn_fusion_type=-reduce"
 import jax
@@ -56,16 +57,16 @@ qL, wL, lam = q0.T, jnp.moveaxis(w0, 0, -1), jnp.zeros(B, jnp.float32)
 
 
 def bench(f, *a):
+    """Best of 5 x 10 calls, ms per call, and the result (compiled and run once first)."""
     f = jax.jit(f)
-    r = jax.block_until_ready(f(*a))
-    best = np.inf
-    for _ in range(5):
-        t0 = time.perf_counter()
+
+    def ten():
         for _ in range(10):
             r = f(*a)
-        jax.block_until_ready(r)
-        best = min(best, (time.perf_counter() - t0) / 10 * 1e3)
-    return best, r
+        return r
+
+    best, _, r = best_of(ten, 5, warmup=1)
+    return best / 10 * 1e3, r
 
 
 V = jax.vmap
@@ -113,6 +114,7 @@ rows = [
         (lambda L, q, w, c: ls.normal_equations(L, q, w, c, lam, rho, True)[:2], L, qL, wL, corr_l),
     ),
 ]
+print_header()
 print(f"{B} lanes, one device; ms per call (best of 5 x 10)")
 print(f"{'kernel':34s} {'vmap':>9s} {'lane-minor':>11s} {'speed-up':>9s}")
 for name, (fv, *av), (fl, *al) in rows:

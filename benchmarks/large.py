@@ -17,24 +17,23 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import resource
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from _common import ROOT, print_header, timed
+
 JAXCATH = [sys.executable, "-m", "jaxcath.cli"]
 
 
 def run(args: list[str], env: dict | None = None) -> tuple[float, float, str]:
     """Run ``jaxcath ARGS`` in a child process; wall seconds, the child's peak RSS (GiB), stdout."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    t0 = time.perf_counter()
-    p = subprocess.run(JAXCATH + args, cwd=ROOT, capture_output=True, text=True, env=env)
-    wall = time.perf_counter() - t0
+    with timed() as t:
+        p = subprocess.run(JAXCATH + args, cwd=ROOT, capture_output=True, text=True, env=env)
+    wall = t.s
     if p.returncode not in (0, 3):
         sys.exit(f"jaxcath {' '.join(args)} failed ({p.returncode}):\n{p.stderr[-3000:]}")
     peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
@@ -53,9 +52,9 @@ def stages(folder: Path) -> str:
 
 
 def header() -> None:
-    import jax
+    import jax  # noqa: F401  (this process's JAX, for the header; the cases run in child processes)
 
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores; jax {jax.__version__} ({jax.default_backend()})")
+    print_header()
 
 
 def case_default(tmp: Path, extra: list[str]) -> None:

@@ -23,13 +23,11 @@ files are removed afterwards unless ``--keep``. The numbers are in docs/real-ana
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
+from _common import print_header, timed
 
 
 def aorta_tube(n_faces: int, noise_mm: float = 0.0, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -105,26 +103,21 @@ def time_stages(path: Path) -> tuple[dict[str, float], str]:
     from jaxcath.meshes.repair import repair_mesh, validate_mesh
     from jaxcath.meshes.scene import AortaScene
 
-    out = {}
-    t = time.perf_counter()
-    v, f = read_mesh(path)
-    out["read"] = time.perf_counter() - t
-    t = time.perf_counter()
-    validate_mesh(v, f, path.name)
-    used = np.zeros(len(v), bool)
-    used[f] = True
-    scale, _, _ = detect_units(v[used], "auto", path.name)
-    v, f, rep = repair_mesh(v * scale, f, path.name)
-    out["repair"] = time.perf_counter() - t
-    t = time.perf_counter()
-    candidate_ends(v, f, rep.caps)
-    out["ends"] = time.perf_counter() - t
-    t = time.perf_counter()
-    res = extract_centerline(v, f, name=path.stem, caps=rep.caps)
-    out["centre line"] = time.perf_counter() - t
-    t = time.perf_counter()
-    AortaScene(v, f).outside(res.points)
-    out["scene"] = time.perf_counter() - t
+    out: dict[str, float] = {}
+    with timed(out, "read"):
+        v, f = read_mesh(path)
+    with timed(out, "repair"):
+        validate_mesh(v, f, path.name)
+        used = np.zeros(len(v), bool)
+        used[f] = True
+        scale, _, _ = detect_units(v[used], "auto", path.name)
+        v, f, rep = repair_mesh(v * scale, f, path.name)
+    with timed(out, "ends"):
+        candidate_ends(v, f, rep.caps)
+    with timed(out, "centre line"):
+        res = extract_centerline(v, f, name=path.stem, caps=rep.caps)
+    with timed(out, "scene"):
+        AortaScene(v, f).outside(res.points)
     out["total"] = out["read"] + out["repair"] + out["centre line"] + out["scene"]
     warn = getattr(rep, "warnings", lambda name: ())(path.name)
     return out, f"{len(f):,} faces after repair: {rep.summary()}" + "".join(f"; {w}" for w in warn)
@@ -134,11 +127,7 @@ def header() -> None:
     import open3d
     import scipy
 
-    print(
-        f"machine: {platform.machine()}, {os.cpu_count()} cores, {platform.processor() or platform.system()}; "
-        f"python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, "
-        f"open3d {open3d.__version__}; load average {os.getloadavg()[0]:.1f}"
-    )
+    print_header(scipy=scipy.__version__, open3d=open3d.__version__)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -20,9 +20,9 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 
 import numpy as np
+from _common import print_header, timed
 
 
 def main(argv):
@@ -43,70 +43,73 @@ def main(argv):
     from jaxcath.study.penetration import pose_and_screen
     from jaxcath.study.sdf import build_sdf, sample_sdf
 
+    print_header()
     cfg0 = load_config(None)
     names = [c.name for c in enumerate_configurations(cfg0.components, cfg0.design)][:: args.every]
     cfg = load_config(None, ["output.progress=false", "design.only=" + ",".join(names)])
     r = run_sweep(cfg)
     scene = AortaScene(r.aorta.vertices, r.aorta.faces)
     cl = r.aorta.centerline
-    m = r.meshes
+    m = r.mesh_batch()
     N = r.n_problems
     f = lambda a, t=jnp.float32: jnp.asarray(a, t)
     r_in = scene.inscribed_radius(cl)
     # pose all meshes once (JAX), timed separately
-    t0 = time.perf_counter()
-    verts, sure = [], []
-    B = 256
-    for s in range(0, N, B):
-        idx = np.arange(s, min(s + B, N))
-        pad = np.concatenate([idx, np.full(B - len(idx), idx[0])])
-        cc = r.c[pad]
-        v, su = pose_and_screen(
-            f(r.q[pad]),
-            f(cl[r.j[pad]]),
-            f(r.w[pad]),
-            f(r.batch.part_length[cc]),
-            f(r.batch.part_actuator[cc], jnp.int32),
-            f(m.ring_part[cc], jnp.int32),
-            f(m.ring_s[cc]),
-            f(m.ring[cc], jnp.int32),
-            f(m.radial[cc]),
-            f(m.ring_radius[cc]),
-            f(cl),
-            f(r_in),
-        )
-        verts.append(np.asarray(v)[: len(idx)])
-        sure.append(np.asarray(su)[: len(idx)])
-    verts, sure = np.concatenate(verts), np.concatenate(sure)
-    pose_s = time.perf_counter() - t0
+    with timed() as t_pose:
+        verts, sure = [], []
+        B = 256
+        for s in range(0, N, B):
+            idx = np.arange(s, min(s + B, N))
+            pad = np.concatenate([idx, np.full(B - len(idx), idx[0])])
+            cc = r.c[pad]
+            v, su = pose_and_screen(
+                f(r.q[pad]),
+                f(cl[r.j[pad]]),
+                f(r.w[pad]),
+                f(r.batch.part_length[cc]),
+                f(r.batch.part_actuator[cc], jnp.int32),
+                f(m.ring_part[cc], jnp.int32),
+                f(m.ring_s[cc]),
+                f(m.ring[cc], jnp.int32),
+                f(m.radial[cc]),
+                f(m.ring_radius[cc]),
+                f(cl),
+                f(r_in),
+            )
+            verts.append(np.asarray(v)[: len(idx)])
+            sure.append(np.asarray(su)[: len(idx)])
+        verts, sure = np.concatenate(verts), np.concatenate(sure)
+    pose_s = t_pose.s
     mask = m.mask[r.c]
     n_vert = int(mask.sum())
 
-    t0 = time.perf_counter()
-    exact, n_out, _ = scene.penetration(verts, mask)
-    exact_s = time.perf_counter() - t0
+    with timed() as t_exact:
+        exact, n_out, _ = scene.penetration(verts, mask)
+    exact_s = t_exact.s
     # the same with one ray per vertex (Open3D's default), to show why the package votes over 3
     one_ray = scene.outside
     scene.outside = lambda pts: one_ray(pts, nsamples=1)
-    t0 = time.perf_counter()
-    exact1, _, _ = scene.penetration(verts, mask)
-    exact1_s = time.perf_counter() - t0
+    with timed() as t_exact1:
+        exact1, _, _ = scene.penetration(verts, mask)
+    exact1_s = t_exact1.s
     scene.outside = one_ray
-    t0 = time.perf_counter()
-    screened, _, _ = scene.penetration(verts, mask, sure)
-    screen_s = time.perf_counter() - t0
+    with timed() as t_screen:
+        screened, _, _ = scene.penetration(verts, mask, sure)
+    screen_s = t_screen.s
 
-    t0 = time.perf_counter()
-    grid = build_sdf(r.aorta.vertices, r.aorta.faces, args.grid_mm)
-    grid_s = time.perf_counter() - t0
+    with timed() as t_grid:
+        grid = build_sdf(r.aorta.vertices, r.aorta.faces, args.grid_mm)
+    grid_s = t_grid.s
     vals = jnp.asarray(grid.values, jnp.float32)
 
     sample = jax.jit(lambda pts: sample_sdf(vals, grid.origin, grid.spacing, pts))
 
     sdf = np.asarray(sample(jnp.asarray(verts[:1], jnp.float32)))  # compile
-    t0 = time.perf_counter()
-    sdf = np.concatenate([np.asarray(sample(jnp.asarray(verts[s : s + 512], jnp.float32))) for s in range(0, N, 512)])
-    sdf_s = time.perf_counter() - t0
+    with timed() as t_sdf:
+        sdf = np.concatenate(
+            [np.asarray(sample(jnp.asarray(verts[s : s + 512], jnp.float32))) for s in range(0, N, 512)]
+        )
+    sdf_s = t_sdf.s
     hard = np.sum(np.where(mask, np.maximum(sdf, 0.0) ** 2, 0.0), axis=1)
     out_exact = np.zeros_like(mask)
     flat = verts.reshape(-1, 3)[mask.reshape(-1)]

@@ -23,12 +23,11 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
-import time
 from types import SimpleNamespace
 
 import numpy as np
+from _common import print_header, timed
 
 
 def main(argv: list[str]) -> int:
@@ -52,17 +51,17 @@ def main(argv: list[str]) -> int:
     cfg = load_config(
         os.path.join(os.path.dirname(__file__), "..", "configs", "default.toml"), ["output.progress=false"] + overrides
     )
-    t0 = time.perf_counter()
-    r = run_sweep(cfg)
-    sweep_s = time.perf_counter() - t0
-    aorta, m, N = r.aorta, r.meshes, r.n_problems
+    with timed() as t_sweep:
+        r = run_sweep(cfg)
+    sweep_s = t_sweep.s
+    aorta, m, N = r.aorta, r.mesh_batch(), r.n_problems
     dtype = jnp.float32 if cfg.fit.dtype == "float32" else jnp.float64
 
     builds = []
     for _ in range(max(1, args.builds)):
-        t0 = time.perf_counter()
-        grid = build_sdf(aorta.vertices, aorta.faces, args.spacing_mm, args.band_mm)
-        builds.append(time.perf_counter() - t0)
+        with timed() as t_build:
+            grid = build_sdf(aorta.vertices, aorta.faces, args.spacing_mm, args.band_mm)
+        builds.append(t_build.s)
 
     @jax.jit
     def chunk_penetration(values, origin, spacing, q, o, w, pl, pa, rp, rs, rg, rad, mask):
@@ -103,18 +102,20 @@ def main(argv: list[str]) -> int:
             out[idx] = np.asarray(p, np.float64)[: len(idx)]
         return out
 
-    t0 = time.perf_counter()
-    pen_sdf = sdf_pass()  # compiles
-    first_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    pen_sdf = sdf_pass()
-    sdf_s = time.perf_counter() - t0
+    with timed() as t_first:
+        pen_sdf = sdf_pass()  # compiles
+    first_s = t_first.s
+    with timed() as t_sdf:
+        pen_sdf = sdf_pass()
+    sdf_s = t_sdf.s
 
     # the sweep's stage once more, in this warm process (the sweep's own timing may include
     # compiling its posing program)
-    t0 = time.perf_counter()
-    pen_exact = penetrate(cfg, aorta.scene(), m, r.batch, r.c, cl[r.j], SimpleNamespace(q=r.q, w=r.w), dtype, cl).d_p
-    exact_warm_s = time.perf_counter() - t0
+    with timed() as t_exact_warm:
+        pen_exact = penetrate(
+            cfg, aorta.scene(), m, r.batch, r.c, cl[r.j], SimpleNamespace(q=r.q, w=r.w), dtype, cl
+        ).d_p
+    exact_warm_s = t_exact_warm.s
     assert np.array_equal(np.nan_to_num(pen_exact, nan=-1.0), np.nan_to_num(r.penetration, nan=-1.0))
 
     C = r.batch.n_configs
@@ -132,7 +133,7 @@ def main(argv: list[str]) -> int:
     top_s = set(np.argsort(-np.where(ok, dp_sdf, -np.inf))[:top])
     n_vert = int(m.mask[r.c].sum())
 
-    print(f"machine: {platform.machine()} {os.cpu_count()} cores; jax {jax.__version__} on {jax.default_backend()}")
+    print_header()
     print(f"sweep: {C} configurations, {N} problems, {n_vert:,} catheter-mesh vertices; {sweep_s:.1f} s")
     print(
         f"field: {grid.values.shape} voxels of {grid.spacing} mm, band {grid.band_mm} mm, "

@@ -16,10 +16,15 @@ import argparse
 import json
 import subprocess
 import sys
+from pathlib import Path
+
+from _common import print_header
 
 CHILD = r"""
-import json, resource, sys, time
+import json, resource, sys
+sys.path.insert(0, sys.argv[2])  # benchmarks/, for _common
 import numpy as np
+from _common import timed
 from jaxcath import runtime
 runtime.setup()
 import jax.numpy as jnp
@@ -42,10 +47,9 @@ q0, w0 = geometric_starts(cl, b, c, j)
 T = window_size(b.length.max(), cl)
 s = LaneSolver(make_sweep_data(b, cl, T), FitOptions.from_config(cfg.fit), T, cfg.fit.chunk_size, 2)
 comp = s.compile()
-t = time.perf_counter()
-r = s.solve(c, j, q0[:, 0], w0[:, 0], cfg.fit.iterations, cfg.fit.outer_iterations)
-fit = time.perf_counter() - t
-print(json.dumps({"problems": int(len(c)), "spacing_mm": spacing, "window": T, "compile_s": comp, "fit_s": fit,
+with timed() as fit:
+    r = s.solve(c, j, q0[:, 0], w0[:, 0], cfg.fit.iterations, cfg.fit.outer_iterations)
+print(json.dumps({"problems": int(len(c)), "spacing_mm": spacing, "window": T, "compile_s": comp, "fit_s": fit.s,
                   "peak_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
                   "finite": float(np.isfinite(r.objective).mean())}))
 """
@@ -55,9 +59,13 @@ def main(argv):
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", default="100,1000,10000,100000")
     args = ap.parse_args(argv)
+    import jax  # noqa: F401  (for the header's JAX line; each size runs in its own process)
+
+    print_header()
     rows = []
+    here = str(Path(__file__).resolve().parent)
     for n in [int(x) for x in args.sizes.split(",")]:
-        out = subprocess.run([sys.executable, "-c", CHILD, str(n)], capture_output=True, text=True, check=True)
+        out = subprocess.run([sys.executable, "-c", CHILD, str(n), here], capture_output=True, text=True, check=True)
         rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
         r = rows[-1]
         print(

@@ -13,11 +13,11 @@ The compilation cache is off unless ``--warm`` is given (then it uses JAXCATH_CA
 from __future__ import annotations
 
 import os
-import platform
 import resource
 import sys
 import tempfile
-import time
+
+from _common import print_header, timed
 
 
 def main(argv: list[str]) -> int:
@@ -29,7 +29,7 @@ def main(argv: list[str]) -> int:
     runtime.xla_flags()
     if warm:
         runtime.enable_cache()
-    import jax
+    import jax  # noqa: F401  (after the XLA flags and the cache; the header reports it)
 
     from jaxcath import load_config, run_sweep, write_run
 
@@ -39,16 +39,13 @@ def main(argv: list[str]) -> int:
     runs = 2 if warm else 1
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(runs):
-            t0 = time.perf_counter()
-            result = run_sweep(cfg)
-            write_run(result, tmp, figures=cfg.output.figures)
-            wall = time.perf_counter() - t0
+            with timed() as tw:
+                result = run_sweep(cfg)
+                write_run(result, tmp, figures=cfg.output.figures)
+    wall = tw.s
     peak_gib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     t = dict(result.timings_s)
-    print(
-        f"machine: {platform.machine()} {os.cpu_count()} cores, {platform.processor() or 'cpu'}; "
-        f"jax {jax.__version__} on {jax.default_backend()} ({default_workers()} solver threads)"
-    )
+    print_header(solver_threads=default_workers())
     print(
         f"sweep: {result.batch.n_configs} configurations, {result.n_problems} problems, "
         f"{result.n_lanes} lanes ({'warm cache' if warm else 'cold, no cache'})"
