@@ -121,7 +121,7 @@ def _branch_openings(lumen: LumenGrid, main: np.ndarray, branch_paths: list[np.n
     up to the junction; it is taken to leave where it first lies farther from the main path
     than the local main radius.
     """
-    from scipy.spatial import cKDTree
+    from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]  (compiled, no stub)
 
     p = lumen.centres[main]
     s = arc_length(_smooth(p, 2.0))  # smoothed: a raw voxel path is ~8% longer (staircase)
@@ -365,7 +365,7 @@ def _suggest(v: np.ndarray, f: np.ndarray, name: str) -> str:
     if len(lumen.index) < 2:
         return ""
     graph = lumen.graph(power=0.0)  # plain lengths: the geodesic extremes
-    a = int(np.argmax(lumen.r))
+    a = b = int(np.argmax(lumen.r))
     for _ in range(2):
         d = dijkstra(graph, directed=False, indices=a)
         d[~np.isfinite(d)] = -1.0

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..meshes.scene import AortaScene
+from ..meshes.scene import AortaScene, o3d_tensor
 
 __all__ = ["LumenGrid", "voxel_size"]
 
@@ -60,8 +60,8 @@ class LumenGrid:
         if not wall.any():
             wall[:] = True
         mesh = o3d.t.geometry.TriangleMesh()
-        mesh.vertex.positions = o3d.core.Tensor(np.asarray(vertices, np.float32))
-        mesh.triangle.indices = o3d.core.Tensor(np.asarray(faces, np.int32)[wall])
+        mesh.vertex.positions = o3d_tensor(np.asarray(vertices, np.float32))
+        mesh.triangle.indices = o3d_tensor(np.asarray(faces, np.int32)[wall])
         self.wall = o3d.t.geometry.RaycastingScene()
         self.wall.add_triangles(mesh)
 
@@ -81,7 +81,7 @@ class LumenGrid:
         """(n,) distance (mm) from points (n, 3) mm to the nearest wall triangle."""
         if len(points) == 0:
             return np.zeros(0)
-        pts = self._o3d.core.Tensor(np.ascontiguousarray(points, np.float32))
+        pts = o3d_tensor(np.ascontiguousarray(points, np.float32))
         return self.wall.compute_distance(pts).numpy().astype(np.float64)
 
     def graph(self, power: float = 2.0):
