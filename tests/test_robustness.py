@@ -726,3 +726,125 @@ def test_results_do_not_depend_on_the_device_count(tmp_path):
         got = np.load(out)
         for k in ref.files:
             np.testing.assert_array_equal(got[k], ref[k], err_msg=f"{out.name}: {k}")
+
+
+# ----------------------------------------------------------------------------- eq. (11), once
+
+
+def _old_scores(L, mask, c, pen, w, alpha, beta, failed):
+    """score_configurations as it was before eq. (11) moved into score_of (issue 23): a numpy
+    twin of the ranking's arithmetic, which must stay byte-identical."""
+    C, K = L.shape
+    n_pos = np.bincount(c, minlength=C)
+    n_failed = np.bincount(c, weights=failed.astype(float), minlength=C)
+    d_p = np.sqrt(np.bincount(c, weights=pen, minlength=C))
+    kappa = np.hypot(w[..., 0], w[..., 1])
+    kmax = np.zeros((C, K))
+    np.maximum.at(kmax, c, np.where(mask[c], kappa, 0.0))
+    theta = np.max(L * kmax, axis=1)
+    ranked = (n_pos > 0) & (n_failed == 0)
+
+    def norm(x):
+        m = float(np.max(x[ranked])) if ranked.any() else 0.0
+        return x / m if m > 0 else np.zeros_like(x)
+
+    return np.where(ranked, alpha * norm(d_p) + beta * norm(theta), np.nan)
+
+
+def test_score_of_against_its_numpy_twin():
+    import jax.numpy as jnp
+
+    from jaxcath.study.score import score_of
+
+    rng = np.random.default_rng(3)
+    d, t = rng.uniform(0, 30, 50), rng.uniform(0, 2, 50)
+    d_ref, t_ref, a, b = 31.5, 2.25, 0.7, 0.3
+    s = score_of(d, t, d_ref, t_ref, a, b)
+    assert isinstance(s, np.ndarray) and s.dtype == np.float64  # the host's ranking stays numpy
+    np.testing.assert_array_equal(s, a * (d / d_ref) + b * (t / t_ref))
+    np.testing.assert_allclose(np.asarray(score_of(jnp.asarray(d), jnp.asarray(t), d_ref, t_ref, a, b)), s, rtol=1e-15)
+    # a normaliser of 0 (nothing touches, or nothing bends) drops its term
+    np.testing.assert_array_equal(score_of(d * 0, t, 0.0, t_ref, a, b), b * (t / t_ref))
+    np.testing.assert_array_equal(score_of(d, t * 0, d_ref, 0.0, a, b), a * (d / d_ref))
+    # per-patient normalisers broadcast (study.optimize.exact_objective)
+    dd = rng.uniform(0, 1, (4, 3))
+    refs = np.array([0.5, 0.0, 2.0])
+    want = a * np.where(refs > 0, dd / np.where(refs > 0, refs, 1), 0) + b * dd / 2
+    np.testing.assert_allclose(score_of(dd, dd, refs, 2.0, a, b), want, rtol=1e-15)
+
+
+def test_ranking_through_score_of_is_the_old_ranking():
+    from jaxcath.study.score import score_configurations
+
+    rng = np.random.default_rng(4)
+    C, K, N = 12, 2, 200
+
+    class B:
+        actuator_length = rng.choice([10.0, 20.0, 30.0, 90.0], (C, K))
+        actuator_mask = rng.random((C, K)) < 0.7
+
+    c = np.sort(rng.integers(0, C, N))
+    pen = np.where(rng.random(N) < 0.5, 0.0, rng.uniform(0, 5, N))
+    w = rng.normal(0, 0.05, (N, K, 2))
+    failed = rng.random(N) < 0.03
+    s = score_configurations(B, c, pen, w, 0.7, 0.3, failed)
+    np.testing.assert_array_equal(s.score, _old_scores(B.actuator_length, B.actuator_mask, c, pen, w, 0.7, 0.3, failed))
+    # no contact anywhere: the d_p term drops out, as before
+    s0 = score_configurations(B, c, pen * 0, w, 0.7, 0.3, failed)
+    np.testing.assert_array_equal(
+        s0.score, _old_scores(B.actuator_length, B.actuator_mask, c, pen * 0, w, 0.7, 0.3, failed)
+    )
+
+
+def test_score_of_gradient_matches_finite_differences():
+    import jax
+
+    from jaxcath.study.score import score_of, score_partials
+
+    x0 = np.array([12.3, 0.81, 40.0, 1.7])  # d, theta, d_ref, theta_ref (float64: conftest's x64)
+    f = lambda x: score_of(x[0], x[1], x[2], x[3], 0.7, 0.3)
+    g = np.asarray(jax.grad(f)(jax.numpy.asarray(x0)))
+    h = 1e-6
+    fd = np.array([(f(x0 + h * e) - f(x0 - h * e)) / (2 * h) for e in np.eye(4)])
+    np.testing.assert_allclose(g, fd, rtol=1e-8)
+    gd, gt = score_partials(np.array([x0[0]]), np.array([x0[1]]), x0[2], x0[3], 0.7, 0.3)
+    np.testing.assert_allclose([gd[0], gt[0]], fd[:2], rtol=1e-8)
+
+
+def test_theta_of_arcs_on_their_bound_is_closed_form():
+    """An actuator bent to its bound kappa_max = 2 pi / (L + delta) (eq. 8) at some position:
+    theta = max_k L_k / R_k,min = max_k 2 pi L_k / (L_k + delta), through bending_terms on the
+    host (the ranking) and traced (the gradients), whose w-derivative is L w / |w| (0 at w = 0)."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxcath.study.score import bending_terms, curvature, score_configurations
+
+    delta = 20.0
+    L = np.array([[30.0, 50.0], [10.0, 0.0]])
+    mask = np.array([[True, True], [True, False]])
+
+    class B:
+        actuator_length = L
+        actuator_mask = mask
+
+    kmax = 2 * np.pi / (L + delta)
+    phi = np.array([0.3, 1.1])
+    c = np.array([0, 0, 1])
+    # position 0 bends both actuators to half their bound, position 1 to the bound
+    w = np.zeros((3, 2, 2))
+    for j, f in enumerate([0.5, 1.0]):
+        w[j] = f * kmax[0][:, None] * np.stack([np.cos(phi), np.sin(phi)], -1)
+    w[2, 0] = kmax[1, 0] * np.array([np.cos(0.2), np.sin(0.2)])
+    s = score_configurations(B, c, np.zeros(3), w, 0.7, 0.3)
+    expect = [max(2 * np.pi * 30 / 50, 2 * np.pi * 50 / 70), 2 * np.pi * 10 / 30]
+    np.testing.assert_allclose(s.theta, expect, rtol=1e-14)
+    np.testing.assert_allclose(s.r_min[0], 1 / kmax[0], rtol=1e-14)
+    # traced: the same terms, and the derivative of L |w| is L w / |w|, zero at w = 0
+    terms = lambda w: bending_terms(jnp.asarray(L[0]), curvature(w), jnp.asarray(mask[0]))
+    np.testing.assert_allclose(np.asarray(terms(jnp.asarray(w[1]))), 2 * np.pi * L[0] / (L[0] + delta), rtol=1e-14)
+    jac = np.asarray(jax.jacfwd(terms)(jnp.asarray(w[1])))
+    for k in range(2):
+        np.testing.assert_allclose(jac[k, k], L[0, k] * w[1, k] / np.linalg.norm(w[1, k]), rtol=1e-12)
+    assert np.all(np.isfinite(np.asarray(jax.jacfwd(terms)(jnp.zeros((2, 2))))))
+    np.testing.assert_array_equal(np.asarray(jax.jacfwd(terms)(jnp.zeros((2, 2)))), 0.0)
