@@ -40,7 +40,7 @@ def main(argv):
     from jaxcath import load_config, run_sweep
     from jaxcath.catheter.design import enumerate_configurations
     from jaxcath.meshes.scene import AortaScene
-    from jaxcath.study.penetration import pose_and_screen
+    from jaxcath.study.penetration import MeshRows, Poses, Screen, pose_and_screen
     from jaxcath.study.sdf import build_sdf, sample_sdf
 
     cfg0 = load_config(None)
@@ -62,18 +62,22 @@ def main(argv):
         pad = np.concatenate([idx, np.full(B - len(idx), idx[0])])
         cc = r.c[pad]
         v, su = pose_and_screen(
-            f(r.q[pad]),
-            f(cl[r.j[pad]]),
-            f(r.w[pad]),
-            f(r.batch.part_length[cc]),
-            f(r.batch.part_actuator[cc], jnp.int32),
-            f(m.ring_part[cc], jnp.int32),
-            f(m.ring_s[cc]),
-            f(m.ring[cc], jnp.int32),
-            f(m.radial[cc]),
-            f(m.ring_radius[cc]),
-            f(cl),
-            f(r_in),
+            Poses(
+                f(r.q[pad]),
+                f(cl[r.j[pad]]),
+                f(r.w[pad]),
+                f(r.batch.part_length[cc]),
+                f(r.batch.part_actuator[cc], jnp.int32),
+            ),
+            MeshRows(
+                f(m.ring_part[cc], jnp.int32),
+                f(m.ring_s[cc]),
+                f(m.ring[cc], jnp.int32),
+                f(m.radial[cc]),
+                f(m.ring_radius[cc]),
+                jnp.asarray(m.mask[cc]),
+            ),
+            Screen(f(cl), f(r_in)),
         )
         verts.append(np.asarray(v)[: len(idx)])
         sure.append(np.asarray(su)[: len(idx)])

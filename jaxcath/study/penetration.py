@@ -12,6 +12,8 @@ A differentiable surrogate (a signed distance field of the wall, sampled in JAX)
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -21,52 +23,70 @@ from ..catheter.mesh import MeshBatch, pose_mesh
 from ..fit.objective import pairwise_sq
 from ..meshes.scene import AortaScene, Penetration
 
-__all__ = ["pose_and_screen", "pose_and_candidates", "posed_candidates", "penetrate"]
+__all__ = ["Poses", "MeshRows", "Screen", "pose_and_screen", "pose_and_candidates", "posed_candidates", "penetrate"]
+
+
+class Poses(NamedTuple):
+    """B problems' poses (jax): ``q`` (B, 4), ``origin`` (B, 3) mm, ``w`` (B, K, 2) 1/mm,
+    ``part_length`` (B, P) mm, ``part_actuator`` (B, P) int32 (their configurations' rows)."""
+
+    q: jax.Array
+    origin: jax.Array
+    w: jax.Array
+    part_length: jax.Array
+    part_actuator: jax.Array
+
+
+class MeshRows(NamedTuple):
+    """Catheter-mesh rows (jax; one per problem, or the templates, :class:`MeshBatch`'s
+    fields): ``ring_part`` (., R) int32, ``ring_s`` (., R), ``ring`` (., V) int32, ``radial``
+    (., V, 2) mm, ``ring_radius`` (., R) mm, ``mask`` (., V) bool the real vertices."""
+
+    ring_part: jax.Array
+    ring_s: jax.Array
+    ring: jax.Array
+    radial: jax.Array
+    ring_radius: jax.Array
+    mask: jax.Array
+
+
+class Screen(NamedTuple):
+    """The conservative inside test's data (jax): ``centerline`` (M, 3) mm and ``r_in`` (M,) mm
+    the radius of the wall-free ball around each of its points."""
+
+    centerline: jax.Array
+    r_in: jax.Array
 
 
 @jax.jit
-def pose_and_screen(
-    q, origin, w, part_length, part_actuator, ring_part, ring_s, ring, radial, ring_radius, centerline, r_in
-):
+def pose_and_screen(poses: Poses, meshes: MeshRows, screen: Screen):
     """Posed meshes (B, V, 3) and, per vertex, whether it is certainly inside the aorta: its
-    ring lies within a ball around a centre-line point that is free of the wall (radius r_in)."""
+    ring lies within a ball around a centre-line point that is free of the wall (radius r_in).
+    ``meshes`` holds one row per problem."""
 
-    def one(q, o, w, pl, pa, rp, rs, rg, rad, rr):
-        verts, centres = pose_mesh(q, o, w, pl, pa, rp, rs, rg, rad)
-        d = jnp.sqrt(pairwise_sq(centres, centerline))
-        sure = jnp.any(d + rr[:, None] < r_in[None, :] - 1e-3, axis=1)
-        return verts, sure[rg]
+    def one(p: Poses, m: MeshRows):
+        verts, centres = pose_mesh(
+            p.q, p.origin, p.w, p.part_length, p.part_actuator, m.ring_part, m.ring_s, m.ring, m.radial
+        )
+        d = jnp.sqrt(pairwise_sq(centres, screen.centerline))
+        sure = jnp.any(d + m.ring_radius[:, None] < screen.r_in[None, :] - 1e-3, axis=1)
+        return verts, sure[m.ring]
 
-    return jax.vmap(one)(q, origin, w, part_length, part_actuator, ring_part, ring_s, ring, radial, ring_radius)
+    return jax.vmap(one)(poses, meshes)
 
 
 @jax.jit
-def pose_and_candidates(
-    q, origin, w, part_length, part_actuator, mc, ring_part, ring_s, ring, radial, ring_radius, mask, centerline, r_in
-):
+def pose_and_candidates(poses: Poses, mc, templates: MeshRows, screen: Screen):
     """:func:`pose_and_screen` of B problems whose meshes are rows ``mc`` (B,) of the
-    templates (ring_part (C, R), ..., mask (C, V): gathered here, so the host sends each
-    template once, not once per problem), and what the host needs of it: the posed meshes
-    (B, V, 3), the vertices to ray-cast (B, V) (real, finite and not proven inside) and which
-    meshes have a non-finite real vertex (B,). Formed here, fused into the posing, these spare
-    the host passes over every vertex: the screen leaves about 3% of them."""
-    g = lambda x: x[mc]
-    verts, sure = pose_and_screen(
-        q,
-        origin,
-        w,
-        part_length,
-        part_actuator,
-        g(ring_part),
-        g(ring_s),
-        g(ring),
-        g(radial),
-        g(ring_radius),
-        centerline,
-        r_in,
-    )
+    ``templates`` (C rows: gathered here, so the host sends each template once, not once per
+    problem), and what the host needs of it: the posed meshes (B, V, 3), the vertices to
+    ray-cast (B, V) (real, finite and not proven inside) and which meshes have a non-finite
+    real vertex (B,). Formed here, fused into the posing, these spare the host passes over
+    every vertex: the screen leaves about 3% of them."""
+    meshes = jax.tree.map(lambda x: x[mc], templates)
+    verts, sure = pose_and_screen(poses, meshes, screen)
     finite = jnp.all(jnp.isfinite(verts), axis=-1)
-    m = g(mask)
+    m = meshes.mask
     return verts, m & finite & ~sure, jnp.any(m & ~finite, axis=-1)
 
 
@@ -86,13 +106,12 @@ def posed_candidates(
     V = meshes.part.shape[1]
     B = max(1, cfg.penetration.chunk_vertices // V)  # not min(N, ...): one program for any sweep size
     arr = lambda a, t=dtype: jnp.asarray(a, t)
-    cl = arr(centerline)
-    r_in = arr(scene.inscribed_radius(centerline))
+    screen = Screen(arr(centerline), arr(scene.inscribed_radius(centerline)))
     # the templates on the device once, their rows padded to a multiple of 64 (one program for
     # any block); each chunk then sends only its problems' indices and poses
     Cm = meshes.part.shape[0]
     rows = np.concatenate([np.arange(Cm), np.zeros(-Cm % 64, np.int64)])
-    templates = (
+    templates = MeshRows(
         arr(meshes.ring_part[rows], jnp.int32),
         arr(meshes.ring_s[rows]),
         arr(meshes.ring[rows], jnp.int32),
@@ -104,17 +123,14 @@ def posed_candidates(
         idx = np.arange(start, min(start + B, N))
         padded = np.concatenate([idx, np.full(B - len(idx), idx[0])])
         cc, mc = c[padded], mi[padded]
-        verts, cand, bad = pose_and_candidates(
+        poses = Poses(
             arr(q[padded]),
             arr(origin[padded]),
             arr(w[padded]),
             arr(batch.part_length[cc]),
             arr(batch.part_actuator[cc], jnp.int32),
-            jnp.asarray(mc, jnp.int32),
-            *templates,
-            cl,
-            r_in,
         )
+        verts, cand, bad = pose_and_candidates(poses, jnp.asarray(mc, jnp.int32), templates, screen)
         n = len(idx)
         flat = np.flatnonzero(np.asarray(cand)[:n])  # the candidates, in vertex order
         yield idx, np.asarray(verts).reshape(-1, 3)[flat], flat // V, np.asarray(bad)[:n]
