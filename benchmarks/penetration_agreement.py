@@ -56,7 +56,7 @@ def main(argv: list[str]) -> int:
     r = run_sweep(cfg)
     sweep_s = time.perf_counter() - t0
     aorta, m, N = r.aorta, r.meshes, r.n_problems
-    dtype = jnp.float32 if cfg.fit.dtype == "float32" else jnp.float64
+    dtype = cfg.fit.array_dtype
 
     builds = []
     for _ in range(max(1, args.builds)):

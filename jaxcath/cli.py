@@ -70,7 +70,7 @@ def _load(args: argparse.Namespace):
     cfg = load_config(args.config, args.overrides)
     if cfg.score.note:  # eq. (11) kept as written; recorded in manifest.json and report.html too
         print(f"note: {cfg.score.note}")
-    if cfg.fit.dtype == "float64":  # the application may set JAX's global state; the library never does
+    if cfg.fit.needs_x64:  # the application may set JAX's global state; the library never does
         import jax
 
         jax.config.update("jax_enable_x64", True)

@@ -14,6 +14,8 @@ import re
 from dataclasses import dataclass, field
 from typing import Literal
 
+import numpy as np
+
 from ..errors import JaxcathError
 
 
@@ -219,6 +221,16 @@ class FitConfig:
     ftol: float = 1e-4
     constraint_tol: float = 1e-3
     size_classes: int = 0
+
+    @property
+    def array_dtype(self) -> np.dtype:
+        """``dtype`` resolved once: the numpy dtype of the fit's arrays (jnp accepts it)."""
+        return np.dtype(self.dtype)
+
+    @property
+    def needs_x64(self) -> bool:
+        """Whether the fit's dtype needs JAX's 64-bit mode."""
+        return self.array_dtype == np.float64
 
     @property
     def start_kinds(self) -> tuple[str, ...]:

@@ -73,7 +73,7 @@ def worker_setup(cfg) -> None:
     from .. import runtime
 
     runtime.setup(cache=True)
-    if cfg.fit.dtype == "float64":
+    if cfg.fit.needs_x64:
         import jax
 
         jax.config.update("jax_enable_x64", True)

@@ -20,7 +20,6 @@ from __future__ import annotations
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-import jax.numpy as jnp
 import numpy as np
 
 from ..meshes.scene import AortaScene
@@ -96,10 +95,6 @@ def contacts_of(scene: AortaScene, points: np.ndarray, rows: np.ndarray) -> tupl
     return count, depth
 
 
-def _fit_dtype(cfg):
-    return jnp.float64 if cfg.fit.dtype == "float64" else jnp.float32
-
-
 def posed_contact_map(result, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`contact_map` summed (count) and maximised (depth) over problems ``idx`` (n,),
     posed as :func:`jaxcath.study.penetration.penetrate` poses them: fixed-size chunks of
@@ -122,7 +117,7 @@ def posed_contact_map(result, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         cl[np.asarray(result.j, np.int64)[idx]],
         np.asarray(result.q)[idx],
         np.asarray(result.w)[idx],
-        _fit_dtype(cfg),
+        cfg.fit.array_dtype,
         cl,
         mesh_index=np.searchsorted(rows, c),
     ):

@@ -15,7 +15,6 @@ import time
 from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
-import jax.numpy as jnp
 import numpy as np
 
 from ..anatomy.aorta import Aorta
@@ -132,7 +131,7 @@ class SweepResult:
         idx = np.arange(self.n_problems) if idx is None else np.asarray(idx, np.int64)
         if self.points is not None:
             return self.points[idx]
-        dtype = jnp.float64 if self.cfg.fit.dtype == "float64" else jnp.float32
+        dtype = self.cfg.fit.array_dtype
         return catheter_points(
             self.batch, self.aorta.centerline, self.c[idx], self.j[idx], self.q[idx], self.w[idx], dtype
         )
