@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from ..polyline import arc_length
+from ..study.score import bending_terms, curvature
 from .figures import plot_aorta_3d, plot_profiles, plot_scores
 
 #: File names of the figures in a run folder.
@@ -28,8 +29,11 @@ def problem_bending(result) -> np.ndarray:
     w = np.asarray(result.w, float)
     if w.size == 0:
         return np.zeros(len(result.c))
-    kappa = np.nan_to_num(np.hypot(w[..., 0], w[..., 1]))
-    return np.max(kappa * np.asarray(result.batch.actuator_length, float)[result.c], axis=1, initial=0.0)
+    b = result.batch
+    terms = bending_terms(
+        np.asarray(b.actuator_length, float)[result.c], np.nan_to_num(curvature(w)), b.actuator_mask[result.c]
+    )
+    return np.max(terms, axis=1, initial=0.0)
 
 
 def positions_mm(result) -> np.ndarray:
