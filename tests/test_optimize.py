@@ -118,3 +118,21 @@ def test_optimize_folder(optimize_run):
     assert tr["objective"].shape == (3, 4) and np.all(np.isfinite(tr["objective"]))
     lengths = tr["lengths_mm"][..., 0]
     assert np.all((lengths >= 10 - 1e-9) & (lengths <= 90 + 1e-9))
+
+
+def test_exact_objective_is_eq11_with_fixed_normalisers():
+    """exact_objective goes through study.score.score_of: against a numpy twin, per patient."""
+    from types import SimpleNamespace
+
+    from jaxcath.study.optimize import exact_objective
+
+    rng = np.random.default_rng(6)
+    d, t = rng.uniform(0, 20, (5, 2)), rng.uniform(0, 2, (5, 2))
+    ranked = np.array([True, True, False, True, True])
+    results = [SimpleNamespace(scores=SimpleNamespace(ranked=ranked, d_p=d[:, p], theta=t[:, p])) for p in range(2)]
+    refs = [(25.0, 2.5), (18.0, 1.9)]
+    for how, agg in (("mean", np.mean), ("worst", np.max)):
+        obj, dd, tt = exact_objective(results, refs, 0.7, 0.3, how)
+        twin = 0.7 * d / np.array([25.0, 18.0]) + 0.3 * t / np.array([2.5, 1.9])
+        np.testing.assert_allclose(obj[ranked], agg(twin, axis=1)[ranked], rtol=1e-14)
+        assert np.isnan(obj[2]) and np.isnan(dd[2]).all() and np.isnan(tt[2]).all()

@@ -587,3 +587,30 @@ def test_cli_sensitivity_key_typo(capsys, tmp_path, no_compile):
 
 def test_cli_help_lists_sensitivity():
     assert "sensitivity" in cli.build_parser().format_help()
+
+
+# ----------------------------------------------------------------------------- theta's maximiser
+
+
+def test_theta_maximisers_are_the_first_maximum_of_each_configuration():
+    """The vectorised maximiser (issue 23) against the per-configuration loop it replaced:
+    np.argmax over (positions in problem order, actuators), ties and NaN included."""
+    from jaxcath.study.sensitivity import theta_maximisers
+
+    rng = np.random.default_rng(5)
+    C, N, K = 9, 120, 2
+    c = rng.integers(0, C - 1, N)  # the last configuration has no positions
+    bend = np.round(rng.uniform(0, 3, (N, K)), 1)  # rounded: exact ties within configurations
+    bend[7, 1] = np.nan
+    theta, at, k = theta_maximisers(bend, c, C)
+    order = np.argsort(c, kind="stable")
+    bounds = np.searchsorted(c[order], np.arange(C + 1))
+    for ci in range(C):
+        rows = order[bounds[ci] : bounds[ci + 1]]
+        if len(rows) == 0:
+            assert np.isnan(theta[ci]) and at[ci] == -1 and k[ci] == -1
+            continue
+        vals = bend[rows]
+        r, kk = np.unravel_index(np.argmax(vals), vals.shape)
+        np.testing.assert_equal(theta[ci], vals[r, kk])
+        assert (at[ci], k[ci]) == (rows[r], kk)

@@ -44,9 +44,17 @@ from ..catheter.params import design_parameters
 from ..config import SweepConfig
 from ..errors import JaxcathError
 from ..fit.problem import window_size
-from .score import normalisers
-from .sdf import build_sdf, sdf_penetration
-from .sensitivity import config_rows, gather_problems, pose_through_fit, segment_distance
+from .score import normalisers, score_of, score_partials
+from .sdf import SdfGrid, build_sdf, sdf_penetration
+from .sensitivity import (
+    FitPoint,
+    ProblemInputs,
+    ScaleFrame,
+    config_rows,
+    gather_problems,
+    pose_through_fit,
+    segment_distance,
+)
 from .stages import build_problems, design_space_pads, fix_roll, make_solver, neighbour_pass, solve_starts
 
 __all__ = [
@@ -116,19 +124,20 @@ class Trace(NamedTuple):
 
 @partial(jax.jit, static_argnames=("rho", "segment", "K", "sharpness"))
 def _pen_bend_jac(
-    p, pb, rows, q, w, mask, sdf_values, sdf_origin, sdf_spacing, centre, anatomy0, rho, segment, K, sharpness
+    x: ProblemInputs, mask, sdf: SdfGrid, frame: ScaleFrame, rho: float, segment: bool, K: int, sharpness: float
 ):
-    """Per problem: the smooth penetration and the bending terms, and their Jacobians with
-    respect to the actuator lengths p[:K]."""
+    """Per problem (leading axis of ``x`` and ``mask`` (B, V) the mesh's real vertices): the
+    smooth penetration and the bending terms, and their Jacobians with respect to the actuator
+    lengths p[:K]."""
 
-    def one(p, pb, rows, q, w, mask):
-        def f(x):
-            verts, bend, _, _ = pose_through_fit(p.at[:K].set(x), pb, rows, q, w, centre, anatomy0, rho, segment)
-            return sdf_penetration(sdf_values, sdf_origin, sdf_spacing, verts, mask, sharpness), bend
+    def one(x, mask):
+        def f(lengths):
+            verts, bend, _, _ = pose_through_fit(x.p.at[:K].set(lengths), x.pb, x.rows, x.fit, frame, rho, segment)
+            return sdf_penetration(sdf.values, sdf.origin, sdf.spacing, verts, mask, sharpness), bend
 
-        return f(p[:K]), jax.jacfwd(f)(p[:K])
+        return f(x.p[:K]), jax.jacfwd(f)(x.p[:K])
 
-    return jax.vmap(one)(p, pb, rows, q, w, mask)
+    return jax.vmap(one)(x, mask)
 
 
 def _lse(x: np.ndarray, t: float) -> tuple[float, np.ndarray]:
@@ -158,8 +167,8 @@ def _surrogate(cfg: SweepConfig, aortas: list[Aorta], sdfs, refs, configs, pads,
         N = len(idx_p)
         pen, bend = np.zeros(N), np.zeros((N, K))
         jp, jb = np.zeros((N, K)), np.zeros((N, K, K))
-        centre = jnp.asarray(scale_centre(a.centerline), dt)
-        anatomy0 = jnp.ones(2, dt)
+        frame = ScaleFrame(jnp.asarray(scale_centre(a.centerline), dt), jnp.ones(2, dt))
+        grid = sdf._replace(origin=jnp.asarray(sdf.origin, dt), values=jnp.asarray(sdf.values))
         for s0 in range(0, N, chunk):
             sel = idx_p[s0 : s0 + chunk]
             padded = np.concatenate([sel, np.full(chunk - len(sel), sel[0])])
@@ -169,18 +178,12 @@ def _surrogate(cfg: SweepConfig, aortas: list[Aorta], sdfs, refs, configs, pads,
             )
             rows = jax.tree.map(jnp.asarray, config_rows(dp, meshes, c))
             p_all = np.concatenate([dp.value[c], np.ones((chunk, 2))], axis=1)
+            fit = FitPoint(jnp.asarray(best.q[padded], dt), jnp.asarray(best.w[padded], dt))
             (pv, bv), (jpv, jbv) = _pen_bend_jac(
-                jnp.asarray(p_all, dt),
-                pb,
-                rows,
-                jnp.asarray(best.q[padded], dt),
-                jnp.asarray(best.w[padded], dt),
+                ProblemInputs(jnp.asarray(p_all, dt), pb, rows, fit),
                 jnp.asarray(meshes.mask[c]),
-                jnp.asarray(sdf.values),
-                jnp.asarray(sdf.origin, dt),
-                float(sdf.spacing),
-                centre,
-                anatomy0,
+                grid,
+                frame,
                 rho=float(cfg.fit.rho),
                 segment=segment_distance(cfg.fit),
                 K=K,
@@ -190,20 +193,25 @@ def _surrogate(cfg: SweepConfig, aortas: list[Aorta], sdfs, refs, configs, pads,
             r = slice(s0, s0 + n)
             pen[r], bend[r], jp[r], jb[r] = (np.asarray(x)[:n] for x in (pv, bv, jpv, jbv))
         cp = problems.c[idx_p]
-        d_ref, t_ref = refs[pi]
+        d, t = np.full(C, np.nan), np.full(C, np.nan)
+        g_d, g_t = np.zeros((C, K)), np.zeros((C, K))
         for ci in range(C):
             m = cp == ci
             if not m.any():
                 continue
             # a tiny floor keeps sqrt differentiable where nothing touches
-            d = np.sqrt(pen[m].sum() + 1e-6)
-            g_d = jp[m].sum(axis=0) / (2 * d)
+            d[ci] = np.sqrt(pen[m].sum() + 1e-6)
+            g_d[ci] = jp[m].sum(axis=0) / (2 * d[ci])
             amask = problems.batch.actuator_mask[ci]
-            b = bend[m][:, amask].ravel()
-            t, wts = _lse(b, cfg.optimize.smooth_max)
-            g_t = np.einsum("n,nk->k", wts, jb[m][:, amask].reshape(-1, K))
-            J[ci, pi] = cfg.score.alpha * d / d_ref + cfg.score.beta * t / t_ref
-            G[ci, pi] = cfg.score.alpha * g_d / d_ref + cfg.score.beta * g_t / t_ref
+            # theta's smooth surrogate: a LogSumExp maximum of the bending terms
+            t[ci], wts = _lse(bend[m][:, amask].ravel(), cfg.optimize.smooth_max)
+            g_t[ci] = np.einsum("n,nk->k", wts, jb[m][:, amask].reshape(-1, K))
+        d_ref, t_ref = refs[pi]
+        a, b = cfg.score.alpha, cfg.score.beta
+        posed = ~np.isnan(d)
+        J[posed, pi] = score_of(d[posed], t[posed], d_ref, t_ref, a, b)
+        ds_dd, ds_dt = score_partials(d[posed], t[posed], d_ref, t_ref, a, b)
+        G[posed, pi] = ds_dd[:, None] * g_d[posed] + ds_dt[:, None] * g_t[posed]
     return J, G
 
 
@@ -288,7 +296,7 @@ def exact_objective(results, refs, alpha: float, beta: float, how: str) -> tuple
     t = np.stack([np.where(r.scores.ranked, r.scores.theta, np.nan) for r in results], axis=1)
     dr = np.array([x[0] for x in refs])
     tr = np.array([x[1] for x in refs])
-    obj = alpha * d / dr + beta * t / tr
+    obj = score_of(d, t, dr, tr, alpha, beta)
     agg = obj.mean(axis=1) if how == "mean" else obj.max(axis=1)
     return agg, d, t
 
@@ -369,7 +377,7 @@ def run_optimize(cfg: SweepConfig, aortas: list[Aorta], log=print) -> OptimizeRu
     def at(obj, d, t, i):  # the patient that sets the objective (worst) or the mean
         if how == "mean":
             return float(np.mean(d[i])), float(np.mean(t[i]))
-        per = a * d[i] / np.array([x[0] for x in refs]) + b * t[i] / np.array([x[1] for x in refs])
+        per = score_of(d[i], t[i], np.array([x[0] for x in refs]), np.array([x[1] for x in refs]), a, b)
         k = int(np.nanargmax(per)) if np.isfinite(per).any() else 0
         return float(d[i, k]), float(t[i, k])
 

@@ -43,12 +43,18 @@ from ..catheter.mesh import pose_mesh
 from ..catheter.params import DesignParams, design_parameters, design_rows
 from ..fit.implicit import implicit_solution
 from ..fit.problem import Problem, gather_problem, make_sweep_data, window_size
-from .score import normalisers
+from .score import bending_terms, curvature, normalisers, score_of, score_partials
 from .sweep import SweepResult
 
 __all__ = [
     "ANATOMY_PARAMETERS",
     "Sensitivity",
+    "ConfigRows",
+    "FitPoint",
+    "ScaleFrame",
+    "WallContacts",
+    "ProblemInputs",
+    "theta_maximisers",
     "pose_through_fit",
     "problem_outputs",
     "problem_jacobians",
@@ -101,36 +107,87 @@ class Sensitivity(NamedTuple):
     seconds: float
 
 
-def pose_through_fit(p, pb: Problem, rows: dict, q_star, w_star, centre, anatomy0, rho: float, segment: bool):
+class ConfigRows(NamedTuple):
+    """One configuration's static rows (:func:`~jaxcath.catheter.params.design_rows`'
+    arguments and the mesh's ``ring``; numpy from :func:`config_rows`, jax arrays inside the
+    compiled programs; a leading problem axis when batched)."""
+
+    length_of: np.ndarray
+    diameter_of: np.ndarray
+    sample_frac: np.ndarray
+    ring_part: np.ndarray
+    ring_frac: np.ndarray
+    vertex_part: np.ndarray
+    radial_unit: np.ndarray
+    ring: np.ndarray
+
+
+class FitPoint(NamedTuple):
+    """The sweep's solution of one problem: q (4,) and w (K, 2) 1/mm."""
+
+    q: jax.Array
+    w: jax.Array
+
+
+class ScaleFrame(NamedTuple):
+    """What the anatomy's parameters act on, shared by all problems: ``centre`` (3,) mm the
+    scale's fixed point, ``current`` (2,) the current anatomy's scale and radius scale."""
+
+    centre: jax.Array
+    current: jax.Array
+
+
+class WallContacts(NamedTuple):
+    """One problem's contacts at the solution: ``out`` (V,) bool the vertices outside,
+    ``wall`` (V, 3) mm their nearest wall points, ``feet`` (V, 3) mm those points' feet on the
+    centre line."""
+
+    out: jax.Array
+    wall: jax.Array
+    feet: jax.Array
+
+
+class ProblemInputs(NamedTuple):
+    """One problem's traced inputs (a leading problem axis when batched): parameters ``p``
+    (NPAR,), the problem ``pb`` as the sweep solved it, its configuration's ``rows`` and its
+    solution ``fit``."""
+
+    p: jax.Array
+    pb: Problem
+    rows: ConfigRows
+    fit: FitPoint
+
+
+def pose_through_fit(p, pb: Problem, rows: ConfigRows, fit: FitPoint, frame: ScaleFrame, rho: float, segment: bool):
     """The posed mesh of one problem at parameters ``p`` (NPAR,) (the design's, then
     ``aorta.scale``, ``aorta.radius_scale``), through the fit's implicit derivative.
 
     ``pb`` is the problem as the sweep solved it (its window in the current anatomy's frame);
-    ``rows`` its configuration's static rows (:func:`~jaxcath.catheter.params.design_rows`'
-    arguments and the mesh's ``ring``); ``centre`` (3,) the scale's fixed point; ``anatomy0``
-    (2,) the current anatomy's scale and radius scale.
+    ``rows`` its configuration's static rows; ``fit`` the sweep's solution; ``frame`` the
+    scale's fixed point and the current anatomy's scales.
 
     Returns
     -------
     verts : (V, 3) mm
-    bend : (K,) rad, ``L_k |w_k|`` (0 for padding slots)
+    bend : (K,) rad, :func:`~jaxcath.study.score.bending_terms` ``L_k |w_k|`` (0 for padding)
     s, r : () the scale and radius-scale ratios to the current anatomy
     """
     nd = p.shape[0] - 2
-    s = p[nd] / anatomy0[0]
-    r = p[nd + 1] / anatomy0[1]
+    centre = frame.centre
+    s = p[nd] / frame.current[0]
+    r = p[nd + 1] / frame.current[1]
     window = centre + s * (pb.window - centre)
     d = window[1] - window[0]
     part_length, sample_s, kappa_max, ring_s, radial = design_rows(
         p[:nd],
-        rows["length_of"],
-        rows["diameter_of"],
+        rows.length_of,
+        rows.diameter_of,
         pb.sample_part,
-        rows["sample_frac"],
-        rows["ring_part"],
-        rows["ring_frac"],
-        rows["vertex_part"],
-        rows["radial_unit"],
+        rows.sample_frac,
+        rows.ring_part,
+        rows.ring_frac,
+        rows.vertex_part,
+        rows.radial_unit,
         pb.amask,
         nd - 1,
     )
@@ -142,40 +199,37 @@ def pose_through_fit(p, pb: Problem, rows: dict, q_star, w_star, centre, anatomy
         direction=d / safe_norm(d),
         window=window,
     )
-    q, w = implicit_solution(geo, q_star, w_star, rho, segment)
+    q, w = implicit_solution(geo, fit.q, fit.w, rho, segment)
     # the sweep's solutions sit at their canonical roll (study.stages.fix_roll); the fit moves
     # along eq. (4)'s flat direction freely, so the gauge is fixed again after each change
     K = w.shape[0]
     q, w = canonical_roll(q, w, jnp.where(pb.amask, p[:K], 0.0))
-    verts, _ = pose_mesh(
-        q, window[0], w, part_length, pb.part_actuator, rows["ring_part"], ring_s, rows["ring"], radial
-    )
-    bend = jnp.where(pb.amask, p[:K] * safe_norm(w, axis=-1), 0.0)
+    verts, _ = pose_mesh(q, window[0], w, part_length, pb.part_actuator, rows.ring_part, ring_s, rows.ring, radial)
+    bend = bending_terms(p[:K], curvature(w), pb.amask)
     return verts, bend, s, r
 
 
-def problem_outputs(
-    p, pb: Problem, rows: dict, q_star, w_star, out, wall, feet, centre, anatomy0, rho: float, segment: bool
-):
+def problem_outputs(x: ProblemInputs, contacts: WallContacts, frame: ScaleFrame, rho: float, segment: bool):
     """One problem's penetration d_pj (mm^2, eq. 10 as configured) and bending terms
-    ``L_k |w_k|`` (K,) at parameters ``p`` (:func:`pose_through_fit`'s arguments).
-
-    ``out`` (V,) bool are the vertices outside at the solution, ``wall`` (V, 3) mm their
-    nearest wall points and ``feet`` (V, 3) mm those points' feet on the centre line.
-    """
-    verts, bend, s, r = pose_through_fit(p, pb, rows, q_star, w_star, centre, anatomy0, rho, segment)
-    target = centre + s * (feet - centre) + s * r * (wall - feet)
-    diff = jnp.where(out[:, None], verts - target, 0.0)
+    ``L_k |w_k|`` (K,) at parameters ``x.p`` (:func:`pose_through_fit`), its contacts at the
+    solution held fixed."""
+    verts, bend, s, r = pose_through_fit(x.p, x.pb, x.rows, x.fit, frame, rho, segment)
+    centre, feet = frame.centre, contacts.feet
+    target = centre + s * (feet - centre) + s * r * (contacts.wall - feet)
+    diff = jnp.where(contacts.out[:, None], verts - target, 0.0)
     return jnp.sum(diff * diff), bend
 
 
 @partial(jax.jit, static_argnames=("rho", "segment"))
-def _jacobians(p, pb, rows, q, w, out, wall, feet, centre, anatomy0, rho, segment):
-    def one(p, pb, rows, q, w, out, wall, feet):
-        f = lambda x: problem_outputs(x, pb, rows, q, w, out, wall, feet, centre, anatomy0, rho, segment)
-        return f(p), jax.jacfwd(f)(p)
+def _jacobians(x: ProblemInputs, contacts: WallContacts, frame: ScaleFrame, rho: float, segment: bool):
+    """:func:`problem_outputs` and its Jacobian in ``p`` for a batch of problems (leading axis
+    of ``x`` and ``contacts``)."""
 
-    return jax.vmap(one)(p, pb, rows, q, w, out, wall, feet)
+    def one(x, contacts):
+        f = lambda p: problem_outputs(x._replace(p=p), contacts, frame, rho, segment)
+        return f(x.p), jax.jacfwd(f)(x.p)
+
+    return jax.vmap(one)(x, contacts)
 
 
 @partial(jax.jit, static_argnums=3)
@@ -188,18 +242,54 @@ def gather_problems(data, c, j, T: int) -> Problem:
 _pose = jax.jit(jax.vmap(pose_mesh))
 
 
-def config_rows(dp: DesignParams, meshes, c: np.ndarray) -> dict:
+def config_rows(dp: DesignParams, meshes, c: np.ndarray) -> ConfigRows:
     """The static rows of configurations ``c`` (N,) that :func:`problem_outputs` takes (numpy)."""
-    return {
-        "length_of": dp.length_of[c],
-        "diameter_of": dp.diameter_of[c],
-        "sample_frac": dp.sample_frac[c],
-        "ring_part": meshes.ring_part[c],
-        "ring_frac": dp.ring_frac[c],
-        "vertex_part": dp.vertex_part[c],
-        "radial_unit": dp.radial_unit[c],
-        "ring": meshes.ring[c],
-    }
+    return ConfigRows(
+        length_of=dp.length_of[c],
+        diameter_of=dp.diameter_of[c],
+        sample_frac=dp.sample_frac[c],
+        ring_part=meshes.ring_part[c],
+        ring_frac=dp.ring_frac[c],
+        vertex_part=dp.vertex_part[c],
+        radial_unit=dp.radial_unit[c],
+        ring=meshes.ring[c],
+    )
+
+
+def theta_maximisers(bend: np.ndarray, c: np.ndarray, C: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """theta per configuration and where it is attained: the first maximum of the bending terms
+    over the configuration's problems (in problem order) and actuators.
+
+    Parameters
+    ----------
+    bend : (N, K) float, rad
+        :func:`~jaxcath.study.score.bending_terms` per problem.
+    c : (N,) int
+        Configuration of each problem.
+    C : int
+        Number of configurations.
+
+    Returns
+    -------
+    theta : (C,) rad, NaN for a configuration without positions (NaN where a term is NaN)
+    problem : (C,) int, the maximiser's problem (-1 without positions)
+    actuator : (C,) int, its actuator slot (-1 without positions)
+    """
+    N = len(c)
+    row_max = bend.max(axis=1)
+    theta = np.full(C, -np.inf)
+    with np.errstate(invalid="ignore"):  # NaN propagates, as np.argmax's first NaN
+        np.maximum.at(theta, c, row_max)
+    theta_c = theta[c]
+    hit = (row_max == theta_c) | (np.isnan(row_max) & np.isnan(theta_c))
+    problem = np.full(C, N)
+    np.minimum.at(problem, c[hit], np.nonzero(hit)[0])
+    empty = problem == N
+    theta[empty] = np.nan
+    problem[empty] = -1
+    actuator = np.full(C, -1)
+    actuator[~empty] = np.argmax(bend[problem[~empty]], axis=1)
+    return theta, problem, actuator
 
 
 def problem_jacobians(result: SweepResult, dp: DesignParams, chunk: int, idx: np.ndarray | None = None):
@@ -212,8 +302,7 @@ def problem_jacobians(result: SweepResult, dp: DesignParams, chunk: int, idx: np
     T = window_size(result.batch.length.max(), cl)
     data = make_sweep_data(result.batch, cl, T, dt)
     scene = result.aorta.scene()
-    centre = jnp.asarray(scale_centre(cl), dt)
-    anatomy0 = jnp.asarray([cfg.aorta.scale, cfg.aorta.radius_scale], dt)
+    frame = ScaleFrame(jnp.asarray(scale_centre(cl), dt), jnp.asarray([cfg.aorta.scale, cfg.aorta.radius_scale], dt))
     p_all = np.concatenate([dp.value, np.tile([cfg.aorta.scale, cfg.aorta.radius_scale], (len(dp.value), 1))], 1)
     sel = np.arange(len(result.c)) if idx is None else np.asarray(idx, np.int64)
     N, K = len(sel), result.batch.n_actuators
@@ -233,29 +322,18 @@ def problem_jacobians(result: SweepResult, dp: DesignParams, chunk: int, idx: np
             w,
             pb.part_length,
             pb.part_actuator,
-            rows["ring_part"],
+            rows.ring_part,
             jnp.asarray(m.ring_s[c], dt),
-            rows["ring"],
+            rows.ring,
             jnp.asarray(m.radial[c], dt),
         )
         verts = np.asarray(verts, np.float64)
         out, wall = scene.contacts(verts, result.mesh_batch().mask[c], None, cfg.penetration.distance)
         feet = np.zeros_like(wall)
         feet[out] = wall_feet(wall[out], cl)
-        (pv, bv), (jp, jb) = _jacobians(
-            jnp.asarray(p_all[c], dt),
-            pb,
-            jax.tree.map(jnp.asarray, rows),
-            q,
-            w,
-            jnp.asarray(out),
-            jnp.asarray(wall, dt),
-            jnp.asarray(feet, dt),
-            centre,
-            anatomy0,
-            rho=float(cfg.fit.rho),
-            segment=segment_distance(cfg.fit),
-        )
+        x = ProblemInputs(jnp.asarray(p_all[c], dt), pb, jax.tree.map(jnp.asarray, rows), FitPoint(q, w))
+        contacts = WallContacts(jnp.asarray(out), jnp.asarray(wall, dt), jnp.asarray(feet, dt))
+        (pv, bv), (jp, jb) = _jacobians(x, contacts, frame, rho=float(cfg.fit.rho), segment=segment_distance(cfg.fit))
         n = len(idx)
         pen[idx], bend[idx] = np.asarray(pv)[:n], np.asarray(bv)[:n]
         jpen[idx], jbend[idx] = np.asarray(jp)[:n], np.asarray(jb)[:n]
@@ -278,18 +356,10 @@ def sensitivities(result: SweepResult, chunk: int = 64) -> Sensitivity:
     # only problems with a non-zero derivative are differentiated: those in contact (the others
     # add 0 to d_p, and hold no outside vertex to move) and those at or near their
     # configuration's theta (the bending terms themselves are L_k |w_k|, known on the host)
-    bend = np.where(
-        batch.actuator_mask[c], batch.actuator_length[c] * np.hypot(result.w[..., 0], result.w[..., 1]), 0.0
-    )
-    flat = bend.reshape(len(c), -1)
-    need = np.asarray(result.n_outside) > 0
-    order = np.argsort(c, kind="stable")
-    bounds = np.searchsorted(c[order], np.arange(batch.n_configs + 1))
-    for ci in range(batch.n_configs):
-        rows = order[bounds[ci] : bounds[ci + 1]]
-        if len(rows):
-            vals = flat[rows].max(axis=1)
-            need[rows[vals >= vals.max() * (1 - 1e-6)]] = True
+    bend = bending_terms(batch.actuator_length[c], curvature(result.w), batch.actuator_mask[c])  # (N, K)
+    theta, at, k_at = theta_maximisers(bend, c, batch.n_configs)
+    near = bend >= theta[c][:, None] * (1 - 1e-6)  # (N, K): at or near theta
+    need = (np.asarray(result.n_outside) > 0) | near.any(axis=1)
     sub = np.nonzero(need)[0]
     p_all, pen_s, _, jpen_s, jbend_s = problem_jacobians(result, dp, chunk, sub)
     C, NPAR = p_all.shape
@@ -304,29 +374,20 @@ def sensitivities(result: SweepResult, chunk: int = 64) -> Sensitivity:
     g_sum = np.zeros((C, NPAR))
     np.add.at(g_sum, c, jpen)
     grad_d_p = np.where(d_p[:, None] > 0, g_sum / (2 * np.maximum(d_p, 1e-300))[:, None], 0.0)
-    # theta: the maximiser of L_k |w_kj| over positions and actuators of each configuration
-    theta = np.zeros(C)
-    grad_theta = np.zeros((C, NPAR))
-    ties = 0
-    for ci in range(C):
-        rows = order[bounds[ci] : bounds[ci + 1]]
-        if len(rows) == 0:
-            theta[ci] = np.nan
-            grad_theta[ci] = np.nan
-            continue
-        vals = flat[rows]
-        r, k = np.unravel_index(np.argmax(vals), vals.shape)
-        theta[ci] = vals[r, k]
-        g = jbend[rows[r], k]
-        near = np.argwhere(vals >= theta[ci] * (1 - 1e-6))
-        ties += int(any(not np.allclose(jbend[rows[a], b], g, rtol=1e-3, atol=1e-9) for a, b in near))
-        grad_theta[ci] = g
+    # theta's derivative: that of its maximiser (problem, actuator); configurations where a
+    # term within 1e-6 of theta has another derivative are counted as ties (one-sided)
+    posed = at >= 0
+    grad_theta = np.full((C, NPAR), np.nan)
+    grad_theta[posed] = jbend[at[posed], k_at[posed]]
+    other = ~np.all(np.isclose(jbend, grad_theta[c][:, None, :], rtol=1e-3, atol=1e-9), axis=-1)
+    differs = np.bincount(c, weights=(near & other).any(axis=1), minlength=C) > 0
+    ties = int(np.sum(differs & posed))
+    # eq. (11) with the sweep's normalisers, and its gradient by the chain rule through it
     alpha, beta = cfg.score.alpha, cfg.score.beta
     d_ref, theta_ref = normalisers(sc)
-    inv_d = 1.0 / d_ref if d_ref > 0 else 0.0
-    inv_t = 1.0 / theta_ref if theta_ref > 0 else 0.0
-    score = alpha * d_p * inv_d + beta * theta * inv_t
-    grad_score = alpha * grad_d_p * inv_d + beta * grad_theta * inv_t
+    score = score_of(d_p, theta, d_ref, theta_ref, alpha, beta)
+    ds_dd, ds_dtheta = score_partials(d_p, theta, d_ref, theta_ref, alpha, beta)
+    grad_score = ds_dd[:, None] * grad_d_p + ds_dtheta[:, None] * grad_theta
     with np.errstate(divide="ignore", invalid="ignore"):
         elasticity = np.where(score[:, None] > 0, p_all * grad_score / score[:, None], np.nan)
     names = tuple(dp.names) + ANATOMY_PARAMETERS
