@@ -116,7 +116,7 @@ class View:
         self.ci = ci
         self.d_p, self.theta = float(r.scores.d_p[ci]), float(r.scores.theta[ci])
         self.samples = int(r.batch.sample_mask[ci].sum())
-        self.verts = int(r.meshes.mask[ci].sum())
+        self.verts = int(r.mesh_batch().mask[ci].sum())
         j = r.j[rows]
         key = j.tolist()
         self.pen = dict(zip(key, r.penetration[rows].tolist()))
@@ -276,7 +276,7 @@ def accuracy(args, overrides) -> int:
     t0 = time.perf_counter()
     sens = sensitivities(r0)
     grad_s = time.perf_counter() - t0
-    dp = design_parameters(r0.batch, r0.meshes, r0.cfg.components, r0.cfg.design)
+    dp = design_parameters(r0.batch, r0.mesh_batch(), r0.cfg.components, r0.cfg.design)
     _, pen_j, _, jpen, jbend = problem_jacobians(r0, dp, 64)  # per problem, for the pieces and explanations
     col = {p: i for i, p in enumerate(sens.parameters)}
     print(
@@ -586,19 +586,18 @@ def cost(args, overrides) -> int:
     first = time.perf_counter() - t0
     # the second call instrumented: host contacts (Open3D), the centre-line feet, the Jacobians
     clock = _Clock()
-    saved = (S.AortaScene, S.wall_feet, S._jacobians)
+    from jaxcath.meshes.scene import AortaScene  # sensitivities takes its scene from result.aorta.scene()
 
-    class Scene(S.AortaScene):
-        contacts = clock.wrap("contacts (Open3D ray casts + closest points, host)", S.AortaScene.contacts)
-
-    S.AortaScene, S.wall_feet = Scene, clock.wrap("wall feet (numpy, host)", S.wall_feet)
+    saved = (AortaScene.contacts, S.wall_feet, S._jacobians)
+    AortaScene.contacts = clock.wrap("contacts (Open3D ray casts + closest points, host)", AortaScene.contacts)
+    S.wall_feet = clock.wrap("wall feet (numpy, host)", S.wall_feet)
     S._jacobians = clock.wrap("Jacobians (jacfwd through the implicit solve)", S._jacobians, block=True)
     try:
         t0 = time.perf_counter()
         s2 = S.sensitivities(r)
         second = time.perf_counter() - t0
     finally:
-        S.AortaScene, S.wall_feet, S._jacobians = saved
+        AortaScene.contacts, S.wall_feet, S._jacobians = saved
     same = np.allclose(np.nan_to_num(s1.grad_score), np.nan_to_num(s2.grad_score), rtol=1e-9, atol=1e-12)
     C, NPAR = s2.grad_d_p.shape
     print(
@@ -610,7 +609,7 @@ def cost(args, overrides) -> int:
         print(f"    {k:<52} {v:7.2f} s  {v / second:5.1%}")
     print(
         f"    (the contacts test every real mesh vertex of the {r.n_problems} problems, "
-        f"{int(r.meshes.mask[r.c].sum()):,} vertices, {int(r.n_outside.sum()):,} outside; the sweep's "
+        f"{int(r.mesh_batch().mask[r.c].sum()):,} vertices, {int(r.n_outside.sum()):,} outside; the sweep's "
         f"penetration stage screens most of them inside first)"
     )
     print(
@@ -634,7 +633,7 @@ def cost(args, overrides) -> int:
         if len(rows_c):
             keep[rows_c[np.argmax(bend[rows_c])]] = True
     sub = dataclasses.replace(r, c=r.c[keep], j=r.j[keep], q=r.q[keep], w=r.w[keep])
-    dp = design_parameters(r.batch, r.meshes, r.cfg.components, r.cfg.design)
+    dp = design_parameters(r.batch, r.mesh_batch(), r.cfg.components, r.cfg.design)
     t0 = time.perf_counter()
     problem_jacobians(sub, dp, 64)
     only = time.perf_counter() - t0
