@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     with keep_note(claimed), claimed:
         print(f"cohort: {len(specs)} patients" + (f", resuming run {claimed.run_id}" if claimed.resumed else ""))
         # a Dask cluster starts when the first patient is submitted, and is shut down here
-        with executor_for(args.cluster or "", cfg.fit.dtype == "float64") as executor:
+        with executor_for(args.cluster or "", cfg.fit.needs_x64) as executor:
             results = run_cohort_folder(cfg, specs, claimed, executor, command=args.command_line)
         folder = claimed.commit()
     t = cohort_table(results)

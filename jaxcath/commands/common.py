@@ -37,7 +37,7 @@ def load(args: argparse.Namespace):
     cfg = load_config(args.config, args.overrides)
     if cfg.score.note:  # eq. (11) kept as written; recorded in manifest.json and report.html too
         print(f"note: {cfg.score.note}")
-    if cfg.fit.dtype == "float64":
+    if cfg.fit.needs_x64:
         jax.config.update("jax_enable_x64", True)
     return cfg
 

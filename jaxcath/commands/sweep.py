@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
         store = open_store(folder.staging, cfg)
         # prints the size first; refuses one too large; streams each block into the staging folder
         if args.cluster:
-            with DaskExecutor(args.cluster, cfg.fit.dtype == "float64").start() as executor:
+            with DaskExecutor(args.cluster, cfg.fit.needs_x64).start() as executor:
                 remote = block_runner(executor, cfg, aorta, folder.staging)
                 result = sweep.run_sweep(cfg, aorta, log=print, store=store, remote=remote)
         else:

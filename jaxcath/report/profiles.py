@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..polyline import arc_length
+from ..study.score import bending_terms, curvature
 
 __all__ = ["problem_bending", "positions_mm"]
 
@@ -17,8 +18,11 @@ def problem_bending(result) -> np.ndarray:
     w = np.asarray(result.w, float)
     if w.size == 0:
         return np.zeros(len(result.c))
-    kappa = np.nan_to_num(np.hypot(w[..., 0], w[..., 1]))
-    return np.max(kappa * np.asarray(result.batch.actuator_length, float)[result.c], axis=1, initial=0.0)
+    b = result.batch
+    terms = bending_terms(
+        np.asarray(b.actuator_length, float)[result.c], np.nan_to_num(curvature(w)), b.actuator_mask[result.c]
+    )
+    return np.max(terms, axis=1, initial=0.0)
 
 
 def positions_mm(result) -> np.ndarray:

@@ -127,9 +127,10 @@ class SpacePads(NamedTuple):
 
 
 def fit_dtype(cfg: SweepConfig):
-    """The fit's dtype. float64 needs JAX's 64-bit mode, which is global state: the library
-    never switches it on by itself (the CLI does, for ``fit.dtype=float64``)."""
-    if cfg.fit.dtype == "float32":
+    """The fit's dtype as a JAX scalar type (``cfg.fit.array_dtype``, checked). float64 needs JAX's
+    64-bit mode, which is global state: the library never switches it on by itself (the CLI does,
+    for ``fit.dtype=float64``)."""
+    if not cfg.fit.needs_x64:
         return jnp.float32
     if not jax.config.jax_enable_x64:
         raise JaxcathError(
