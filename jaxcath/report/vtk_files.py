@@ -18,6 +18,7 @@ Lengths are in mm, in the frame the sweep used.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TypedDict
 from xml.sax.saxutils import quoteattr
 
 import jax.numpy as jnp
@@ -32,9 +33,16 @@ __all__ = ["write_vtk_files", "contact_map", "contacts_of", "top_configurations"
 
 #: The chunk :func:`jaxcath.study.blocks.catheter_points` computes centre lines in (its default).
 _POINTS_CHUNK = 4096
+
+
+class _Encoding(TypedDict):
+    encoding: str
+    compress: bool
+
+
 #: How the run folder's .vtp files are encoded: raw appended data, zlib compressed (what
 #: VTK's own writer does by default).
-_ENCODING = dict(encoding="appended", compress=True)
+_ENCODING: _Encoding = {"encoding": "appended", "compress": True}
 
 
 def top_configurations(result) -> np.ndarray:

@@ -18,13 +18,13 @@ overestimates by up to a voxel there), and past the grid's edge they are clamped
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..meshes.scene import AortaScene
+from ..meshes.scene import AortaScene, o3d_tensor
 
 __all__ = ["SdfGrid", "build_sdf", "inside_voxels", "sample_sdf", "sdf_penetration"]
 
@@ -100,7 +100,6 @@ def build_sdf(
     -------
     SdfGrid
     """
-    import open3d as o3d
     from scipy import ndimage
 
     margin = band_mm + 2.0 * spacing_mm if margin_mm is None else float(margin_mm)
@@ -122,17 +121,19 @@ def build_sdf(
     # distance (in voxels) to the nearest voxel centre on the other side of the wall; each
     # transform is 0 on the voxels it does not measure. The inside one only needs the inside
     # voxels' bounding box and a layer of outside voxels around it.
-    e = ndimage.distance_transform_edt(~inside)
+    # scipy ships no type stubs and the checker infers a union from its source: these calls
+    # (distances only) return one float64 array
+    e = cast(np.ndarray, ndimage.distance_transform_edt(~inside))
     if inside.any():
         box = tuple(
             slice(max(int(ix[0]) - 1, 0), int(ix[-1]) + 2)
             for ix in (np.flatnonzero(inside.any(axis=axes)) for axes in ((1, 2), (0, 2), (0, 1)))
         )
-        e[box] += ndimage.distance_transform_edt(inside[box])
+        e[box] += cast(np.ndarray, ndimage.distance_transform_edt(inside[box]))
     e = e.astype(np.float32) * np.float32(spacing_mm)
     near = e <= band_mm
     values = np.maximum(e, np.float32(band_mm))
-    pts = o3d.core.Tensor(np.ascontiguousarray(centres[near]))
+    pts = o3d_tensor(np.ascontiguousarray(centres[near]))
     values[near] = scene.scene.compute_distance(pts).numpy()
     values[inside] *= -1.0
     out = near & ~inside
@@ -193,7 +194,8 @@ def inside_voxels(
     for axis in range(3):  # a (2k+1)^3 cube around every vertex's voxel
         shell = ndimage.maximum_filter1d(shell, 2 * k + 1, axis=axis)
     shell = shell.astype(bool)
-    label, n = ndimage.label(~shell)  # 6-connected components off the shell
+    # 6-connected components off the shell; scipy has no stubs, so say what label returns
+    label, n = cast("tuple[np.ndarray, int]", ndimage.label(~shell))
     sub = label[::stride, ::stride, ::stride]
     on = sub > 0
     votes = np.bincount(sub[on], weights=scene.outside(centres[::stride, ::stride, ::stride][on]), minlength=n + 1)

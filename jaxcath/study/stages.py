@@ -25,6 +25,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import DTypeLike
 
 from ..anatomy.aorta import Aorta
 from ..catheter.design import Configuration, DesignBatch, enumerate_configurations, make_configuration, pack_designs
@@ -87,7 +88,7 @@ class Problems(NamedTuple):
     jg: np.ndarray
     data: SweepData
     window: int
-    dtype: object
+    dtype: DTypeLike
     short: tuple[str, ...] = ()
     classes: tuple = ()
     config_class: np.ndarray | None = None
@@ -126,12 +127,12 @@ class SpacePads(NamedTuple):
     L: int
 
 
-def fit_dtype(cfg: SweepConfig):
+def fit_dtype(cfg: SweepConfig) -> DTypeLike:
     """The fit's dtype. float64 needs JAX's 64-bit mode, which is global state: the library
     never switches it on by itself (the CLI does, for ``fit.dtype=float64``)."""
     if cfg.fit.dtype == "float32":
         return jnp.float32
-    if not jax.config.jax_enable_x64:
+    if not jax.config.read("jax_enable_x64"):  # read: the attribute is added at run time
         raise JaxcathError(
             "fit.dtype=float64 needs JAX's 64-bit mode; call jax.config.update('jax_enable_x64', "
             "True) before the first JAX computation (the jaxcath command does this itself)"
