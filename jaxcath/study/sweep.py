@@ -63,8 +63,8 @@ class SweepResult:
     copy is ``dataclasses.replace(result, ...)``.
 
     ``solutions``: every problem's :class:`~jaxcath.fit.solution.Solutions` (N = all
-    configuration x position pairs, configuration-major); its fields read through, so
-    ``result.c`` is ``result.solutions.c``. Per configuration: ``scores``. Per lane:
+    configuration x position pairs, configuration-major); its fields read through as
+    read-only properties, so ``result.c`` is ``result.solutions.c``. Per configuration: ``scores``. Per lane:
     ``lane_status``. ``points`` (N, P, 3) mm, the catheters' centre lines, only where a stage
     kept them; :meth:`catheter_points` recomputes them otherwise. ``blocks`` and
     ``resumed_blocks``: how many blocks the sweep had, and how many a resumed run read back
@@ -86,11 +86,66 @@ class SweepResult:
     resumed_blocks: int = 0
     recomputed_blocks: tuple = ()
 
-    def __getattr__(self, name: str):
-        # only for names not found otherwise: the per-problem fields of ``solutions``
-        if name in Solutions._fields:
-            return getattr(self.solutions, name)
-        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+    # the per-problem fields of ``solutions``, read-only: ``result.c`` is ``result.solutions.c``
+    @property
+    def c(self) -> np.ndarray:
+        """``solutions.c``: (N,) int, each problem's configuration."""
+        return self.solutions.c
+
+    @property
+    def j(self) -> np.ndarray:
+        """``solutions.j``: (N,) int, each problem's position (index into the centre line)."""
+        return self.solutions.j
+
+    @property
+    def q(self) -> np.ndarray:
+        """``solutions.q``: (N, 4), each kept solution's proximal-frame unit quaternion z (scalar first)."""
+        return self.solutions.q
+
+    @property
+    def w(self) -> np.ndarray:
+        """``solutions.w``: (N, K, 2) 1/mm, each actuator's bending vector kappa (cos eta, sin eta)."""
+        return self.solutions.w
+
+    @property
+    def objective(self) -> np.ndarray:
+        """``solutions.objective``: (N,) mm^2, eq. (4) point-to-point as written."""
+        return self.solutions.objective
+
+    @property
+    def solver_objective(self) -> np.ndarray:
+        """``solutions.solver_objective``: (N,) mm^2, what the solver minimised and ranked its starts by."""
+        return self.solutions.solver_objective
+
+    @property
+    def constraint(self) -> np.ndarray:
+        """``solutions.constraint``: (N,), the constraint T(z)u0 . dq_j / abs(dq_j)."""
+        return self.solutions.constraint
+
+    @property
+    def status(self) -> np.ndarray:
+        """``solutions.status``: (N,) :class:`~jaxcath.fit.solution.Status`."""
+        return self.solutions.status
+
+    @property
+    def start_kind(self) -> np.ndarray:
+        """``solutions.start_kind``: (N,) index into :data:`~jaxcath.fit.initial.START_KINDS`."""
+        return self.solutions.start_kind
+
+    @property
+    def penetration(self) -> np.ndarray:
+        """``solutions.penetration``: (N,) mm^2, eq. (10)."""
+        return self.solutions.penetration
+
+    @property
+    def n_outside(self) -> np.ndarray:
+        """``solutions.n_outside``: (N,) catheter vertices outside the wall."""
+        return self.solutions.n_outside
+
+    @property
+    def n_past_end(self) -> np.ndarray:
+        """``solutions.n_past_end``: (N,) catheter vertices past a vessel end (not penetration)."""
+        return self.solutions.n_past_end
 
     @property
     def n_problems(self) -> int:
@@ -265,6 +320,7 @@ def run_sweep(
     try:
         elsewhere: dict[int, BlockRecord] = {}  # blocks solved just now by other processes: their records
         if remote is not None and problems.n:
+            assert sink is not None  # remote blocks need a store (checked above)
             todo = [k for k in range(len(ranges)) if sink.done(k) is None]
             elsewhere = remote(todo, bar) if todo else {}
             if set(todo) - set(elsewhere):
@@ -276,13 +332,14 @@ def run_sweep(
             if problems.n == 0:  # a short patient: nothing to solve, nothing to store
                 grids, record = Solutions.empty(0, K).to_grids(batch, aorta.centerline, rows, plan.J), BlockRecord()
             elif k in elsewhere:  # read back; its marker may not be visible here yet, the task's record is
+                assert sink is not None  # only remote blocks are elsewhere, and they need a store
                 if why := sink.verify(k, elsewhere[k]):
                     raise JaxcathError(
                         f"block {k}, as a Dask worker wrote it, fails its checksums ({why}); run the "
                         "same command again: it solves that block again"
                     )
                 grids, record, solved_here = sink.read_block(k), elsewhere[k], True
-            elif (record := sink.done(k) if sink is not None else None) is not None:  # finished before
+            elif sink is not None and (record := sink.done(k)) is not None:  # finished before
                 grids, resumed = sink.read_block(k), resumed + 1
                 if bar is not None:
                     bar.update(record.lanes)
