@@ -40,7 +40,12 @@ def client_for(spec: str):
             n = 0
         if not 1 <= n <= 256:
             raise JaxcathError(f"--cluster {spec}: local:N needs a worker count N from 1 to 256 (local:2)")
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+        cluster = LocalCluster(
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,  # pyright: ignore[reportArgumentType]  (None: no dashboard, as documented; annotated str)
+        )
         return Client(cluster), cluster
     if spec.startswith(("tcp://", "tls://")):
         try:
@@ -97,7 +102,10 @@ class DaskExecutor:
 
     @property
     def client(self):
-        return self.start()._client
+        """The Dask client, started on first use."""
+        client = self.start()._client
+        assert client is not None  # start() set it
+        return client
 
     @property
     def workers(self) -> int:

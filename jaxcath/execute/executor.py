@@ -61,8 +61,10 @@ class _Deferred:
     def result(self):
         if not self._done:
             self._done = True
+            fn, args = self._fn, self._args
+            assert fn is not None and args is not None  # held until the task has run
             try:
-                self._value = self._fn(*self._args)
+                self._value = fn(*args)
             except BaseException as exc:  # raised again below, and to every later caller
                 self._error = exc
             self._fn = self._args = None

@@ -218,7 +218,9 @@ def export_mesh(run: Path, name: str, position: int, output: Path) -> Path:
             if suffix == ".vtp":
                 write_vtp(tmp, verts, t.faces, encoding="appended", compress=True)
             elif suffix == ".glb":
-                tmp.write_bytes(mesh.export(file_type="glb"))
+                glb = mesh.export(file_type="glb")
+                assert isinstance(glb, bytes)  # a binary format (export is annotated dict | bytes | str)
+                tmp.write_bytes(glb)
             else:
                 mesh.export(tmp)
     except OSError as exc:

@@ -74,6 +74,7 @@ def load_run(folder: str | Path, verify: bool = True):
         )
     flat = Solutions.from_grids(grids, slice(0, len(batch.names)))
     mesh = trimesh.load(folder / "aorta.ply", process=False, force="mesh")
+    assert isinstance(mesh, trimesh.Trimesh)  # force="mesh" (annotated as any Geometry)
     centerline = np.loadtxt(folder / "aorta_centerline.csv", delimiter=",", skiprows=1, ndmin=2)
     face_data = mesh.metadata.get("_ply_raw", {}).get("face", {}).get("data")
     ends = (

@@ -98,7 +98,7 @@ def save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
             info.compress_type = zipfile.ZIP_DEFLATED
             # level 1: float arrays compress little better at numpy's default 6, at 3x the time
             # (set on the member: ZipFile's own compresslevel covers only write()/writestr())
-            info._compresslevel = 1
+            info._compresslevel = 1  # pyright: ignore[reportAttributeAccessIssue]  (private; public from 3.13)
             with zf.open(info, "w", force_zip64=True) as fh:
                 np.lib.format.write_array(fh, np.asanyarray(a), allow_pickle=False)
 

@@ -345,7 +345,8 @@ def remove_stale(root: Path) -> list[Path]:
 
 def _lock_if_free(staging: Path) -> int | None:
     """A descriptor of ``staging`` holding its lock, or None when a live run holds it
-    (OSError when it cannot be opened)."""
+    (OSError when it cannot be opened). POSIX only: callers check ``fcntl`` first."""
+    assert fcntl is not None
     fd = os.open(staging, _DIR_FLAGS)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)

@@ -35,6 +35,7 @@ import itertools
 import json
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -45,6 +46,9 @@ from ..runtime import fsync_paths, write_bytes_atomic
 from ..study.blocks import BlockRecord
 from ..study.estimate import estimate_run_folder
 from .staging import RESUME_DIR, write_error
+
+if TYPE_CHECKING:
+    import zarr
 
 __all__ = [
     "LAYOUT",
@@ -136,7 +140,8 @@ def tree_hash(folder: Path) -> str:
 
 class RunState:
     """The resume state of a run being written: ``folder/.resume/state.json`` and one
-    ``block-<k>.json`` per finished unit (a sweep's block, a cohort's patient).
+    ``block-<k>.json`` per finished unit (a sweep's block k, an int; a cohort's patient,
+    k = ``"patient-<name>"``).
 
     ``state`` (a JSON-able dict holding the fingerprint) is written on first use; a folder
     holding another state is refused with one line naming ``key``, or with ``restart``, its
@@ -192,15 +197,15 @@ class RunState:
             write_json_atomic(self.resume / "state.json", self.state)
             self.new = False
 
-    def done(self, k: int) -> dict | None:
+    def done(self, k: int | str) -> dict | None:
         """Unit ``k``'s record if it is finished, else None."""
         return self._read(f"block-{k}.json")
 
-    def mark(self, k: int, record: dict) -> None:
+    def mark(self, k: int | str, record: dict) -> None:
         """Record unit ``k`` as finished (atomically)."""
         write_json_atomic(self.resume / f"block-{k}.json", record)
 
-    def unmark(self, k: int) -> None:
+    def unmark(self, k: int | str) -> None:
         """Record unit ``k`` as not finished (its data failed their check: it is done again)."""
         (self.resume / f"block-{k}.json").unlink(missing_ok=True)
 
@@ -332,7 +337,7 @@ class ResultStore:
         sl = self.rows(k)
         with self._writing():
             for name in GRID_FIELDS:
-                self.group[name][sl] = grids[name]
+                _array(self.group, name)[sl] = grids[name]
             sums = self.checksums(k)
             files = [self.path / rel for rel, h in sums.items() if h is not None]
             folders = {q for rel in sums for q in (self.path / rel).parents if q.is_relative_to(self.path)}
@@ -346,7 +351,7 @@ class ResultStore:
         position), none where an array has no element."""
         out = []
         for name in GRID_FIELDS:
-            arr = self.group[name]
+            arr = _array(self.group, name)
             for rest in itertools.product(*(range(n) for n in arr.cdata_shape[1:])):
                 out.append(f"{name}/{arr.metadata.encode_chunk_key((k, *rest))}")
         return out
@@ -392,11 +397,21 @@ class ResultStore:
 
     def read_block(self, k: int) -> dict[str, np.ndarray]:
         sl = self.rows(k)
-        return {name: np.asarray(self.group[name][sl]) for name in GRID_FIELDS}
+        return {name: np.asarray(_array(self.group, name)[sl]) for name in GRID_FIELDS}
 
     def finish(self) -> None:
         """Remove the resume state (the folder is about to be committed)."""
         self.run_state.finish()
+
+
+def _array(group: zarr.Group, name: str) -> zarr.Array:
+    """The array ``name`` of a store's group (a group by that name: a damaged store)."""
+    import zarr
+
+    arr = group[name]
+    if not isinstance(arr, zarr.Array):
+        raise TypeError(f"{name} is a group, not an array")
+    return arr
 
 
 def read_store(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
@@ -405,6 +420,6 @@ def read_store(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
 
     try:
         g = zarr.open_group(Path(path), mode="r")
-        return dict(g.attrs), {name: np.asarray(g[name][...]) for name in GRID_FIELDS if name in g}
+        return dict(g.attrs), {name: np.asarray(_array(g, name)[...]) for name in GRID_FIELDS if name in g}
     except Exception as exc:  # zarr (and its codecs) raise several types for a missing or damaged store
         raise JaxcathError(f"{path}: not a readable Zarr store ({one_line(exc)}); the run folder is damaged") from None
