@@ -46,7 +46,7 @@ def plot_cohort(t: CohortTable, path: Path, top: int = 20) -> None:
         )
         ax.plot([], [], color="tab:blue", label=f"{len(used)} patients: median, quartiles")
     ax.scatter(t.mean[idx], y, marker="|", s=160, color="k", zorder=4, label="mean")
-    ax.set_yticks(y, [("* " if i == t.pick else "") + t.names[i] for i in idx], fontsize=8)
+    ax.set_yticks(y, [("* " if i == t.pick else "") + str(t.names[i]) for i in idx], fontsize=8)
     ax.set_xlabel("eq. (11) score (lower is better)")
     ax.set_title(f"cohort of {P}: top {len(idx)} configurations by worst case (* = pick)", fontsize=9)
     finite = t.score[idx][np.isfinite(t.score[idx])]

@@ -8,9 +8,8 @@ matplotlib).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = ["FAMILY_LABELS", "LABELLED_MAX", "family_handles", "score_order"]
 
@@ -37,7 +36,7 @@ def family_handles(families) -> list:
     return handles
 
 
-def score_order(scores: Sequence[float]) -> np.ndarray:
+def score_order(scores: ArrayLike) -> np.ndarray:
     """Order in which configurations are drawn: ascending score, NaN last.
 
     Parameters

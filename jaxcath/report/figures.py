@@ -27,6 +27,7 @@ import numpy as np
 from matplotlib.figure import Figure  # no pyplot: drawing changes no backend (a notebook's stays)
 from matplotlib.lines import Line2D
 from matplotlib.ticker import MaxNLocator
+from mpl_toolkits.mplot3d import Axes3D
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
 from .families import _FAMILY_COLORS, _OTHER_COLOR, FAMILY_LABELS, LABELLED_MAX, family_handles, score_order
@@ -286,8 +287,9 @@ def plot_aorta_3d(
     try:
         legend_handles: dict[str, Line2D] = {}
         for i, (vname, elev, azim, depth, horiz) in enumerate(views):
-            rect = [(centres[i] - 0.5 * side) / fig_w, (cy - 0.5 * side) / fig_h, side / fig_w, side / fig_h]
+            rect = ((centres[i] - 0.5 * side) / fig_w, (cy - 0.5 * side) / fig_h, side / fig_w, side / fig_h)
             ax = fig.add_axes(rect, projection="3d", proj_type="ortho")
+            assert isinstance(ax, Axes3D)  # projection="3d" (add_axes is annotated as returning Axes)
             ax.set_facecolor("none")
             if len(tris):
                 poly = Poly3DCollection(

@@ -51,7 +51,7 @@ def _score_figure(result):
     large = len(b.names) > LABELLED_MAX
     shown = ranked[:40] if large else ranked
     fig = make_subplots(rows=1, cols=2, column_widths=[0.75, 0.25], horizontal_spacing=0.08) if large else go.Figure()
-    kw = {"row": 1, "col": 1} if large else {}
+    row, col = (1, 1) if large else (None, None)  # the left panel; None: the one plot (plotly's default)
     for f in sorted({int(x) for x in b.family}):
         idx = [i for i in shown if int(b.family[i]) == f]
         if not idx:
@@ -67,7 +67,8 @@ def _score_figure(result):
                 hovertemplate="%{x}<br>rank %{customdata[2]}<br>score %{y:.4g}<br>d_p %{customdata[0]:.3g}"
                 " mm<br>theta %{customdata[1]:.1f} deg<extra></extra>",
             ),
-            **kw,
+            row=row,
+            col=col,
         )
         if large:
             v = s.score[[i for i in ranked if int(b.family[i]) == f]]
@@ -104,9 +105,10 @@ def _score_figure(result):
         categoryarray=[str(b.names[i]) for i in shown],
         tickangle=-90 if rotate else 0,
         tickfont={"size": 9 if rotate else 12},
-        **kw,
+        row=row,
+        col=col,
     )
-    fig.update_yaxes(title_text="score S", rangemode="tozero", **kw)
+    fig.update_yaxes(title_text="score S", rangemode="tozero", row=row, col=col)
     return fig
 
 
