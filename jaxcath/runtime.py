@@ -24,6 +24,7 @@ JAX computation (``import jaxcath.runtime; jaxcath.runtime.setup()``). It is ide
 from __future__ import annotations
 
 import contextlib
+import importlib
 import itertools
 import json
 import os
@@ -104,8 +105,8 @@ def _decompress(data: bytes) -> bytes:
     if decompress_executable is not None:
         return decompress_executable(data)
     try:
-        import zstandard
-
+        # optional, and not a dependency: imported by name, so the type checker does not need it
+        zstandard = importlib.import_module("zstandard")
         return zstandard.ZstdDecompressor().decompress(data)
     except ImportError:
         return zlib.decompress(data)

@@ -15,6 +15,7 @@ from concurrent.futures import ThreadPoolExecutor
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.stages import Compiled
 
 from .lanes import solve_lanes
 from .problem import SweepData, gather_lanes
@@ -62,7 +63,7 @@ def solver_compiler_options() -> dict:
 #: Compiled chunk programs by (options, window, argument shapes): a new sweep with the same
 #: padded shapes (other configurations, another aorta of the same size) reuses its program.
 #: Per process, like ``jax.jit``'s own cache (the persistent cache keeps them across processes).
-_COMPILED: dict = {}
+_COMPILED: dict[tuple, Compiled] = {}
 
 
 def default_workers() -> int:
@@ -126,7 +127,7 @@ class LaneSolver:
         C = data.sample_s.shape[0]
         self.config_class = np.zeros(C, np.int32) if config_class is None else np.asarray(config_class, np.int32)
         self.needed = tuple(range(len(self.classes))) if needed is None else tuple(int(b) for b in needed)
-        self._compiled: dict[int, object] = {}
+        self._compiled: dict[int, Compiled] = {}
         self.compile_s = 0.0
 
     def _args(self, c, j, q0, w0, iterations, rounds):
@@ -140,7 +141,7 @@ class LaneSolver:
             jnp.asarray(rounds, jnp.int32),
         )
 
-    def _program(self, b: int):
+    def _program(self, b: int) -> Compiled:
         """Class ``b``'s compiled chunk program (compiled, or reused from one of the same shapes)."""
         if b not in self._compiled:
             B, K = self.chunk, self.K
