@@ -297,7 +297,7 @@ def exact_objective(results, refs, alpha: float, beta: float, how: str) -> tuple
     t = np.stack([np.where(r.scores.ranked, r.scores.theta, np.nan) for r in results], axis=1)
     dr = np.array([x[0] for x in refs])
     tr = np.array([x[1] for x in refs])
-    obj = score_of(d, t, dr, tr, alpha, beta)
+    obj = np.asarray(score_of(d, t, dr, tr, alpha, beta))  # numpy in, numpy out: typed for both
     agg = obj.mean(axis=1) if how == "mean" else obj.max(axis=1)
     return agg, d, t
 

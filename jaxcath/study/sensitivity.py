@@ -298,7 +298,7 @@ def problem_jacobians(result: SweepResult, dp: DesignParams, chunk: int, idx: np
     chunks of ``chunk`` problems."""
     cfg = result.cfg
     cl = result.aorta.centerline
-    dt = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+    dt = jnp.float64 if jax.config.read("jax_enable_x64") else jnp.float32
     T = window_size(result.batch.length.max(), cl)
     data = make_sweep_data(result.batch, cl, T, dt)
     scene = result.aorta.scene()
@@ -356,7 +356,7 @@ def sensitivities(result: SweepResult, chunk: int = 64) -> Sensitivity:
     # only problems with a non-zero derivative are differentiated: those in contact (the others
     # add 0 to d_p, and hold no outside vertex to move) and those at or near their
     # configuration's theta (the bending terms themselves are L_k |w_k|, known on the host)
-    bend = bending_terms(batch.actuator_length[c], curvature(result.w), batch.actuator_mask[c])  # (N, K)
+    bend = np.asarray(bending_terms(batch.actuator_length[c], curvature(result.w), batch.actuator_mask[c]))  # (N, K)
     theta, at, k_at = theta_maximisers(bend, c, batch.n_configs)
     near = bend >= theta[c][:, None] * (1 - 1e-6)  # (N, K): at or near theta
     need = (np.asarray(result.n_outside) > 0) | near.any(axis=1)
@@ -385,7 +385,7 @@ def sensitivities(result: SweepResult, chunk: int = 64) -> Sensitivity:
     # eq. (11) with the sweep's normalisers, and its gradient by the chain rule through it
     alpha, beta = cfg.score.alpha, cfg.score.beta
     d_ref, theta_ref = normalisers(sc)
-    score = score_of(d_p, theta, d_ref, theta_ref, alpha, beta)
+    score = np.asarray(score_of(d_p, theta, d_ref, theta_ref, alpha, beta))
     ds_dd, ds_dtheta = score_partials(d_p, theta, d_ref, theta_ref, alpha, beta)
     grad_score = ds_dd[:, None] * grad_d_p + ds_dtheta[:, None] * grad_theta
     with np.errstate(divide="ignore", invalid="ignore"):
