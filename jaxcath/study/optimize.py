@@ -44,6 +44,7 @@ from ..catheter.params import design_parameters
 from ..config import SweepConfig
 from ..errors import JaxcathError
 from ..fit.problem import window_size
+from ..runtime import timed
 from .score import normalisers, score_of, score_partials
 from .sdf import SdfGrid, build_sdf, sdf_penetration
 from .sensitivity import (
@@ -347,8 +348,8 @@ def run_optimize(cfg: SweepConfig, aortas: list[Aorta], log=print) -> OptimizeRu
 
     t0 = time.perf_counter()
     timings = {}
-    grid = run_study(cfg, aortas, log=log)
-    timings["grid_sweep"] = time.perf_counter() - t0
+    with timed(timings, "grid_sweep"):
+        grid = run_study(cfg, aortas, log=log)
     refs = [normalisers(r.scores) for r in grid]
     for r in grid:
         if not r.scores.ranked.any():
@@ -360,16 +361,14 @@ def run_optimize(cfg: SweepConfig, aortas: list[Aorta], log=print) -> OptimizeRu
     g_obj, g_d, g_t = exact_objective(grid, refs, a, b, how)
     names = np.asarray(grid[0].batch.names).astype(str)
     starts = starting_lengths(names, g_obj, cfg)
-    t1 = time.perf_counter()
-    trace = optimize_lengths(cfg, aortas, starts, refs, log=log)
-    timings["optimize"] = time.perf_counter() - t1
+    with timed(timings, "optimize"):
+        trace = optimize_lengths(cfg, aortas, starts, refs, log=log)
     # the exact pipeline on every start's best iterate (rounded to 0.1 mm, as named)
-    t2 = time.perf_counter()
-    cand = [design_named(t, x[~np.isnan(x)], cfg) for t, x in zip(trace.topology, trace.best)]
-    only = ",".join(dict.fromkeys(c.name for c in cand))
-    ecfg = dataclasses.replace(cfg, design=dataclasses.replace(cfg.design, only=only))
-    exact = run_study(ecfg, aortas, log=None)
-    timings["re_evaluate"] = time.perf_counter() - t2
+    with timed(timings, "re_evaluate"):
+        cand = [design_named(t, x[~np.isnan(x)], cfg) for t, x in zip(trace.topology, trace.best)]
+        only = ",".join(dict.fromkeys(c.name for c in cand))
+        ecfg = dataclasses.replace(cfg, design=dataclasses.replace(cfg.design, only=only))
+        exact = run_study(ecfg, aortas, log=None)
     e_obj, e_d, e_t = exact_objective(exact, refs, a, b, how)
     e_names = np.asarray(exact[0].batch.names).astype(str)
 
