@@ -1,8 +1,9 @@
 """The fit of eq. (4) under (5)-(9): objective, initial guesses, solver options and results,
-problem data, the per-problem reference kernel, the lane-minor kernels and the host runner.
+problem data, the solver's method (``loop``, written once over a layout's ``SolverOps``), its
+per-problem reference layout, the lane-minor layout and the host runner.
 
 Dependencies inside the room run one way: ``objective`` and ``solution`` (no package imports
-but kinematics), ``lane_chain`` -> ``lanes`` -> ``problem`` -> ``reference`` and ``runner``.
+but kinematics), ``loop``, ``lane_chain`` -> ``lanes`` -> ``problem`` -> ``reference`` and ``runner``.
 """
 
 from .initial import START_KINDS, geometric_starts, neighbour_starts, positions

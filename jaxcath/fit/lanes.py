@@ -1,9 +1,9 @@
-"""The batched fit in lane-minor layout: :func:`~jaxcath.fit.reference.solve_problem` for B lanes at once.
+"""The lane-minor layout: :func:`~jaxcath.fit.loop.solve` for B problems at once, the lane axis last.
 
-Same method, same iterations, same accept/reject as the per-problem kernel in
-:mod:`~jaxcath.fit.reference` (which stays as the readable reference and is tested equal to
-this), but every array carries the lane axis last (see :mod:`~jaxcath.fit.lane_chain` for
-why), and:
+The method (rounds, steps, accept/reject, polish, status) is :mod:`~jaxcath.fit.loop`'s,
+shared with the per-problem reference (:mod:`~jaxcath.fit.reference`, tested equal to this);
+this module is the layout's :class:`~jaxcath.fit.loop.SolverOps` (:func:`lane_ops`): every
+array carries the lane axis last (see :mod:`~jaxcath.fit.lane_chain` for why), and:
 
 * the point Jacobian comes from the chain rule (:func:`~jaxcath.fit.lane_chain.points_and_jacobian`);
 * the residual Jacobians are written out (projection onto a segment), and the normal
@@ -24,8 +24,9 @@ import jax.numpy as jnp
 
 from ..catheter.kinematics import project_bending, quat_retract
 from . import lane_chain as lc
+from .loop import SolverOps, penalty, solve
 from .objective import half_mean_weights
-from .solution import FitOptions, LaneResult, SolverState, status_code
+from .solution import FitOptions, LaneResult
 
 #: Masked points are moved this far away (mm) instead of masking the distance matrix.
 _FAR = 1e6
@@ -168,11 +169,6 @@ def cost(lanes: Lanes, q, w, corr, lam, rho, segment: bool) -> jax.Array:
     )
 
 
-def penalty(cval: jax.Array, lam: jax.Array, rho: jax.Array) -> jax.Array:
-    """Eq. (6)'s augmented-Lagrangian term of the cost (B,), mm^2."""
-    return 0.5 * rho * jnp.maximum(0.0, lam / rho - cval) ** 2
-
-
 def normal_equations(lanes: Lanes, q, w, corr, lam, rho, segment: bool):
     """Gauss-Newton normal equations at (q, w): H (nd, nd, B), g (nd, B) and the cost (B,).
 
@@ -278,10 +274,48 @@ def cholesky_solve(A: jax.Array, b: jax.Array) -> jax.Array:
 retract = jax.vmap(quat_retract, in_axes=-1, out_axes=-1)
 
 
+def point_objective(lanes: Lanes, q: jax.Array, w: jax.Array) -> jax.Array:
+    """Eq. (4) point-to-point as written (B,), mm^2, from one nearest-vertex pass."""
+    p = lc.points(q, lanes.origin, w, lanes.chain)
+    _, _, m_p, m_q = nearest(p, lanes.pmask, lanes.window, lanes.qmask)
+    mean = lambda m, mask: (
+        jnp.sum(jnp.where(mask, m, 0.0), axis=0) / jnp.maximum(jnp.sum(mask, axis=0), 1).astype(m.dtype)
+    )
+    return 0.5 * (mean(m_p, lanes.pmask) + mean(m_q, lanes.qmask))
+
+
+def lane_ops(lanes: Lanes, opts: FitOptions) -> SolverOps:
+    """The lane-minor layout's :class:`~jaxcath.fit.loop.SolverOps` for B problems (``L = (B,)``).
+
+    With the polish on, a point-to-segment trial also keeps its nearest vertices in ``corr``
+    (4 arrays instead of 2: :func:`correspondences`' ``keep_nearest``), so the polish starts
+    without another nearest-vertex pass.
+    """
+    keep = bool(opts.polish_iterations) and opts.segment
+
+    def trial(q, w, lam, rho, seg):
+        p = lc.points(q, lanes.origin, w, lanes.chain)
+        corr = correspondences(lanes, p, seg, keep_nearest=keep and seg)
+        return corr, cost(lanes, q, w, corr[:2], lam, rho, seg)
+
+    return SolverOps(
+        normal_equations=lambda q, w, corr, lam, rho, seg: normal_equations(lanes, q, w, corr[:2], lam, rho, seg)[:2],
+        solve=cholesky_solve,
+        rotate=retract,
+        project=lambda w: project_bending(w, lanes.kappa_max, lanes.amask),
+        trial=trial,
+        cost=lambda q, w, corr, lam, rho, seg: cost(lanes, q, w, corr[:2], lam, rho, seg),
+        constraint=lambda q: constraint(lanes, q),
+        nearest=lambda q, w, corr: corr[2:],
+        point_objective=lambda q, w: point_objective(lanes, q, w),
+    )
+
+
 def solve_lanes(lanes: Lanes, q0: jax.Array, w0: jax.Array, opts: FitOptions, iterations, rounds) -> LaneResult:
-    """Solve B problems from one initial guess each: :func:`~jaxcath.fit.reference.solve_problem`'s
-    method (projected LM in augmented-Lagrangian rounds, fixed iteration counts, per-lane
-    accept/reject), lane axis last.
+    """Solve B problems from one initial guess each: :func:`~jaxcath.fit.loop.solve` (projected
+    LM in augmented-Lagrangian rounds, fixed iteration counts, per-lane accept/reject) over
+    :func:`lane_ops`, lane axis last; :func:`~jaxcath.fit.reference.solve_problem` is the same
+    loop over one problem.
 
     Parameters
     ----------
@@ -301,85 +335,6 @@ def solve_lanes(lanes: Lanes, q0: jax.Array, w0: jax.Array, opts: FitOptions, it
     LaneResult
         Lane axis first (q (B, 4), w (B, K, 2), the rest (B,)), as the per-problem kernel.
     """
-    K = w0.shape[0]
-    nd = 3 + 2 * K
-    dtype = w0.dtype
-    rho = jnp.asarray(opts.rho, dtype)
-    seg = opts.segment
-    w0 = project_bending(w0, lanes.kappa_max, lanes.amask)
-
-    polish = bool(opts.polish_iterations) and seg
-
-    def cost_at(q, w, lam, seg=seg):
-        p = lc.points(q, lanes.origin, w, lanes.chain)
-        corr = correspondences(lanes, p, seg, keep_nearest=polish and seg)
-        return corr, cost(lanes, q, w, corr[:2], lam, rho, seg)
-
-    def body(_, st: SolverState, seg=seg) -> SolverState:
-        H, g, _ = normal_equations(lanes, st.q, st.w, st.corr[:2], st.lam, rho, seg)
-        dg = jnp.diagonal(H, axis1=0, axis2=1).T  # (nd, B)
-        floor = 1e-6 * jnp.max(dg, axis=0) + 1e-12
-        eye = jnp.eye(nd, dtype=dtype)[:, :, None]
-        A = H + eye * (st.mu * (dg + floor) + floor)[:, None]
-        delta = cholesky_solve(A, -g)
-        Hd = jnp.sum(H * delta[None], axis=1)
-        # Gauss-Newton predicted decrease of this step, relative: small means stationary
-        pred = -jnp.sum(delta * (g + 0.5 * Hd), axis=0) / jnp.maximum(st.cost, 1e-12)
-        q_new = retract(st.q, delta[:3])
-        w_new = project_bending(st.w + delta[3:].reshape(K, 2, -1), lanes.kappa_max, lanes.amask)
-        corr_new, f_new = cost_at(q_new, w_new, st.lam, seg)
-        ok = jnp.isfinite(f_new) & (f_new < st.cost) & jnp.all(jnp.isfinite(delta), axis=0)
-        pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(ok, x, y), a, b)
-        q, w, corr, f = pick((q_new, w_new, corr_new, f_new), (st.q, st.w, st.corr, st.cost))
-        mu = jnp.where(ok, jnp.maximum(st.mu / 3, 1e-9), jnp.minimum(st.mu * 4, 1e9))
-        return st._replace(q=q, w=w, corr=corr, cost=f, mu=mu, pred=pred, accepted=st.accepted + ok.astype(jnp.int32))
-
-    def outer(_, st: SolverState) -> SolverState:
-        st = jax.lax.fori_loop(0, iterations, body, st)
-        cval = constraint(lanes, st.q)
-        lam_new = jnp.maximum(0.0, st.lam - rho * cval)
-        # only eq. (6)'s term depends on the multiplier: update it rather than re-evaluate
-        f = st.cost + penalty(cval, lam_new, rho) - penalty(cval, st.lam, rho)
-        return st._replace(cost=f, lam=lam_new)
-
-    B = q0.shape[-1]
-    lam = jnp.zeros((B,), dtype)
-    corr, f = cost_at(q0, w0, lam)
-    st = SolverState(
-        q0,
-        w0,
-        corr,
-        f,
-        jnp.full((B,), opts.damping, dtype),
-        lam,
-        jnp.full((B,), jnp.inf, dtype),
-        jnp.zeros((B,), jnp.int32),
-    )
-    st = jax.lax.fori_loop(0, rounds, outer, st)
-    if polish:
-        # a few steps on eq. (4) point-to-point as written (nearest vertices, kept from the
-        # last correspondences), from the point-to-segment optimum: the objective the paper
-        # (and SLSQP) minimises; the status comes from the last step, as without polish
-        pcorr = st.corr[2:]
-        st = st._replace(corr=pcorr, cost=cost(lanes, st.q, st.w, pcorr, st.lam, rho, False))
-        st = jax.lax.fori_loop(0, opts.polish_iterations, lambda i, s_: body(i, s_, False), st)
-    q, w = st.q, st.w
-    cval = constraint(lanes, q)
-    zero = jnp.zeros((B,), dtype)
-    if polish:
-        # the polish keeps each accepted point's nearest vertices, so its cost is eq. (4)
-        # point-to-point itself (plus eq. (6)'s term at lam): no final nearest-vertex pass
-        F_point = st.cost - penalty(cval, st.lam, rho)
-        F = F_point + penalty(cval, zero, rho)  # the solver's objective at lam = 0
-    else:
-        p = lc.points(q, lanes.origin, w, lanes.chain)
-        _, _, m_p, m_q = nearest(p, lanes.pmask, lanes.window, lanes.qmask)
-        mean = lambda m, mask: (
-            jnp.sum(jnp.where(mask, m, 0.0), axis=0) / jnp.maximum(jnp.sum(mask, axis=0), 1).astype(m.dtype)
-        )
-        F_point = 0.5 * (mean(m_p, lanes.pmask) + mean(m_q, lanes.qmask))
-        F = cost(lanes, q, w, st.corr, zero, rho, seg)
-    finite = jnp.isfinite(F) & jnp.all(jnp.isfinite(q), axis=0) & jnp.all(jnp.isfinite(w), axis=(0, 1))
-    status = status_code(finite, cval, st.pred, st.cost, st.mu, opts)
+    res = solve(lane_ops(lanes, opts), q0, w0, opts, iterations, rounds)
     mv = lambda x: jnp.moveaxis(x, -1, 0)
-    return LaneResult(mv(q), mv(w), F_point, F, cval, status, st.accepted)
+    return res._replace(q=mv(res.q), w=mv(res.w))

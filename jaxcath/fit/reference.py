@@ -1,27 +1,12 @@
-"""The fit of eq. (4) under constraints (5)-(9), one problem at a time: the reference kernel.
+"""The per-problem layout: :func:`~jaxcath.fit.loop.solve` for one problem, the readable reference.
 
-A lane is one (configuration, aorta position, initial guess). Each lane runs the same fixed
-number of iterations of a projected Levenberg-Marquardt method inside a few augmented-
-Lagrangian rounds, then a few polish steps on eq. (4) point-to-point as written, so a whole
-chunk of lanes is one compiled program:
-
-* (5) and (7): the rotation is a unit quaternion updated through the exponential map
-  (:func:`~jaxcath.catheter.kinematics.quat_retract`), so it never leaves the unit sphere;
-* (8) and (9): each actuator's bending vector ``w = (cos eta, sin eta) / R`` is projected onto
-  the disk ``|w| <= 1 / R_min`` after every step; eta is its angle, so (9) holds by
-  construction;
-* (6): ``T(z) u0 . (q_{j+1} - q_j) >= 0`` through an augmented-Lagrangian term (multiplier
-  ``lam``, penalty ``rho``), updated between rounds.
-
-Why our own solver: library solvers under ``vmap`` run a ``while_loop`` until the slowest lane
-finishes and carry general-purpose machinery that costs about 10x here; jaxopt is no longer
-maintained. A fixed-iteration LM with per-lane accept/reject is small, tested, and batches
-perfectly. Solvers return results, not exceptions: every lane gets a status code.
-
-Two implementations of the same method: :func:`solve_problem` here is the readable
-per-problem kernel (``vmap`` it), and the reference in the tests; the sweep runs
-:func:`~jaxcath.fit.lanes.solve_lanes`, the same arithmetic with the lane axis last, which
-XLA:CPU runs about 3x faster (``benchmarks/lane_profile.py``). Tests hold them equal.
+:func:`solve_problem` runs the method of :mod:`~jaxcath.fit.loop` (projected Levenberg-Marquardt
+in augmented-Lagrangian rounds, then the point-to-point polish; see there for how it keeps
+constraints (5)-(9)) over :func:`problem_ops`: one problem, no lane axis (``vmap`` it). Its
+model is written the plain way, residuals and their Jacobian J (:func:`residuals_and_jacobian`)
+and ``J^T J`` from them, so it is the reference in the tests for the lane-minor layout
+(:mod:`~jaxcath.fit.lanes`, the same loop with the lane axis last, which XLA:CPU runs about
+3x faster: ``benchmarks/lane_profile.py``; what the sweep runs). Tests hold them equal.
 """
 
 from __future__ import annotations
@@ -30,7 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from ..catheter.kinematics import chain_points, hat, project_bending, quat_retract, quat_to_matrix
-from .lanes import penalty
+from .loop import SolverOps, solve
 from .objective import (
     closest_on_segment,
     correspondences,
@@ -40,9 +25,9 @@ from .objective import (
     point_to_point_objective,
 )
 from .problem import Problem
-from .solution import FitOptions, LaneResult, SolverState, status_code
+from .solution import FitOptions, LaneResult
 
-__all__ = ["problem_points", "residuals_and_jacobian", "solve_problem"]
+__all__ = ["problem_ops", "problem_points", "residuals_and_jacobian", "solve_problem"]
 
 
 def problem_points(pb: Problem, q: jax.Array, w: jax.Array) -> jax.Array:
@@ -125,8 +110,37 @@ def residuals_and_jacobian(pb: Problem, q, w, corr, lam, rho, segment: bool):
     return r, J
 
 
+def problem_ops(pb: Problem) -> SolverOps:
+    """The per-problem layout's :class:`~jaxcath.fit.loop.SolverOps` (no lane axis, ``L = ()``)."""
+
+    def normal_equations(q, w, corr, lam, rho, seg):
+        r, J = residuals_and_jacobian(pb, q, w, corr, lam, rho, seg)
+        return J.T @ J, J.T @ r
+
+    def cost(q, w, corr, lam, rho, seg):
+        r, _, _ = problem_residuals(pb, q, w, corr, lam, rho, seg)
+        return jnp.sum(r * r)
+
+    def trial(q, w, lam, rho, seg):
+        corr = problem_correspondences(pb, problem_points(pb, q, w), seg)
+        return corr, cost(q, w, corr, lam, rho, seg)
+
+    return SolverOps(
+        normal_equations=normal_equations,
+        solve=jnp.linalg.solve,
+        rotate=quat_retract,
+        project=lambda w: project_bending(w, pb.kappa_max, pb.amask),
+        trial=trial,
+        cost=cost,
+        constraint=lambda q: quat_to_matrix(q)[:, 0] @ pb.direction,
+        nearest=lambda q, w, corr: problem_correspondences(pb, problem_points(pb, q, w), False),
+        point_objective=lambda q, w: point_to_point_objective(problem_points(pb, q, w), pb.pmask, pb.window, pb.qmask),
+    )
+
+
 def solve_problem(pb: Problem, q0: jax.Array, w0: jax.Array, opts: FitOptions, iterations, rounds) -> LaneResult:
-    """Solve one problem from one initial guess (the per-lane kernel; ``vmap`` it).
+    """Solve one problem from one initial guess (the per-problem kernel; ``vmap`` it):
+    :func:`~jaxcath.fit.loop.solve` over :func:`problem_ops`.
 
     Parameters
     ----------
@@ -141,68 +155,4 @@ def solve_problem(pb: Problem, q0: jax.Array, w0: jax.Array, opts: FitOptions, i
     rounds : int or () int array
         Augmented-Lagrangian rounds (may be traced).
     """
-    K = w0.shape[0]
-    nd = 3 + 2 * K
-    dtype = w0.dtype
-    rho = jnp.asarray(opts.rho, dtype)
-    seg = opts.segment
-    w0 = project_bending(w0, pb.kappa_max, pb.amask)
-
-    def cost_at(q, w, lam, seg=seg):
-        p = problem_points(pb, q, w)
-        corr = problem_correspondences(pb, p, seg)
-        r, _, _ = problem_residuals(pb, q, w, corr, lam, rho, seg)
-        return corr, jnp.sum(r * r)
-
-    def body(_, st: SolverState, seg=seg) -> SolverState:
-        r, J = residuals_and_jacobian(pb, st.q, st.w, st.corr, st.lam, rho, seg)
-        H = J.T @ J
-        g = J.T @ r
-        dg = jnp.diag(H)
-        floor = 1e-6 * jnp.max(dg) + 1e-12
-        A = H + st.mu * jnp.diag(dg + floor) + floor * jnp.eye(nd, dtype=dtype)
-        delta = jnp.linalg.solve(A, -g)
-        # Gauss-Newton predicted decrease of this step, relative: small means stationary
-        pred = -(g @ delta + 0.5 * delta @ (H @ delta)) / jnp.maximum(st.cost, 1e-12)
-        q_new = quat_retract(st.q, delta[:3])
-        w_new = project_bending(st.w + delta[3:].reshape(K, 2), pb.kappa_max, pb.amask)
-        corr_new, cost_new = cost_at(q_new, w_new, st.lam, seg)
-        ok = jnp.isfinite(cost_new) & (cost_new < st.cost) & jnp.all(jnp.isfinite(delta))
-        pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(ok, x, y), a, b)
-        q, w, corr, cost = pick((q_new, w_new, corr_new, cost_new), (st.q, st.w, st.corr, st.cost))
-        mu = jnp.where(ok, jnp.maximum(st.mu / 3, 1e-9), jnp.minimum(st.mu * 4, 1e9))
-        return st._replace(
-            q=q, w=w, corr=corr, cost=cost, mu=mu, pred=pred, accepted=st.accepted + ok.astype(jnp.int32)
-        )
-
-    def outer(_, st: SolverState) -> SolverState:
-        st = jax.lax.fori_loop(0, iterations, body, st)
-        cval = quat_to_matrix(st.q)[:, 0] @ pb.direction
-        lam_new = jnp.maximum(0.0, st.lam - rho * cval)
-        # only eq. (6)'s term depends on the multiplier: update it rather than re-evaluate
-        return st._replace(cost=st.cost + penalty(cval, lam_new, rho) - penalty(cval, st.lam, rho), lam=lam_new)
-
-    lam = jnp.zeros((), dtype)
-    corr, cost = cost_at(q0, w0, lam)
-    st = SolverState(
-        q0, w0, corr, cost, jnp.asarray(opts.damping, dtype), lam, jnp.asarray(jnp.inf, dtype), jnp.zeros((), jnp.int32)
-    )
-    st = jax.lax.fori_loop(0, rounds, outer, st)
-    polish = opts.polish_iterations and seg
-    if polish:
-        # a few steps on eq. (4) point-to-point as written (nearest vertices), from the
-        # point-to-segment optimum: the objective the paper (and SLSQP) minimises; the
-        # segment correspondences and cost stay those before the polish
-        pcorr, pcost = cost_at(st.q, st.w, st.lam, False)
-        after = jax.lax.fori_loop(
-            0, opts.polish_iterations, lambda i, s_: body(i, s_, False), st._replace(corr=pcorr, cost=pcost)
-        )
-        st = after._replace(corr=st.corr, cost=st.cost)
-
-    r, p, cval = problem_residuals(pb, st.q, st.w, st.corr, jnp.zeros((), dtype), rho, seg)
-    F_point = point_to_point_objective(p, pb.pmask, pb.window, pb.qmask)
-    # the solver's objective at lam = 0: after the polish it is eq. (4) point-to-point itself
-    F = F_point + penalty(cval, jnp.zeros((), dtype), rho) if polish else jnp.sum(r * r)
-    finite = jnp.isfinite(F) & jnp.all(jnp.isfinite(st.q)) & jnp.all(jnp.isfinite(st.w))
-    status = status_code(finite, cval, st.pred, st.cost, st.mu, opts)
-    return LaneResult(st.q, st.w, F_point, F, cval, status, st.accepted)
+    return solve(problem_ops(pb), q0, w0, opts, iterations, rounds)

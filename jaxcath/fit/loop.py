@@ -1,0 +1,190 @@
+"""The solver's method, written once: rounds, steps, polish and status over a layout's :class:`SolverOps`.
+
+The fit of eq. (4) under constraints (5)-(9) is a projected Levenberg-Marquardt method inside
+a few augmented-Lagrangian rounds, then a few polish steps on eq. (4) point-to-point as
+written. Every lane runs the same fixed number of iterations, so a whole chunk of lanes is one
+compiled program:
+
+* (5) and (7): the rotation is a unit quaternion updated through the exponential map
+  (:func:`~jaxcath.catheter.kinematics.quat_retract`), so it never leaves the unit sphere;
+* (8) and (9): each actuator's bending vector ``w = (cos eta, sin eta) / R`` is projected onto
+  the disk ``|w| <= 1 / R_min`` after every step; eta is its angle, so (9) holds by
+  construction;
+* (6): ``T(z) u0 . (q_{j+1} - q_j) >= 0`` through an augmented-Lagrangian term (multiplier
+  ``lam``, penalty ``rho``), updated between rounds.
+
+Why our own solver: library solvers under ``vmap`` run a ``while_loop`` until the slowest lane
+finishes and carry general-purpose machinery that costs about 10x here; jaxopt is no longer
+maintained. A fixed-iteration LM with per-lane accept/reject is small, tested, and batches
+perfectly. Solvers return results, not exceptions: every lane gets a status code.
+
+:func:`solve` is the method; what depends on how the problems are stored is a small set of
+functions, :class:`SolverOps`: the model (normal equations, trial cost, correspondences,
+eq. (6)'s constraint), the linear solve and the retraction. Two layouts implement them:
+:func:`~jaxcath.fit.reference.problem_ops` (one problem, no lane axis; ``vmap`` it: the
+readable reference) and :func:`~jaxcath.fit.lanes.lane_ops` (B problems, the lane axis last:
+what the sweep runs). Every array of the loop is ``(..., *L)`` with ``L`` the layout's lane
+axes, ``()`` or ``(B,)``, so the loop's own arithmetic (damping, predicted decrease,
+accept/reject, multiplier update) is elementwise or reduces over the leading axes only, and
+is the same code for both.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .solution import FitOptions, LaneResult, SolverState, status_code
+
+__all__ = ["SolverOps", "penalty", "solve"]
+
+
+class SolverOps(NamedTuple):
+    """What :func:`solve` needs from a layout: functions of one layout's arrays.
+
+    Shapes are a layout's: ``L`` is ``()`` for one problem (:mod:`~jaxcath.fit.reference`) or
+    ``(B,)`` for B lanes, last (:mod:`~jaxcath.fit.lanes`). ``nd = 3 + 2K`` step components:
+    the body rotation increment (rad), then the bending vectors ``w.reshape(2K)`` (1/mm).
+    ``corr`` is the layout's frozen correspondences (a tuple of int arrays); ``lam`` (*L) is
+    eq. (6)'s multiplier, ``rho`` () its penalty, ``segment`` (static bool) the distance
+    (point-to-segment, else nearest vertex).
+
+    Attributes
+    ----------
+    normal_equations : (q (4, *L), w (K, 2, *L), corr, lam, rho, segment) -> (H, g)
+        Gauss-Newton normal equations ``J^T J`` (nd, nd, *L) and ``J^T r`` (nd, *L), mm^2,
+        of the residuals of eq. (4) with frozen correspondences and of eq. (6)'s term.
+    solve : (A (nd, nd, *L), b (nd, *L)) -> x (nd, *L)
+        Solution of the damped symmetric positive definite system; NaN where it fails (the
+        step is then rejected, no exception).
+    rotate : (q (4, *L), omega (3, *L)) -> q (4, *L)
+        The body-frame rotation increment applied to unit quaternions (eqs. 5, 7).
+    project : w (K, 2, *L) -> w (K, 2, *L)
+        Projection onto ``|w_k| <= kappa_max_k`` (eq. 8), padding slots to 0.
+    trial : (q, w, lam, rho, segment) -> (corr, cost (*L))
+        Correspondences at (q, w) and the solver's objective with them, mm^2: what a step is
+        accepted on.
+    cost : (q, w, corr, lam, rho, segment) -> cost (*L)
+        The solver's objective with the given correspondences, mm^2.
+    constraint : q (4, *L) -> c (*L)
+        Eq. (6)'s value ``T(z) u0 . d``.
+    nearest : (q, w, corr) -> corr
+        Nearest-vertex correspondences at (q, w), where ``corr`` are :attr:`trial`'s at the
+        same point: the point-to-point polish starts from them.
+    point_objective : (q, w) -> F (*L)
+        Eq. (4) point-to-point as written, mm^2.
+    """
+
+    normal_equations: Callable[..., tuple[jax.Array, jax.Array]]
+    solve: Callable[[jax.Array, jax.Array], jax.Array]
+    rotate: Callable[[jax.Array, jax.Array], jax.Array]
+    project: Callable[[jax.Array], jax.Array]
+    trial: Callable[..., tuple[Any, jax.Array]]
+    cost: Callable[..., jax.Array]
+    constraint: Callable[[jax.Array], jax.Array]
+    nearest: Callable[..., Any]
+    point_objective: Callable[[jax.Array, jax.Array], jax.Array]
+
+
+def penalty(cval: jax.Array, lam: jax.Array, rho: jax.Array) -> jax.Array:
+    """Eq. (6)'s augmented-Lagrangian term of the cost (any shape, elementwise), mm^2."""
+    return 0.5 * rho * jnp.maximum(0.0, lam / rho - cval) ** 2
+
+
+def solve(ops: SolverOps, q0: jax.Array, w0: jax.Array, opts: FitOptions, iterations, rounds) -> LaneResult:
+    """Run the method from one initial guess per problem of ``ops``' layout.
+
+    Parameters
+    ----------
+    ops : SolverOps
+        The layout's functions, bound to its problems.
+    q0 : (4, *L) float
+        Initial unit quaternions.
+    w0 : (K, 2, *L) float, 1/mm
+        Initial bending vectors (projected onto eq. (8) first).
+    opts : FitOptions
+    iterations : int or () int array
+        LM steps per augmented-Lagrangian round; may be traced (one program serves the first
+        pass and the cheaper neighbour passes).
+    rounds : int or () int array
+        Augmented-Lagrangian rounds; may be traced.
+
+    Returns
+    -------
+    LaneResult
+        In the layout's own axes: q (4, *L), w (K, 2, *L), the rest (*L).
+    """
+    K = w0.shape[0]
+    nd = 3 + 2 * K
+    dtype = w0.dtype
+    rho = jnp.asarray(opts.rho, dtype)
+    seg = opts.segment
+    w0 = ops.project(w0)
+    lanes = q0.shape[1:]  # L: () or (B,)
+
+    polish = bool(opts.polish_iterations) and seg
+
+    def body(_, st: SolverState, seg=seg) -> SolverState:
+        H, g = ops.normal_equations(st.q, st.w, st.corr, st.lam, rho, seg)
+        dg = jnp.diagonal(H, axis1=0, axis2=1).T  # (nd, *L)
+        floor = 1e-6 * jnp.max(dg, axis=0) + 1e-12
+        eye = jnp.eye(nd, dtype=dtype)[(slice(None), slice(None)) + (None,) * len(lanes)]
+        A = H + eye * (st.mu * (dg + floor) + floor)[:, None]
+        delta = ops.solve(A, -g)
+        Hd = jnp.sum(H * delta[None], axis=1)
+        # Gauss-Newton predicted decrease of this step, relative: small means stationary
+        pred = -jnp.sum(delta * (g + 0.5 * Hd), axis=0) / jnp.maximum(st.cost, 1e-12)
+        q_new = ops.rotate(st.q, delta[:3])
+        w_new = ops.project(st.w + delta[3:].reshape(st.w.shape))
+        corr_new, f_new = ops.trial(q_new, w_new, st.lam, rho, seg)
+        ok = jnp.isfinite(f_new) & (f_new < st.cost) & jnp.all(jnp.isfinite(delta), axis=0)
+        pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(ok, x, y), a, b)
+        q, w, corr, f = pick((q_new, w_new, corr_new, f_new), (st.q, st.w, st.corr, st.cost))
+        mu = jnp.where(ok, jnp.maximum(st.mu / 3, 1e-9), jnp.minimum(st.mu * 4, 1e9))
+        return st._replace(q=q, w=w, corr=corr, cost=f, mu=mu, pred=pred, accepted=st.accepted + ok.astype(jnp.int32))
+
+    def outer(_, st: SolverState) -> SolverState:
+        st = jax.lax.fori_loop(0, iterations, body, st)
+        cval = ops.constraint(st.q)
+        lam_new = jnp.maximum(0.0, st.lam - rho * cval)
+        # only eq. (6)'s term depends on the multiplier: update it rather than re-evaluate
+        f = st.cost + penalty(cval, lam_new, rho) - penalty(cval, st.lam, rho)
+        return st._replace(cost=f, lam=lam_new)
+
+    lam = jnp.zeros(lanes, dtype)
+    corr, f = ops.trial(q0, w0, lam, rho, seg)
+    st = SolverState(
+        q0,
+        w0,
+        corr,
+        f,
+        jnp.full(lanes, opts.damping, dtype),
+        lam,
+        jnp.full(lanes, jnp.inf, dtype),
+        jnp.zeros(lanes, jnp.int32),
+    )
+    st = jax.lax.fori_loop(0, rounds, outer, st)
+    if polish:
+        # a few steps on eq. (4) point-to-point as written (nearest vertices at the
+        # point-to-segment optimum): the objective the paper (and SLSQP) minimises; the
+        # status comes from the last step, as without polish
+        pcorr = ops.nearest(st.q, st.w, st.corr)
+        st = st._replace(corr=pcorr, cost=ops.cost(st.q, st.w, pcorr, st.lam, rho, False))
+        st = jax.lax.fori_loop(0, opts.polish_iterations, lambda i, s_: body(i, s_, False), st)
+    q, w = st.q, st.w
+    cval = ops.constraint(q)
+    zero = jnp.zeros(lanes, dtype)
+    if polish:
+        # every accepted polish step keeps the nearest vertices at its point, so its cost is
+        # eq. (4) point-to-point itself (plus eq. (6)'s term at lam): no final nearest pass
+        F_point = st.cost - penalty(cval, st.lam, rho)
+        F = F_point + penalty(cval, zero, rho)  # the solver's objective at lam = 0
+    else:
+        F_point = ops.point_objective(q, w)
+        F = ops.cost(q, w, st.corr, zero, rho, seg)
+    finite = jnp.isfinite(F) & jnp.all(jnp.isfinite(q), axis=0) & jnp.all(jnp.isfinite(w), axis=(0, 1))
+    status = status_code(finite, cval, st.pred, st.cost, st.mu, opts)
+    return LaneResult(q, w, F_point, F, cval, status, st.accepted)
