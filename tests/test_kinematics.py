@@ -18,6 +18,8 @@ from jaxcath.catheter.kinematics import (
     quat_to_matrix,
     rotvec_to_matrix,
     safe_norm,
+    safe_sqrt,
+    sinc,
 )
 
 
@@ -77,6 +79,43 @@ def test_gradients_finite_at_zero_curvature_and_match_fd():
     # second derivatives stay finite at zero as well
     assert np.all(np.isfinite(jax.hessian(f)(jnp.zeros(2))))
     assert np.all(np.isfinite(jax.grad(lambda x: safe_norm(x))(jnp.zeros(3))))
+
+
+def test_gradient_safe_primitives_at_zero_and_with_a_lane_axis():
+    """sinc and safe_sqrt (shared by the per-problem and the lane-minor chain): sin(x)/x and
+    sqrt(x) away from 0, both sides of sinc's series switch; value and a finite derivative at 0
+    (sinc'(0) = 0, safe_sqrt'(0) = 0); elementwise, so a trailing lane axis rides along; and
+    safe_norm is safe_sqrt of the squared sum."""
+    x = jnp.array([0.0, 1e-9, 0.9e-3, 1.1e-3, 0.5, 2.0, -3.0])
+    np.testing.assert_allclose(sinc(x)[1:], np.sin(x[1:]) / x[1:], rtol=1e-15)
+    assert float(sinc(jnp.array(0.0))) == 1.0
+    d_sinc = jax.vmap(jax.grad(sinc))(x)
+    assert np.all(np.isfinite(d_sinc)) and float(d_sinc[0]) == 0.0
+    np.testing.assert_allclose(d_sinc[3:], (np.cos(x[3:]) * x[3:] - np.sin(x[3:])) / x[3:] ** 2, rtol=1e-12)
+    y = jnp.array([0.0, 1e-12, 4.0])
+    np.testing.assert_array_equal(safe_sqrt(y), np.sqrt(y))
+    d_sqrt = jax.vmap(jax.grad(safe_sqrt))(y)
+    assert float(d_sqrt[0]) == 0.0 and float(d_sqrt[2]) == 0.25
+    lanes = jnp.stack([x, 2 * x])  # (2, N): elementwise over any shape
+    np.testing.assert_array_equal(sinc(lanes)[1], sinc(2 * x))
+    v = jnp.array([[3.0, 4.0], [0.0, 0.0]])
+    np.testing.assert_array_equal(safe_norm(v), safe_sqrt(jnp.sum(v * v, axis=-1)))
+    assert np.all(np.isfinite(jax.grad(lambda v: jnp.sum(safe_norm(v)))(v)))
+
+
+def test_arc_position_with_a_trailing_axis_equals_per_arc():
+    """arc_position takes components first, so with kappa given a trailing (lane) axis rides
+    along; it equals the per-arc call and arc_transform's position, also at w = 0."""
+    rng = np.random.default_rng(5)
+    w = rng.normal(scale=0.05, size=(2, 6))
+    w[:, 0] = 0.0
+    s = rng.uniform(0.0, 60.0, size=6)
+    kappa = jnp.asarray(np.hypot(w[0], w[1]))
+    got = arc_position(jnp.asarray(s), jnp.asarray(w), kappa)
+    for n in range(6):
+        one = arc_position(jnp.asarray(s[n]), jnp.asarray(w[:, n]))
+        np.testing.assert_allclose(got[:, n], one, rtol=1e-14, atol=1e-14)
+        np.testing.assert_array_equal(one, arc_transform(jnp.asarray(s[n]), jnp.asarray(w[:, n]))[0])
 
 
 def test_quaternions():

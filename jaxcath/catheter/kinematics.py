@@ -25,16 +25,21 @@ import jax.numpy as jnp
 import numpy as np
 
 
+def safe_sqrt(x: jax.Array) -> jax.Array:
+    """Square root (any shape, elementwise) whose derivative is finite (zero) at 0 (double-where):
+    a norm at the origin, a straight arc (``w = 0``), is an ordinary point of a Jacobian."""
+    is_zero = x <= 0
+    return jnp.where(is_zero, 0.0, jnp.sqrt(jnp.where(is_zero, 1.0, x)))
+
+
 def safe_norm(x: jax.Array, axis: int = -1, keepdims: bool = False) -> jax.Array:
     """Euclidean norm whose gradient is finite (zero) at the origin."""
-    sq = jnp.sum(x * x, axis=axis, keepdims=keepdims)
-    is_zero = sq <= 0
-    safe_sq = jnp.where(is_zero, 1.0, sq)
-    return jnp.where(is_zero, 0.0, jnp.sqrt(safe_sq))
+    return safe_sqrt(jnp.sum(x * x, axis=axis, keepdims=keepdims))
 
 
-def _sinc(x: jax.Array) -> jax.Array:
-    """Unnormalised sinc ``sin(x)/x``: smooth at 0 with finite derivatives (double-where)."""
+def sinc(x: jax.Array) -> jax.Array:
+    """Unnormalised sinc ``sin(x)/x`` (any shape, elementwise): smooth at 0 with finite
+    derivatives (double-where)."""
     small = jnp.abs(x) < 1e-3
     xs = jnp.where(small, 1.0, x)
     x2 = x * x
@@ -57,18 +62,18 @@ def rotvec_to_matrix(omega: jax.Array) -> jax.Array:
     """
     theta = safe_norm(omega)
     K = hat(omega)
-    half = _sinc(theta / 2)
-    return jnp.eye(3, dtype=omega.dtype) + _sinc(theta) * K + 0.5 * half * half * (K @ K)
+    half = sinc(theta / 2)
+    return jnp.eye(3, dtype=omega.dtype) + sinc(theta) * K + 0.5 * half * half * (K @ K)
 
 
 def quat_to_matrix(q: jax.Array) -> jax.Array:
     """Rotation matrix ``T(z)`` of a unit quaternion ``q = (w, x, y, z)``, shape (3, 3)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
-    return jnp.array(
+    return jnp.stack(
         [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+            jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)]),
+            jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]),
+            jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]),
         ]
     )
 
@@ -83,7 +88,7 @@ def quat_mul(a: jax.Array, b: jax.Array) -> jax.Array:
 def quat_exp(omega: jax.Array) -> jax.Array:
     """Unit quaternion of rotation vector ``omega`` (3,), smooth at zero."""
     theta = safe_norm(omega)
-    return jnp.concatenate([jnp.array([jnp.cos(theta / 2)]), 0.5 * _sinc(theta / 2) * omega])
+    return jnp.concatenate([jnp.array([jnp.cos(theta / 2)]), 0.5 * sinc(theta / 2) * omega])
 
 
 def quat_retract(q: jax.Array, omega: jax.Array) -> jax.Array:
@@ -157,23 +162,26 @@ def arc_transform(s: jax.Array, w: jax.Array) -> tuple[jax.Array, jax.Array]:
     R : (3, 3) float
         Rotation of the frame: by angle ``k s`` about the binormal ``u x d``.
     """
-    kappa = safe_norm(w)
-    theta = kappa * s
-    half = _sinc(theta / 2)
-    lateral = 0.5 * s * s * half * half
-    p = jnp.stack([s * _sinc(theta), lateral * w[0], lateral * w[1]])
+    p = arc_position(s, w)
     zero = jnp.zeros_like(s)
     omega = s * jnp.stack([zero, -w[1], w[0]])  # s * (e1 x (0, w0, w1))
     return p, rotvec_to_matrix(omega)
 
 
-def arc_position(s: jax.Array, w: jax.Array) -> jax.Array:
-    """Position part of :func:`arc_transform` only (cheaper), (3,) mm."""
-    kappa = safe_norm(w)
+def arc_position(s: jax.Array, w: jax.Array, kappa: jax.Array | None = None) -> jax.Array:
+    """Position part of :func:`arc_transform` only (cheaper), (3, ...) mm.
+
+    Components lead, so trailing axes ride along: ``s`` (...) mm, ``w`` (2, ...) 1/mm (the
+    lane-minor chain, :mod:`~jaxcath.fit.lane_chain`, calls it with a lane axis last).
+    ``kappa`` (...) 1/mm is ``|w|`` when the caller has it; by default ``safe_norm(w)``, which
+    needs ``w`` (2,). The lane chain passes ``safe_sqrt(w[0]**2 + w[1]**2)``, written out (the
+    same number without a reduction over a size-2 axis, which XLA:CPU would materialise).
+    """
+    kappa = safe_norm(w) if kappa is None else kappa
     theta = kappa * s
-    half = _sinc(theta / 2)
+    half = sinc(theta / 2)
     lateral = 0.5 * s * s * half * half
-    return jnp.stack([s * _sinc(theta), lateral * w[0], lateral * w[1]])
+    return jnp.stack([s * sinc(theta), lateral * w[0], lateral * w[1]])
 
 
 def part_bending(w: jax.Array, part_actuator: jax.Array) -> jax.Array:

@@ -20,7 +20,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ..catheter.kinematics import _sinc
+from ..catheter import kinematics as kin
+from ..catheter.kinematics import safe_sqrt, sinc
 
 
 def cross(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -38,42 +39,32 @@ def matmul(A: jax.Array, Bm: jax.Array) -> jax.Array:
     return jnp.sum(A[:, :, None] * Bm[None], axis=1)
 
 
-def quat_matrix(q: jax.Array) -> jax.Array:
-    """Frame (3, 3, ...) of unit quaternions (4, ...), scalar first (``T(z)``)."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return jnp.stack(
-        [
-            jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)]),
-            jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]),
-            jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]),
-        ]
-    )
-
-
-def _safe_sqrt(x: jax.Array) -> jax.Array:
-    """Square root with a finite (zero) derivative at 0: a straight arc (w = 0) is an
-    ordinary point of the Jacobian (as :func:`~jaxcath.catheter.kinematics.safe_norm`)."""
-    zero = x <= 0
-    return jnp.where(zero, 0.0, jnp.sqrt(jnp.where(zero, 1.0, x)))
+#: Frame (3, 3, ...) of unit quaternions (4, ...), scalar first (``T(z)``): the kinematics'
+#: own, a lane axis riding along.
+quat_matrix = kin.quat_to_matrix
 
 
 def arc_position(s: jax.Array, w: jax.Array) -> jax.Array:
     """Position (3, ...) mm after arc length ``s`` (...) mm on an arc of bending vector
-    ``w`` (2, ...) 1/mm, in its proximal frame (as :func:`~jaxcath.catheter.kinematics.arc_position`)."""
-    theta = _safe_sqrt(w[0] * w[0] + w[1] * w[1]) * s
-    half = _sinc(theta / 2)
-    lateral = 0.5 * s * s * half * half
-    return jnp.stack([s * _sinc(theta), lateral * w[0], lateral * w[1]])
+    ``w`` (2, ...) 1/mm, in its proximal frame: :func:`~jaxcath.catheter.kinematics.arc_position`
+    itself, with ``|w|`` summed component-wise."""
+    return kin.arc_position(s, w, safe_sqrt(w[0] * w[0] + w[1] * w[1]))
 
 
 def arc_rotation(s: jax.Array, w: jax.Array) -> jax.Array:
     """Frame rotation (3, 3, ...) along the same arc: Rodrigues' formula for the rotation
-    vector ``s (0, -w1, w0)``, smooth at ``w = 0``."""
+    vector ``s (0, -w1, w0)``, smooth at ``w = 0`` (the rotation of
+    :func:`~jaxcath.catheter.kinematics.arc_transform`, tested equal).
+
+    Written component-wise for the lane layout, with ``K^2 = o o^T - |o|^2 I`` instead of
+    :func:`~jaxcath.catheter.kinematics.rotvec_to_matrix`'s 3x3 matrix product (a contraction
+    over a size-3 axis per lane), from the same gradient-safe primitives (``safe_sqrt``, ``sinc``).
+    """
     o = jnp.stack([jnp.zeros_like(w[0] * s), -s * w[1], s * w[0]])
     theta2 = o[1] * o[1] + o[2] * o[2]
-    theta = _safe_sqrt(theta2)
-    a = _sinc(theta)
-    half = _sinc(theta / 2)
+    theta = safe_sqrt(theta2)
+    a = sinc(theta)
+    half = sinc(theta / 2)
     b = 0.5 * half * half
     z = jnp.zeros_like(theta)
     K = jnp.stack([jnp.stack([z, -o[2], o[1]]), jnp.stack([o[2], z, -o[0]]), jnp.stack([-o[1], o[0], z])])
