@@ -67,7 +67,8 @@ def rotvec_to_matrix(omega: jax.Array) -> jax.Array:
 
 
 def quat_to_matrix(q: jax.Array) -> jax.Array:
-    """Rotation matrix ``T(z)`` of a unit quaternion ``q = (w, x, y, z)``, shape (3, 3)."""
+    """Rotation matrix ``T(z)`` (3, 3, ...) of unit quaternions ``q = (w, x, y, z)`` (4, ...):
+    components lead, so a trailing lane axis rides along (the lane-minor chain's frames)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
     return jnp.stack(
         [
