@@ -91,7 +91,8 @@ def test_gradient_safe_primitives_at_zero_and_with_a_lane_axis():
     assert float(sinc(jnp.array(0.0))) == 1.0
     d_sinc = jax.vmap(jax.grad(sinc))(x)
     assert np.all(np.isfinite(d_sinc)) and float(d_sinc[0]) == 0.0
-    np.testing.assert_allclose(d_sinc[3:], (np.cos(x[3:]) * x[3:] - np.sin(x[3:])) / x[3:] ** 2, rtol=1e-12)
+    # the closed form cancels near 0 (about 1e-10 relative at x = 1.1e-3)
+    np.testing.assert_allclose(d_sinc[3:], (np.cos(x[3:]) * x[3:] - np.sin(x[3:])) / x[3:] ** 2, rtol=1e-9)
     y = jnp.array([0.0, 1e-12, 4.0])
     np.testing.assert_array_equal(safe_sqrt(y), np.sqrt(y))
     d_sqrt = jax.vmap(jax.grad(safe_sqrt))(y)
