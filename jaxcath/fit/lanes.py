@@ -17,7 +17,7 @@ array carries the lane axis last (see :mod:`~jaxcath.fit.lane_chain` for why), a
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -255,16 +255,17 @@ def cholesky_solve(A: jax.Array, b: jax.Array) -> jax.Array:
     the small static n; a matrix that is not positive definite gives NaN (the step is then
     rejected)."""
     n = A.shape[0]
-    L = [[None] * n for _ in range(n)]
+    # filled below the diagonal and on it before any entry is read (Any: None until then)
+    L: list[list[Any]] = [[None] * n for _ in range(n)]
     for j in range(n):
         d = jnp.sqrt(A[j, j] - sum((L[j][k] ** 2 for k in range(j)), jnp.zeros_like(b[0])))
         L[j][j] = d
         for i in range(j + 1, n):
             L[i][j] = (A[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), jnp.zeros_like(b[0]))) / d
-    y = []
+    y: list[jax.Array] = []
     for i in range(n):
         y.append((b[i] - sum((L[i][k] * y[k] for k in range(i)), jnp.zeros_like(b[0]))) / L[i][i])
-    x = [None] * n
+    x: list[Any] = [None] * n
     for i in reversed(range(n)):
         x[i] = (y[i] - sum((L[k][i] * x[k] for k in range(i + 1, n)), jnp.zeros_like(b[0]))) / L[i][i]
     return jnp.stack(x)
