@@ -24,7 +24,7 @@ from jaxcath.config import load_config
 from jaxcath.fit import lane_chain as lc
 from jaxcath.fit import lanes as ls
 from jaxcath.fit.initial import geometric_starts, positions
-from jaxcath.fit.problem import gather_problem, make_sweep_data, window_size
+from jaxcath.fit.problem import gather_problem, make_sweep_data, to_lanes, window_size
 from jaxcath.fit.reference import (
     problem_correspondences,
     problem_points,
@@ -52,7 +52,7 @@ w0 = jnp.asarray(w0[:, 0], jnp.float32)
 cj = jnp.asarray(c, jnp.int32), jnp.asarray(j, jnp.int32)
 rho = jnp.float32(10.0)
 pbs = jax.jit(jax.vmap(lambda ci, ji: gather_problem(data, ci, ji, T)))(*cj)
-L = jax.jit(ls.to_lanes)(pbs)
+L = jax.jit(to_lanes)(pbs)
 qL, wL, lam = q0.T, jnp.moveaxis(w0, 0, -1), jnp.zeros(B, jnp.float32)
 
 

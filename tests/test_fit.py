@@ -178,7 +178,7 @@ def test_gradients_of_the_objective_match_finite_differences(setup):
     corr = problem_correspondences(pb, p, True)
 
     def F(w_flat, length_scale):
-        pb2 = pb._replace(part_length=pb.part_length * length_scale)
+        pb2 = pb._replace(chain=pb.chain._replace(part_length=pb.chain.part_length * length_scale))
         r, _, _ = problem_residuals(pb2, q, w_flat.reshape(2, 2), corr, 0.0, 10.0, True)
         return jnp.sum(r * r)
 

@@ -56,12 +56,15 @@ def _length_tangent(batch, ci, pb, k=0):
         lambda x: jnp.zeros_like(x) if jnp.issubdtype(x.dtype, jnp.floating) else np.zeros(x.shape, jax.dtypes.float0),
         pb,
     )
-    dpl = np.zeros(pb.part_length.shape)
+    dpl = np.zeros(pb.chain.part_length.shape)
     dpl[part] = 1.0
-    frac = np.where(np.asarray(pb.sample_part) == part, np.asarray(pb.sample_s) / batch.part_length[ci, part], 0.0)
+    frac = np.where(
+        np.asarray(pb.chain.sample_part) == part, np.asarray(pb.chain.sample_s) / batch.part_length[ci, part], 0.0
+    )
     dk = np.zeros(pb.kappa_max.shape)
     dk[k] = -2 * np.pi / (batch.actuator_length[ci, k] + DESIGN.delta_mm) ** 2
-    return zeros._replace(part_length=jnp.array(dpl), sample_s=jnp.array(frac), kappa_max=jnp.array(dk)), zeros
+    chain = zeros.chain._replace(part_length=jnp.array(dpl), sample_s=jnp.array(frac))
+    return zeros._replace(chain=chain, kappa_max=jnp.array(dk)), zeros
 
 
 def _points_tangent_eager(pb, tangent, q, w):
@@ -99,9 +102,12 @@ def test_against_central_finite_differences_of_the_solver(setup, name):
     h = 0.2  # the solver's own convergence noise dominates below ~0.05 mm
     ends = []
     for sgn in (1.0, -1.0):
+        chain = pb.chain._replace(
+            part_length=pb.chain.part_length + sgn * h * t.chain.part_length,
+            sample_s=pb.chain.sample_s + sgn * h * t.chain.sample_s,
+        )
         pb2 = pb._replace(
-            part_length=pb.part_length + sgn * h * t.part_length,
-            sample_s=pb.sample_s + sgn * h * t.sample_s,
+            chain=chain,
             kappa_max=pb.kappa_max + sgn * h * t.kappa_max,
         )
         r2 = solve(pb2, r.q, r.w, 400, 10)
@@ -162,7 +168,8 @@ def test_jit_equals_eager_and_vmap_equals_loop(setup):
     loop = [np.asarray(_points_tangent(pb, t, r.q, r.w)) for pb, r, t in items]
     stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
     pbs = stack([i[0] for i in items])
-    dpl, dss, dk = (jnp.stack([getattr(i[2], f) for i in items]) for f in ("part_length", "sample_s", "kappa_max"))
+    dpl, dss = (jnp.stack([getattr(i[2].chain, f) for i in items]) for f in ("part_length", "sample_s"))
+    dk = jnp.stack([i[2].kappa_max for i in items])
     qs, ws = jnp.stack([i[1].q for i in items]), jnp.stack([i[1].w for i in items])
 
     def one(pb, a, b, c, q, w):  # the tangent built per lane: float0 leaves do not batch
@@ -172,7 +179,9 @@ def test_jit_equals_eager_and_vmap_equals_loop(setup):
             ),
             pb,
         )
-        return _points_tangent_eager(pb, zeros._replace(part_length=a, sample_s=b, kappa_max=c), q, w)
+        return _points_tangent_eager(
+            pb, zeros._replace(chain=zeros.chain._replace(part_length=a, sample_s=b), kappa_max=c), q, w
+        )
 
     vm = np.asarray(jax.jit(jax.vmap(one))(pbs, dpl, dss, dk, qs, ws))
     np.testing.assert_allclose(vm, np.stack(loop), rtol=1e-10, atol=1e-12)

@@ -15,7 +15,7 @@ from jaxcath.fit import lane_chain as lc
 from jaxcath.fit import lanes as ls
 from jaxcath.fit.initial import geometric_starts, positions
 from jaxcath.fit.objective import correspondences
-from jaxcath.fit.problem import gather_lanes, gather_problem, make_sweep_data, window_size
+from jaxcath.fit.problem import gather_lanes, gather_problem, make_sweep_data, to_lanes, window_size
 from jaxcath.fit.reference import problem_residuals, residuals_and_jacobian, solve_problem
 from jaxcath.fit.solution import NON_FINITE, FitOptions
 
@@ -62,7 +62,7 @@ def env():
     c = np.arange(B) % len(NAMES)
     j = np.array([pos[ci][min(k, len(pos[ci]) - 1)] for k, ci in zip([0, 0, 3, 7, 11, 5, 9, 14], c)])
     pbs = jax.vmap(lambda ci, ji: gather_problem(data, ci, ji, T))(jnp.asarray(c), jnp.asarray(j))
-    lanes = ls.to_lanes(pbs)
+    lanes = to_lanes(pbs)
     rng = np.random.default_rng(1234)
     q_rand = _random_quats(rng, B)
     w_rand = _random_bending(rng, batch.kappa_max[c])
@@ -98,7 +98,7 @@ def test_gather_lanes_equals_to_lanes_of_gather_problem(env):
     T, data = env["T"], env["data"]
     c = jnp.asarray(np.r_[env["c"], [0, 3]], jnp.int32)
     j = jnp.asarray(np.r_[env["j"], [len(env["cl"]) - 2, 0]], jnp.int32)
-    ref = ls.to_lanes(jax.vmap(lambda ci, ji: gather_problem(data, ci, ji, T))(c, j))
+    ref = to_lanes(jax.vmap(lambda ci, ji: gather_problem(data, ci, ji, T))(c, j))
     for got in (gather_lanes(data, c, j, T), jax.jit(gather_lanes, static_argnums=3)(data, c, j, T)):
         for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(ref)):
             assert a.shape == b.shape and a.dtype == b.dtype
@@ -123,7 +123,7 @@ def _lane_pj(lanes, q, w):
 
 @partial(jax.jit, compiler_options=_REF_OPTS)
 def _ref_points_j(pbs, q, w):
-    return jax.vmap(chain_points)(q, pbs.origin, w, pbs.part_length, pbs.part_actuator, pbs.sample_part, pbs.sample_s)
+    return jax.vmap(chain_points)(q, pbs.origin, w, *pbs.chain)
 
 
 @partial(jax.jit, compiler_options=_REF_OPTS)
@@ -134,7 +134,7 @@ def _ref_jacobian_j(pbs, q, w):
         f = lambda d: chain_points(quat_retract(q1, d[:3]), origin, w1 + d[3:].reshape(K, 2), pl, pa, sp, ss)
         return jax.jacfwd(f)(jnp.zeros(3 + 2 * K, w1.dtype))
 
-    return jax.vmap(one)(q, w, pbs.origin, pbs.part_length, pbs.part_actuator, pbs.sample_part, pbs.sample_s)
+    return jax.vmap(one)(q, w, pbs.origin, *pbs.chain)
 
 
 _retract_j = jax.jit(ls.retract)
@@ -227,7 +227,7 @@ def test_points_and_jacobian_equal_jacfwd(env):
         np.testing.assert_allclose(p, _lane_points(lanes, q, w), rtol=1e-12, atol=1e-12)
         ref = _ref_jacobian(pbs, q, w)  # (B, P, 3, nd)
         got = jnp.transpose(J, (3, 2, 1, 0))
-        assert got.shape == ref.shape == (B, pbs.sample_s.shape[1], 3, 7)
+        assert got.shape == ref.shape == (B, pbs.chain.sample_s.shape[1], 3, 7)
         np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-9)
 
 

@@ -3,12 +3,22 @@ problem data, the solver's method (``loop``, written once over a layout's ``Solv
 per-problem reference layout, the lane-minor layout and the host runner.
 
 Dependencies inside the room run one way: ``objective`` and ``solution`` (no package imports
-but kinematics), ``loop``, ``lane_chain`` -> ``lanes`` -> ``problem`` -> ``reference`` and ``runner``.
+but kinematics), ``loop``, ``lane_chain`` -> ``problem`` -> ``lanes``, ``reference`` -> ``runner``.
 """
 
 from .initial import START_KINDS, geometric_starts, neighbour_starts, positions
-from .lanes import Lanes, solve_lanes
-from .problem import Problem, SweepData, centerline_offsets, gather_lanes, gather_problem, make_sweep_data, window_size
+from .lanes import solve_lanes
+from .problem import (
+    Lanes,
+    Problem,
+    SweepData,
+    centerline_offsets,
+    gather_lanes,
+    gather_problem,
+    make_sweep_data,
+    to_lanes,
+    window_size,
+)
 from .reference import residuals_and_jacobian, solve_problem
 from .runner import LaneSolver, default_workers, solver_compiler_options
 from .solution import (
@@ -36,6 +46,7 @@ __all__ = [
     "gather_lanes",
     "gather_problem",
     "make_sweep_data",
+    "to_lanes",
     "window_size",
     "residuals_and_jacobian",
     "solve_problem",

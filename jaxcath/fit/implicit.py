@@ -135,17 +135,19 @@ def _implicit_jvp(rho, segment, primals, tangents):
     corr = correspondences(p, pb.pmask, pb.window, pb.qmask, segment)
     nz = 3 + 2 * w_star.shape[0]
     z0 = jnp.zeros(nz, w_star.dtype)
-    # only the float fields (geometry) carry tangents; integer and boolean ones are topology
-    floats = [i for i, x in enumerate(pb) if jnp.issubdtype(x.dtype, jnp.floating)]
+    # only the float leaves (geometry) carry tangents; integer and boolean ones are topology
+    leaves, tree = jax.tree_util.tree_flatten(pb)
+    floats = [i for i, x in enumerate(leaves) if jnp.issubdtype(x.dtype, jnp.floating)]
 
     def with_floats(fl):
-        fields = list(pb)
+        fields = list(leaves)
         for i, x in zip(floats, fl):
             fields[i] = x
-        return Problem(*fields)
+        return jax.tree_util.tree_unflatten(tree, fields)
 
-    fl0 = [pb[i] for i in floats]
-    fl_dot = [pb_dot[i] for i in floats]
+    fl0 = [leaves[i] for i in floats]
+    dots = jax.tree_util.tree_leaves(pb_dot)
+    fl_dot = [dots[i] for i in floats]
 
     def grad_z(z, fl):
         return jax.grad(reduced_objective, argnums=4)(with_floats(fl), q_star, w_star, corr, z, rho, segment)

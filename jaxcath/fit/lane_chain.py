@@ -74,7 +74,8 @@ def arc_rotation(s: jax.Array, w: jax.Array) -> jax.Array:
 
 
 class Chain(NamedTuple):
-    """Per-lane topology of a chain (traced arrays, lane axis last).
+    """Per-lane topology of a chain (traced arrays, lane axis last; one problem's, in
+    :class:`~jaxcath.fit.problem.Problem`'s per-problem layout, has none).
 
     part_length : (NP, B) mm; part_actuator : (NP, B) int, -1 for rigid parts;
     sample_part : (P, B) int; sample_s : (P, B) mm.

@@ -11,13 +11,14 @@ array carries the lane axis last (see :mod:`~jaxcath.fit.lane_chain` for why), a
 * the 7x7 damped system is solved by an unrolled Cholesky factorisation on lane rows;
 * nearest vertices come from one min-reduction per direction over packed (distance, index)
   integer keys (:func:`nearest`): XLA:CPU's variadic argmin reduction was 8x slower;
-* the problems' geometry arrives in this layout (:func:`~jaxcath.fit.problem.gather_lanes`);
-  :func:`to_lanes` converts ``vmap``-ped per-problem arrays (tests, benchmarks).
+* the problems' geometry is a :class:`~jaxcath.fit.problem.Problem` in this layout
+  (:func:`~jaxcath.fit.problem.gather_lanes`; :func:`~jaxcath.fit.problem.to_lanes` converts
+  a ``vmap``-ped per-problem one: tests, benchmarks).
 """
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -26,43 +27,11 @@ from ..catheter.kinematics import project_bending, quat_retract
 from . import lane_chain as lc
 from .loop import SolverOps, penalty, solve
 from .objective import half_mean_weights
+from .problem import Problem
 from .solution import FitOptions, LaneResult
 
 #: Masked points are moved this far away (mm) instead of masking the distance matrix.
 _FAR = 1e6
-
-
-class Lanes(NamedTuple):
-    """The geometry of B problems, lane axis last (fields as :class:`~jaxcath.fit.Problem`).
-
-    chain : Chain; pmask : (P, B) bool; kappa_max : (K, B) 1/mm; amask : (K, B) bool;
-    origin : (3, B) mm; direction : (3, B); window : (3, T, B) mm; qmask : (T, B) bool.
-    """
-
-    chain: lc.Chain
-    pmask: jax.Array
-    kappa_max: jax.Array
-    amask: jax.Array
-    origin: jax.Array
-    direction: jax.Array
-    window: jax.Array
-    qmask: jax.Array
-
-
-def to_lanes(pb) -> Lanes:
-    """:class:`Lanes` from a ``vmap``-ped :class:`~jaxcath.fit.Problem` (lane axis first)."""
-    mv = lambda x: jnp.moveaxis(x, 0, -1)
-    chain = lc.Chain(mv(pb.part_length), mv(pb.part_actuator), mv(pb.sample_part), mv(pb.sample_s))
-    return Lanes(
-        chain,
-        mv(pb.pmask),
-        mv(pb.kappa_max),
-        mv(pb.amask),
-        mv(pb.origin),
-        mv(pb.direction),
-        jnp.transpose(pb.window, (2, 1, 0)),
-        mv(pb.qmask),
-    )
 
 
 def gather(curve: jax.Array, idx: jax.Array) -> jax.Array:
@@ -136,7 +105,7 @@ def refine(x: jax.Array, curve: jax.Array, mask: jax.Array, near: jax.Array) -> 
     return jnp.where(dist(prev) < dist(near), prev, near)
 
 
-def correspondences(lanes: Lanes, p: jax.Array, segment: bool, keep_nearest: bool = False):
+def correspondences(lanes: Problem, p: jax.Array, segment: bool, keep_nearest: bool = False):
     """Frozen correspondences both ways: (P, B) segments of the window, (T, B) of the catheter
     (with ``segment=False``, nearest vertices). ``keep_nearest`` appends the nearest vertices
     to the segments (4 arrays): the point-to-point polish starts from them."""
@@ -147,12 +116,12 @@ def correspondences(lanes: Lanes, p: jax.Array, segment: bool, keep_nearest: boo
     return seg + (a_p, a_q) if keep_nearest else seg
 
 
-def constraint(lanes: Lanes, q: jax.Array) -> jax.Array:
+def constraint(lanes: Problem, q: jax.Array) -> jax.Array:
     """Eq. (6)'s value ``T(z) u0 . d`` (B,) at the proximal end."""
     return jnp.sum(lc.quat_matrix(q)[:, 0] * lanes.direction, axis=0)
 
 
-def cost(lanes: Lanes, q, w, corr, lam, rho, segment: bool) -> jax.Array:
+def cost(lanes: Problem, q, w, corr, lam, rho, segment: bool) -> jax.Array:
     """The solver's objective (B,): eq. (4) with frozen correspondences plus the
     augmented-Lagrangian term of eq. (6)."""
     p = lc.points(q, lanes.origin, w, lanes.chain)
@@ -169,7 +138,7 @@ def cost(lanes: Lanes, q, w, corr, lam, rho, segment: bool) -> jax.Array:
     )
 
 
-def normal_equations(lanes: Lanes, q, w, corr, lam, rho, segment: bool):
+def normal_equations(lanes: Problem, q, w, corr, lam, rho, segment: bool):
     """Gauss-Newton normal equations at (q, w): H (nd, nd, B), g (nd, B) and the cost (B,).
 
     The same model as :func:`cost`; ``H = J^T J`` and ``g = J^T r`` for the residuals of
@@ -275,7 +244,7 @@ def cholesky_solve(A: jax.Array, b: jax.Array) -> jax.Array:
 retract = jax.vmap(quat_retract, in_axes=-1, out_axes=-1)
 
 
-def point_objective(lanes: Lanes, q: jax.Array, w: jax.Array) -> jax.Array:
+def point_objective(lanes: Problem, q: jax.Array, w: jax.Array) -> jax.Array:
     """Eq. (4) point-to-point as written (B,), mm^2, from one nearest-vertex pass."""
     p = lc.points(q, lanes.origin, w, lanes.chain)
     _, _, m_p, m_q = nearest(p, lanes.pmask, lanes.window, lanes.qmask)
@@ -285,7 +254,7 @@ def point_objective(lanes: Lanes, q: jax.Array, w: jax.Array) -> jax.Array:
     return 0.5 * (mean(m_p, lanes.pmask) + mean(m_q, lanes.qmask))
 
 
-def lane_ops(lanes: Lanes, opts: FitOptions) -> SolverOps:
+def lane_ops(lanes: Problem, opts: FitOptions) -> SolverOps:
     """The lane-minor layout's :class:`~jaxcath.fit.loop.SolverOps` for B problems (``L = (B,)``).
 
     With the polish on, a point-to-segment trial also keeps its nearest vertices in ``corr``
@@ -312,7 +281,7 @@ def lane_ops(lanes: Lanes, opts: FitOptions) -> SolverOps:
     )
 
 
-def solve_lanes(lanes: Lanes, q0: jax.Array, w0: jax.Array, opts: FitOptions, iterations, rounds) -> LaneResult:
+def solve_lanes(lanes: Problem, q0: jax.Array, w0: jax.Array, opts: FitOptions, iterations, rounds) -> LaneResult:
     """Solve B problems from one initial guess each: :func:`~jaxcath.fit.loop.solve` (projected
     LM in augmented-Lagrangian rounds, fixed iteration counts, per-lane accept/reject) over
     :func:`lane_ops`, lane axis last; :func:`~jaxcath.fit.reference.solve_problem` is the same
@@ -320,7 +289,8 @@ def solve_lanes(lanes: Lanes, q0: jax.Array, w0: jax.Array, opts: FitOptions, it
 
     Parameters
     ----------
-    lanes : Lanes
+    lanes : Problem
+        B problems' geometry, lane axis last (:func:`~jaxcath.fit.problem.gather_lanes`).
     q0 : (4, B) float
         Initial unit quaternions.
     w0 : (K, 2, B) float, 1/mm

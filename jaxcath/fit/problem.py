@@ -1,10 +1,11 @@
 """Problem data: the arrays every lane of a sweep shares, and how one problem gathers its rows.
 
 :class:`SweepData` holds the padded design rows and the stacked, padded aorta centre lines
-(traced device arrays); :func:`gather_lanes` gathers a chunk of problems straight into the
-lane-minor layout the solver runs on, :func:`gather_problem` one problem for the per-problem
-reference kernel. Static sizes (:func:`window_size`, the stacked length) are rounded up so that
-anatomies of similar size share one compiled program.
+(traced device arrays); :class:`Problem` is the geometry of problems, in either layout:
+:func:`gather_lanes` gathers a chunk of problems straight into the lane-minor layout the solver
+runs on, :func:`gather_problem` one problem for the per-problem reference kernel, and
+:func:`to_lanes` moves a ``vmap``-ped one's lane axis last. Static sizes (:func:`window_size`,
+the stacked length) are rounded up so that anatomies of similar size share one compiled program.
 """
 
 from __future__ import annotations
@@ -18,7 +19,6 @@ import numpy as np
 from ..catheter.kinematics import safe_norm
 from ..polyline import arc_length
 from .lane_chain import Chain
-from .lanes import Lanes
 
 __all__ = [
     "SweepData",
@@ -27,7 +27,9 @@ __all__ = [
     "window_size",
     "gather_lanes",
     "Problem",
+    "Lanes",
     "gather_problem",
+    "to_lanes",
 ]
 
 
@@ -121,9 +123,42 @@ def window_size(length_max: float, centerline) -> int:
     return -(-n // _WINDOW_QUANTUM) * _WINDOW_QUANTUM
 
 
-def gather_lanes(data: SweepData, c: jax.Array, j: jax.Array, T: int, P: int | None = None) -> Lanes:
-    """:class:`~jaxcath.fit.lanes.Lanes` of problems (configuration c (B,), window start j
-    (B,)): :func:`gather_problem`'s fields, gathered straight into lane-minor layout. ``P``
+class Problem(NamedTuple):
+    """The geometry of problems, gathered from :class:`SweepData`: one type, two layouts.
+
+    One problem (:func:`gather_problem`): chain : :class:`~jaxcath.fit.lane_chain.Chain`
+    (part_length (NP,) mm, part_actuator (NP,) int, sample_part (P,) int, sample_s (P,) mm);
+    pmask : (P,) bool; kappa_max : (K,) 1/mm; amask : (K,) bool; origin : (3,) mm;
+    direction : (3,); window : (T, 3) mm; qmask : (T,) bool.
+
+    B problems, lane axis last (:func:`gather_lanes`, :func:`to_lanes`; what the lane kernels
+    take): every field gains a trailing (B,), and the window is (3, T, B).
+    """
+
+    chain: Chain
+    pmask: jax.Array
+    kappa_max: jax.Array
+    amask: jax.Array
+    origin: jax.Array
+    direction: jax.Array
+    window: jax.Array
+    qmask: jax.Array
+
+
+#: The lane-minor layout's name for :class:`Problem` (the same type, lane axis last).
+Lanes = Problem
+
+
+def to_lanes(pb: Problem) -> Problem:
+    """A ``vmap``-ped :class:`Problem` (lane axis first) in lane-minor layout: the lane axis
+    moved last, and the window's point axis (B, T, 3) -> (3, T, B)."""
+    lanes = jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, 0, -1), pb)
+    return lanes._replace(window=jnp.transpose(pb.window, (2, 1, 0)))
+
+
+def gather_lanes(data: SweepData, c: jax.Array, j: jax.Array, T: int, P: int | None = None) -> Problem:
+    """:class:`Problem` of problems (configuration c (B,), window start j (B,)):
+    :func:`gather_problem`'s fields, gathered straight into lane-minor layout. ``P``
     (static) keeps only the first P catheter samples: a size class whose configurations all
     have at most P (their samples come first, the padding after).
 
@@ -147,7 +182,7 @@ def gather_lanes(data: SweepData, c: jax.Array, j: jax.Array, T: int, P: int | N
     chain = Chain(
         cols(data.part_length), cols(data.part_actuator), cols(first(data.sample_part)), cols(first(data.sample_s))
     )
-    lanes = Lanes(
+    lanes = Problem(
         chain,
         cols(first(data.sample_mask)),
         cols(data.kappa_max),
@@ -162,22 +197,6 @@ def gather_lanes(data: SweepData, c: jax.Array, j: jax.Array, T: int, P: int | N
     return jax.lax.optimization_barrier(lanes)
 
 
-class Problem(NamedTuple):
-    """The geometry of one problem, gathered from :class:`SweepData`."""
-
-    part_length: jax.Array
-    part_actuator: jax.Array
-    sample_part: jax.Array
-    sample_s: jax.Array
-    pmask: jax.Array
-    kappa_max: jax.Array
-    amask: jax.Array
-    origin: jax.Array
-    direction: jax.Array
-    window: jax.Array
-    qmask: jax.Array
-
-
 def gather_problem(data: SweepData, c: jax.Array, j: jax.Array, T: int) -> Problem:
     """Rows of configuration ``c`` and the aorta window ``C2,r`` starting at point ``j``."""
     win = jax.lax.dynamic_slice_in_dim(data.aorta, j, T, axis=0)
@@ -185,10 +204,7 @@ def gather_problem(data: SweepData, c: jax.Array, j: jax.Array, T: int) -> Probl
     qmask = ws <= data.length[c] + 1e-3
     d = data.aorta[j + 1] - data.aorta[j]
     return Problem(
-        data.part_length[c],
-        data.part_actuator[c],
-        data.sample_part[c],
-        data.sample_s[c],
+        Chain(data.part_length[c], data.part_actuator[c], data.sample_part[c], data.sample_s[c]),
         data.sample_mask[c],
         data.kappa_max[c],
         data.actuator_mask[c],

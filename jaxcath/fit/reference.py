@@ -32,7 +32,7 @@ __all__ = ["problem_ops", "problem_points", "residuals_and_jacobian", "solve_pro
 
 def problem_points(pb: Problem, q: jax.Array, w: jax.Array) -> jax.Array:
     """Catheter centre line (P, 3) of a problem's parameters."""
-    return chain_points(q, pb.origin, w, pb.part_length, pb.part_actuator, pb.sample_part, pb.sample_s)
+    return chain_points(q, pb.origin, w, *pb.chain)
 
 
 def problem_correspondences(pb: Problem, p: jax.Array, segment: bool):
@@ -61,15 +61,7 @@ def residuals_and_jacobian(pb: Problem, q, w, corr, lam, rho, segment: bool):
     ident = jnp.array([1.0, 0.0, 0.0, 0.0], w.dtype)
 
     def local(wf):
-        x = chain_points(
-            ident,
-            jnp.zeros(3, w.dtype),
-            wf.reshape(K, 2),
-            pb.part_length,
-            pb.part_actuator,
-            pb.sample_part,
-            pb.sample_s,
-        )
+        x = chain_points(ident, jnp.zeros(3, w.dtype), wf.reshape(K, 2), *pb.chain)
         return x, x
 
     Jx, x = jax.jacfwd(local, has_aux=True)(w.ravel())  # (P, 3, 2K), (P, 3)

@@ -182,7 +182,7 @@ def pose_through_fit(p, pb: Problem, rows: ConfigRows, fit: FitPoint, frame: Sca
         p[:nd],
         rows.length_of,
         rows.diameter_of,
-        pb.sample_part,
+        pb.chain.sample_part,
         rows.sample_frac,
         rows.ring_part,
         rows.ring_frac,
@@ -192,8 +192,7 @@ def pose_through_fit(p, pb: Problem, rows: ConfigRows, fit: FitPoint, frame: Sca
         nd - 1,
     )
     geo = pb._replace(
-        part_length=part_length,
-        sample_s=sample_s,
+        chain=pb.chain._replace(part_length=part_length, sample_s=sample_s),
         kappa_max=kappa_max,
         origin=window[0],
         direction=d / safe_norm(d),
@@ -204,7 +203,9 @@ def pose_through_fit(p, pb: Problem, rows: ConfigRows, fit: FitPoint, frame: Sca
     # along eq. (4)'s flat direction freely, so the gauge is fixed again after each change
     K = w.shape[0]
     q, w = canonical_roll(q, w, jnp.where(pb.amask, p[:K], 0.0))
-    verts, _ = pose_mesh(q, window[0], w, part_length, pb.part_actuator, rows.ring_part, ring_s, rows.ring, radial)
+    verts, _ = pose_mesh(
+        q, window[0], w, part_length, pb.chain.part_actuator, rows.ring_part, ring_s, rows.ring, radial
+    )
     bend = bending_terms(p[:K], curvature(w), pb.amask)
     return verts, bend, s, r
 
@@ -320,8 +321,8 @@ def problem_jacobians(result: SweepResult, dp: DesignParams, chunk: int, idx: np
             q,
             pb.origin,
             w,
-            pb.part_length,
-            pb.part_actuator,
+            pb.chain.part_length,
+            pb.chain.part_actuator,
             rows.ring_part,
             jnp.asarray(m.ring_s[c], dt),
             rows.ring,
