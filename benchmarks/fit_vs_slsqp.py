@@ -85,7 +85,7 @@ def main(argv):
         compile_s = solver.compile()
         # pass 1 over the sample and its neighbours (untimed: it only makes the neighbour starts)
         qn, wn = (x[rows_in_union] for x in neighbour_guesses(sub_u, solve_starts(mode_cfg, sub_u, solver)))
-        kinds, q0, w0 = geometric_guesses(mode_cfg, sub_s)
+        kinds, q0, w0 = geometric_guesses(fit_cfg, sub_s)
         starts_q = np.concatenate([q0, qn], axis=1)  # (N, G + 2, 4)
         starts_w = np.concatenate([w0, wn], axis=1)
         # timed as the sweep runs them (its own stages): the geometric starts with

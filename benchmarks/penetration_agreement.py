@@ -113,7 +113,7 @@ def main(argv: list[str]) -> int:
     # compiling its posing program)
     with timed() as t_exact_warm:
         pen_exact = penetrate(
-            cfg, aorta.scene(), m, r.batch, r.c, cl[r.j], SimpleNamespace(q=r.q, w=r.w), dtype, cl
+            cfg.penetration, aorta.scene(), m, r.batch, r.c, cl[r.j], SimpleNamespace(q=r.q, w=r.w), dtype, cl
         ).d_p
     exact_warm_s = t_exact_warm.s
     assert np.array_equal(np.nan_to_num(pen_exact, nan=-1.0), np.nan_to_num(r.penetration, nan=-1.0))

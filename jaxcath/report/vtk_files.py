@@ -117,7 +117,7 @@ def posed_contact_map(result, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     c = np.asarray(result.c, np.int64)[idx]
     cl = np.asarray(aorta.centerline, np.float64)
     for _, pts, mesh_rows, _ in posed_candidates(
-        cfg,
+        cfg.penetration,
         scene,
         result.mesh_batch(rows),
         batch,

@@ -87,7 +87,7 @@ def solve_block(
     with timed(timings, "penetration"):
         cl, local = problems.centerlines[0], sub.c - rows.start
         pen, n_out, n_past = penetrate(
-            cfg, scene, meshes, problems.batch, sub.c, cl[sub.j], best, problems.dtype, cl, mesh_index=local
+            cfg.penetration, scene, meshes, problems.batch, sub.c, cl[sub.j], best, problems.dtype, cl, mesh_index=local
         )
     record = BlockRecord(
         lanes=int(len(fits.lane_status)),

@@ -20,6 +20,7 @@ import numpy as np
 
 from ..catheter.design import DesignBatch
 from ..catheter.mesh import MeshBatch, pose_mesh
+from ..config import PenetrationConfig
 from ..fit.objective import pairwise_sq
 from ..meshes.scene import AortaScene, Penetration
 
@@ -91,7 +92,17 @@ def pose_and_candidates(poses: Poses, mc, templates: MeshRows, screen: Screen):
 
 
 def posed_candidates(
-    cfg, scene: AortaScene, meshes: MeshBatch, batch: DesignBatch, c, origin, q, w, dtype, centerline, mesh_index=None
+    penetration: PenetrationConfig,
+    scene: AortaScene,
+    meshes: MeshBatch,
+    batch: DesignBatch,
+    c,
+    origin,
+    q,
+    w,
+    dtype,
+    centerline,
+    mesh_index=None,
 ):
     """Pose N problems' meshes in JAX in fixed-size chunks and yield, per chunk, what the host
     tests: ``idx`` (n,) the chunk's problems, ``points`` (m, 3) mm its ray-cast candidates in
@@ -104,7 +115,7 @@ def posed_candidates(
     N = len(c)
     mi = np.asarray(c if mesh_index is None else mesh_index)
     V = meshes.part.shape[1]
-    B = max(1, cfg.penetration.chunk_vertices // V)  # not min(N, ...): one program for any sweep size
+    B = max(1, penetration.chunk_vertices // V)  # not min(N, ...): one program for any sweep size
     arr = lambda a, t=dtype: jnp.asarray(a, t)
     screen = Screen(arr(centerline), arr(scene.inscribed_radius(centerline)))
     # the templates on the device once, their rows padded to a multiple of 64 (one program for
@@ -137,7 +148,16 @@ def posed_candidates(
 
 
 def penetrate(
-    cfg, scene: AortaScene, meshes: MeshBatch, batch: DesignBatch, c, origin, best, dtype, centerline, mesh_index=None
+    penetration: PenetrationConfig,
+    scene: AortaScene,
+    meshes: MeshBatch,
+    batch: DesignBatch,
+    c,
+    origin,
+    best,
+    dtype,
+    centerline,
+    mesh_index=None,
 ):
     """Eq. (10) per problem: meshes posed in JAX (:func:`posed_candidates`), tested on the host.
 
@@ -154,9 +174,9 @@ def penetrate(
     n_out = np.zeros(N, np.int64)
     n_past = np.zeros(N, np.int64)
     for idx, pts, rows, bad in posed_candidates(
-        cfg, scene, meshes, batch, c, origin, best.q, best.w, dtype, centerline, mesh_index
+        penetration, scene, meshes, batch, c, origin, best.q, best.w, dtype, centerline, mesh_index
     ):
-        r = scene.penetration_of(pts, rows, len(idx), cfg.penetration.distance)
+        r = scene.penetration_of(pts, rows, len(idx), penetration.distance)
         r.d_p[bad] = np.nan
         pen[idx], n_out[idx], n_past[idx] = r
     return Penetration(pen, n_out, n_past)

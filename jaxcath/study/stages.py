@@ -31,7 +31,7 @@ from ..anatomy.aorta import Aorta
 from ..catheter.design import Configuration, DesignBatch, enumerate_configurations, make_configuration, pack_designs
 from ..catheter.kinematics import canonical_roll, chain_points
 from ..catheter.mesh import MeshBatch, mesh_template
-from ..config import SweepConfig
+from ..config import FitConfig, PenetrationConfig, ScoreConfig, SweepConfig
 from ..errors import JaxcathError
 from ..fit.initial import START_KINDS, geometric_starts, neighbour_starts, positions
 from ..fit.problem import SweepData, centerline_offsets, make_sweep_data, window_size
@@ -127,11 +127,11 @@ class SpacePads(NamedTuple):
     L: int
 
 
-def fit_dtype(cfg: SweepConfig) -> DTypeLike:
-    """The fit's dtype as a JAX scalar type (``cfg.fit.array_dtype``, checked). float64 needs JAX's
+def fit_dtype(fit: FitConfig) -> DTypeLike:
+    """The fit's dtype as a JAX scalar type (``fit.array_dtype``, checked). float64 needs JAX's
     64-bit mode, which is global state: the library never switches it on by itself (the CLI does,
     for ``fit.dtype=float64``)."""
-    if not cfg.fit.needs_x64:
+    if not fit.needs_x64:
         return jnp.float32
     if not jax.config.read("jax_enable_x64"):  # read: the attribute is added at run time
         raise JaxcathError(
@@ -197,7 +197,7 @@ def build_problems(
             + (" (and so is every other patient's)" if len(aortas) > 1 else "")
         )
     p_of, c, j = np.concatenate(p_of), np.concatenate(c), np.concatenate(j)
-    dtype = fit_dtype(cfg)
+    dtype = fit_dtype(cfg.fit)
     T = max(window_size(max(batch.length.max(), length), cls), window or 0)
     data = make_sweep_data(batch, cls, T, dtype, n_configs=n_configs)
     jg = (centerline_offsets(cls, T)[p_of] + j).astype(np.int32)
@@ -326,10 +326,10 @@ def merge(best: Solutions, cand: Solutions) -> Solutions:
     return best.where(key(cand) < key(best), cand)
 
 
-def geometric_guesses(cfg: SweepConfig, problems: Problems) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def geometric_guesses(fit: FitConfig, problems: Problems) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The configured geometric starts (``fit.starts``): their kinds (S,) (indices into
     :data:`~jaxcath.fit.initial.START_KINDS`), q0 (N, S, 4) and w0 (N, S, K, 2) 1/mm."""
-    kinds = np.array([START_KINDS.index(k) for k in cfg.fit.start_kinds])
+    kinds = np.array([START_KINDS.index(k) for k in fit.start_kinds])
     starts = [
         geometric_starts(cl, problems.batch, problems.c[problems.patient == p], problems.j[problems.patient == p])
         for p, cl in enumerate(problems.centerlines)
@@ -342,7 +342,7 @@ def geometric_guesses(cfg: SweepConfig, problems: Problems) -> tuple[np.ndarray,
 def solve_starts(cfg: SweepConfig, problems: Problems, solver: LaneSolver, progress=None) -> Fits:
     """Stage 3: every problem from each configured geometric start (``fit.starts``), with
     ``fit.iterations`` x ``fit.outer_iterations`` steps; the best start is kept."""
-    kinds, q0, w0 = geometric_guesses(cfg, problems)
+    kinds, q0, w0 = geometric_guesses(cfg.fit, problems)
     N, S, K = problems.n, len(kinds), cfg.design.max_actuators
     lanes = solver.solve(
         np.repeat(problems.c, S),
@@ -440,7 +440,7 @@ def pose_centerlines(problems: Problems, best: Solutions) -> np.ndarray:
 
 
 def penetrate_patient(
-    cfg: SweepConfig, problems: Problems, meshes: MeshBatch, aorta: Aorta, p: int, best: Solutions
+    penetration: PenetrationConfig, problems: Problems, meshes: MeshBatch, aorta: Aorta, p: int, best: Solutions
 ) -> Penetration:
     """Stage 6, for patient ``p`` (``best`` holds that patient's problems): eq. (10) per problem
     on its wall. Returns the penetration (N_p,) mm^2, the vertices outside the wall (N_p,) and
@@ -448,13 +448,13 @@ def penetrate_patient(
     m = problems.patient == p
     cl = problems.centerlines[p]
     return penetrate(
-        cfg, aorta.scene(), meshes, problems.batch, problems.c[m], cl[problems.j[m]], best, problems.dtype, cl
+        penetration, aorta.scene(), meshes, problems.batch, problems.c[m], cl[problems.j[m]], best, problems.dtype, cl
     )
 
 
-def score_patient(cfg: SweepConfig, problems: Problems, p: int, best: Solutions, penetration: np.ndarray) -> Scores:
+def score_patient(score: ScoreConfig, problems: Problems, p: int, best: Solutions, penetration: np.ndarray) -> Scores:
     """Stage 7: eq. (11) per configuration for patient ``p``, its failed fits left unranked."""
     failed = failed_problems(best.status, best.objective, penetration)
     return score_configurations(
-        problems.batch, problems.c[problems.patient == p], penetration, best.w, cfg.score.alpha, cfg.score.beta, failed
+        problems.batch, problems.c[problems.patient == p], penetration, best.w, score.alpha, score.beta, failed
     )

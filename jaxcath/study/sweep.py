@@ -442,9 +442,9 @@ def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0, log=N
         with timed(tp, "penetration"):
             m = problems.patient == p
             best = fits.best.slice(m)
-            pen, n_out, n_past = penetrate_patient(cfg, problems, meshes, a, p, best)
+            pen, n_out, n_past = penetrate_patient(cfg.penetration, problems, meshes, a, p, best)
         with timed(tp, "score"):
-            scores = score_patient(cfg, problems, p, best, pen)
+            scores = score_patient(cfg.score, problems, p, best, pen)
         tp["total"] = shared + t_aorta + (time.perf_counter() - t_p)
         lanes_p = fits.lane_patient == p
         if problems.short[p]:
