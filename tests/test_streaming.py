@@ -352,7 +352,7 @@ def test_a_resumed_cohort_redoes_patients_solved_with_other_size_classes(tmp_pat
     state.start()
     (tmp_path / "builtin-0").mkdir()
     (tmp_path / "builtin-0" / "manifest.json").write_text("{}")
-    state.mark("patient-builtin-0", _record("builtin-0", "builtin:0", load_config(None, [])))  # size_classes 0
+    state.mark("patient-builtin-0", _record("builtin-0", "builtin:0", load_config(None, []).fit))  # size_classes 0
     assert _finished(tmp_path, state, "builtin-0", ("builtin:0", 0))
     assert not _finished(tmp_path, state, "builtin-0", ("builtin:0", 3))
     _drop_other_patients(tmp_path, {"builtin-0": ("builtin:0", 3)}, state)

@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 from typing import NamedTuple
 
-from ..config import to_toml
+from ..config import FitConfig, to_toml
 from ..errors import JaxcathError
 from ..execute import Executor, SerialExecutor, ThreadExecutor
 from ..output.load import load_run
@@ -138,10 +138,10 @@ def run_patient(
     return name
 
 
-def _record(name: str, spec: str, cfg) -> dict:
+def _record(name: str, spec: str, fit: FitConfig) -> dict:
     """A finished patient's record: its folder name, its spec and the size classes it was
     solved with (resolved for the cohort: :func:`~jaxcath.study.cohort.cohort_config`)."""
-    return {"patient": name, "spec": spec, "size_classes": int(cfg.fit.size_classes)}
+    return {"patient": name, "spec": spec, "size_classes": int(fit.size_classes)}
 
 
 def _key(record: dict) -> tuple:
@@ -198,7 +198,7 @@ def _first_pass(cfg, specs, names, todo, resume: Path, log, executor: Executor, 
             loads[i] = seconds
             return
         if cfg.cohort.on_error == "stop":
-            raise stop_line(cfg, i, len(specs), specs[i], reason)
+            raise stop_line(cfg.cohort, i, len(specs), specs[i], reason)
         failed[i] = reason
         log(f"cohort: patient {i + 1} of {len(specs)} ({names[i]}) cannot be loaded, left out: {reason}")
 
@@ -241,7 +241,7 @@ def _serial_patients(
 
     def finish(run, i):
         finish_patient(run, cfg.output.figures, command, len(specs))
-        state.mark(f"patient-{names[i]}", _record(names[i], specs[i], cfg))
+        state.mark(f"patient-{names[i]}", _record(names[i], specs[i], cfg.fit))
 
     pending = None
     with ThreadExecutor(1, thread_name_prefix="jaxcath-write") as pool:
@@ -270,7 +270,7 @@ def run_cohort_folder(
     (``cohort.on_error=skip``) or ends the cohort before anything is solved (``stop``). Returns
     the patients' results; the caller commits the folder and closes ``executor``."""
     executor = executor if executor is not None else SerialExecutor()
-    check_cohort_config(cfg, len(specs))
+    check_cohort_config(cfg.aorta, len(specs))
     _check_files(specs)
     names = patient_names(specs)
     stage = Path(folder.staging)
@@ -284,7 +284,7 @@ def run_cohort_folder(
     # name, spec and size classes
     state = RunState(stage, {"fingerprint": fp}, what="configuration")
     state.start()
-    wanted = {n: _key(_record(n, sp, cfg)) for n, sp in zip(names, specs)}
+    wanted = {n: _key(_record(n, sp, cfg.fit)) for n, sp in zip(names, specs)}
     _drop_other_patients(stage, wanted, state)
     todo = [i for i in range(len(specs)) if not _finished(stage, state, names[i], wanted[names[i]])]
     resumed = len(specs) - len(todo)
@@ -322,7 +322,7 @@ def run_cohort_folder(
         for fut in executor.as_completed(futs):
             fut.result()  # a task's error is raised here, as in the serial run
             i = futs[fut]
-            state.mark(f"patient-{names[i]}", _record(names[i], specs[i], cfg))
+            state.mark(f"patient-{names[i]}", _record(names[i], specs[i], cfg.fit))
     else:
         _serial_patients(cfg, specs, names, run, stage, state, log, command, keep, loads)
     results = [

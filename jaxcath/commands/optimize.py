@@ -74,7 +74,7 @@ def write_optimized(
             "created": _dt.datetime.now().isoformat(timespec="seconds"),
             **manifest_extra,
             "versions": versions(),
-            "platform": platform_info(grid_result.cfg),
+            "platform": platform_info(grid_result.cfg.fit),
             "files": file_hashes(tmp),
         }
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2, default=float) + "\n")
@@ -119,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
                 print(f"aorta {a.name}: {line}")
         result = run_optimize(cfg, aortas, log=print)
         o = cfg.optimize
-        prov = provenance(aortas[0].source, cfg, args.command_line)
+        prov = provenance(aortas[0].source, cfg.aorta, args.command_line)
         for a in aortas[1:]:  # every patient's input files
             prov["inputs"].update(provenance(a.source)["inputs"])
         extra = {

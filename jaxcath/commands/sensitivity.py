@@ -99,8 +99,8 @@ def write_sensitivity(result, sens, folder: RunFolder, argv: list[str], notes: l
             "notes": notes,
             "timings_s": timings,
             "versions": versions(),
-            "platform": platform_info(result.cfg),
-            "provenance": provenance(result.aorta.source, result.cfg, shlex.join(argv)),
+            "platform": platform_info(result.cfg.fit),
+            "provenance": provenance(result.aorta.source, result.cfg.aorta, shlex.join(argv)),
             "files": file_hashes(tmp),
         }
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")

@@ -27,7 +27,7 @@ import numpy as np
 
 from ..anatomy.synthaorta import parse_spec
 from ..catheter.design import Configuration
-from ..config import to_toml
+from ..config import AortaConfig, FitConfig, to_toml
 from ..errors import JaxcathError
 from ..fit.runner import default_workers
 from ..fit.solution import GRID_FIELDS, STATUS_NAMES, grid_slots
@@ -257,8 +257,8 @@ def write_contents(result, tmp: Path, run_id: str, figures: bool, command: str =
         "score": result.cfg.score.record(),  # eq. (11)'s weights; a note when they do not sum to 1
         "timings_s": {k: round(float(v), 4) for k, v in timings.items()},
         "versions": versions(),
-        "platform": platform_info(result.cfg),
-        "provenance": provenance(result.aorta.source, result.cfg, command),
+        "platform": platform_info(result.cfg.fit),
+        "provenance": provenance(result.aorta.source, result.cfg.aorta, command),
         "files": file_hashes(tmp),
     }
     (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
@@ -327,7 +327,7 @@ def fmt_number(x) -> str:
     return f"{float(x):.6g}" if np.isfinite(x) else "nan"
 
 
-def input_files(source: str, cfg=None) -> list[Path]:
+def input_files(source: str, aorta: AortaConfig | None = None) -> list[Path]:
     """The files an anatomy was read from: a mesh file (and ``aorta.centerline``'s file), or a
     SynthAorta case's node, skeleton and connectivity files; none for the built-in aorta."""
     files: list[Path] = []
@@ -344,17 +344,17 @@ def input_files(source: str, cfg=None) -> list[Path]:
         files += sorted((folder / "ConnectivityMatrices").glob("*.bin"))
     elif source and not source.startswith("builtin") and Path(source).is_file():
         files.append(Path(source))
-    if cfg is not None and cfg.aorta.centerline and Path(cfg.aorta.centerline).is_file():
-        files.append(Path(cfg.aorta.centerline))
+    if aorta is not None and aorta.centerline and Path(aorta.centerline).is_file():
+        files.append(Path(aorta.centerline))
     return [f for f in files if f.is_file()]
 
 
-def provenance(source: str, cfg=None, command: str = "") -> dict:
+def provenance(source: str, aorta: AortaConfig | None = None, command: str = "") -> dict:
     """Where a run came from: the SHA-256 of its input files (by absolute path), the exact
     command line (the CLI passes it; empty for a library call) and the git commit of the
     jaxcath source when it is a git checkout (with ``dirty`` when it has uncommitted changes)."""
     return {
-        "inputs": {str(f.resolve()): sha256_file(f) for f in input_files(source, cfg)},
+        "inputs": {str(f.resolve()): sha256_file(f) for f in input_files(source, aorta)},
         "command": command,
         "git": _git_commit(),
     }
@@ -379,14 +379,14 @@ def _git_commit() -> dict:
     return {"commit": head, "dirty": bool(dirty)} if head else {}
 
 
-def platform_info(cfg) -> dict:
+def platform_info(fit: FitConfig) -> dict:
     """The machine, the JAX backend and devices, the solver threads and the XLA flags."""
     return {
         "machine": platform.machine(),
         "system": platform.system(),
         "jax_backend": _backend(),
         "devices": _device_count(),
-        "solver_workers": int(cfg.fit.workers or default_workers()),
+        "solver_workers": int(fit.workers or default_workers()),
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
     }
 

@@ -30,7 +30,7 @@ import numpy as np
 
 from ..anatomy.load import anatomy_name, load_anatomy
 from ..anatomy.synthaorta import available_cases, resolve_dataset
-from ..config import SweepConfig
+from ..config import AortaConfig, CohortConfig, SweepConfig
 from ..errors import JaxcathError, one_line
 from ..meshes.io import MESH_EXTENSIONS as MESH_SUFFIXES
 from .stages import auto_size_classes
@@ -105,10 +105,10 @@ def patient_names(specs: list[str]) -> list[str]:
     return distinct_names([anatomy_name(spec) for spec in specs])
 
 
-def check_cohort_config(cfg: SweepConfig, n_patients: int) -> None:
+def check_cohort_config(aorta: AortaConfig, n_patients: int) -> None:
     """One line when a key meant for one anatomy is set for a cohort of several."""
-    if n_patients > 1 and (cfg.aorta.centerline or cfg.aorta.start):
-        key = "aorta.centerline" if cfg.aorta.centerline else "aorta.start/end"
+    if n_patients > 1 and (aorta.centerline or aorta.start):
+        key = "aorta.centerline" if aorta.centerline else "aorta.start/end"
         raise JaxcathError(
             f"{key} is for one anatomy, but the cohort has {n_patients} patients; leave it empty "
             "so each patient's centre line is found from its own mesh"
@@ -167,11 +167,11 @@ def load_failure(exc: Exception) -> str:
     return f"unexpected {type(exc).__name__} while loading it ({one_line(exc, 160)}); please report it"
 
 
-def stop_line(cfg: SweepConfig, i: int, n: int, spec: str, reason: str) -> JaxcathError:
+def stop_line(cohort: CohortConfig, i: int, n: int, spec: str, reason: str) -> JaxcathError:
     """The error that ends a cohort at patient ``i`` (of ``n``) with ``cohort.on_error=stop``."""
     return JaxcathError(
         f"cohort patient {i + 1} of {n} ({spec}): {reason}; nothing was solved (cohort.on_error="
-        f"{cfg.cohort.on_error}; with skip the other patients are solved and this one is reported)"
+        f"{cohort.on_error}; with skip the other patients are solved and this one is reported)"
     )
 
 
@@ -228,7 +228,7 @@ def run_cohort(cfg: SweepConfig, specs: list[str], log=print):
     Returns the list of :class:`~jaxcath.study.sweep.SweepResult` (one per patient, in order), with
     unique patient names.
     """
-    check_cohort_config(cfg, len(specs))
+    check_cohort_config(cfg.aorta, len(specs))
     cfg = cohort_config(cfg, len(specs))
     loaded: list = []
     for i, (spec, name) in enumerate(zip(specs, patient_names(specs))):  # every anatomy before any solve
@@ -236,7 +236,7 @@ def run_cohort(cfg: SweepConfig, specs: list[str], log=print):
             loaded.append(load_patient(cfg, spec, name))
         except Exception as exc:  # noqa: BLE001 - one patient's mesh must not end the others' study
             if cfg.cohort.on_error == "stop" and isinstance(exc, JaxcathError):
-                raise stop_line(cfg, i, len(specs), spec, str(exc)) from None
+                raise stop_line(cfg.cohort, i, len(specs), spec, str(exc)) from None
             if cfg.cohort.on_error == "stop":
                 raise
             loaded.append(FailedPatient(name, spec, load_failure(exc)))

@@ -30,6 +30,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..catheter.design import enumerate_configurations, grid_steps
+from ..config import LimitsConfig
 from ..errors import JaxcathError
 from ..fit.initial import positions
 
@@ -194,16 +195,16 @@ def machine_memory_gib() -> float:
     return total
 
 
-def memory_limit_gib(cfg) -> tuple[float, str]:
+def memory_limit_gib(limits: LimitsConfig) -> tuple[float, str]:
     """The memory a study may use (GiB) and where the number comes from."""
-    if cfg.limits.memory_gib > 0:
-        return cfg.limits.memory_gib, "limits.memory_gib"
+    if limits.memory_gib > 0:
+        return limits.memory_gib, "limits.memory_gib"
     return 0.9 * machine_memory_gib(), "90% of this machine's memory; raise it with limits.memory_gib"
 
 
-def check_budget(cfg, size: StudySize) -> None:
+def check_budget(limits: LimitsConfig, size: StudySize) -> None:
     """Raise a one-line :class:`JaxcathError` when ``size`` is past the memory limit."""
-    limit, why = memory_limit_gib(cfg)
+    limit, why = memory_limit_gib(limits)
     if size.memory_gib > limit:
         raise JaxcathError(
             f"design: this study has {size.configurations:,} configurations and {size.problems:,} problems and would "

@@ -291,7 +291,7 @@ def run_sweep(
     size = estimate_study(cfg, [aorta.centerline])  # before enumerating anything
     if log is not None:
         log(f"size: {size.describe()}")
-    check_budget(cfg, size)
+    check_budget(cfg.limits, size)
     if remote is not None and store is None:
         raise ValueError("run_sweep: remote blocks need a store to be written into")
     with timed(timings, "problems"):
@@ -412,7 +412,7 @@ def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0, log=N
     size = estimate_study(cfg, [a.centerline for a in aortas])  # before enumerating anything
     if log is not None:
         log(f"size: {size.describe()}")
-    check_budget(cfg, size)
+    check_budget(cfg.limits, size)
     problems = build_problems(cfg, aortas)
     solver = make_solver(cfg, problems)
     timings["compile"] = solver.compile()
