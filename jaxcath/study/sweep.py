@@ -291,7 +291,7 @@ def run_sweep(
     size = estimate_study(cfg, [aorta.centerline])  # before enumerating anything
     if log is not None:
         log(f"size: {size.describe()}")
-    check_budget(cfg, size)
+    check_budget(cfg.limits, size)
     if remote is not None and store is None:
         raise ValueError("run_sweep: remote blocks need a store to be written into")
     with timed(timings, "problems"):
@@ -412,7 +412,7 @@ def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0, log=N
     size = estimate_study(cfg, [a.centerline for a in aortas])  # before enumerating anything
     if log is not None:
         log(f"size: {size.describe()}")
-    check_budget(cfg, size)
+    check_budget(cfg.limits, size)
     problems = build_problems(cfg, aortas)
     solver = make_solver(cfg, problems)
     timings["compile"] = solver.compile()
@@ -442,9 +442,9 @@ def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0, log=N
         with timed(tp, "penetration"):
             m = problems.patient == p
             best = fits.best.slice(m)
-            pen, n_out, n_past = penetrate_patient(cfg, problems, meshes, a, p, best)
+            pen, n_out, n_past = penetrate_patient(cfg.penetration, problems, meshes, a, p, best)
         with timed(tp, "score"):
-            scores = score_patient(cfg, problems, p, best, pen)
+            scores = score_patient(cfg.score, problems, p, best, pen)
         tp["total"] = shared + t_aorta + (time.perf_counter() - t_p)
         lanes_p = fits.lane_patient == p
         if problems.short[p]:
