@@ -4,14 +4,13 @@ cohort table picks by the worst case."""
 from __future__ import annotations
 
 import csv
-import io
 import json
-from contextlib import redirect_stderr, redirect_stdout
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from conftest import SMALL_OVERRIDES
+from helpers import run_cli
 
 from jaxcath import cli
 from jaxcath.errors import JaxcathError
@@ -21,22 +20,20 @@ from jaxcath.study.cohort import cohort_table, expand_patients
 @pytest.fixture(scope="module")
 def cohort_run(tmp_path_factory, small_run):
     root = tmp_path_factory.mktemp("cohort") / "outputs"
-    out, err = io.StringIO(), io.StringIO()
-    with redirect_stdout(out), redirect_stderr(err):
-        rc = cli.main(
-            [
-                "cohort",
-                *SMALL_OVERRIDES,
-                f"output.root={root}",
-                "output.run_id=c",
-                "output.figures=false",
-                "--patients",
-                "builtin:0",
-                "builtin:1",
-            ]
-        )
-    assert rc == 0, err.getvalue()
-    return root / "c", out.getvalue()
+    rc, out, err = run_cli(
+        [
+            "cohort",
+            *SMALL_OVERRIDES,
+            f"output.root={root}",
+            "output.run_id=c",
+            "output.figures=false",
+            "--patients",
+            "builtin:0",
+            "builtin:1",
+        ]
+    )
+    assert rc == 0, err
+    return root / "c", out
 
 
 def test_cohort_folder_holds_each_patient_and_the_table(cohort_run):
@@ -241,22 +238,19 @@ def test_a_patient_that_cannot_be_loaded_is_reported_and_the_cohort_goes_on(tmp_
     empty scores and its reason, the patients after it are solved, exit status 3."""
     bad = _truncated_stl(tmp_path / "bad.stl")
     root = tmp_path / "out"
-    out, err = io.StringIO(), io.StringIO()
-    with redirect_stdout(out), redirect_stderr(err):
-        rc = cli.main(
-            [
-                "cohort",
-                *ONE_CONFIG,
-                f"output.root={root}",
-                "output.run_id=c",
-                "output.figures=false",
-                "--patients",
-                "builtin:0",
-                str(bad),
-                "builtin:1",
-            ]
-        )
-    stdout, stderr = out.getvalue(), err.getvalue()
+    rc, stdout, stderr = run_cli(
+        [
+            "cohort",
+            *ONE_CONFIG,
+            f"output.root={root}",
+            "output.run_id=c",
+            "output.figures=false",
+            "--patients",
+            "builtin:0",
+            str(bad),
+            "builtin:1",
+        ]
+    )
     assert rc == 3, stderr
     assert stderr.count("\n") == 1 and "bad.stl" in stderr and "truncated binary STL" in stderr, stderr
     # the first pass loads every patient before the first is solved

@@ -12,15 +12,14 @@ from __future__ import annotations
 
 import csv
 import hashlib
-import io
 import json
-from contextlib import redirect_stderr, redirect_stdout
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 import trimesh
+from helpers import run_cli
 from jax.test_util import check_grads
 
 from jaxcath import cli
@@ -517,10 +516,8 @@ def cli_run(tmp_path_factory, vertex_run):  # after the sweeps: the gradient pro
     # the fixture's configurations (same padded shapes, so the gradient program is reused: a new
     # set would compile it again, about a minute); the default fit settings and float32 fit
     argv = ["sensitivity", f"design.only={','.join(NAMES)}", f"output.root={root}", "output.progress=false"]
-    out, err = io.StringIO(), io.StringIO()
-    with redirect_stdout(out), redirect_stderr(err):
-        rc = cli.main(argv)
-    return rc, root, out.getvalue(), err.getvalue()
+    rc, out, err = run_cli(argv)
+    return rc, root, out, err
 
 
 def test_cli_sensitivity_folder(cli_run):
