@@ -70,14 +70,7 @@ def main(argv):
                     f(r.batch.part_length[cc]),
                     f(r.batch.part_actuator[cc], jnp.int32),
                 ),
-                MeshRows(
-                    f(m.ring_part[cc], jnp.int32),
-                    f(m.ring_s[cc]),
-                    f(m.ring[cc], jnp.int32),
-                    f(m.radial[cc]),
-                    f(m.ring_radius[cc]),
-                    jnp.asarray(m.mask[cc]),
-                ),
+                MeshRows.take(m, cc, jnp.float32),
                 Screen(f(cl), f(r_in)),
             )
             verts.append(np.asarray(v)[: len(idx)])

@@ -27,7 +27,7 @@ from ..output.load import load_run
 from ..output.rundir import write_contents
 from ..output.staging import RESUME_DIR
 from ..output.store import RunState, open_store, write_bytes_atomic
-from ..study import sweep  # run_sweep and _progress through the module: tests replace run_sweep
+from ..study import sweep  # run_sweep and progress_bar through the module: tests replace run_sweep
 from ..study.cohort import (
     FailedPatient,
     all_failed,
@@ -186,7 +186,7 @@ def _first_pass(cfg, specs, names, todo, resume: Path, log, executor: Executor, 
     patients loaded and index -> reason for the others (``cohort.on_error=skip``); with
     ``cohort.on_error=stop`` the first that cannot be loaded raises its one line."""
     t0 = time.perf_counter()
-    bar = sweep._progress(
+    bar = sweep.progress_bar(
         len(todo), "cohort: loading every patient (units, repair, centre line)", cfg.output.progress, unit="patient"
     )
     loads, failed = {}, {}

@@ -50,6 +50,20 @@ class MeshRows(NamedTuple):
     ring_radius: jax.Array
     mask: jax.Array
 
+    @classmethod
+    def take(cls, meshes, rows: np.ndarray, dtype) -> MeshRows:
+        """Rows ``rows`` (n,) int of a :class:`~jaxcath.catheter.mesh.MeshBatch` on the device:
+        the integer fields int32, the lengths in ``dtype``."""
+        arr = lambda a, t=dtype: jnp.asarray(a, t)
+        return cls(
+            arr(meshes.ring_part[rows], jnp.int32),
+            arr(meshes.ring_s[rows]),
+            arr(meshes.ring[rows], jnp.int32),
+            arr(meshes.radial[rows]),
+            arr(meshes.ring_radius[rows]),
+            jnp.asarray(meshes.mask[rows]),
+        )
+
 
 class Screen(NamedTuple):
     """The conservative inside test's data (jax): ``centerline`` (M, 3) mm and ``r_in`` (M,) mm
@@ -122,14 +136,7 @@ def posed_candidates(
     # any block); each chunk then sends only its problems' indices and poses
     Cm = meshes.part.shape[0]
     rows = np.concatenate([np.arange(Cm), np.zeros(-Cm % 64, np.int64)])
-    templates = MeshRows(
-        arr(meshes.ring_part[rows], jnp.int32),
-        arr(meshes.ring_s[rows]),
-        arr(meshes.ring[rows], jnp.int32),
-        arr(meshes.radial[rows]),
-        arr(meshes.ring_radius[rows]),
-        jnp.asarray(meshes.mask[rows]),
-    )
+    templates = MeshRows.take(meshes, rows, dtype)
     for start in range(0, N, B):
         idx = np.arange(start, min(start + B, N))
         padded = np.concatenate([idx, np.full(B - len(idx), idx[0])])

@@ -53,6 +53,8 @@ __all__ = [
     "run_sweep",
     "run_study",
     "result_from_blocks",
+    "stage_progress",
+    "progress_bar",
 ]
 
 
@@ -193,7 +195,7 @@ def load_aorta(cfg: SweepConfig) -> Aorta:
 def stage_progress(desc: str, enabled: bool):
     """A one-step ``tqdm.auto`` bar for a long stage without steps of its own (it shows that
     something runs, and for how long), or nothing when ``enabled`` is false."""
-    bar = _progress(1, desc, enabled, unit="stage")
+    bar = progress_bar(1, desc, enabled, unit="stage")
     try:
         yield
     finally:
@@ -202,7 +204,7 @@ def stage_progress(desc: str, enabled: bool):
             bar.close()
 
 
-def _progress(total: int, desc: str, enabled: bool, unit: str = "lane"):
+def progress_bar(total: int, desc: str, enabled: bool, unit: str = "lane"):
     """A ``tqdm.auto`` bar (a widget in a notebook, text in a terminal), or None: also when
     stderr is not a terminal (a log file, CI, a pipe), where a bar's carriage returns are noise
     and would break the one-line error a failing stage prints."""
@@ -311,7 +313,7 @@ def run_sweep(
         log(_damaged_note(damaged, len(ranges)))
     scene = aorta.scene() if remote is None else None
     n_lanes = problems.n * (len(cfg.fit.start_kinds) + 2 * cfg.fit.neighbour_passes)
-    bar = _progress(n_lanes, "fit", cfg.output.progress)
+    bar = progress_bar(n_lanes, "fit", cfg.output.progress)
     parts: list[Solutions] = []
     records: list[BlockRecord] = []
     resumed = 0
@@ -419,7 +421,7 @@ def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0, log=N
 
     with timed(timings, "fit"):
         n_lanes = problems.n * (len(cfg.fit.start_kinds) + 2 * cfg.fit.neighbour_passes)
-        bar = _progress(n_lanes, "fit", cfg.output.progress)
+        bar = progress_bar(n_lanes, "fit", cfg.output.progress)
         try:
             fits = solve_starts(cfg, problems, solver, bar)
             for _ in range(cfg.fit.neighbour_passes):
