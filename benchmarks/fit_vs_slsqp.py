@@ -4,9 +4,10 @@ On a seeded sample of problems across all configurations of the default study (2
 configuration by default, 220 problems), both solvers start from the same initial guesses
 per problem: the configured geometric starts, and the 2 neighbouring positions' first-pass
 solutions of the batched solver. Each keeps its best. The batched solver runs them with the
-sweep's own stages (:mod:`jaxcath.study.stages`): the geometric starts with ``fit.iterations``
+sweep's own stages (:mod:`jaxcath.study.fitting`): the geometric starts with ``fit.iterations``
 x ``fit.outer_iterations``, the neighbour starts with ``fit.neighbour_iterations`` x
-``fit.neighbour_rounds``; SLSQP runs every start to convergence (``maxiter`` 100). Printed:
+``fit.neighbour_rounds``, then the finish (the polish of the kept start, the unconverged
+again); SLSQP runs every start to convergence (``maxiter`` 100). Printed:
 time per problem of both and their
 ratio, the compile time (separately), and the distribution of F_jax / F_slsqp on eq. (4)
 point-to-point as written. Then the full default sweep's fit throughput and its solver
@@ -44,14 +45,8 @@ def main(argv):
 
     from jaxcath import load_config
     from jaxcath.fit.solution import FitOptions
-    from jaxcath.study.stages import (
-        build_problems,
-        geometric_guesses,
-        make_solver,
-        neighbour_guesses,
-        neighbour_pass,
-        solve_starts,
-    )
+    from jaxcath.study.fitting import finish, geometric_guesses, neighbour_guesses, neighbour_pass, solve_starts
+    from jaxcath.study.stages import build_problems, make_solver
     from jaxcath.study.sweep import load_aorta
 
     cfg = load_config(
@@ -93,7 +88,12 @@ def main(argv):
         # takes a fraction of a second: timed args.repeats times, the median reported (the
         # results are the same every time)
         _, fit_runs, fits = best_of(
-            lambda: neighbour_pass(mode_cfg, sub_s, solver, solve_starts(mode_cfg, sub_s, solver), guesses=(qn, wn)),
+            lambda: finish(
+                mode_cfg,
+                sub_s,
+                solver,
+                neighbour_pass(mode_cfg, sub_s, solver, solve_starts(mode_cfg, sub_s, solver), guesses=(qn, wn)),
+            ),
             args.repeats,
         )
         fit_s = float(np.median(fit_runs))

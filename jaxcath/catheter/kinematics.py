@@ -145,6 +145,15 @@ def project_bending(w: jax.Array, kappa_max: jax.Array, amask: jax.Array) -> jax
     return jnp.where(amask[:, None], w * scale[:, None], 0.0)
 
 
+def on_bending_rim(w: jax.Array, kappa_max: jax.Array, amask: jax.Array) -> jax.Array:
+    """(K,) bool: real actuators whose bending vector w (K, 2) 1/mm lies on the rim of eq. (8)'s
+    disk ``|w| <= kappa_max`` (K,), to float rounding (:func:`project_bending` puts a vector that
+    left the disk exactly there). A trailing lane axis (K, 2, B), (K, B) rides along."""
+    norm = safe_norm(w, axis=1)
+    tol = 1e-5 if w.dtype == jnp.float32 else 1e-10
+    return amask & (kappa_max > 0) & (norm >= kappa_max * (1 - tol))
+
+
 def arc_transform(s: jax.Array, w: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Pose after arc length ``s`` along a constant-curvature arc, in its proximal frame.
 

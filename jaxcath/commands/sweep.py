@@ -24,7 +24,6 @@ from ..anatomy.load import load_estimate
 from ..config import to_toml
 from ..errors import JaxcathError
 from ..execute import DaskExecutor, Executor
-from ..fit.solution import STATUS_NAMES
 from ..output.rundir import write_run
 from ..output.staging import RESUME_DIR, claim_run_folder
 from ..output.store import open_store, sweep_fingerprint
@@ -99,8 +98,7 @@ def print_summary(result) -> None:
         f"(compile {result.timings_s['compile']:.1f} s), penetration {result.timings_s['penetration']:.1f} s, "
         f"total {result.timings_s['total']:.1f} s"
     )
-    counts = ", ".join(f"{int((result.status == k).sum())} {n}" for k, n in STATUS_NAMES.items())
-    print(f"problem status: {counts}")
+    print(f"problem status: {result.status_causes().describe(result.status)}")
     n_past = int((result.n_past_end > 0).sum())
     if n_past:  # said, so a designer knows why these vertices are not in d_p
         print(

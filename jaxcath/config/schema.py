@@ -199,6 +199,11 @@ class FitConfig:
     ``distance`` is the point-to-curve distance the solver minimises: ``segment`` (to the
     polyline) or ``point`` (to its vertices, eq. (3) as written); with ``segment``,
     ``polish_iterations`` final LM steps minimise eq. (4) point-to-point as written.
+    The passes keep each problem's best start; the finish then continues only that solution:
+    the polish (or, without one, ``iterations`` more steps in one round, eq. (6)'s multiplier
+    resumed), and up to ``finish_passes`` more times, with twice the steps each time, for the
+    problems that have not converged yet (early exit with the work compacted: a chunk holds
+    only unconverged problems).
     ``size_classes``: the solver compiles one program per class of catheter length, each
     padded only to its longest member (0: 3 classes when the design space, times the patients
     of a cohort, holds 1,000 configurations or more, else 1; the classes depend on the design
@@ -216,6 +221,7 @@ class FitConfig:
     dtype: Literal["float32", "float64"] = "float32"
     distance: Literal["segment", "point"] = "segment"
     polish_iterations: int = 2
+    finish_passes: int = 4
     rho: float = 10.0
     damping: float = 1e-3
     ftol: float = 1e-4
@@ -237,10 +243,17 @@ class FitConfig:
         """``starts`` parsed: the geometric initial guesses of the first pass, in order."""
         return tuple(k.strip() for k in self.starts.split(",") if k.strip())
 
+    @property
+    def lanes_per_problem(self) -> int:
+        """Solver lanes per problem before the finish's compacted re-runs: the geometric starts,
+        two per neighbour pass, one finish."""
+        return len(self.start_kinds) + 2 * self.neighbour_passes + 1
+
     def _check(self, key: str) -> None:
         for name in ("iterations", "outer_iterations", "neighbour_iterations", "neighbour_rounds"):
             _int_range(f"{key}.{name}", getattr(self, name), 1, 1000)
         _int_range(f"{key}.polish_iterations", self.polish_iterations, 0, 1000)
+        _int_range(f"{key}.finish_passes", self.finish_passes, 0, 10)
         _int_range(f"{key}.neighbour_passes", self.neighbour_passes, 0, 20)
         _int_range(f"{key}.chunk_size", self.chunk_size, 1, 65536)
         _int_range(f"{key}.workers", self.workers, 0, 256)

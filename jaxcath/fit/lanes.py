@@ -23,7 +23,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from ..catheter.kinematics import project_bending, quat_retract
+from ..catheter.kinematics import on_bending_rim, project_bending, quat_retract
 from . import lane_chain as lc
 from .loop import SolverOps, penalty, solve
 from .objective import half_mean_weights
@@ -273,6 +273,7 @@ def lane_ops(lanes: Problem, opts: FitOptions) -> SolverOps:
         solve=cholesky_solve,
         rotate=retract,
         project=lambda w: project_bending(w, lanes.kappa_max, lanes.amask),
+        on_rim=lambda w: on_bending_rim(w, lanes.kappa_max, lanes.amask),
         trial=trial,
         cost=lambda q, w, corr, lam, rho, seg: cost(lanes, q, w, corr[:2], lam, rho, seg),
         constraint=lambda q: constraint(lanes, q),
@@ -281,7 +282,9 @@ def lane_ops(lanes: Problem, opts: FitOptions) -> SolverOps:
     )
 
 
-def solve_lanes(lanes: Problem, q0: jax.Array, w0: jax.Array, opts: FitOptions, iterations, rounds) -> LaneResult:
+def solve_lanes(
+    lanes: Problem, q0: jax.Array, w0: jax.Array, opts: FitOptions, iterations, rounds, polish=None, lam0=None
+) -> LaneResult:
     """Solve B problems from one initial guess each: :func:`~jaxcath.fit.loop.solve` (projected
     LM in augmented-Lagrangian rounds, fixed iteration counts, per-lane accept/reject) over
     :func:`lane_ops`, lane axis last; :func:`~jaxcath.fit.reference.solve_problem` is the same
@@ -300,12 +303,16 @@ def solve_lanes(lanes: Problem, q0: jax.Array, w0: jax.Array, opts: FitOptions, 
         pass and the cheaper neighbour passes).
     rounds : int or () int array
         Augmented-Lagrangian rounds; may be traced.
+    polish : int or () int array, optional
+        Point-to-point polish steps (default ``opts.polish_iterations``); may be traced.
+    lam0 : (B,) float, optional
+        Eq. (6)'s initial multipliers (default 0).
 
     Returns
     -------
     LaneResult
         Lane axis first (q (B, 4), w (B, K, 2), the rest (B,)), as the per-problem kernel.
     """
-    res = solve(lane_ops(lanes, opts), q0, w0, opts, iterations, rounds)
+    res = solve(lane_ops(lanes, opts), q0, w0, opts, iterations, rounds, polish, lam0)
     mv = lambda x: jnp.moveaxis(x, -1, 0)
     return res._replace(q=mv(res.q), w=mv(res.w))

@@ -9,7 +9,11 @@ compiled program:
   (:func:`~jaxcath.catheter.kinematics.quat_retract`), so it never leaves the unit sphere;
 * (8) and (9): each actuator's bending vector ``w = (cos eta, sin eta) / R`` is projected onto
   the disk ``|w| <= 1 / R_min`` after every step; eta is its angle, so (9) holds by
-  construction;
+  construction. An actuator on the rim whose gradient points outwards is in the active set:
+  the step is solved in the tangent space of the rim (its radial component removed from the
+  system, :func:`active_set_system`), so the predicted decrease, and with it the convergence
+  test, is that of the step actually taken (clipping an outward step, as before, left the
+  test measuring a decrease the projection then removed: on-bound fits never converged);
 * (6): ``T(z) u0 . (q_{j+1} - q_j) >= 0`` through an augmented-Lagrangian term (multiplier
   ``lam``, penalty ``rho``), updated between rounds.
 
@@ -39,7 +43,7 @@ import jax.numpy as jnp
 
 from .solution import FitOptions, LaneResult, SolverState, status_code
 
-__all__ = ["SolverOps", "penalty", "solve"]
+__all__ = ["SolverOps", "active_set_system", "penalty", "solve"]
 
 
 class SolverOps(NamedTuple):
@@ -64,6 +68,8 @@ class SolverOps(NamedTuple):
         The body-frame rotation increment applied to unit quaternions (eqs. 5, 7).
     project : w (K, 2, *L) -> w (K, 2, *L)
         Projection onto ``|w_k| <= kappa_max_k`` (eq. 8), padding slots to 0.
+    on_rim : w (K, 2, *L) -> (K, *L) bool
+        Real actuators on the rim of eq. (8)'s disk (``|w_k| >= kappa_max_k`` to rounding).
     trial : (q, w, lam, rho, segment) -> (corr, cost (*L))
         Correspondences at (q, w) and the solver's objective with them, mm^2: what a step is
         accepted on.
@@ -82,6 +88,7 @@ class SolverOps(NamedTuple):
     solve: Callable[[jax.Array, jax.Array], jax.Array]
     rotate: Callable[[jax.Array, jax.Array], jax.Array]
     project: Callable[[jax.Array], jax.Array]
+    on_rim: Callable[[jax.Array], jax.Array]
     trial: Callable[..., tuple[Any, jax.Array]]
     cost: Callable[..., jax.Array]
     constraint: Callable[[jax.Array], jax.Array]
@@ -94,7 +101,52 @@ def penalty(cval: jax.Array, lam: jax.Array, rho: jax.Array) -> jax.Array:
     return 0.5 * rho * jnp.maximum(0.0, lam / rho - cval) ** 2
 
 
-def solve(ops: SolverOps, q0: jax.Array, w0: jax.Array, opts: FitOptions, iterations, rounds) -> LaneResult:
+def active_set_system(A: jax.Array, g: jax.Array, w: jax.Array, rim: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The damped system restricted to the tangent space of eq. (8)'s active bounds.
+
+    Actuator k is active where it is on the rim (``rim``) and the gradient points outwards
+    (``g_k . w_k < 0``: a descent step would leave the disk). For each active k, with ``v`` its
+    unit radial direction in the step's coordinates, the system becomes
+    ``P A P + a v v^T`` and ``P g`` (``P = I - v v^T``, ``a`` the largest diagonal entry, to
+    keep the scale): block-diagonal in (v, v-perp), so the step has no radial component and
+    its Gauss-Newton predicted decrease is that of the step the projection keeps. The radial
+    directions of different actuators are orthogonal, so applying them one after another is
+    the joint projection.
+
+    Parameters
+    ----------
+    A : (nd, nd, *L) float
+        Damped normal matrix (``nd = 3 + 2K``).
+    g : (nd, *L) float
+        Gradient ``J^T r``.
+    w : (K, 2, *L) float, 1/mm
+        Current bending vectors (inside or on the disk).
+    rim : (K, *L) bool
+        Actuators on the rim (:attr:`SolverOps.on_rim`).
+
+    Returns
+    -------
+    A : (nd, nd, *L) float
+    g : (nd, *L) float
+    """
+    K = w.shape[0]
+    scale = jnp.max(jnp.diagonal(A, axis1=0, axis2=1).T, axis=0)
+    norm = jnp.sqrt(jnp.sum(w * w, axis=1))  # (K, *L)
+    for k in range(K):  # K is static and small
+        gk = g[3 + 2 * k : 5 + 2 * k]
+        active = rim[k] & (jnp.sum(gk * w[k], axis=0) < 0)
+        u = jnp.where(active, 1.0, 0.0) * w[k] / jnp.maximum(norm[k], 1e-30)  # (2, *L)
+        v = jnp.zeros_like(g).at[3 + 2 * k : 5 + 2 * k].set(u)  # (nd, *L); zero where inactive
+        Av = jnp.sum(A * v[None], axis=1)  # (nd, *L), A symmetric
+        vAv = jnp.sum(v * Av, axis=0)
+        A = A - v[:, None] * Av[None] - Av[:, None] * v[None] + (vAv + scale) * v[:, None] * v[None]
+        g = g - v * jnp.sum(v * g, axis=0)
+    return A, g
+
+
+def solve(
+    ops: SolverOps, q0: jax.Array, w0: jax.Array, opts: FitOptions, iterations, rounds, polish=None, lam0=None
+) -> LaneResult:
     """Run the method from one initial guess per problem of ``ops``' layout.
 
     Parameters
@@ -111,6 +163,12 @@ def solve(ops: SolverOps, q0: jax.Array, w0: jax.Array, opts: FitOptions, iterat
         pass and the cheaper neighbour passes).
     rounds : int or () int array
         Augmented-Lagrangian rounds; may be traced.
+    polish : int or () int array, optional
+        Point-to-point polish steps (default ``opts.polish_iterations``); may be traced. Only
+        with ``opts.polish_iterations > 0`` and the segment distance is there a polish at all
+        (static: whether the program has one); 0 runs none.
+    lam0 : (*L) float, optional
+        Eq. (6)'s initial multipliers (default 0): a warm start passes its solution's.
 
     Returns
     -------
@@ -125,7 +183,8 @@ def solve(ops: SolverOps, q0: jax.Array, w0: jax.Array, opts: FitOptions, iterat
     w0 = ops.project(w0)
     lanes = q0.shape[1:]  # L: () or (B,)
 
-    polish = bool(opts.polish_iterations) and seg
+    has_polish = bool(opts.polish_iterations) and seg
+    n_polish = opts.polish_iterations if polish is None else polish
 
     def body(_, st: SolverState, seg=seg) -> SolverState:
         H, g = ops.normal_equations(st.q, st.w, st.corr, st.lam, rho, seg)
@@ -133,12 +192,15 @@ def solve(ops: SolverOps, q0: jax.Array, w0: jax.Array, opts: FitOptions, iterat
         floor = 1e-6 * jnp.max(dg, axis=0) + 1e-12
         eye = jnp.eye(nd, dtype=dtype)[(slice(None), slice(None)) + (None,) * len(lanes)]
         A = H + eye * (st.mu * (dg + floor) + floor)[:, None]
-        delta = ops.solve(A, -g)
-        Hd = jnp.sum(H * delta[None], axis=1)
-        # Gauss-Newton predicted decrease of this step, relative: small means stationary
-        pred = -jnp.sum(delta * (g + 0.5 * Hd), axis=0) / jnp.maximum(st.cost, 1e-12)
+        Ar, gr = active_set_system(A, g, st.w, ops.on_rim(st.w))
+        delta = ops.solve(Ar, -gr)
         q_new = ops.rotate(st.q, delta[:3])
         w_new = ops.project(st.w + delta[3:].reshape(st.w.shape))
+        # Gauss-Newton predicted decrease, relative, of the step actually taken (after the
+        # projection onto eq. (8)'s disk, which may shorten it): small means stationary
+        taken = jnp.concatenate([delta[:3], (w_new - st.w).reshape(delta[3:].shape)])
+        Hd = jnp.sum(H * taken[None], axis=1)
+        pred = -jnp.sum(taken * (g + 0.5 * Hd), axis=0) / jnp.maximum(st.cost, 1e-12)
         corr_new, f_new = ops.trial(q_new, w_new, st.lam, rho, seg)
         ok = jnp.isfinite(f_new) & (f_new < st.cost) & jnp.all(jnp.isfinite(delta), axis=0)
         pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(ok, x, y), a, b)
@@ -154,7 +216,7 @@ def solve(ops: SolverOps, q0: jax.Array, w0: jax.Array, opts: FitOptions, iterat
         f = st.cost + penalty(cval, lam_new, rho) - penalty(cval, st.lam, rho)
         return st._replace(cost=f, lam=lam_new)
 
-    lam = jnp.zeros(lanes, dtype)
+    lam = jnp.zeros(lanes, dtype) if lam0 is None else jnp.asarray(lam0, dtype)
     corr, f = ops.trial(q0, w0, lam, rho, seg)
     st = SolverState(
         q0,
@@ -167,17 +229,17 @@ def solve(ops: SolverOps, q0: jax.Array, w0: jax.Array, opts: FitOptions, iterat
         jnp.zeros(lanes, jnp.int32),
     )
     st = jax.lax.fori_loop(0, rounds, outer, st)
-    if polish:
+    if has_polish:
         # a few steps on eq. (4) point-to-point as written (nearest vertices at the
         # point-to-segment optimum): the objective the paper (and SLSQP) minimises; the
         # status comes from the last step, as without polish
         pcorr = ops.nearest(st.q, st.w, st.corr)
         st = st._replace(corr=pcorr, cost=ops.cost(st.q, st.w, pcorr, st.lam, rho, False))
-        st = jax.lax.fori_loop(0, opts.polish_iterations, lambda i, s_: body(i, s_, False), st)
+        st = jax.lax.fori_loop(0, n_polish, lambda i, s_: body(i, s_, False), st)
     q, w = st.q, st.w
     cval = ops.constraint(q)
     zero = jnp.zeros(lanes, dtype)
-    if polish:
+    if has_polish:
         # every accepted polish step keeps the nearest vertices at its point, so its cost is
         # eq. (4) point-to-point itself (plus eq. (6)'s term at lam): no final nearest pass
         F_point = st.cost - penalty(cval, st.lam, rho)
@@ -187,4 +249,4 @@ def solve(ops: SolverOps, q0: jax.Array, w0: jax.Array, opts: FitOptions, iterat
         F = ops.cost(q, w, st.corr, zero, rho, seg)
     finite = jnp.isfinite(F) & jnp.all(jnp.isfinite(q), axis=0) & jnp.all(jnp.isfinite(w), axis=(0, 1))
     status = status_code(finite, cval, st.pred, st.cost, st.mu, opts)
-    return LaneResult(q, w, F_point, F, cval, status, st.accepted)
+    return LaneResult(q, w, F_point, F, cval, status, st.accepted, st.lam)

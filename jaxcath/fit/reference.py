@@ -14,7 +14,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ..catheter.kinematics import chain_points, hat, project_bending, quat_retract, quat_to_matrix
+from ..catheter.kinematics import chain_points, hat, on_bending_rim, project_bending, quat_retract, quat_to_matrix
 from .loop import SolverOps, solve
 from .objective import (
     closest_on_segment,
@@ -122,6 +122,7 @@ def problem_ops(pb: Problem) -> SolverOps:
         solve=jnp.linalg.solve,
         rotate=quat_retract,
         project=lambda w: project_bending(w, pb.kappa_max, pb.amask),
+        on_rim=lambda w: on_bending_rim(w, pb.kappa_max, pb.amask),
         trial=trial,
         cost=cost,
         constraint=lambda q: quat_to_matrix(q)[:, 0] @ pb.direction,
@@ -130,7 +131,9 @@ def problem_ops(pb: Problem) -> SolverOps:
     )
 
 
-def solve_problem(pb: Problem, q0: jax.Array, w0: jax.Array, opts: FitOptions, iterations, rounds) -> LaneResult:
+def solve_problem(
+    pb: Problem, q0: jax.Array, w0: jax.Array, opts: FitOptions, iterations, rounds, polish=None, lam0=None
+) -> LaneResult:
     """Solve one problem from one initial guess (the per-problem kernel; ``vmap`` it):
     :func:`~jaxcath.fit.loop.solve` over :func:`problem_ops`.
 
@@ -146,5 +149,9 @@ def solve_problem(pb: Problem, q0: jax.Array, w0: jax.Array, opts: FitOptions, i
         LM steps per augmented-Lagrangian round (may be traced).
     rounds : int or () int array
         Augmented-Lagrangian rounds (may be traced).
+    polish : int or () int array, optional
+        Point-to-point polish steps (default ``opts.polish_iterations``; may be traced).
+    lam0 : () float, optional
+        Eq. (6)'s initial multiplier (default 0).
     """
-    return solve(problem_ops(pb), q0, w0, opts, iterations, rounds)
+    return solve(problem_ops(pb), q0, w0, opts, iterations, rounds, polish, lam0)

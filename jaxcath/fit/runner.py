@@ -25,13 +25,27 @@ __all__ = ["LaneSolver", "default_workers", "solver_compiler_options"]
 
 
 def solve_chunk(
-    data: SweepData, c, j, q0, w0, opts: FitOptions, T: int, iterations, rounds, P: int | None = None
+    data: SweepData,
+    c,
+    j,
+    q0,
+    w0,
+    opts: FitOptions,
+    T: int,
+    iterations,
+    rounds,
+    P: int | None = None,
+    polish=None,
+    lam0=None,
 ) -> LaneResult:
-    """Lanes (B,) of problems from initial guesses q0 (B, 4), w0 (B, K, 2): the lane-minor
-    kernel (:func:`~jaxcath.fit.lanes.solve_lanes`), equal to ``vmap`` of
+    """Lanes (B,) of problems from initial guesses q0 (B, 4), w0 (B, K, 2) (and eq. (6)'s
+    multipliers lam0 (B,), default 0): the lane-minor kernel
+    (:func:`~jaxcath.fit.lanes.solve_lanes`), equal to ``vmap`` of
     :func:`~jaxcath.fit.reference.solve_problem` (tested) and about 3x faster on the CPU.
-    ``T`` window points and ``P`` catheter samples (static; default all of ``data``'s)."""
-    return solve_lanes(gather_lanes(data, c, j, T, P), q0.T, jnp.moveaxis(w0, 0, -1), opts, iterations, rounds)
+    ``T`` window points and ``P`` catheter samples (static; default all of ``data``'s);
+    ``polish`` point-to-point steps (traced; default ``opts.polish_iterations``)."""
+    lanes = gather_lanes(data, c, j, T, P)
+    return solve_lanes(lanes, q0.T, jnp.moveaxis(w0, 0, -1), opts, iterations, rounds, polish, lam0)
 
 
 def chunk_program(opts: FitOptions, T: int, P: int | None = None):
@@ -43,7 +57,7 @@ def chunk_program(opts: FitOptions, T: int, P: int | None = None):
     swap close ranks). :class:`LaneSolver` runs this one program from several host threads
     instead, so every lane gets bitwise the same result on any machine with the same build.
     """
-    fn = lambda data, c, j, q0, w0, n, m: solve_chunk(data, c, j, q0, w0, opts, T, n, m, P)
+    fn = lambda data, c, j, q0, w0, n, m, k, lam0: solve_chunk(data, c, j, q0, w0, opts, T, n, m, P, k, lam0)
     return jax.jit(fn, compiler_options=solver_compiler_options())
 
 
@@ -130,7 +144,7 @@ class LaneSolver:
         self._compiled: dict[int, Compiled] = {}
         self.compile_s = 0.0
 
-    def _args(self, c, j, q0, w0, iterations, rounds):
+    def _args(self, c, j, q0, w0, iterations, rounds, polish, lam0):
         return (
             self.data,
             jnp.asarray(c, jnp.int32),
@@ -139,6 +153,8 @@ class LaneSolver:
             jnp.asarray(w0, self.dtype),
             jnp.asarray(iterations, jnp.int32),
             jnp.asarray(rounds, jnp.int32),
+            jnp.asarray(polish, jnp.int32),
+            jnp.asarray(lam0, self.dtype),
         )
 
     def _program(self, b: int) -> Compiled:
@@ -147,7 +163,9 @@ class LaneSolver:
             B, K = self.chunk, self.K
             P, T = self.classes[b]
             full = P >= self.data.sample_s.shape[1]
-            args = self._args(np.zeros(B), np.zeros(B), np.tile([1.0, 0, 0, 0], (B, 1)), np.zeros((B, K, 2)), 1, 1)
+            args = self._args(
+                np.zeros(B), np.zeros(B), np.tile([1.0, 0, 0, 0], (B, 1)), np.zeros((B, K, 2)), 1, 1, 0, np.zeros(B)
+            )
             key = (
                 self.opts,
                 T,
@@ -172,15 +190,28 @@ class LaneSolver:
         return self.compile_s
 
     def solve(
-        self, c: np.ndarray, j: np.ndarray, q0: np.ndarray, w0: np.ndarray, iterations: int, rounds: int, progress=None
+        self,
+        c: np.ndarray,
+        j: np.ndarray,
+        q0: np.ndarray,
+        w0: np.ndarray,
+        iterations: int,
+        rounds: int,
+        progress=None,
+        polish: int | None = None,
+        lam0: np.ndarray | None = None,
     ) -> LaneResult:
         """Solve lanes (N,) from initial guesses q0 (N, 4), w0 (N, K, 2) with ``iterations`` LM
-        steps in each of ``rounds`` augmented-Lagrangian rounds (traced: every count runs the
-        same compiled program). Returns a :class:`LaneResult` of numpy arrays, lane axis first;
-        ``progress`` (a tqdm bar) is advanced by the lanes done."""
+        steps in each of ``rounds`` augmented-Lagrangian rounds, then ``polish`` point-to-point
+        steps (default ``opts.polish_iterations``), from eq. (6)'s multipliers ``lam0`` (N,)
+        (default 0). The counts are traced: every count runs the same compiled program.
+        Returns a :class:`LaneResult` of numpy arrays, lane axis first; ``progress`` (a tqdm
+        bar) is advanced by the lanes done."""
         self.compile()
         N = len(c)
         B = self.chunk
+        polish = self.opts.polish_iterations if polish is None else int(polish)
+        lam0 = np.zeros(N) if lam0 is None else np.asarray(lam0)
         if N == 0:
             K = self.K
             return LaneResult(
@@ -191,6 +222,7 @@ class LaneSolver:
                 np.zeros(0),
                 np.zeros(0, np.int32),
                 np.zeros(0, np.int32),
+                np.zeros(0),
             )
         cls = self.config_class[np.asarray(c, np.int64)]
         # chunks of each class's lanes, in lane order within a class
@@ -207,7 +239,8 @@ class LaneSolver:
             b, sl = tasks[k]
             n = len(sl)
             rows = np.concatenate([sl, np.repeat(sl[:1], B - n)]) if n < B else sl
-            res = self._program(b)(*self._args(c[rows], j[rows], q0[rows], w0[rows], iterations, rounds))
+            args = self._args(c[rows], j[rows], q0[rows], w0[rows], iterations, rounds, polish, lam0[rows])
+            res = self._program(b)(*args)
             outs[k] = [np.asarray(x)[:n] for x in res]
             if progress is not None:
                 with lock:

@@ -34,6 +34,7 @@ __all__ = [
     "NON_FINITE",
     "INFEASIBLE",
     "STATUS_NAMES",
+    "StatusCauses",
     "FitOptions",
     "SolverState",
     "LaneResult",
@@ -124,7 +125,8 @@ class LaneResult(NamedTuple):
 
     q (4,); w (K, 2) 1/mm; objective: eq. (4) point-to-point as written (mm^2);
     solver_objective: what the solver minimised, the objective its starts are ranked by (mm^2);
-    constraint: T(z)u0 . dq_j / |dq_j|; status: :class:`Status` (int32); accepted: accepted steps.
+    constraint: T(z)u0 . dq_j / |dq_j|; status: :class:`Status` (int32); accepted: accepted steps;
+    multiplier: eq. (6)'s augmented-Lagrangian multiplier at the end (a warm start resumes it).
     """
 
     q: Any
@@ -134,6 +136,7 @@ class LaneResult(NamedTuple):
     constraint: Any
     status: Any
     accepted: Any
+    multiplier: Any
 
 
 class Column(NamedTuple):
@@ -165,6 +168,7 @@ GRID_FIELDS = {
     "status": Column("int64", -1, "", "status"),
     "start_kind": Column("int64", -1, "", "start_kind"),
     "constraint": Column("float64", np.nan, "", "constraint"),
+    "multiplier": Column("float64", np.nan, "", "multiplier"),  # eq. (6)'s, at the solution
 }
 
 
@@ -182,7 +186,8 @@ class Solutions(NamedTuple):
     constraint : (N,); status : (N,) :class:`Status`; start_kind : (N,) index into
     :data:`~jaxcath.fit.initial.START_KINDS`; penetration : (N,) eq. (10), mm^2; n_outside : (N,)
     catheter vertices outside the wall; n_past_end : (N,) vertices past a vessel end (not
-    penetration). Eq. (10)'s fields hold their fill values until it is computed.
+    penetration); multiplier : (N,) eq. (6)'s multiplier at the solution (a warm start resumes
+    it). Eq. (10)'s fields hold their fill values until it is computed.
 
     The stages keep the solver's dtypes; :meth:`stored` casts to the stored ones
     (:data:`GRID_FIELDS`), which every block, store and run folder holds.
@@ -200,6 +205,7 @@ class Solutions(NamedTuple):
     penetration: np.ndarray
     n_outside: np.ndarray
     n_past_end: np.ndarray
+    multiplier: np.ndarray
 
     @staticmethod
     def column(field: str) -> Column:
@@ -228,6 +234,15 @@ class Solutions(NamedTuple):
     def slice(self, idx) -> Solutions:
         """The problems ``idx`` (an index or mask array)."""
         return Solutions(*(np.asarray(x)[idx] for x in self))
+
+    def put(self, idx: np.ndarray, other: Solutions) -> Solutions:
+        """A copy with problems ``idx`` (an index array) replaced by ``other``'s (len(idx) rows)."""
+        out = []
+        for a, b in zip(self, other):
+            a = np.array(a)
+            a[idx] = b
+            out.append(a)
+        return Solutions(*out)
 
     def where(self, pick: np.ndarray, other: Solutions) -> Solutions:
         """Per problem, ``other``'s solution where ``pick`` (N,) bool, else this one's."""
@@ -265,7 +280,7 @@ class Solutions(NamedTuple):
     @classmethod
     def from_grids(cls, grids: dict[str, np.ndarray], rows: slice) -> Solutions:
         """The problems of a block's grids (configuration-major, positions in order); a field an
-        older store lacks (``n_past_end``) at its fill value."""
+        older store lacks (``n_past_end``, ``multiplier``) at its fill value."""
         v = np.asarray(grids["valid"])
         n = int(v.sum())
         c = (np.nonzero(v)[0] + rows.start).astype(np.int64)
@@ -291,6 +306,41 @@ def grid_slots(c: np.ndarray, C: int) -> np.ndarray:
     return np.concatenate([np.arange(n) for n in counts]) if len(c) else np.zeros(0, np.int64)
 
 
+class StatusCauses(NamedTuple):
+    """Why problems ended as they did (each (N,) bool, numpy): ``on_bound``, an actuator on its
+    curvature bound (eq. (8)); ``hinge_active``, eq. (6) active (``T(z) u0 . d`` at 0 with a
+    positive multiplier)."""
+
+    on_bound: np.ndarray
+    hinge_active: np.ndarray
+
+    @classmethod
+    def of(cls, w, kappa_max, constraint, multiplier, constraint_tol: float) -> StatusCauses:
+        """From solutions' w (N, K, 2) 1/mm, their actuators' bounds kappa_max (N, K) 1/mm (0 for
+        padding), eq. (6)'s values and multipliers (N,)."""
+        norm = np.linalg.norm(np.asarray(w, float), axis=-1)
+        km = np.asarray(kappa_max, float)
+        on = np.any((km > 0) & (norm >= km * (1 - 1e-4)), axis=-1)
+        mult = np.nan_to_num(np.asarray(multiplier, float))
+        hinge = (np.abs(np.asarray(constraint, float)) <= constraint_tol) & (mult > 0)
+        return cls(on, hinge)
+
+    def describe(self, status: np.ndarray) -> str:
+        """One line: counts per status, with how many of each are on a bound or at eq. (6)."""
+        status = np.asarray(status)
+        parts = []
+        for k, name in STATUS_NAMES.items():
+            m = status == k
+            n = int(m.sum())
+            extra = [
+                f"{int((m & x).sum())} {label}"
+                for x, label in ((self.on_bound, "on a curvature bound"), (self.hinge_active, "at eq. (6)"))
+                if (m & x).any()
+            ]
+            parts.append(f"{n} {name}" + (f" ({', '.join(extra)})" if extra else ""))
+        return ", ".join(parts)
+
+
 def usable(objective, status):
     """Lanes or problems whose fit may be kept (numpy): finite and feasible."""
     return (status != NON_FINITE) & (status != INFEASIBLE) & np.isfinite(objective)
@@ -299,10 +349,12 @@ def usable(objective, status):
 def status_code(finite, cval, pred, cost, mu, opts: FitOptions):
     """:class:`Status` per lane from the final state (any shape, elementwise).
 
-    Converged means the last step's predicted relative decrease was below ``ftol`` (first-order
-    stationary in the LM metric), the cost vanished, or no step can make progress any more.
+    Converged means the last step's predicted relative decrease (of the step taken, after the
+    projection onto eq. (8)'s disk; in magnitude, as a clipped step may predict an increase) was
+    below ``ftol`` (first-order stationary in the LM metric), the cost vanished, or no step can
+    make progress any more.
     """
-    converged = (pred <= opts.ftol) | (cost <= 1e-10) | (mu >= 1e8)
+    converged = (jnp.abs(pred) <= opts.ftol) | (cost <= 1e-10) | (mu >= 1e8)
     status = jnp.where(
         ~finite,
         int(NON_FINITE),

@@ -249,6 +249,11 @@ def write_contents(result, tmp: Path, run_id: str, figures: bool, command: str =
         "blocks_recomputed": [int(k) for k in result.recomputed_blocks],
         "status_counts": {status_key(n): int(np.sum(result.status == k)) for k, n in STATUS_NAMES.items()},
         "lane_status_counts": {status_key(n): int(np.sum(result.lane_status == k)) for k, n in STATUS_NAMES.items()},
+        # why they ended so: problems with an actuator on its curvature bound, with eq. (6) active
+        "status_causes": {
+            name: {status_key(n): int(np.sum(mask & (result.status == k))) for k, n in STATUS_NAMES.items()}
+            for name, mask in result.status_causes()._asdict().items()
+        },
         "configurations_unranked": int(np.sum(s.problems_failed > 0)),
         # catheter vertices past a vessel end (a cap, a cut face): outside the modelled vessel,
         # not penetration (left out of eq. 10)

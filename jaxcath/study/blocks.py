@@ -26,8 +26,9 @@ from ..catheter.mesh import pack_meshes
 from ..config import SweepConfig
 from ..fit.solution import STATUS_NAMES, Solutions
 from ..runtime import timed
+from .fitting import fit_problems
 from .penetration import penetrate
-from .stages import Problems, SpacePads, _centerlines, fix_roll, neighbour_pass, solve_starts
+from .stages import Problems, SpacePads, _centerlines, fix_roll
 
 __all__ = [
     "BlockRecord",
@@ -78,9 +79,7 @@ def solve_block(
     timings: dict[str, float] = {}
     with timed(timings, "fit"):
         sub = problems.subset((problems.c >= rows.start) & (problems.c < rows.stop))
-        fits = solve_starts(cfg, sub, solver, progress)
-        for _ in range(cfg.fit.neighbour_passes):
-            fits = neighbour_pass(cfg, sub, solver, fits, progress)
+        fits = fit_problems(cfg, sub, solver, progress)
         best = fix_roll(sub, fits.best)
     with timed(timings, "meshes"):
         meshes = pack_meshes(problems.configs[rows], cfg.design.mesh_resolution_mm, n_vertices=pads.V, n_rings=pads.R)

@@ -170,8 +170,7 @@ def estimate_study(cfg, centerlines) -> StudySize:
         lengths, counts = _length_histogram(cfg.components, cfg.design)
     C = float(counts.sum())
     N = float(sum(np.sum(counts * np.array([len(p) for p in positions(cl, lengths)])) for cl in centerlines))
-    S = len(cfg.fit.start_kinds)
-    lanes = N * (S + 2 * cfg.fit.neighbour_passes)
+    lanes = N * cfg.fit.lanes_per_problem
     cores = max(1, min(os.cpu_count() or 1, 8))
     npz = keeps_points(cfg.output.trajectories, N)
     mem = MEM_FIXED_GIB + MEM_PER_CONFIG_GIB * C + (MEM_PER_PROBLEM_GIB + npz * MEM_POINTS_PER_PROBLEM_GIB) * N

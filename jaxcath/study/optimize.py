@@ -45,6 +45,7 @@ from ..config import SweepConfig
 from ..errors import JaxcathError
 from ..fit.problem import window_size
 from ..runtime import timed
+from .fitting import fit_problems
 from .score import normalisers, score_of, score_partials
 from .sdf import SdfGrid, build_sdf, sdf_penetration
 from .sensitivity import (
@@ -56,7 +57,7 @@ from .sensitivity import (
     pose_through_fit,
     segment_distance,
 )
-from .stages import build_problems, design_space_pads, fix_roll, make_solver, neighbour_pass, solve_starts
+from .stages import build_problems, design_space_pads, fix_roll, make_solver
 from .sweep import run_study
 
 __all__ = [
@@ -154,9 +155,7 @@ def _surrogate(cfg: SweepConfig, aortas: list[Aorta], sdfs, refs, configs, pads,
     K = cfg.design.max_actuators
     problems = build_problems(cfg, aortas, configs, n_points=pads["P"], window=pads["T"])
     solver = make_solver(cfg, problems)
-    fits = solve_starts(cfg, problems, solver)
-    for _ in range(cfg.fit.neighbour_passes):
-        fits = neighbour_pass(cfg, problems, solver, fits)
+    fits = fit_problems(cfg, problems, solver)
     best = fix_roll(problems, fits.best)
     meshes = pack_meshes(configs, cfg.optimize.mesh_resolution_mm, n_vertices=pads["V"], n_rings=pads["R"])
     dp = design_parameters(problems.batch, meshes, cfg.components, cfg.design)

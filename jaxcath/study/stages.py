@@ -3,18 +3,15 @@ chains its stages):
 
 1. :func:`build_problems` - configurations x patients x positions, the padded device data;
 2. :func:`make_solver` - the compiled chunk program (:class:`~jaxcath.fit.runner.LaneSolver`);
-3. :func:`solve_starts` - every problem from each geometric start, the best one kept;
-4. :func:`neighbour_pass` - every problem again from its neighbours' solutions, the better kept;
+3.-4b. :func:`~jaxcath.study.fitting.fit_problems` - every problem from each geometric start,
+   then from its neighbours' solutions, the best kept and finished (:mod:`~jaxcath.study.fitting`);
    then :func:`fix_roll` - each solution's roll gauge fixed (the same shape);
 5. :func:`pose_centerlines` - the catheters' centre-line points at the kept solutions;
 6. :func:`penetrate_patient` - eq. (10) on one patient's surface;
 7. :func:`score_patient` - eq. (11) for that patient.
 
 :func:`~jaxcath.study.sweep.run_study` is their chain; ``benchmarks/fit_vs_slsqp.py`` runs
-stages 1-4 on a sample. The start bookkeeping (:func:`select_best`, :func:`take`) works on
-the solver's :class:`~jaxcath.fit.solution.LaneResult` s (several lanes per problem, numpy);
-what it keeps, one per problem, is a :class:`~jaxcath.fit.solution.Solutions` (:func:`merge`),
-which the later stages take and return whole.
+stages 1-4 on a sample.
 """
 
 from __future__ import annotations
@@ -33,10 +30,10 @@ from ..catheter.kinematics import canonical_roll, chain_points
 from ..catheter.mesh import MeshBatch, mesh_template
 from ..config import FitConfig, PenetrationConfig, ScoreConfig, SweepConfig
 from ..errors import JaxcathError
-from ..fit.initial import START_KINDS, geometric_starts, neighbour_starts, positions
+from ..fit.initial import positions
 from ..fit.problem import SweepData, centerline_offsets, make_sweep_data, window_size
 from ..fit.runner import LaneSolver
-from ..fit.solution import FitOptions, LaneResult, Solutions, usable
+from ..fit.solution import FitOptions, Solutions
 from ..meshes.scene import Penetration, check_watertight
 from ..polyline import arc_length
 from .estimate import count_configurations, design_lengths
@@ -45,23 +42,15 @@ from .score import Scores, failed_problems, score_configurations
 
 __all__ = [
     "Problems",
-    "Fits",
     "SpacePads",
     "build_problems",
     "design_space_pads",
     "make_solver",
-    "geometric_guesses",
     "sweep_designs",
-    "solve_starts",
-    "neighbour_guesses",
-    "neighbour_pass",
     "fix_roll",
     "pose_centerlines",
     "penetrate_patient",
     "score_patient",
-    "select_best",
-    "take",
-    "merge",
     "fit_dtype",
 ]
 
@@ -100,16 +89,6 @@ class Problems(NamedTuple):
     def subset(self, idx: np.ndarray) -> Problems:
         """The problems ``idx`` (an index or mask array), sharing the data and the compiled shapes."""
         return self._replace(patient=self.patient[idx], c=self.c[idx], j=self.j[idx], jg=self.jg[idx])
-
-
-class Fits(NamedTuple):
-    """The kept solution of every problem: ``best`` (:class:`~jaxcath.fit.solution.Solutions`,
-    the solver's dtypes, eq. (10) not yet computed), ``lane_status`` (every lane's status, pass
-    by pass) and ``lane_patient`` (its patient)."""
-
-    best: Solutions
-    lane_status: np.ndarray
-    lane_patient: np.ndarray
 
 
 class SpacePads(NamedTuple):
@@ -298,102 +277,6 @@ def make_solver(cfg: SweepConfig, problems: Problems) -> LaneSolver:
         classes=problems.classes or None,
         config_class=cc,
         needed=needed,
-    )
-
-
-def select_best(result: LaneResult, n_start: int) -> np.ndarray:
-    """(N,) index of each problem's best start among its ``n_start`` consecutive lanes: the
-    lowest solver objective among finite, feasible lanes (else the lowest finite one)."""
-    obj = result.solver_objective.reshape(-1, n_start)
-    ok = usable(obj, result.status.reshape(-1, n_start))
-    key = np.where(ok, obj, np.inf)
-    fallback = np.where(np.isfinite(obj), obj, np.inf) + 1e30
-    return np.argmin(np.where(ok.any(axis=1, keepdims=True), key, fallback), axis=1)
-
-
-def take(result: LaneResult, idx: np.ndarray, n_start: int) -> LaneResult:
-    """The lanes ``idx`` (N,) picks, one per problem of ``n_start`` consecutive lanes."""
-    rows = np.arange(len(idx)) * n_start + idx
-    return LaneResult(*(np.asarray(x)[rows] for x in result))
-
-
-def merge(best: Solutions, cand: Solutions) -> Solutions:
-    """Where the candidate is better (usable and lower solver objective), take it."""
-
-    def key(r):
-        return np.where(usable(r.solver_objective, r.status), r.solver_objective, np.inf)
-
-    return best.where(key(cand) < key(best), cand)
-
-
-def geometric_guesses(fit: FitConfig, problems: Problems) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The configured geometric starts (``fit.starts``): their kinds (S,) (indices into
-    :data:`~jaxcath.fit.initial.START_KINDS`), q0 (N, S, 4) and w0 (N, S, K, 2) 1/mm."""
-    kinds = np.array([START_KINDS.index(k) for k in fit.start_kinds])
-    starts = [
-        geometric_starts(cl, problems.batch, problems.c[problems.patient == p], problems.j[problems.patient == p])
-        for p, cl in enumerate(problems.centerlines)
-    ]
-    q0 = np.concatenate([s[0] for s in starts])[:, kinds]  # problems are grouped by patient, in order
-    w0 = np.concatenate([s[1] for s in starts])[:, kinds]
-    return kinds, q0, w0
-
-
-def solve_starts(cfg: SweepConfig, problems: Problems, solver: LaneSolver, progress=None) -> Fits:
-    """Stage 3: every problem from each configured geometric start (``fit.starts``), with
-    ``fit.iterations`` x ``fit.outer_iterations`` steps; the best start is kept."""
-    kinds, q0, w0 = geometric_guesses(cfg.fit, problems)
-    N, S, K = problems.n, len(kinds), cfg.design.max_actuators
-    lanes = solver.solve(
-        np.repeat(problems.c, S),
-        np.repeat(problems.jg, S),
-        q0.reshape(N * S, 4),
-        w0.reshape(N * S, K, 2),
-        cfg.fit.iterations,
-        cfg.fit.outer_iterations,
-        progress,
-    )
-    idx = select_best(lanes, S)
-    best = Solutions.from_lanes(take(lanes, idx, S), problems.c, problems.j, kinds[idx].astype(np.int32))
-    return Fits(best, lanes.status, np.repeat(problems.patient, S))
-
-
-def neighbour_guesses(problems: Problems, fits: Fits) -> tuple[np.ndarray, np.ndarray]:
-    """q (N, 2, 4) and w (N, 2, K, 2): each problem's neighbours' kept solutions (j-1, j+1 of
-    the same configuration and patient; its own where there is none)."""
-    return neighbour_starts(problems.c, problems.jg, fits.best.q, fits.best.w)
-
-
-def neighbour_pass(
-    cfg: SweepConfig,
-    problems: Problems,
-    solver: LaneSolver,
-    fits: Fits,
-    progress=None,
-    guesses: tuple[np.ndarray, np.ndarray] | None = None,
-) -> Fits:
-    """Stage 4 (``fit.neighbour_passes`` times): every problem restarted from the solutions at
-    positions j-1 and j+1 (:func:`neighbour_guesses`, unless ``guesses`` gives them) with
-    ``fit.neighbour_iterations`` x ``fit.neighbour_rounds`` steps; a better result replaces
-    the kept one."""
-    N, K = problems.n, cfg.design.max_actuators
-    qn, wn = guesses if guesses is not None else neighbour_guesses(problems, fits)
-    lanes = solver.solve(
-        np.repeat(problems.c, 2),
-        np.repeat(problems.jg, 2),
-        qn.reshape(N * 2, 4),
-        wn.reshape(N * 2, K, 2),
-        cfg.fit.neighbour_iterations,
-        cfg.fit.neighbour_rounds,
-        progress,
-    )
-    idx = select_best(lanes, 2)
-    kind = START_KINDS.index("previous") + idx.astype(np.int32)
-    best = merge(fits.best, Solutions.from_lanes(take(lanes, idx, 2), problems.c, problems.j, kind))
-    return Fits(
-        best,
-        np.concatenate([fits.lane_status, lanes.status]),
-        np.concatenate([fits.lane_patient, np.repeat(problems.patient, 2)]),
     )
 
 

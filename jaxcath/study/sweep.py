@@ -25,10 +25,11 @@ from ..catheter.mesh import MeshBatch, pack_meshes
 from ..config import SweepConfig
 from ..errors import JaxcathError
 from ..fit.runner import LaneSolver
-from ..fit.solution import STATUS_NAMES, Solutions
+from ..fit.solution import STATUS_NAMES, Solutions, StatusCauses
 from ..runtime import timed
 from .blocks import BlockRecord, block_ranges, catheter_points, positions_padded, solve_block
 from .estimate import check_budget, estimate_study
+from .fitting import fit_problems
 from .score import Scores, failed_problems, score_configurations
 from .stages import (
     Problems,
@@ -37,11 +38,9 @@ from .stages import (
     design_space_pads,
     fix_roll,
     make_solver,
-    neighbour_pass,
     penetrate_patient,
     pose_centerlines,
     score_patient,
-    solve_starts,
 )
 
 __all__ = [
@@ -149,8 +148,19 @@ class SweepResult:
         return self.solutions.n_past_end
 
     @property
+    def multiplier(self) -> np.ndarray:
+        """``solutions.multiplier``: (N,) eq. (6)'s multiplier at each solution."""
+        return self.solutions.multiplier
+
+    @property
     def n_problems(self) -> int:
         return len(self.solutions.c)
+
+    def status_causes(self) -> StatusCauses:
+        """Which problems ended on a curvature bound or at eq. (6) (:class:`~jaxcath.fit.solution.StatusCauses`)."""
+        s = self.solutions
+        km = self.batch.kappa_max[np.asarray(s.c, np.int64)]
+        return StatusCauses.of(s.w, km, s.constraint, s.multiplier, self.cfg.fit.constraint_tol)
 
     def with_load_time(self, seconds: float) -> SweepResult:
         """This result with ``seconds`` of anatomy loading (units, repair, centre line), timed by
@@ -312,7 +322,7 @@ def run_sweep(
     if damaged and log is not None:
         log(_damaged_note(damaged, len(ranges)))
     scene = aorta.scene() if remote is None else None
-    n_lanes = problems.n * (len(cfg.fit.start_kinds) + 2 * cfg.fit.neighbour_passes)
+    n_lanes = problems.n * cfg.fit.lanes_per_problem
     bar = progress_bar(n_lanes, "fit", cfg.output.progress)
     parts: list[Solutions] = []
     records: list[BlockRecord] = []
@@ -420,12 +430,9 @@ def run_study(cfg: SweepConfig, aortas: list[Aorta], t_aorta: float = 0.0, log=N
     timings["compile"] = solver.compile()
 
     with timed(timings, "fit"):
-        n_lanes = problems.n * (len(cfg.fit.start_kinds) + 2 * cfg.fit.neighbour_passes)
-        bar = progress_bar(n_lanes, "fit", cfg.output.progress)
+        bar = progress_bar(problems.n * cfg.fit.lanes_per_problem, "fit", cfg.output.progress)
         try:
-            fits = solve_starts(cfg, problems, solver, bar)
-            for _ in range(cfg.fit.neighbour_passes):
-                fits = neighbour_pass(cfg, problems, solver, fits, bar)
+            fits = fit_problems(cfg, problems, solver, bar)
         finally:
             if bar is not None:
                 bar.close()
