@@ -1,7 +1,10 @@
 """``jaxcath optimize``: actuator lengths optimised continuously per topology (optax), re-evaluated
-exactly beside the best grid designs, and its run folder: ``optimized.csv``, ``optimized.png``,
-the grid sweep's ``scores.csv`` (the first patient's), ``config.toml`` and ``manifest.json``
-(see ``outputs/README.md``). Complete or absent, like every run folder."""
+beside the best grid designs exactly as ``jaxcath sweep`` of the user's configuration would
+evaluate them (the optimisation alone fits with the gradient-friendly point-to-segment fit), and
+its run folder: ``optimized.csv``, ``optimized.png``, the grid sweep's ``scores.csv`` (the first
+patient's), ``config.toml`` (the user's configuration, which the grid sweep and the
+re-evaluation ran) and ``manifest.json`` (see ``outputs/README.md``). Complete or absent, like
+every run folder."""
 
 from __future__ import annotations
 
@@ -50,14 +53,17 @@ def write_optimized(
     final_objective: dict,
     folder: RunFolder,
     manifest_extra: dict,
+    re_evaluation: str = "",
 ) -> Path:
-    """Fill the claimed ``folder`` and commit it; ``rows`` are :data:`OPTIMIZED_COLUMNS` dicts."""
+    """Fill the claimed ``folder`` and commit it; ``rows`` are :data:`OPTIMIZED_COLUMNS` dicts;
+    ``re_evaluation`` (how the answers were evaluated) heads ``config.toml`` as a comment."""
 
     def fill(tmp: Path, run_id: str) -> None:
         cell = lambda v: fmt_number(v) if isinstance(v, (float, np.floating)) else v
         write_csv(tmp / "optimized.csv", OPTIMIZED_COLUMNS, [{k: cell(v) for k, v in r.items()} for r in rows])
         write_scores(grid_result, tmp / "scores.csv")
-        (tmp / "config.toml").write_text(to_toml(grid_result.cfg))
+        head = f"# {re_evaluation}\n" if re_evaluation else ""
+        (tmp / "config.toml").write_text(head + to_toml(grid_result.cfg))
         np.savez_compressed(
             tmp / "trace.npz",
             topology=trace.topology.astype(str),
@@ -100,7 +106,8 @@ def add_parser(sub) -> None:
 
 def run(args: argparse.Namespace) -> int:
     notes: list[str] = []
-    cfg = gradient_config(load(args), notes, converge=False)
+    cfg = load(args)  # the grid sweep and the re-evaluation: exactly `jaxcath sweep` of it
+    gradient_fit = gradient_config(cfg, notes, converge=False).fit  # the optimisation's fits
     check_patients(args.patients or [])
     for line in notes:
         print(f"optimize: {line}")
@@ -117,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
         for a in aortas:
             for line in a.notes:
                 print(f"aorta {a.name}: {line}")
-        result = run_optimize(cfg, aortas, log=print)
+        result = run_optimize(cfg, aortas, log=print, gradient_fit=gradient_fit)
         o = cfg.optimize
         prov = provenance(aortas[0].source, cfg.aorta, args.command_line)
         for a in aortas[1:]:  # every patient's input files
@@ -138,13 +145,26 @@ def run(args: argparse.Namespace) -> int:
             "smooth_max_rad": o.smooth_max,
             "surrogate_mesh_resolution_mm": o.mesh_resolution_mm,
             "penetration_distance": cfg.penetration.distance,
+            "re_evaluation": result.re_evaluation,
+            "optimisation_fit": {
+                "distance": gradient_fit.distance,
+                "polish_iterations": gradient_fit.polish_iterations,
+            },
             "notes": notes,
             "timings_s": {k: round(float(v), 3) for k, v in result.timings_s.items()},
         }
         path = write_optimized(
-            result.rows, result.grid[0], result.trace, result.grid_objective, result.final_objective, folder, extra
+            result.rows,
+            result.grid[0],
+            result.trace,
+            result.grid_objective,
+            result.final_objective,
+            folder,
+            extra,
+            result.re_evaluation,
         )
     print(f"run folder: {path}")
+    print(result.re_evaluation)
     print(f"{'topology':<8} {'optimised':<18} {'objective':>9}   {'grid':<14} {'objective':>9}")
     for r in result.rows:
         print(
@@ -153,6 +173,7 @@ def run(args: argparse.Namespace) -> int:
         )
     print(
         f"total {result.timings_s['total']:.1f} s (grid sweep {result.timings_s['grid_sweep']:.1f} s, optimisation "
-        f"{result.timings_s['optimize']:.1f} s, re-evaluation {result.timings_s['re_evaluate']:.1f} s)"
+        f"{result.timings_s['optimize']:.1f} s of which fits {result.timings_s['optimize_fit']:.1f} s, "
+        f"re-evaluation {result.timings_s['re_evaluate']:.1f} s)"
     )
     return 0

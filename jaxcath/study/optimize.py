@@ -21,13 +21,19 @@ and slightly noisy; L-BFGS's curvature pairs and line search assume a smooth det
 function and stall on such steps, whereas Adam's per-coordinate step size (in mm, through
 ``learning_rate``) is robust to both and projection after each step is exact for a box.
 
-The best iterate of each start (by the surrogate) is rounded to 0.1 mm and re-evaluated by the
-exact pipeline (eq. 10 as configured) beside its topology's best grid design; a design that
-comes out worse than the grid's is reported as such and the grid design stays the answer.
+The optimisation's fits may use another fit than the user's (``gradient_fit``: the command
+passes the point-to-segment fit without the point-to-point polish, whose solution is a staircase
+in the design). The grid sweep and the re-evaluation do not: each is exactly ``jaxcath sweep``
+with the user's configuration (:func:`~.sweep.run_sweep` per patient: the same fit with its
+polish, the same eq. (10), the design space's padding and size classes, which ``design.only``
+does not change). The best iterate of each start (by the surrogate) is rounded to 0.1 mm and
+re-evaluated so beside its topology's best grid design; a design that comes out worse than the
+grid's is reported as such and the grid design stays the answer.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from functools import partial
 from typing import NamedTuple
@@ -41,7 +47,7 @@ from ..anatomy.transform import scale_centre
 from ..catheter.design import Configuration, make_configuration
 from ..catheter.mesh import pack_meshes
 from ..catheter.params import design_parameters
-from ..config import SweepConfig
+from ..config import FitConfig, SweepConfig
 from ..errors import JaxcathError
 from ..fit.problem import window_size
 from ..runtime import timed
@@ -56,8 +62,16 @@ from .sensitivity import (
     pose_through_fit,
     segment_distance,
 )
-from .stages import build_problems, design_space_pads, fix_roll, make_solver, neighbour_pass, solve_starts
-from .sweep import run_study
+from .stages import (
+    auto_size_classes,
+    build_problems,
+    design_space_pads,
+    fix_roll,
+    make_solver,
+    neighbour_pass,
+    solve_starts,
+)
+from .sweep import run_sweep
 
 __all__ = [
     "topology",
@@ -68,6 +82,8 @@ __all__ = [
     "exact_objective",
     "OptimizeRun",
     "starting_lengths",
+    "exact_sweeps",
+    "re_evaluation_line",
     "run_optimize",
 ]
 
@@ -114,7 +130,8 @@ class Trace(NamedTuple):
     """One optimisation run per (topology, start): ``topology`` (S,) str, ``start_name`` (S,) the
     start's name, ``lengths`` (steps + 1, S, K) mm (NaN beyond a topology's actuators),
     ``objective`` (steps + 1, S) the surrogate J (aggregated over patients) at each iterate,
-    ``best`` (S, K) mm the best iterate of each, ``seconds``."""
+    ``best`` (S, K) mm the best iterate of each, ``seconds`` in all and ``fit_seconds`` of them
+    in the fits (problems, solves, neighbour passes; the rest is the implicit Jacobians)."""
 
     topology: np.ndarray
     start_name: np.ndarray
@@ -122,6 +139,7 @@ class Trace(NamedTuple):
     objective: np.ndarray
     best: np.ndarray
     seconds: float
+    fit_seconds: float = 0.0
 
 
 @partial(jax.jit, static_argnames=("rho", "segment", "K", "sharpness"))
@@ -150,7 +168,9 @@ def _lse(x: np.ndarray, t: float) -> tuple[float, np.ndarray]:
 
 
 def _surrogate(cfg: SweepConfig, aortas: list[Aorta], sdfs, refs, configs, pads, chunk: int = 128):
-    """J per configuration and patient (C, P) and dJ/dL (C, P, K) at ``configs``."""
+    """J per configuration and patient (C, P), dJ/dL (C, P, K) at ``configs`` and the seconds
+    spent fitting (every problem re-solved from its geometric and neighbour starts)."""
+    t_fit = time.perf_counter()
     K = cfg.design.max_actuators
     problems = build_problems(cfg, aortas, configs, n_points=pads["P"], window=pads["T"])
     solver = make_solver(cfg, problems)
@@ -158,6 +178,7 @@ def _surrogate(cfg: SweepConfig, aortas: list[Aorta], sdfs, refs, configs, pads,
     for _ in range(cfg.fit.neighbour_passes):
         fits = neighbour_pass(cfg, problems, solver, fits)
     best = fix_roll(problems, fits.best)
+    t_fit = time.perf_counter() - t_fit
     meshes = pack_meshes(configs, cfg.optimize.mesh_resolution_mm, n_vertices=pads["V"], n_rings=pads["R"])
     dp = design_parameters(problems.batch, meshes, cfg.components, cfg.design)
     dt = problems.dtype
@@ -214,7 +235,7 @@ def _surrogate(cfg: SweepConfig, aortas: list[Aorta], sdfs, refs, configs, pads,
         J[posed, pi] = score_of(d[posed], t[posed], d_ref, t_ref, a, b)
         ds_dd, ds_dt = score_partials(d[posed], t[posed], d_ref, t_ref, a, b)
         G[posed, pi] = ds_dd[:, None] * g_d[posed] + ds_dt[:, None] * g_t[posed]
-    return J, G
+    return J, G, t_fit
 
 
 def _aggregate(J: np.ndarray, G: np.ndarray, how: str, t: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
@@ -268,9 +289,11 @@ def optimize_lengths(
     live = ~np.isnan(x)
     state = opt.init(jnp.asarray(np.nan_to_num(x)))
     hist_x, hist_j = [], []
+    fit_s = 0.0
     for step in range(steps + 1):
         configs = [design_named(t, x[i, : n_act[i]], cfg) for i, t in enumerate(tops)]
-        J, G = _surrogate(cfg, aortas, sdfs, refs, configs, pads)
+        J, G, s_fit = _surrogate(cfg, aortas, sdfs, refs, configs, pads)
+        fit_s += s_fit
         j, g = _aggregate(J, G, cfg.optimize.aggregate)
         hist_x.append(x.copy())
         hist_j.append(j)
@@ -287,7 +310,7 @@ def optimize_lengths(
     hx, hj = np.stack(hist_x), np.stack(hist_j)
     pick = np.argmin(np.where(np.isfinite(hj), hj, np.inf), axis=0)
     best = hx[pick, np.arange(len(tops))]
-    return Trace(np.array(tops), start_names, hx, hj, best, time.perf_counter() - t0)
+    return Trace(np.array(tops), start_names, hx, hj, best, time.perf_counter() - t0, fit_s)
 
 
 def exact_objective(results, refs, alpha: float, beta: float, how: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -307,7 +330,8 @@ class OptimizeRun(NamedTuple):
     """What ``jaxcath optimize`` found: ``grid`` (the grid sweep's results, one per patient),
     ``refs`` per patient (d_ref mm, theta_ref rad), ``trace`` (:class:`Trace`), ``rows`` (one
     dict per topology, :data:`~jaxcath.commands.optimize.OPTIMIZED_COLUMNS`), ``grid_objective``
-    and ``final_objective`` per topology (exact), ``timings_s``."""
+    and ``final_objective`` per topology (exact), ``timings_s``, and ``re_evaluation``: one line
+    saying how the grid and the answers were evaluated (:func:`re_evaluation_line`)."""
 
     grid: list
     refs: list
@@ -316,6 +340,7 @@ class OptimizeRun(NamedTuple):
     grid_objective: dict
     final_objective: dict
     timings_s: dict
+    re_evaluation: str = ""
 
 
 def starting_lengths(names: np.ndarray, objective: np.ndarray, cfg: SweepConfig) -> dict[str, list[np.ndarray]]:
@@ -341,15 +366,63 @@ def starting_lengths(names: np.ndarray, objective: np.ndarray, cfg: SweepConfig)
     return out
 
 
-def run_optimize(cfg: SweepConfig, aortas: list[Aorta], log=print) -> OptimizeRun:
-    """The grid sweep, the continuous optimisation of every topology, and the exact
-    re-evaluation of the optimised designs beside each topology's best grid design."""
-    import dataclasses
+def exact_sweeps(cfg: SweepConfig, aortas: list[Aorta], only: str = "", log=None) -> list:
+    """One SweepResult per patient: ``jaxcath sweep`` of ``cfg`` (``design.only=only`` if given)
+    as the command runs it (:func:`~.sweep.run_sweep`), so a design's d_p and theta are a plain
+    sweep's (the same bits under :func:`jaxcath.runtime.setup`'s XLA flags; without them the
+    canonical-roll step rounds some poses by batch size: float32's last digits)."""
+    if only:
+        cfg = dataclasses.replace(cfg, design=dataclasses.replace(cfg.design, only=only))
+    return [run_sweep(cfg, a, log=log) for a in aortas]
 
+
+def re_evaluation_line(cfg: SweepConfig, gradient_fit: FitConfig | None = None) -> str:
+    """How the answers were evaluated (for the log, manifest and ``config.toml``): ``cfg``'s
+    settings that decide d_p and theta, and the fit settings ``gradient_fit`` changes."""
+    f = cfg.fit
+    keys = ("distance", "polish_iterations", "iterations", "outer_iterations", "neighbour_passes", "dtype")
+    size = f.size_classes or auto_size_classes(cfg)
+    line = (
+        "re-evaluated as `jaxcath sweep` would: "
+        + " ".join(f"fit.{k}={getattr(f, k)}" for k in keys)
+        + f" penetration.distance={cfg.penetration.distance} design.mesh_resolution_mm="
+        f"{cfg.design.mesh_resolution_mm}, padded to the design space ({size} size "
+        f"class{'es' if size > 1 else ''}; design.only changes neither)"
+    )
+    if gradient_fit is not None:
+        diff = [k.name for k in dataclasses.fields(f) if getattr(gradient_fit, k.name) != getattr(f, k.name)]
+        if diff:
+            line += "; the optimisation's fits: " + " ".join(f"fit.{k}={getattr(gradient_fit, k)}" for k in diff)
+    return line
+
+
+def run_optimize(
+    cfg: SweepConfig, aortas: list[Aorta], log=print, gradient_fit: FitConfig | None = None
+) -> OptimizeRun:
+    """The grid sweep, the continuous optimisation of every topology, and the exact
+    re-evaluation of the optimised designs beside each topology's best grid design.
+
+    Parameters
+    ----------
+    cfg : SweepConfig
+        The user's configuration: the grid sweep and the re-evaluation are ``jaxcath sweep``
+        of it (:func:`exact_sweeps`), so the reported d_p and theta are a plain sweep's.
+    aortas : list of Aorta
+        The patients (one for a single anatomy).
+    log : callable, optional
+        Gets the progress lines and the :func:`re_evaluation_line`.
+    gradient_fit : FitConfig, optional
+        The fit the optimisation's surrogate and its implicit gradients use (default
+        ``cfg.fit``; ``jaxcath optimize`` passes the point-to-segment fit without the polish).
+    """
     t0 = time.perf_counter()
     timings = {}
+    ocfg = cfg if gradient_fit is None else dataclasses.replace(cfg, fit=gradient_fit)
+    line = re_evaluation_line(cfg, gradient_fit)
+    if log is not None:
+        log(line)
     with timed(timings, "grid_sweep"):
-        grid = run_study(cfg, aortas, log=log)
+        grid = exact_sweeps(cfg, aortas, log=log)
     refs = [normalisers(r.scores) for r in grid]
     for r in grid:
         if not r.scores.ranked.any():
@@ -362,13 +435,12 @@ def run_optimize(cfg: SweepConfig, aortas: list[Aorta], log=print) -> OptimizeRu
     names = np.asarray(grid[0].batch.names).astype(str)
     starts = starting_lengths(names, g_obj, cfg)
     with timed(timings, "optimize"):
-        trace = optimize_lengths(cfg, aortas, starts, refs, log=log)
-    # the exact pipeline on every start's best iterate (rounded to 0.1 mm, as named)
+        trace = optimize_lengths(ocfg, aortas, starts, refs, log=log)
+    timings["optimize_fit"] = trace.fit_seconds
+    # every start's best iterate (rounded to 0.1 mm, as named), as `jaxcath sweep` gives it
     with timed(timings, "re_evaluate"):
         cand = [design_named(t, x[~np.isnan(x)], cfg) for t, x in zip(trace.topology, trace.best)]
-        only = ",".join(dict.fromkeys(c.name for c in cand))
-        ecfg = dataclasses.replace(cfg, design=dataclasses.replace(cfg.design, only=only))
-        exact = run_study(ecfg, aortas, log=None)
+        exact = exact_sweeps(cfg, aortas, only=",".join(dict.fromkeys(c.name for c in cand)))
     e_obj, e_d, e_t = exact_objective(exact, refs, a, b, how)
     e_names = np.asarray(exact[0].batch.names).astype(str)
 
@@ -396,7 +468,7 @@ def run_optimize(cfg: SweepConfig, aortas: list[Aorta], log=print) -> OptimizeRu
             eo = e_obj[ebest]
             name = e_names[ebest]
             lengths = "-".join(name.split("-")[1:])
-            # a re-fit in another batch differs in the last float32 digits (other padding)
+            # the same design in another batch may differ in float32's last digits (exact_sweeps)
             tol = 1e-4 * abs(g_obj[gbest]) if gbest is not None else 0.0
             if gbest is not None and name == names[gbest]:
                 note = "the optimisation came back to the best grid design"
@@ -406,6 +478,7 @@ def run_optimize(cfg: SweepConfig, aortas: list[Aorta], log=print) -> OptimizeRu
                 note = "no better than the grid: the same objective"
             else:
                 note = "worse than the grid design after exact re-evaluation; the grid design stays the answer"
+        note += " (d_p, theta as `jaxcath sweep` gives them)" if ebest is not None else ""
         rows.append(
             {
                 "topology": top,
@@ -422,4 +495,4 @@ def run_optimize(cfg: SweepConfig, aortas: list[Aorta], log=print) -> OptimizeRu
             }
         )
     timings["total"] = time.perf_counter() - t0
-    return OptimizeRun(grid, refs, trace, rows, grid_objective, final_objective, timings)
+    return OptimizeRun(grid, refs, trace, rows, grid_objective, final_objective, timings, line)

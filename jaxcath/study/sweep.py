@@ -4,8 +4,8 @@
 configurations is solved and, when a result store is given, written to it at once, so memory
 does not grow with the sweep and a killed sweep resumes from its last finished block.
 :func:`run_study` solves several anatomies in one batched solve, in memory (``jaxcath
-optimize`` uses it). The result is a :class:`SweepResult` per anatomy; writing it is
-:mod:`jaxcath.output.rundir`'s job.
+optimize`` runs :func:`run_sweep` per patient instead, as ``jaxcath sweep`` would). The result
+is a :class:`SweepResult` per anatomy; writing it is :mod:`jaxcath.output.rundir`'s job.
 """
 
 from __future__ import annotations
