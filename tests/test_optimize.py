@@ -63,12 +63,12 @@ def optimize_run(tmp_path_factory):
     # a subprocess: the command turns on JAX's float64 mode, global state this test process keeps
     proc = subprocess.run([str(JAXCATH)] + argv, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    return proc.returncode, root / "opt"
+    return proc.returncode, root / "opt", proc.stdout
 
 
 @pytest.mark.slow
 def test_optimize_folder(optimize_run):
-    rc, run = optimize_run
+    rc, run, _ = optimize_run
     assert rc == 0
     assert {p.name for p in run.iterdir()} == {
         "optimized.csv",
@@ -136,3 +136,78 @@ def test_exact_objective_is_eq11_with_fixed_normalisers():
         twin = 0.7 * d / np.array([25.0, 18.0]) + 0.3 * t / np.array([2.5, 1.9])
         np.testing.assert_allclose(obj[ranked], agg(twin, axis=1)[ranked], rtol=1e-14)
         assert np.isnan(obj[2]) and np.isnan(dd[2]).all() and np.isnan(tt[2]).all()
+
+
+@pytest.mark.slow
+def test_answers_are_a_plain_sweeps(optimize_run):
+    """Issue 24: every answer's d_p and theta (and its grid design's) are what ``jaxcath sweep``
+    of the run's config.toml with ``design.only=<name>`` reports, to 1e-4 (relative, or absolute
+    near 0), although the optimisation fitted without the polish; the files and log say so."""
+    _, run, stdout = optimize_run
+    line = "re-evaluated as `jaxcath sweep` would: "
+    assert line in stdout and line in (run / "config.toml").read_text().splitlines()[0]
+    man = json.loads((run / "manifest.json").read_text())
+    assert man["re_evaluation"].startswith(line) and "fit.polish_iterations=2" in man["re_evaluation"]
+    assert man["optimisation_fit"] == {"distance": "segment", "polish_iterations": 0}
+    cfg = load_config(run / "config.toml", [])  # the user's config: the defaults, polish included
+    assert cfg.fit.polish_iterations == load_config(None, []).fit.polish_iterations > 0
+    with open(run / "optimized.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    want = {}
+    for r in rows:
+        assert "as `jaxcath sweep` gives them" in r["note"]
+        want[r["name"]] = (r["d_p"], r["theta_rad"])
+        want[r["grid_name"]] = (r["grid_d_p"], r["grid_theta_rad"])
+    assert len(want) >= 2
+    # each design swept alone, as `jaxcath sweep` runs it (study.sweep.run_sweep after the CLI's
+    # runtime.setup: its XLA flags; this process has JAX's defaults), in one subprocess
+    script = (
+        "import dataclasses, json, sys\n"
+        "from jaxcath import runtime\n"
+        "runtime.setup()\n"
+        "from jaxcath.config import load_config\n"
+        "from jaxcath.study.sweep import run_sweep\n"
+        "cfg = load_config(sys.argv[1], ['output.progress=false'])\n"
+        "out = {}\n"
+        "for n in sys.argv[2:]:\n"
+        "    s = run_sweep(dataclasses.replace(cfg, design=dataclasses.replace(cfg.design, only=n))).scores\n"
+        "    out[n] = [float(s.d_p[0]), float(s.theta[0])]\n"
+        "print(json.dumps(out))\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-W", "ignore", "-c", script, str(run / "config.toml"), *want],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    swept = json.loads(proc.stdout.strip().splitlines()[-1])
+    for name, (d_p, theta) in want.items():
+        assert float(d_p) == pytest.approx(swept[name][0], rel=1e-4, abs=1e-4), name
+        assert float(theta) == pytest.approx(swept[name][1], rel=1e-4, abs=1e-4), name
+
+
+def test_re_evaluation_line_names_both_fits():
+    import dataclasses
+
+    from jaxcath.study.optimize import re_evaluation_line
+
+    cfg = load_config(None, [])
+    line = re_evaluation_line(cfg, dataclasses.replace(cfg.fit, polish_iterations=0))
+    assert line.startswith("re-evaluated as `jaxcath sweep` would: fit.distance=segment fit.polish_iterations=2")
+    assert f"penetration.distance={cfg.penetration.distance}" in line
+    assert line.endswith("; the optimisation's fits: fit.polish_iterations=0")
+    assert "optimisation" not in re_evaluation_line(cfg)
+
+
+def test_refit_every_is_gone(tmp_path):
+    """``optimize.refit_every`` was documented and never read: an override of it is refused with
+    the reason; a file that has it (every earlier run folder's config.toml) loads, with a warning."""
+    from jaxcath.errors import JaxcathError
+
+    with pytest.raises(JaxcathError, match="optimize.refit_every' .removed: it was never read"):
+        load_config(None, ["optimize.refit_every=5"])
+    old = tmp_path / "old.toml"
+    old.write_text("[optimize]\nrefit_every = 5\nsteps = 7\n")
+    with pytest.warns(FutureWarning, match="'optimize.refit_every' ignored .removed"):
+        assert load_config(old, []).optimize.steps == 7

@@ -1,6 +1,7 @@
 """Loading a configuration: TOML files, dotted ``key=value`` overrides, and writing it back.
 
-Unknown keys are rejected with the nearest valid name; every leaf value is checked against its
+Unknown keys are rejected with the nearest valid name (a removed key read from a file, such as
+an earlier run folder's ``config.toml``, is ignored with a warning); every leaf value is checked against its
 annotated type (bool, int, float, str or a ``Literal`` choice), then every table's ranges.
 """
 
@@ -12,6 +13,7 @@ import math
 import re
 import tomllib
 import typing
+import warnings
 from pathlib import Path
 
 from ..errors import JaxcathError
@@ -27,11 +29,16 @@ __all__ = ["load_config", "parse_overrides", "to_toml"]
 
 #: Keys of earlier versions, and what replaced them.
 _RENAMED = {"aorta.source": "aorta.mesh"}
+#: Keys of earlier versions that were removed, and why: an override gets this in its error, a
+#: file (an earlier run folder's config.toml) is read without it and warned about.
+_REMOVED = {"optimize.refit_every": "removed: it was never read; every optimisation step re-solves the fit"}
 
 
 def _nearest(key: str, options: typing.Iterable[str]) -> str:
     if key in _RENAMED:
         return f" (did you mean '{_RENAMED[key]}'?)"
+    if key in _REMOVED:
+        return f" ({_REMOVED[key]})"
     match = difflib.get_close_matches(key, list(options), n=1, cutoff=0.4)
     return f" (did you mean '{match[0]}'?)" if match else ""
 
@@ -103,6 +110,9 @@ def _build(cls: type[_D], data: dict, prefix: str, base: _D | None = None) -> _D
     """Build dataclass ``cls`` from nested ``data``, starting from ``base`` (or defaults)."""
     hints = typing.get_type_hints(cls)
     names = [f.name for f in dataclasses.fields(cls)]
+    for key in [k for k in data if f"{prefix}{k}" in _REMOVED]:
+        warnings.warn(f"config key '{prefix}{key}' ignored ({_REMOVED[prefix + key]})", FutureWarning, stacklevel=2)
+        data = {k: v for k, v in data.items() if k != key}
     for key in data:
         if key not in names:
             full = f"{prefix}{key}"

@@ -377,18 +377,18 @@ class OptimizeConfig:
     """``jaxcath optimize``: actuator lengths optimised continuously per topology.
 
     ``steps`` projected Adam steps (optax) of ``learning_rate`` mm scale from ``starts`` starts
-    per topology; the fit is re-solved (warm-started) every ``refit_every`` steps and followed
-    by implicit differentiation in between. While optimising, the penetration is the smooth
+    per topology; every step re-solves the fit and differentiates through it (implicit
+    differentiation). While optimising, the penetration is the smooth
     surrogate ``softplus(sharpness * sdf)^2 / sharpness^2`` and theta a smooth maximum
     (``smooth_max``, the LogSumExp temperature in units of theta) and the catheter mesh is
-    the coarser ``mesh_resolution_mm`` (the exact re-evaluation uses ``design.mesh_resolution_mm``).
+    the coarser ``mesh_resolution_mm`` (the re-evaluation is ``jaxcath sweep``'s, with
+    ``design.mesh_resolution_mm`` and the configured fit).
     With several patients, ``aggregate`` is ``worst`` (a smooth maximum over patients) or ``mean``.
     """
 
     steps: int = 30
     learning_rate: float = 2.0
     starts: int = 3
-    refit_every: int = 5
     sharpness: float = 4.0
     smooth_max: float = 0.02
     mesh_resolution_mm: float = 2.2
@@ -397,7 +397,6 @@ class OptimizeConfig:
     def _check(self, key: str) -> None:
         _int_range(f"{key}.steps", self.steps, 1, 10_000)
         _int_range(f"{key}.starts", self.starts, 1, 64)
-        _int_range(f"{key}.refit_every", self.refit_every, 1, 10_000)
         for name in ("learning_rate", "sharpness", "smooth_max"):
             _positive(f"{key}.{name}", getattr(self, name))
         _in_range(f"{key}.mesh_resolution_mm", self.mesh_resolution_mm, 0.2, 10.0)
