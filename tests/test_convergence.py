@@ -1,6 +1,8 @@
 """Convergence of the fit (issue 24): the active set on eq. (8)'s bound, the finish stage's
 warm-started, compacted re-runs, and hard problems of the default study that must converge."""
 
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -63,3 +65,62 @@ def test_status_causes_count_bounds_and_hinges():
     assert causes.hinge_active.tolist() == [False, True]
     line = causes.describe(np.array([CONVERGED, ITERATION_LIMIT]))
     assert line.startswith("1 converged (1 on a curvature bound), 1 iteration limit (1 at eq. (6))")
+
+
+HARD = "mvmif-40-20,mmvif-30-10,mvmif-20-10,mvif-60"  # iteration-limit problems before issue 24
+
+
+@pytest.fixture(scope="module")
+def hard_fits():
+    """The hard configurations' problems of the default study with an active curvature bound
+    (``design.delta_mm=80``: R_min grows, so many actuators end on it), fitted with the defaults
+    and, for reference, with 20 x 6 steps and 6 polish steps."""
+    from jaxcath import load_config
+    from jaxcath.study.fitting import fit_problems
+    from jaxcath.study.stages import build_problems, make_solver
+    from jaxcath.study.sweep import load_aorta
+
+    cfg = load_config(None, [f"design.only={HARD}", "design.delta_mm=80", "output.progress=false"])
+    problems = build_problems(cfg, [load_aorta(cfg)])
+    solver = make_solver(cfg, problems)
+    fits = fit_problems(cfg, problems, solver)
+    full = dataclasses.replace(
+        cfg, fit=dataclasses.replace(cfg.fit, iterations=20, outer_iterations=6, polish_iterations=6)
+    )
+    ref = fit_problems(full, problems, make_solver(full, problems))
+    return cfg, problems, solver, fits, ref
+
+
+@pytest.mark.slow
+def test_hard_problems_converge_on_and_off_the_bound(hard_fits):
+    """Every hard problem converges under the default counts, those on the bound included, and
+    ends at the objective of a run with 6x the steps (or better)."""
+    cfg, problems, _, fits, ref = hard_fits
+    b = fits.best
+    km = problems.batch.kappa_max[problems.c]
+    causes = StatusCauses.of(b.w, km, b.constraint, b.multiplier, cfg.fit.constraint_tol)
+    assert causes.on_bound.sum() >= 20  # the set really has problems on the bound
+    assert np.mean(b.status == CONVERGED) >= 0.99, causes.describe(b.status)
+    assert np.all(b.status != ITERATION_LIMIT) or np.mean(b.status == ITERATION_LIMIT) <= 0.01
+    ratio = np.asarray(b.objective, float) / np.maximum(np.asarray(ref.best.objective, float), 1e-9)
+    assert np.median(ratio) <= 1 + 1e-5
+    assert np.mean(ratio <= 1 + 1e-3) >= 0.98  # the rest: another, nearly equal local minimum
+
+
+@pytest.mark.slow
+def test_warm_start_from_a_solution_stays_there(hard_fits):
+    """The finish warm-started from converged solutions (their q, w and multiplier) returns
+    them: never a worse objective, the same to 1e-5 for most; a few move on by up to ~1e-3
+    (converged means a predicted decrease under fit.ftol = 1e-4 on the current set of nearest
+    vertices; a step that changes the set can find a little more)."""
+    from jaxcath.study.fitting import Fits, finish
+
+    cfg, problems, solver, fits, _ = hard_fits
+    again = finish(cfg, problems, solver, Fits(fits.best, fits.lane_status[:0], fits.lane_patient[:0]))
+    a, b = fits.best, again.best
+    conv = a.status == CONVERGED
+    rel = np.abs(np.asarray(b.objective, float) / np.asarray(a.objective, float) - 1)
+    print("warm restart: relative objective change p50/p90/p99/max", np.percentile(rel[conv], [50, 90, 99, 100]))
+    assert np.all(np.asarray(b.objective, float) <= np.asarray(a.objective, float) * (1 + 1e-6))
+    assert np.median(rel[conv]) <= 1e-6 and np.percentile(rel[conv], 90) <= 1e-4 and rel[conv].max() <= 1e-2
+    assert np.mean(b.status[conv] == CONVERGED) >= 0.99
