@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxcath.fit.loop import active_set_system
+from jaxcath.fit.loop import active_set_system, radial
 from jaxcath.fit.solution import CONVERGED, ITERATION_LIMIT, StatusCauses
 
 
@@ -19,7 +19,8 @@ def _spd(rng, n):
 @pytest.mark.parametrize("outward", [True, False])
 def test_active_set_step_is_the_tangent_space_solve(outward):
     """An actuator on its rim with an outward gradient: the step solves the system reduced to
-    the rim's tangent space (a numpy twin with an explicit basis Z); inward: the full system."""
+    the rim's tangent space, with the rim's curvature along its tangent (a numpy twin with an
+    explicit basis Z); inward: the full system."""
     rng = np.random.default_rng(0)
     K, nd = 2, 7
     A, g = _spd(rng, nd), rng.normal(size=nd)
@@ -28,13 +29,18 @@ def test_active_set_step_is_the_tangent_space_solve(outward):
     n0 = w[0] / np.linalg.norm(w[0])
     # make the gradient's radial part outward (g . w < 0: descent increases |w|) or inward
     g[3:5] = g[3:5] - n0 * (g[3:5] @ n0) + (-1.0 if outward else 1.0) * n0
-    Ar, gr = active_set_system(jnp.asarray(A), jnp.asarray(g), jnp.asarray(w), jnp.asarray(rim))
+    active = rim & (np.asarray(radial(jnp.asarray(g), jnp.asarray(w))) < 0)  # the gradient test
+    assert active.tolist() == [outward, False]
+    Ar, gr = active_set_system(jnp.asarray(A), jnp.asarray(g), jnp.asarray(w), jnp.asarray(active))
     delta = np.linalg.solve(np.asarray(Ar), -np.asarray(gr))
     if outward:
         v = np.zeros(nd)
         v[3:5] = n0
         Z = np.linalg.svd(np.eye(nd) - np.outer(v, v))[0][:, : nd - 1]  # basis of v's complement
-        ref = Z @ np.linalg.solve(Z.T @ A @ Z, -Z.T @ g)
+        t = np.zeros(nd)
+        t[3:5] = [-n0[1], n0[0]]
+        c = -(g @ v) / np.linalg.norm(w[0])  # the rim's curvature under the outward pull
+        ref = Z @ np.linalg.solve(Z.T @ (A + c * np.outer(t, t)) @ Z, -Z.T @ g)
         assert abs(delta @ v) < 1e-12
     else:
         ref = np.linalg.solve(A, -g)

@@ -9,11 +9,11 @@ compiled program:
   (:func:`~jaxcath.catheter.kinematics.quat_retract`), so it never leaves the unit sphere;
 * (8) and (9): each actuator's bending vector ``w = (cos eta, sin eta) / R`` is projected onto
   the disk ``|w| <= 1 / R_min`` after every step; eta is its angle, so (9) holds by
-  construction. An actuator on the rim whose gradient points outwards is in the active set:
-  the step is solved in the tangent space of the rim (its radial component removed from the
-  system, :func:`active_set_system`), so the predicted decrease, and with it the convergence
-  test, is that of the step actually taken (clipping an outward step, as before, left the
-  test measuring a decrease the projection then removed: on-bound fits never converged);
+  construction. An actuator on the rim whose gradient, or whose free step, points outwards is
+  in the active set: the step is solved in the tangent space of the rim (its radial component
+  removed from the system, :func:`active_set_system`), so the predicted decrease of the step
+  taken, and with it the convergence test, is right (clipping an outward step, as before, left
+  the test measuring a decrease the projection then removed: on-bound fits never converged);
 * (6): ``T(z) u0 . (q_{j+1} - q_j) >= 0`` through an augmented-Lagrangian term (multiplier
   ``lam``, penalty ``rho``), updated between rounds.
 
@@ -43,7 +43,7 @@ import jax.numpy as jnp
 
 from .solution import FitOptions, LaneResult, SolverState, status_code
 
-__all__ = ["SolverOps", "active_set_system", "penalty", "solve"]
+__all__ = ["SolverOps", "active_set_system", "radial", "penalty", "solve"]
 
 
 class SolverOps(NamedTuple):
@@ -101,15 +101,24 @@ def penalty(cval: jax.Array, lam: jax.Array, rho: jax.Array) -> jax.Array:
     return 0.5 * rho * jnp.maximum(0.0, lam / rho - cval) ** 2
 
 
-def active_set_system(A: jax.Array, g: jax.Array, w: jax.Array, rim: jax.Array) -> tuple[jax.Array, jax.Array]:
+def radial(x: jax.Array, w: jax.Array) -> jax.Array:
+    """(K, *L): the radial part ``x_k . w_k`` of each actuator's block of a step-space vector x
+    (nd, *L) (a gradient, a step), against its bending vector w (K, 2, *L); > 0 points out of
+    eq. (8)'s disk."""
+    K = w.shape[0]
+    return jnp.stack([jnp.sum(x[3 + 2 * k : 5 + 2 * k] * w[k], axis=0) for k in range(K)])
+
+
+def active_set_system(A: jax.Array, g: jax.Array, w: jax.Array, active: jax.Array) -> tuple[jax.Array, jax.Array]:
     """The damped system restricted to the tangent space of eq. (8)'s active bounds.
 
-    Actuator k is active where it is on the rim (``rim``) and the gradient points outwards
-    (``g_k . w_k < 0``: a descent step would leave the disk). For each active k, with ``v`` its
-    unit radial direction in the step's coordinates, the system becomes
-    ``P A P + a v v^T`` and ``P g`` (``P = I - v v^T``, ``a`` the largest diagonal entry, to
-    keep the scale): block-diagonal in (v, v-perp), so the step has no radial component and
-    its Gauss-Newton predicted decrease is that of the step the projection keeps. The radial
+    For each active actuator k (on the rim of its disk, where a step would leave it), with
+    ``v`` its unit radial direction in the step's coordinates, the system becomes
+    ``P A P + a v v^T + c t t^T`` and ``P g`` (``P = I - v v^T``, ``a`` the largest diagonal
+    entry, to keep the scale; ``t`` the rim's tangent and ``c = -g_v / |w_k|`` the curvature the
+    rim adds along it): block-diagonal in (v, v-perp), so the step has no radial component, and
+    it is Newton's step on the circle (the Riemannian Hessian's extra term ``c``), whose
+    predicted decrease is that of the step the projection back onto the rim keeps. The radial
     directions of different actuators are orthogonal, so applying them one after another is
     the joint projection.
 
@@ -121,8 +130,9 @@ def active_set_system(A: jax.Array, g: jax.Array, w: jax.Array, rim: jax.Array) 
         Gradient ``J^T r``.
     w : (K, 2, *L) float, 1/mm
         Current bending vectors (inside or on the disk).
-    rim : (K, *L) bool
-        Actuators on the rim (:attr:`SolverOps.on_rim`).
+    active : (K, *L) bool
+        The active actuators (:func:`solve` picks them: on the rim, and the gradient or the
+        free step pointing outwards).
 
     Returns
     -------
@@ -133,14 +143,19 @@ def active_set_system(A: jax.Array, g: jax.Array, w: jax.Array, rim: jax.Array) 
     scale = jnp.max(jnp.diagonal(A, axis1=0, axis2=1).T, axis=0)
     norm = jnp.sqrt(jnp.sum(w * w, axis=1))  # (K, *L)
     for k in range(K):  # K is static and small
-        gk = g[3 + 2 * k : 5 + 2 * k]
-        active = rim[k] & (jnp.sum(gk * w[k], axis=0) < 0)
-        u = jnp.where(active, 1.0, 0.0) * w[k] / jnp.maximum(norm[k], 1e-30)  # (2, *L)
+        u = jnp.where(active[k], 1.0, 0.0) * w[k] / jnp.maximum(norm[k], 1e-30)  # (2, *L)
         v = jnp.zeros_like(g).at[3 + 2 * k : 5 + 2 * k].set(u)  # (nd, *L); zero where inactive
+        t = jnp.zeros_like(g).at[3 + 2 * k].set(-u[1]).at[4 + 2 * k].set(u[0])  # the rim's tangent
+        gv = jnp.sum(v * g, axis=0)  # < 0 where active: the gradient's outward pull
         Av = jnp.sum(A * v[None], axis=1)  # (nd, *L), A symmetric
         vAv = jnp.sum(v * Av, axis=0)
         A = A - v[:, None] * Av[None] - Av[:, None] * v[None] + (vAv + scale) * v[:, None] * v[None]
-        g = g - v * jnp.sum(v * g, axis=0)
+        # the rim's curvature: moving s along the circle of radius |w| pulls w in by s^2/(2|w|),
+        # against the gradient's outward pull, so f changes by -g_v s^2 / (2|w|) besides the
+        # model's; with it the step is Newton's on the circle, not a tangent step to be clipped
+        curv = jnp.maximum(0.0, -gv) / jnp.maximum(norm[k], 1e-30)
+        A = A + curv * t[:, None] * t[None]
+        g = g - v * gv
     return A, g
 
 
@@ -192,8 +207,18 @@ def solve(
         floor = 1e-6 * jnp.max(dg, axis=0) + 1e-12
         eye = jnp.eye(nd, dtype=dtype)[(slice(None), slice(None)) + (None,) * len(lanes)]
         A = H + eye * (st.mu * (dg + floor) + floor)[:, None]
-        Ar, gr = active_set_system(A, g, st.w, ops.on_rim(st.w))
-        delta = ops.solve(Ar, -gr)
+        # the active set: actuators on the rim whose gradient points outwards, then also those
+        # whose step (coupled through A to the others) would still leave the disk; a bound the
+        # step only grazed would otherwise be clipped, and the step's decrease be mispredicted
+        rim = ops.on_rim(st.w)
+        active = rim & (radial(g, st.w) < 0)
+
+        def step(active):
+            Ar, gr = active_set_system(A, g, st.w, active)
+            return ops.solve(Ar, -gr)
+
+        delta = step(active)
+        delta = step(active | (rim & (radial(delta, st.w) > 0)))
         q_new = ops.rotate(st.q, delta[:3])
         w_new = ops.project(st.w + delta[3:].reshape(st.w.shape))
         # Gauss-Newton predicted decrease, relative, of the step actually taken (after the
