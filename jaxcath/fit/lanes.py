@@ -161,13 +161,10 @@ def normal_equations(lanes: Problem, q, w, corr, lam, rho, segment: bool):
         s = ((t > 0) & (t < 1)).astype(n2.dtype) / n2
         r1, ab, s = jax.lax.optimization_barrier((p - proj, ab, s))
         u = jax.lax.optimization_barrier(jnp.sum(ab[None] * Jp, axis=1))  # (nd, P, B)
-        ws, abr = wp2 * s, jnp.sum(ab * r1, axis=0)
-        H1 = {(i, j): _sum(wp2 * _dot3(Jp[i], Jp[j]) - ws * u[i] * u[j]) for i in range(nd) for j in range(i, nd)}
-        g1 = [_sum(wp2 * _dot3(Jp[i], r1) - ws * abr * u[i]) for i in range(nd)]
+        H1, g1 = gram(wp2, Jp, r1, wp2 * s, u, jnp.sum(ab * r1, axis=0))
     else:
         r1 = jax.lax.optimization_barrier(p - a)
-        H1 = {(i, j): _sum(wp2 * _dot3(Jp[i], Jp[j])) for i in range(nd) for j in range(i, nd)}
-        g1 = [_sum(wp2 * _dot3(Jp[i], r1)) for i in range(nd)]
+        H1, g1 = gram(wp2, Jp, r1)
 
     # window -> catheter: r2 = x - proj(x) onto the catheter segment [pa, pb]
     h = corr[1]
@@ -189,8 +186,7 @@ def normal_equations(lanes: Problem, q, w, corr, lam, rho, segment: bool):
     else:
         e, J2 = x - pa, -Ja
     r2, J2 = jax.lax.optimization_barrier((e, J2))
-    H2 = {(i, j): _sum(wq2 * _dot3(J2[i], J2[j])) for i in range(nd) for j in range(i, nd)}
-    g2 = [_sum(wq2 * _dot3(J2[i], r2)) for i in range(nd)]
+    H2, g2 = gram(wq2, J2, r2)
 
     # eq. (6) term: a body rotation delta changes u0 . d by delta . (e1 x R^T d); c = (R^T d)_0
     v = jnp.sum(lc.quat_matrix(q) * lanes.direction[:, None], axis=0)  # R^T d
@@ -200,9 +196,8 @@ def normal_equations(lanes: Problem, q, w, corr, lam, rho, segment: bool):
     zero = jnp.zeros_like(c)
     j3 = jnp.where(active, -jnp.sqrt(rho / 2), 0.0) * jnp.stack([zero, -v[2], v[1]] + [zero] * (nd - 3))
 
-    entry = lambda i, j: H1[min(i, j), max(i, j)] + H2[min(i, j), max(i, j)]
-    H = jnp.stack([jnp.stack([entry(i, j) for j in range(nd)]) for i in range(nd)]) + j3[:, None] * j3[None]
-    g = jnp.stack(g1) + jnp.stack(g2) + j3 * r3
+    H = H1 + H2 + j3[:, None] * j3[None]
+    g = g1 + g2 + j3 * r3
     f = _sum(wp2 * _dot3(r1, r1)) + _sum(wq2 * _dot3(r2, r2)) + r3 * r3
     return H, g, f
 
@@ -213,10 +208,31 @@ def _dot3(a: jax.Array, b: jax.Array) -> jax.Array:
 
 
 def _sum(x: jax.Array) -> jax.Array:
-    """Sum (B,) over the points of (m, B): one reduction per entry of ``J^T J`` and ``J^T r``
-    (an entry per reduction was about 5x faster on XLA:CPU than one reduction over an
-    (nd, nd, 3, m, B) product)."""
+    """Sum (B,) over the points of (m, B)."""
     return jnp.sum(x, axis=0)
+
+
+def gram(wt, J, r, ws=None, u=None, ur=None):
+    """Weighted Gram matrix and right-hand side of 3-vector residual rows, lane by lane.
+
+    ``H_ij = sum_m wt (J_i . J_j) - ws u_i u_j`` (nd, nd, B) and ``g_i = sum_m wt (J_i . r)
+    - ws ur u_i`` (nd, B), for weights wt (m, B), rows J (nd, 3, m, B), residuals r (3, m, B)
+    and an optional scalar channel subtracted: weights ws (m, B), rows u (nd, m, B), residual
+    ur (m, B).
+
+    One reduction per upper-triangle entry (an entry per reduction was about 5x faster on
+    XLA:CPU than one reduction over an (nd, nd, 3, m, B) product; other forms:
+    ``benchmarks/compile_time.py --variants``).
+    """
+    nd = J.shape[0]
+    if u is None:
+        upper = {(i, j): _sum(wt * _dot3(J[i], J[j])) for i in range(nd) for j in range(i, nd)}
+        g = [_sum(wt * _dot3(J[i], r)) for i in range(nd)]
+    else:
+        upper = {(i, j): _sum(wt * _dot3(J[i], J[j]) - ws * u[i] * u[j]) for i in range(nd) for j in range(i, nd)}
+        g = [_sum(wt * _dot3(J[i], r) - ws * ur * u[i]) for i in range(nd)]
+    H = jnp.stack([jnp.stack([upper[min(i, j), max(i, j)] for j in range(nd)]) for i in range(nd)])
+    return H, jnp.stack(g)
 
 
 def cholesky_solve(A: jax.Array, b: jax.Array) -> jax.Array:
