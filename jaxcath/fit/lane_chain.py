@@ -106,14 +106,16 @@ def select(chain: Chain, x: jax.Array) -> jax.Array:
 def frames(R0: jax.Array, t0: jax.Array, chain: Chain, pw: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Frames (3, 3, NP, B) and origins (3, NP, B) mm at the proximal end of every part, from
     the proximal frame R0 (3, 3, B), its origin t0 (3, B) and part bending vectors pw (2, NP, B)."""
+    # every part's arc at once (one copy of the arc formulas in the program, not NP: a quarter
+    # of the chunk program's size), then only the composition unrolled (NP is static and small)
+    pos, rot = arc_position(chain.part_length, pw), arc_rotation(chain.part_length, pw)
     Rs, ts = [], []
     R, t = R0, t0
-    for k in range(chain.part_length.shape[0]):  # NP is static and small: unrolled
+    for k in range(chain.part_length.shape[0]):
         Rs.append(R)
         ts.append(t)
-        L, wk = chain.part_length[k], pw[:, k]
-        t = t + matvec(R, arc_position(L, wk))
-        R = matmul(R, arc_rotation(L, wk))
+        t = t + matvec(R, pos[:, k])
+        R = matmul(R, rot[:, :, k])
     return jnp.stack(Rs, axis=-2), jnp.stack(ts, axis=-2)
 
 
