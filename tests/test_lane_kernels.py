@@ -374,6 +374,27 @@ def test_normal_equations_and_cost_equal_reference(env, corr, segment):
         np.testing.assert_allclose(cost, jnp.sum(rr * rr, axis=1), rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.parametrize("segment", [True, False])
+def test_traced_mode_equals_static_mode(env, corr, segment):
+    """With the distance mode a traced flag (loop.solve's one step for the rounds and the
+    polish), correspondences, normal equations and cost equal the static mode's."""
+    lanes = env["lanes"]
+    qL, wL = jnp.asarray(env["q_fit"]).T, jnp.moveaxis(jnp.asarray(env["w_fit"]), 0, -1)
+    p, c = corr["fit"]["p"], corr["fit"]["lane"][segment]
+    lam, rho = jnp.full((B,), 5.0), jnp.asarray(10.0)
+
+    def kernels(seg):
+        return (
+            ls.correspondences(lanes, p, seg, keep_nearest=True),
+            ls.normal_equations(lanes, qL, wL, c, lam, rho, seg),
+            ls.cost(lanes, qL, wL, c, lam, rho, seg),
+        )
+
+    static, traced = jax.jit(lambda: kernels(segment))(), jax.jit(kernels)(jnp.asarray(segment))
+    for a, b in zip(jax.tree_util.tree_leaves(static), jax.tree_util.tree_leaves(traced), strict=True):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-12, atol=1e-12)
+
+
 # ----------------------------------------------------------------------------- 5. Cholesky
 
 

@@ -88,12 +88,18 @@ def segment_ends(curve: jax.Array, mask: jax.Array, g: jax.Array) -> tuple[jax.A
     return a, b
 
 
-def project(x: jax.Array, a: jax.Array, b: jax.Array):
+def project(x: jax.Array, a: jax.Array, b: jax.Array, segment=True):
     """Closest points on segments [a, b] to x, all (3, m, B); also t (m, B), b - a and
-    ``|b - a|^2 + 1e-12``."""
+    ``|b - a|^2 + 1e-12``.
+
+    ``segment`` may be a traced () bool: where it is False, t is 0, so the "closest point" is
+    the first end a, the nearest vertex (point-to-point, eq. (3) as written), exactly.
+    """
     ab = b - a
     n2 = jnp.sum(ab * ab, axis=0) + 1e-12
     t = jnp.clip(jnp.sum((x - a) * ab, axis=0) / n2, 0.0, 1.0)
+    if segment is not True:
+        t = jnp.where(segment, t, 0.0)
     return a + t * ab, t, ab, n2
 
 
@@ -105,14 +111,16 @@ def refine(x: jax.Array, curve: jax.Array, mask: jax.Array, near: jax.Array) -> 
     return jnp.where(dist(prev) < dist(near), prev, near)
 
 
-def correspondences(lanes: Problem, p: jax.Array, segment: bool, keep_nearest: bool = False):
+def correspondences(lanes: Problem, p: jax.Array, segment, keep_nearest: bool = False):
     """Frozen correspondences both ways: (P, B) segments of the window, (T, B) of the catheter
-    (with ``segment=False``, nearest vertices). ``keep_nearest`` appends the nearest vertices
-    to the segments (4 arrays): the point-to-point polish starts from them."""
+    (with ``segment=False``, nearest vertices; ``segment`` may be a traced () bool). ``keep_nearest``
+    appends the nearest vertices (4 arrays): the point-to-point polish starts from them."""
     a_p, a_q, _, _ = nearest(p, lanes.pmask, lanes.window, lanes.qmask)
-    if not segment:
-        return a_p, a_q
+    if segment is False:
+        return (a_p, a_q) * (2 if keep_nearest else 1)
     seg = refine(p, lanes.window, lanes.qmask, a_p), refine(lanes.window, p, lanes.pmask, a_q)
+    if segment is not True:
+        seg = jnp.where(segment, seg[0], a_p), jnp.where(segment, seg[1], a_q)
     return seg + (a_p, a_q) if keep_nearest else seg
 
 
@@ -121,14 +129,14 @@ def constraint(lanes: Problem, q: jax.Array) -> jax.Array:
     return jnp.sum(lc.quat_matrix(q)[:, 0] * lanes.direction, axis=0)
 
 
-def cost(lanes: Problem, q, w, corr, lam, rho, segment: bool) -> jax.Array:
+def cost(lanes: Problem, q, w, corr, lam, rho, segment) -> jax.Array:
     """The solver's objective (B,): eq. (4) with frozen correspondences plus the
-    augmented-Lagrangian term of eq. (6)."""
+    augmented-Lagrangian term of eq. (6). ``segment``: bool, or a traced () bool (:func:`project`)."""
     p = lc.points(q, lanes.origin, w, lanes.chain)
     a, b = segment_ends(lanes.window, lanes.qmask, corr[0])
-    r1 = p - (project(p, a, b)[0] if segment else a)
+    r1 = p - (project(p, a, b, segment)[0] if segment is not False else a)
     pa, pb = segment_ends(p, lanes.pmask, corr[1])
-    r2 = lanes.window - (project(lanes.window, pa, pb)[0] if segment else pa)
+    r2 = lanes.window - (project(lanes.window, pa, pb, segment)[0] if segment is not False else pa)
     wp2 = half_mean_weights(lanes.pmask, lanes.window.dtype) ** 2
     wq2 = half_mean_weights(lanes.qmask, lanes.window.dtype) ** 2
     return (
@@ -138,11 +146,12 @@ def cost(lanes: Problem, q, w, corr, lam, rho, segment: bool) -> jax.Array:
     )
 
 
-def normal_equations(lanes: Problem, q, w, corr, lam, rho, segment: bool):
+def normal_equations(lanes: Problem, q, w, corr, lam, rho, segment):
     """Gauss-Newton normal equations at (q, w): H (nd, nd, B), g (nd, B) and the cost (B,).
 
     The same model as :func:`cost`; ``H = J^T J`` and ``g = J^T r`` for the residuals of
-    :func:`~jaxcath.fit.residuals_and_jacobian`, assembled without forming J.
+    :func:`~jaxcath.fit.residuals_and_jacobian`, assembled without forming J. ``segment``: bool,
+    or a traced () bool: the point-to-segment terms with t = 0 (so s = 0) are point-to-point's.
     """
     p, Jp = lc.points_and_jacobian(q, lanes.origin, w, lanes.chain)  # (3, P, B), (nd, 3, P, B)
     # why (here and below): materialise once; XLA would otherwise recompute them (gathers,
@@ -156,8 +165,8 @@ def normal_equations(lanes: Problem, q, w, corr, lam, rho, segment: bool):
     # the segment (0 at a clipped end), so J1^T J1 = Jp^T Jp - s u u^T with u = ab . Jp: the
     # projected Jacobian is never formed
     a, b = segment_ends(lanes.window, lanes.qmask, corr[0])
-    if segment:
-        proj, t, ab, n2 = project(p, a, b)
+    if segment is not False:
+        proj, t, ab, n2 = project(p, a, b, segment)
         s = ((t > 0) & (t < 1)).astype(n2.dtype) / n2
         r1, ab, s = jax.lax.optimization_barrier((p - proj, ab, s))
         u = jax.lax.optimization_barrier(jnp.sum(ab[None] * Jp, axis=1))  # (nd, P, B)
@@ -169,15 +178,15 @@ def normal_equations(lanes: Problem, q, w, corr, lam, rho, segment: bool):
     # window -> catheter: r2 = x - proj(x) onto the catheter segment [pa, pb]
     h = corr[1]
     h1 = jnp.minimum(h + 1, p.shape[1] - 1)
-    hb = jnp.where(take(lanes.pmask, h1), h1, h) if segment else h
+    hb = jnp.where(take(lanes.pmask, h1), h1, h) if segment is not False else h
     stacked = jnp.concatenate([p[None], Jp]).reshape(3 * (nd + 1), *p.shape[1:])
     gh = gather(stacked, h)
     pa, Ja = gh[:3], gh[3:].reshape(nd, 3, *h.shape)
     x = lanes.window
-    if segment:
+    if segment is not False:
         ghb = gather(stacked, hb)
         pb, Jb = ghb[:3], ghb[3:].reshape(nd, 3, *h.shape)
-        proj, t, ab, n2 = project(x, pa, pb)
+        proj, t, ab, n2 = project(x, pa, pb, segment)
         s = ((t > 0) & (t < 1)).astype(n2.dtype) / n2
         e, t, ab, s = jax.lax.optimization_barrier((x - proj, t, ab, s))
         G = Ja + t * (Jb - Ja)
@@ -229,6 +238,7 @@ def gram(wt, J, r, ws=None, u=None, ur=None):
         upper = {(i, j): _sum(wt * _dot3(J[i], J[j])) for i in range(nd) for j in range(i, nd)}
         g = [_sum(wt * _dot3(J[i], r)) for i in range(nd)]
     else:
+        assert ws is not None and ur is not None, "gram: the scalar channel needs ws, u and ur"
         upper = {(i, j): _sum(wt * _dot3(J[i], J[j]) - ws * u[i] * u[j]) for i in range(nd) for j in range(i, nd)}
         g = [_sum(wt * _dot3(J[i], r) - ws * ur * u[i]) for i in range(nd)]
     H = jnp.stack([jnp.stack([upper[min(i, j), max(i, j)] for j in range(nd)]) for i in range(nd)])
@@ -273,15 +283,16 @@ def point_objective(lanes: Problem, q: jax.Array, w: jax.Array) -> jax.Array:
 def lane_ops(lanes: Problem, opts: FitOptions) -> SolverOps:
     """The lane-minor layout's :class:`~jaxcath.fit.loop.SolverOps` for B problems (``L = (B,)``).
 
-    With the polish on, a point-to-segment trial also keeps its nearest vertices in ``corr``
-    (4 arrays instead of 2: :func:`correspondences`' ``keep_nearest``), so the polish starts
-    without another nearest-vertex pass.
+    With the polish on, a trial also keeps its nearest vertices in ``corr`` (4 arrays instead
+    of 2: :func:`correspondences`' ``keep_nearest``), so the polish starts without another
+    nearest-vertex pass, and the rounds' and the polish's steps carry the same structure
+    (the mode is then a traced flag of one step: :func:`~jaxcath.fit.loop.solve`).
     """
     keep = bool(opts.polish_iterations) and opts.segment
 
     def trial(q, w, lam, rho, seg):
         p = lc.points(q, lanes.origin, w, lanes.chain)
-        corr = correspondences(lanes, p, seg, keep_nearest=keep and seg)
+        corr = correspondences(lanes, p, seg, keep_nearest=keep)
         return corr, cost(lanes, q, w, corr[:2], lam, rho, seg)
 
     return SolverOps(
@@ -292,7 +303,7 @@ def lane_ops(lanes: Problem, opts: FitOptions) -> SolverOps:
         trial=trial,
         cost=lambda q, w, corr, lam, rho, seg: cost(lanes, q, w, corr[:2], lam, rho, seg),
         constraint=lambda q: constraint(lanes, q),
-        nearest=lambda q, w, corr: corr[2:],
+        nearest=lambda q, w, corr: corr[2:] * 2,
         point_objective=lambda q, w: point_objective(lanes, q, w),
     )
 

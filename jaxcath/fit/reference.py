@@ -102,19 +102,34 @@ def residuals_and_jacobian(pb: Problem, q, w, corr, lam, rho, segment: bool):
     return r, J
 
 
+def by_mode(f, segment):
+    """``f(segment)`` for a static mode (bool); for a traced () bool (the loop's rounds and
+    polish share one step) both modes, selected: the plain way, for the reference."""
+    if isinstance(segment, bool):
+        return f(segment)
+    return jax.tree_util.tree_map(lambda x, y: jnp.where(segment, x, y), f(True), f(False))
+
+
 def problem_ops(pb: Problem) -> SolverOps:
     """The per-problem layout's :class:`~jaxcath.fit.loop.SolverOps` (no lane axis, ``L = ()``)."""
 
     def normal_equations(q, w, corr, lam, rho, seg):
-        r, J = residuals_and_jacobian(pb, q, w, corr, lam, rho, seg)
-        return J.T @ J, J.T @ r
+        def one(s):
+            r, J = residuals_and_jacobian(pb, q, w, corr, lam, rho, s)
+            return J.T @ J, J.T @ r
+
+        return by_mode(one, seg)
 
     def cost(q, w, corr, lam, rho, seg):
-        r, _, _ = problem_residuals(pb, q, w, corr, lam, rho, seg)
-        return jnp.sum(r * r)
+        def one(s):
+            r, _, _ = problem_residuals(pb, q, w, corr, lam, rho, s)
+            return jnp.sum(r * r)
+
+        return by_mode(one, seg)
 
     def trial(q, w, lam, rho, seg):
-        corr = problem_correspondences(pb, problem_points(pb, q, w), seg)
+        p = problem_points(pb, q, w)
+        corr = by_mode(lambda s: problem_correspondences(pb, p, s), seg)
         return corr, cost(q, w, corr, lam, rho, seg)
 
     return SolverOps(
