@@ -33,7 +33,7 @@ os.environ["JAXCATH_CACHE_DIR"] = ""  # no persistent cache: cold compiles
 import jax
 import jax.numpy as jnp
 import numpy as np
-from _common import best_of, print_header
+from _common import ROOT, best_of, print_header
 
 import jaxcath.runtime
 from jaxcath.config import load_config
@@ -41,7 +41,8 @@ from jaxcath.fit import lane_chain as lc
 from jaxcath.fit import lanes as ls
 from jaxcath.fit.problem import gather_lanes
 from jaxcath.fit.runner import chunk_program, solver_compiler_options
-from jaxcath.study.stages import build_problems, geometric_guesses
+from jaxcath.study.fitting import geometric_guesses
+from jaxcath.study.stages import build_problems
 from jaxcath.study.sweep import load_aorta
 
 jax.config.update("jax_enable_compilation_cache", False)
@@ -160,8 +161,25 @@ def frames_unrolled(R0, t0, chain, pw):
     return jnp.stack(Rs, axis=-2), jnp.stack(ts, axis=-2)
 
 
+def loop_at(rev: str):
+    """jaxcath.fit.loop's ``solve`` as of git revision ``rev`` (the method before a change)."""
+    import types
+
+    src = subprocess.run(
+        ["git", "-C", str(ROOT), "show", f"{rev}:jaxcath/fit/loop.py"], capture_output=True, text=True, check=True
+    ).stdout
+    mod = types.ModuleType(f"jaxcath.fit.loop_{rev}")
+    mod.__package__ = "jaxcath.fit"
+    exec(compile(src, f"loop.py@{rev}", "exec"), mod.__dict__)
+    return mod.solve
+
+
+#: before issue 24's one step: the polish traced its own copy of the LM step (static mode)
+TWO_STEPS = "95a1106"
+
 VARIANTS = {
     "current": {},
+    f"two steps (loop.py@{TWO_STEPS})": {"solve": lambda *a: loop_at(TWO_STEPS)(*a)},
     "gram=dot_general": {"gram": gram_dot},
     "gram=stacked": {"gram": gram_stacked},
     "solve=columns": {"cholesky_solve": chol_columns},
@@ -222,8 +240,19 @@ def chunk_args(cfg, problems, B: int, cls: int = 0):
         jnp.asarray(w0[rows, 0], dt),
         jnp.asarray(cfg.fit.iterations, jnp.int32),
         jnp.asarray(cfg.fit.outer_iterations, jnp.int32),
+        jnp.asarray(0, jnp.int32),  # the first pass: no polish (study.fitting.finish polishes)
+        jnp.zeros(B, dt),
     )
     return opts, args
+
+
+POLISH = 2  # the finish stage's first polish (fit.polish_iterations)
+
+
+def polish_args_of(args):
+    """The finish stage's call on the same lanes: no rounds, POLISH point-to-point steps."""
+    z = jnp.asarray(0, jnp.int32)
+    return (*args[:5], z, z, jnp.asarray(POLISH, jnp.int32), args[8])
 
 
 def measure(cfg, problems, B, cls=0, run=True):
@@ -237,12 +266,22 @@ def measure(cfg, problems, B, cls=0, run=True):
     compiled = lowered.compile()
     t2 = time.perf_counter()
     lines = len(compiled.as_text().splitlines())
-    us = best_of(lambda: compiled(*args), 5, warmup=1)[0] / B * 1e6 if run else float("nan")
+    us = run_us(compiled, args, B) if run else float("nan")
     return t1 - t0, t2 - t1, lines, flops_of(compiled) / B, us, compiled, args
 
 
+def run_us(compiled, args, B, n=5):
+    """Best-of-n us per lane of the first pass's call and of the polish's call on the same lanes."""
+    pol = polish_args_of(args)
+    return (
+        best_of(lambda: compiled(*args), n, warmup=1)[0] / B * 1e6,
+        best_of(lambda: compiled(*pol), n, warmup=1)[0] / B * 1e6,
+    )
+
+
 def executed_flops(cfg, problems, B) -> float:
-    """FLOPs per lane the default fit executes: its kernels' cost analyses times their counts."""
+    """FLOPs per lane the first pass's call executes: its kernels' cost analyses times their
+    counts (the active-set projection and the multiplier updates left out: small)."""
 
     opts, args = chunk_args(cfg, problems, B)
     data, c, j, q0, w0 = args[:5]
@@ -274,10 +313,9 @@ def executed_flops(cfg, problems, B) -> float:
     f_normal = {s: f_normal[s] - f_trial[s] for s in f_normal}  # its correspondences: a trial's
     f_solve = cost(ls.cholesky_solve, A, jnp.ones((nd, B), q.dtype))
     steps = cfg.fit.iterations * cfg.fit.outer_iterations
-    pol = cfg.fit.polish_iterations
     seg = opts.segment
-    per_step = {s: f_normal[s] + f_solve + f_trial[s] for s in (True, False)}
-    return gather_only + f_trial[seg] + steps * per_step[seg] + (pol * per_step[False] if seg else 0.0)
+    per_step = f_normal[seg] + f_solve + f_trial[seg]
+    return gather_only + f_trial[seg] + steps * per_step  # the first pass's call (no polish)
 
 
 def main(argv):
@@ -289,8 +327,7 @@ def main(argv):
     B = cfg.fit.chunk_size
     print(
         f"default study: {problems.n} problems, chunk {B} lanes, window {problems.window}, "
-        f"{problems.data.sample_s.shape[1]} catheter samples; fit {cfg.fit.iterations} x "
-        f"{cfg.fit.outer_iterations} + {cfg.fit.polish_iterations} polish steps; persistent cache off"
+        f"{problems.data.sample_s.shape[1]} catheter samples; persistent cache off"
     )
     pick = [a.split("=", 1)[1].split(",") for a in flags if a.startswith("--only=")]
     names = pick[0] if pick else list(VARIANTS) if "--variants" in flags else ["current"]
@@ -302,15 +339,25 @@ def main(argv):
     for _ in range(ROUNDS):
         for name in names:
             compiled, args = rows[name][5:]
-            runs[name].append(best_of(lambda: compiled(*args), 3, warmup=1)[0] / B * 1e6)
-    print(f"{'program':28s} {'lower s':>8s} {'XLA s':>7s} {'HLO lines':>10s} {'MFLOP/lane':>11s} {'us/lane':>8s}")
-    base = min(runs[names[0]])
+            runs[name].append(run_us(compiled, args, B, 3))
+    print(
+        f"{'program':30s} {'lower s':>8s} {'XLA s':>7s} {'HLO lines':>10s} {'MFLOP/lane':>11s} "
+        f"{'fit us/lane':>12s} {'polish us/lane':>15s}"
+    )
+    best = {name: [min(r[i] for r in runs[name]) for i in range(2)] for name in names}
     for name in names:
         lo, co, lines, fl = rows[name][:4]
-        us = min(runs[name])
-        print(f"{name:28s} {lo:8.2f} {co:7.2f} {lines:10d} {fl / 1e6:11.3f} {us:8.1f}  ({us / base:.3f}x)")
-    print(f"(us/lane: best of {ROUNDS} turns x 3 calls, the variants in turn; lower and XLA: one cold compile each)")
-    us = min(runs[names[0]])
+        (fit, pol), (b_fit, b_pol) = best[name], best[names[0]]
+        print(
+            f"{name:30s} {lo:8.2f} {co:7.2f} {lines:10d} {fl / 1e6:11.3f} "
+            f"{fit:6.1f} ({fit / b_fit:.3f}x) {pol:7.1f} ({pol / b_pol:.3f}x)"
+        )
+    print(
+        f"(fit: {cfg.fit.iterations} x {cfg.fit.outer_iterations} steps, no polish; polish: {POLISH} steps, the "
+        f"finish stage's call; best of {ROUNDS} turns x 3 calls, the variants in turn; lower and XLA: one cold "
+        "compile each)"
+    )
+    us = best[names[0]][0]
 
     ex = executed_flops(cfg, problems, B)
     print(f"executed FLOPs per lane (kernels x step counts): {ex / 1e6:.3f} M; {ex / us / 1e3:.2f} GFLOP/s on one call")
@@ -326,9 +373,10 @@ def main(argv):
         print(f"size classes of {len(pr3.configs)} configurations ({pr3.n} problems): {pr3.classes}")
         tot = 0.0
         for k in range(len(pr3.classes)):
-            lo, co, lines, fl, us, _, _ = measure(cfg3, pr3, B, k)
+            lo, co, lines, fl, (fit, pol), _, _ = measure(cfg3, pr3, B, k)
             tot += lo + co
-            print(f"{f'class {k} {pr3.classes[k]}':28s} {lo:8.2f} {co:7.2f} {lines:10d} {fl / 1e6:11.3f} {us:8.1f}")
+            name = f"class {k} {pr3.classes[k]}"
+            print(f"{name:30s} {lo:8.2f} {co:7.2f} {lines:10d} {fl / 1e6:11.3f} {fit:6.1f} {'':8s} {pol:7.1f}")
         print(f"three classes: {tot:.1f} s cold")
 
 
