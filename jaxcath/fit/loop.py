@@ -53,8 +53,9 @@ class SolverOps(NamedTuple):
     ``(B,)`` for B lanes, last (:mod:`~jaxcath.fit.lanes`). ``nd = 3 + 2K`` step components:
     the body rotation increment (rad), then the bending vectors ``w.reshape(2K)`` (1/mm).
     ``corr`` is the layout's frozen correspondences (a tuple of int arrays); ``lam`` (*L) is
-    eq. (6)'s multiplier, ``rho`` () its penalty, ``segment`` (static bool) the distance
-    (point-to-segment, else nearest vertex).
+    eq. (6)'s multiplier, ``rho`` () its penalty, ``segment`` the distance (point-to-segment,
+    else nearest vertex): a static bool, or in the step a traced () bool (rounds and polish
+    share it); with either, ``corr`` keeps one structure.
 
     Attributes
     ----------
@@ -186,7 +187,7 @@ def solve(
     has_polish = bool(opts.polish_iterations) and seg
     n_polish = opts.polish_iterations if polish is None else polish
 
-    def body(_, st: SolverState, seg=seg) -> SolverState:
+    def body(_, st: SolverState, seg) -> SolverState:
         H, g = ops.normal_equations(st.q, st.w, st.corr, st.lam, rho, seg)
         dg = jnp.diagonal(H, axis1=0, axis2=1).T  # (nd, *L)
         floor = 1e-6 * jnp.max(dg, axis=0) + 1e-12
@@ -208,13 +209,29 @@ def solve(
         mu = jnp.where(ok, jnp.maximum(st.mu / 3, 1e-9), jnp.minimum(st.mu * 4, 1e9))
         return st._replace(q=q, w=w, corr=corr, cost=f, mu=mu, pred=pred, accepted=st.accepted + ok.astype(jnp.int32))
 
-    def outer(_, st: SolverState) -> SolverState:
-        st = jax.lax.fori_loop(0, iterations, body, st)
+    def multiplier(st: SolverState) -> SolverState:
         cval = ops.constraint(st.q)
         lam_new = jnp.maximum(0.0, st.lam - rho * cval)
         # only eq. (6)'s term depends on the multiplier: update it rather than re-evaluate
         f = st.cost + penalty(cval, lam_new, rho) - penalty(cval, st.lam, rho)
         return st._replace(cost=f, lam=lam_new)
+
+    def start_polish(st: SolverState) -> SolverState:
+        # a few steps on eq. (4) point-to-point as written (nearest vertices at the
+        # point-to-segment optimum): the objective the paper (and SLSQP) minimises; the
+        # status comes from the last step, as without polish
+        pcorr = ops.nearest(st.q, st.w, st.corr)
+        return st._replace(corr=pcorr, cost=ops.cost(st.q, st.w, pcorr, st.lam, rho, False))
+
+    def outer(k, st: SolverState) -> SolverState:
+        if not has_polish:
+            return multiplier(jax.lax.fori_loop(0, iterations, lambda i, s_: body(i, s_, seg), st))
+        # pass k == rounds is the polish: the same step, its mode a traced flag (point-to-point
+        # is point-to-segment with t = 0), so the program holds one copy of the step
+        on = k < rounds
+        st = jax.lax.cond(on, lambda s_: s_, start_polish, st)
+        st = jax.lax.fori_loop(0, jnp.where(on, iterations, n_polish), lambda i, s_: body(i, s_, on), st)
+        return jax.lax.cond(on, multiplier, lambda s_: s_, st)
 
     lam = jnp.zeros(lanes, dtype) if lam0 is None else jnp.asarray(lam0, dtype)
     corr, f = ops.trial(q0, w0, lam, rho, seg)
@@ -228,14 +245,7 @@ def solve(
         jnp.full(lanes, jnp.inf, dtype),
         jnp.zeros(lanes, jnp.int32),
     )
-    st = jax.lax.fori_loop(0, rounds, outer, st)
-    if has_polish:
-        # a few steps on eq. (4) point-to-point as written (nearest vertices at the
-        # point-to-segment optimum): the objective the paper (and SLSQP) minimises; the
-        # status comes from the last step, as without polish
-        pcorr = ops.nearest(st.q, st.w, st.corr)
-        st = st._replace(corr=pcorr, cost=ops.cost(st.q, st.w, pcorr, st.lam, rho, False))
-        st = jax.lax.fori_loop(0, n_polish, lambda i, s_: body(i, s_, False), st)
+    st = jax.lax.fori_loop(0, rounds + 1 if has_polish else rounds, outer, st)
     q, w = st.q, st.w
     cval = ops.constraint(q)
     zero = jnp.zeros(lanes, dtype)
