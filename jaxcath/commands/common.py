@@ -96,11 +96,17 @@ def check_patients(patients: list[str]) -> None:
 def gradient_config(cfg, notes: list[str], converge: bool = True):
     """The config a gradient command fits with: the point-to-segment fit without the point-to-point
     polish (nearest-vertex correspondences make the solution a staircase in the design, whose
-    derivative is zero almost everywhere), enough iterations that the fits are stationary points
-    (the implicit derivative's assumption: with the default 2 x 2 steps, 2,890 of the default
-    sweep's 7,793 problems stop at the iteration limit; with 6 x 3, 14; ``converge=False`` keeps
-    the configured counts: ``optimize`` re-fits at every step and checks its answer exactly),
-    and JAX's float64."""
+    derivative is zero almost everywhere), the configured iteration counts, and JAX's float64.
+
+    The implicit derivative assumes stationary fits. The fit's finish stage
+    (:func:`~jaxcath.study.fitting.finish`: without a polish, ``fit.iterations`` more steps in
+    one more augmented-Lagrangian round, then twice as many for the problems still at the
+    iteration limit, up to ``fit.finish_passes`` times) converges them under the default counts
+    (docs/gradients.md: 0 of the default study's 7,793 problems at the limit), so they are no
+    longer raised. With ``converge`` (``sensitivity``), ``fit.finish_passes=0`` adds a note that
+    the fits may stop at the limit; ``optimize`` (``converge=False``) re-fits at every step and
+    checks its answer exactly.
+    """
     f = cfg.fit
     if f.distance != "segment" or f.polish_iterations:
         notes.append(
@@ -108,12 +114,10 @@ def gradient_config(cfg, notes: list[str], converge: bool = True):
             "(the point-to-point polish is piecewise constant in the design)"
         )
         f = dataclasses.replace(f, distance="segment", polish_iterations=0)
-    it, outer, nb = max(f.iterations, 6), max(f.outer_iterations, 3), max(f.neighbour_iterations, 3)
-    if converge and (it, outer, nb) != (f.iterations, f.outer_iterations, f.neighbour_iterations):
+    if converge and not f.finish_passes:
         notes.append(
-            f"fit.iterations={it} fit.outer_iterations={outer} fit.neighbour_iterations={nb}: the implicit "
-            "derivative needs converged fits"
+            "fit.finish_passes=0: problems may stop at the iteration limit, where the implicit derivative "
+            "(which assumes stationary fits) is not that of the fit"
         )
-        f = dataclasses.replace(f, iterations=it, outer_iterations=outer, neighbour_iterations=nb)
     jax.config.update("jax_enable_x64", True)
     return dataclasses.replace(cfg, fit=f)
