@@ -537,7 +537,7 @@ def test_cli_sensitivity_folder(cli_run):
     text = (folder / "sensitivity.csv").read_text()
     assert (
         text.splitlines()[0] == "name,parameter,value,unit,d_p,theta_rad,grad_d_p,grad_theta,grad_score,"
-        "elasticity_score"
+        "elasticity_score,theta_tie,grad_theta_first"
     )
     with open(folder / "sensitivity.csv") as fh:
         rows = list(csv.DictReader(fh))
@@ -550,8 +550,11 @@ def test_cli_sensitivity_folder(cli_run):
     assert len(by_name["mmvif-30-40"]) == 14
     for r in rows:
         assert r["unit"] == ("1" if r["parameter"].startswith("aorta.") else "mm")
-        for key in ("value", "d_p", "theta_rad", "grad_d_p", "grad_theta", "grad_score"):
+        for key in ("value", "d_p", "theta_rad", "grad_d_p", "grad_theta", "grad_score", "grad_theta_first"):
             assert np.isfinite(float(r[key])), r
+        assert r["theta_tie"] in ("0", "1")
+        if r["theta_tie"] == "0":
+            assert r["grad_theta_first"] == r["grad_theta"]
     # the primal is the sweep's: d_p and theta as in scores.csv
     with open(folder / "scores.csv") as fh:
         scores = {r["name"]: r for r in csv.DictReader(fh)}
@@ -567,6 +570,8 @@ def test_cli_sensitivity_folder(cli_run):
     assert man["parameters"][-2:] == ["aorta.scale", "aorta.radius_scale"]
     assert man["provenance"]["command"].startswith("jaxcath sensitivity") and man["provenance"]["inputs"] == {}
     assert set(man["files"]) == {"sensitivity.csv", "sensitivity.png", "scores.csv", "config.toml"}
+    assert man["theta_tie_rtol"] == pytest.approx(cfg.fit.ftol) and "midpoint" in man["theta_tie_gradient"]
+    assert man["theta_ties"] == sum(by_name[n][0]["theta_tie"] == "1" for n in NAMES)
     for name, digest in man["files"].items():
         assert hashlib.sha256((folder / name).read_bytes()).hexdigest() == digest, name
     assert (folder / "sensitivity.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -611,3 +616,35 @@ def test_theta_maximisers_are_the_first_maximum_of_each_configuration():
         r, kk = np.unravel_index(np.argmax(vals), vals.shape)
         np.testing.assert_equal(theta[ci], vals[r, kk])
         assert (at[ci], k[ci]) == (rows[r], kk)
+
+
+def test_theta_ties_relative_to_the_fit_tolerance():
+    """Terms within tie_rtol (fit.ftol) of theta with another derivative are a tie: grad_theta is
+    the per-parameter midpoint of the tied terms' derivatives, the first maximiser's elsewhere;
+    terms further away, and tied terms with the same derivative, are no tie."""
+    from jaxcath.config import FitConfig
+    from jaxcath.study.sensitivity import theta_gradient, theta_maximisers, tie_rtol
+
+    assert tie_rtol(FitConfig()) == FitConfig().ftol
+    assert tie_rtol(FitConfig(ftol=1e-12)) == 64 * np.finfo(np.float32).eps
+    assert tie_rtol(FitConfig(ftol=1e-16, dtype="float64")) == 64 * np.finfo(np.float64).eps
+    rtol = 1e-4
+    # configuration 0: a tie 3e-6 apart (relative), as mmvif-30-10's 4.9e-6 in issue 24; 1: the
+    # second term 1e-3 below, no tie; 2: two terms on the same bound (equal derivatives), no tie;
+    # 3: three tied terms, the midpoint per parameter
+    c = np.array([0, 0, 1, 1, 2, 2, 3, 3, 3])
+    bend = np.array([[1.645, 0], [1.645 * (1 - 3e-6), 0], [2.0, 0], [2.0 * (1 - 1e-3), 0], [1.2, 0], [1.2, 0]])
+    bend = np.concatenate([bend, [[1.0, 0.0], [0.0, 1.0 - 1e-5], [1.0 - 2e-5, 0.0]]])
+    jbend = np.zeros((9, 2, 2))
+    jbend[0, 0], jbend[1, 0] = [0.2, -1.0], [0.6, 1.0]
+    jbend[2, 0], jbend[3, 0] = [0.3, 0.1], [0.9, 0.0]
+    jbend[4, 0], jbend[5, 0] = [0.05, 0.0], [0.05, 0.0]
+    jbend[6, 0], jbend[7, 1], jbend[8, 0] = [1.0, 0.0], [0.0, 2.0], [3.0, -1.0]
+    theta, at, k = theta_maximisers(bend, c, 4)
+    grad, first, tie = theta_gradient(bend, jbend, c, theta, at, k, rtol)
+    np.testing.assert_array_equal(tie, [True, False, False, True])
+    np.testing.assert_allclose(first, [[0.2, -1.0], [0.3, 0.1], [0.05, 0.0], [1.0, 0.0]])
+    np.testing.assert_allclose(grad, [[0.4, 0.0], [0.3, 0.1], [0.05, 0.0], [1.5, 0.5]])
+    # the old absolute-looking 1e-6 missed configuration 0's tie
+    _, _, tie6 = theta_gradient(bend, jbend, c, theta, at, k, 1e-6)
+    assert not tie6[0]

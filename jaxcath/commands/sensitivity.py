@@ -38,12 +38,22 @@ SENSITIVITY_COLUMNS = [
     "grad_theta",
     "grad_score",
     "elasticity_score",
+    "theta_tie",
+    "grad_theta_first",
 ]
 
 
 def sensitivity_rows(sens) -> list[dict]:
-    """One row per configuration and parameter it has, configurations in the sweep's order."""
+    """One row per configuration and parameter it has, configurations in the sweep's order.
+
+    ``theta_tie`` is 1 where theta's maximum is tied between terms with different derivatives
+    (``grad_theta`` there is the midpoint of theta's one-sided derivatives, see
+    :mod:`jaxcath.study.sensitivity`), else 0; ``grad_theta_first`` is the first maximiser's
+    derivative (``grad_theta`` where there is no tie)."""
     rows = []
+    C = len(sens.names)
+    tie = np.zeros(C, bool) if sens.theta_tie is None else np.asarray(sens.theta_tie, bool)
+    first = sens.grad_theta if sens.grad_theta_first is None else sens.grad_theta_first
     for c, name in enumerate(sens.names):
         for k, par in enumerate(sens.parameters):
             if not sens.present[c, k]:
@@ -61,6 +71,8 @@ def sensitivity_rows(sens) -> list[dict]:
                     "grad_theta": f(sens.grad_theta[c, k]),
                     "grad_score": f(sens.grad_score[c, k]),
                     "elasticity_score": f(sens.elasticity_score[c, k]),
+                    "theta_tie": str(int(tie[c])),
+                    "grad_theta_first": f(first[c, k]),
                 }
             )
     return rows
@@ -96,6 +108,8 @@ def write_sensitivity(result, sens, folder: RunFolder, argv: list[str], notes: l
             "beta": result.cfg.score.beta,
             "penetration_distance": result.cfg.penetration.distance,
             "theta_ties": int(sens.theta_ties),
+            "theta_tie_rtol": float(sens.theta_tie_rtol),
+            "theta_tie_gradient": "midpoint of the tied terms' derivatives (the mean of the one-sided derivatives)",
             "notes": notes,
             "timings_s": timings,
             "versions": versions(),
@@ -129,6 +143,8 @@ def run(args: argparse.Namespace) -> int:
         for line in aorta.notes:
             print(f"aorta: {line}")
         result = sweep.run_sweep(cfg, aorta, log=print)
+        # the implicit derivative assumes stationary fits: say how many are not
+        print(f"problem status: {result.status_causes().describe(result.status)}")
         sens = sensitivities(result)
         path = write_sensitivity(result, sens, folder, shlex.split(args.command_line), notes)
     print(f"run folder: {path}")
@@ -137,6 +153,12 @@ def run(args: argparse.Namespace) -> int:
         f"{sens.seconds:.1f} s (fit {result.timings_s['fit']:.1f} s); d_ref {sens.d_ref:.3f} mm, "
         f"theta_ref {sens.theta_ref:.3f} rad"
     )
+    if sens.theta_ties:
+        print(
+            f"theta ties (terms within {sens.theta_tie_rtol:.2g} of theta, relative, with different derivatives) in "
+            f"{sens.theta_ties} configurations: grad_theta there is the midpoint of the tied terms' derivatives "
+            "(theta_tie=1 in sensitivity.csv; grad_theta_first the first maximiser's)"
+        )
     order = np.argsort(np.where(np.isfinite(sens.score), sens.score, np.inf), kind="stable")
     print(f"{'name':<16} {'score':>7}  largest elasticities of the score")
     for c in order[:10]:

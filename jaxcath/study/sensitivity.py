@@ -23,8 +23,14 @@ of about half a wall edge squared, which no derivative sees; ``surface`` is cont
 **theta = max_k L_k / R_k,min** over the configuration's positions: the derivative of the
 current maximiser (position, actuator). Where the maximum is attained by several (an actuator
 on its bound |w| = kappa_max at several positions, the common case), they share one value
-``2 pi L / (L + delta)`` and one derivative; where two different ones tie, the derivative is
-one-sided, and ``theta_ties`` counts such configurations.
+``2 pi L / (L + delta)`` and one derivative. Terms within :func:`tie_rtol` of theta (relative)
+are *tied*: the fit does not resolve which of them is the maximum. Where tied terms have
+different derivatives, theta has a kink there and the reported derivative is, per parameter,
+the midpoint of the tied terms' derivatives, ``(max_i g_i + min_i g_i) / 2``: the mean of
+theta's one-sided derivatives, which is what a central difference across the kink tends to
+(with two tied terms it is their mean, a subgradient). ``theta_tie`` marks those
+configurations, ``grad_theta_first`` keeps the first maximiser's derivative, and
+``theta_ties`` counts them.
 """
 
 from __future__ import annotations
@@ -55,6 +61,8 @@ __all__ = [
     "WallContacts",
     "ProblemInputs",
     "theta_maximisers",
+    "tie_rtol",
+    "theta_gradient",
     "pose_through_fit",
     "problem_outputs",
     "problem_jacobians",
@@ -85,8 +93,12 @@ class Sensitivity(NamedTuple):
     present : (C, NPAR) bool (a configuration's own parameters); d_p : (C,) mm; theta : (C,)
     rad; score : (C,) eq. (11) with the sweep's normalisers; d_ref, theta_ref : those
     normalisers (mm, rad); grad_d_p, grad_theta, grad_score : (C, NPAR) d/dp;
-    elasticity_score : (C, NPAR) ``(p / S) dS/dp``; theta_ties : configurations whose theta
-    has two different maximisers; seconds : the gradient pass's time.
+    elasticity_score : (C, NPAR) ``(p / S) dS/dp``; theta_ties : how many configurations'
+    theta has tied terms with different derivatives; seconds : the gradient pass's time;
+    theta_tie : (C,) bool those configurations (``grad_theta`` there is the midpoint of the tied
+    terms' derivatives, see the module docstring); grad_theta_first : (C, NPAR) the first
+    maximiser's derivative (``grad_theta`` elsewhere); theta_tie_rtol : the relative tie
+    tolerance (:func:`tie_rtol`).
     """
 
     names: np.ndarray
@@ -105,6 +117,9 @@ class Sensitivity(NamedTuple):
     elasticity_score: np.ndarray
     theta_ties: int
     seconds: float
+    theta_tie: np.ndarray | None = None
+    grad_theta_first: np.ndarray | None = None
+    theta_tie_rtol: float = 0.0
 
 
 class ConfigRows(NamedTuple):
@@ -293,6 +308,54 @@ def theta_maximisers(bend: np.ndarray, c: np.ndarray, C: int) -> tuple[np.ndarra
     return theta, problem, actuator
 
 
+def tie_rtol(fit) -> float:
+    """The relative tolerance within which a bending term ties with theta: ``fit.ftol``, and at
+    least 64 units in the last place of the fit's float type (``fit.dtype``).
+
+    Why ``ftol``: a fit stops as converged once its last step predicts a relative decrease of the
+    objective below ``ftol``, so where it stops along the remaining step is settled no finer
+    than that, and the bending terms L_k |w_k| of its solution move by about that much when the
+    fit goes on (docs/gradients.md: theta of the default study's configurations under the
+    default and the raised 6 x 3 iteration counts). Two terms closer than that are ordered by
+    where the fit stopped, not by the design. The float floor is for a very small ``ftol``:
+    below a few dozen ulps the order is rounding.
+    """
+    return max(float(fit.ftol), 64 * float(np.finfo(fit.array_dtype).eps))
+
+
+def theta_gradient(
+    bend: np.ndarray, jbend: np.ndarray, c: np.ndarray, theta: np.ndarray, at: np.ndarray, k_at: np.ndarray, rtol: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """theta's derivative per configuration, a midpoint at ties.
+
+    Parameters
+    ----------
+    bend : (N, K) rad, the bending terms per problem; jbend : (N, K, NPAR) their derivatives
+    (only those of the terms within ``rtol`` of theta are read); c : (N,) configuration of each
+    problem; theta, at, k_at : (C,) :func:`theta_maximisers`; rtol : the relative tie tolerance
+    (:func:`tie_rtol`).
+
+    Returns
+    -------
+    grad : (C, NPAR) the first maximiser's derivative, or at a tie, per parameter, the midpoint
+    ``(max + min) / 2`` of the tied terms' derivatives (NaN without positions)
+    first : (C, NPAR) the first maximiser's derivative
+    tie : (C,) bool, a term within ``rtol`` of theta has another derivative (relative 1e-3)
+    """
+    C, NPAR = len(theta), jbend.shape[-1]
+    near = bend >= theta[c][:, None] * (1 - rtol)  # (N, K); NaN terms never
+    posed = at >= 0
+    first = np.full((C, NPAR), np.nan)
+    first[posed] = jbend[at[posed], k_at[posed]]
+    other = ~np.all(np.isclose(jbend, first[c][:, None, :], rtol=1e-3, atol=1e-9), axis=-1)
+    tie = (np.bincount(c, weights=(near & other).any(axis=1), minlength=C) > 0) & posed
+    hi, lo = np.full((C, NPAR), -np.inf), np.full((C, NPAR), np.inf)
+    np.maximum.at(hi, c, np.where(near[..., None], jbend, -np.inf).max(axis=1))
+    np.minimum.at(lo, c, np.where(near[..., None], jbend, np.inf).min(axis=1))
+    grad = np.where(tie[:, None], 0.5 * (hi + lo), first)
+    return grad, first, tie
+
+
 def problem_jacobians(result: SweepResult, dp: DesignParams, chunk: int, idx: np.ndarray | None = None):
     """Per problem of ``result`` (or of its problems ``idx`` (n,), in that order): parameters
     (C, NPAR), d_pj (n,), bending terms (n, K), and their Jacobians (n, NPAR), (n, K, NPAR), in
@@ -359,7 +422,8 @@ def sensitivities(result: SweepResult, chunk: int = 64) -> Sensitivity:
     # configuration's theta (the bending terms themselves are L_k |w_k|, known on the host)
     bend = np.asarray(bending_terms(batch.actuator_length[c], curvature(result.w), batch.actuator_mask[c]))  # (N, K)
     theta, at, k_at = theta_maximisers(bend, c, batch.n_configs)
-    near = bend >= theta[c][:, None] * (1 - 1e-6)  # (N, K): at or near theta
+    rtol = tie_rtol(cfg.fit)
+    near = bend >= theta[c][:, None] * (1 - rtol)  # (N, K): at or tied with theta
     need = (np.asarray(result.n_outside) > 0) | near.any(axis=1)
     sub = np.nonzero(need)[0]
     p_all, pen_s, _, jpen_s, jbend_s = problem_jacobians(result, dp, chunk, sub)
@@ -375,14 +439,10 @@ def sensitivities(result: SweepResult, chunk: int = 64) -> Sensitivity:
     g_sum = np.zeros((C, NPAR))
     np.add.at(g_sum, c, jpen)
     grad_d_p = np.where(d_p[:, None] > 0, g_sum / (2 * np.maximum(d_p, 1e-300))[:, None], 0.0)
-    # theta's derivative: that of its maximiser (problem, actuator); configurations where a
-    # term within 1e-6 of theta has another derivative are counted as ties (one-sided)
-    posed = at >= 0
-    grad_theta = np.full((C, NPAR), np.nan)
-    grad_theta[posed] = jbend[at[posed], k_at[posed]]
-    other = ~np.all(np.isclose(jbend, grad_theta[c][:, None, :], rtol=1e-3, atol=1e-9), axis=-1)
-    differs = np.bincount(c, weights=(near & other).any(axis=1), minlength=C) > 0
-    ties = int(np.sum(differs & posed))
+    # theta's derivative: that of its maximiser (problem, actuator), or where a term tied with
+    # theta has another derivative, the midpoint of the tied terms' (theta_gradient)
+    grad_theta, grad_first, tie = theta_gradient(bend, jbend, c, theta, at, k_at, rtol)
+    ties = int(tie.sum())
     # eq. (11) with the sweep's normalisers, and its gradient by the chain rule through it
     alpha, beta = cfg.score.alpha, cfg.score.beta
     d_ref, theta_ref = normalisers(sc)
@@ -410,4 +470,7 @@ def sensitivities(result: SweepResult, chunk: int = 64) -> Sensitivity:
         elasticity_score=elasticity,
         theta_ties=ties,
         seconds=time.perf_counter() - t0,
+        theta_tie=tie,
+        grad_theta_first=grad_first,
+        theta_tie_rtol=rtol,
     )
