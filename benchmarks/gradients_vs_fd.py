@@ -44,7 +44,17 @@ differences of full re-sweeps, and their cost against the forward fit (issue 13'
    ``sensitivities`` timed twice (the first includes compiling), with where its time goes,
    against the sweep's fit. Goal: all gradients in at most 2x the fit.
 
+   ``--as-sensitivity`` sweeps instead exactly as ``jaxcath sensitivity`` does (the default
+   iteration counts, converged by the fit's finish stage; the float32 fit; eq. (10) as
+   configured); ``--h-mm 0.05,0.5`` (with ``--h-scale``, one step each) compares several steps
+   side by side from one base sweep; and for eq. (11)'s score (its normalisers held at
+   ``--score-refs``, default the base sweep's own) it prints the share of the non-zero pairs
+   within 10% of the central difference, with the reasons for the others (issue 24's goal:
+   >= 90%, the rest explained).
+
     .venv/bin/python benchmarks/gradients_vs_fd.py [--quick] [--no-cost] [--cost-only] [key=value ...]
+    .venv/bin/python benchmarks/gradients_vs_fd.py --as-sensitivity --h-mm 0.05,0.5 --h-scale 1e-4,1e-3 \
+        --configs mvif-40,mmvif-30-10 --parameters actuator_1_length_mm --no-cost
 """
 
 from __future__ import annotations
@@ -82,6 +92,16 @@ BASE = [
     "fit.distance=segment",
     "fit.polish_iterations=0",
     "penetration.distance=surface",
+    "design.length_min_mm=9.5",
+    "design.length_max_mm=90.5",
+]
+#: ``--as-sensitivity``: the fit as ``jaxcath sensitivity`` runs it (``commands.common.gradient_config``:
+#: the default iterations, no raise, the finish stage converging them; the default float32 fit and
+#: eq. (10) as configured), with the same widened length range.
+AS_SENSITIVITY = [
+    "output.progress=false",
+    "fit.distance=segment",
+    "fit.polish_iterations=0",
     "design.length_min_mm=9.5",
     "design.length_max_mm=90.5",
 ]
@@ -246,6 +266,12 @@ def _reasons(views, out: str, h: float, fd: float, floor: float, pieces: dict) -
     return why
 
 
+def within_ok(rows, tol: float = 0.10, share: float = 0.90) -> bool:
+    """At least ``share`` of the non-zero pairs within ``tol`` (issue 24's goal for d(score)/dL)."""
+    nz = [r_["rel"] for r_ in rows if not r_["zero"]]
+    return bool(nz) and sum(e <= tol for e in nz) >= share * len(nz)
+
+
 def accuracy(args, overrides) -> int:
 
     from jaxcath import load_config, run_sweep
@@ -259,7 +285,10 @@ def accuracy(args, overrides) -> int:
 
     names = list(QUICK_CONFIGS if args.quick else CONFIGS) if not args.configs else args.configs.split(",")
     params = list(PARAMETERS if not args.parameters else args.parameters.split(","))
-    base = BASE + ([] if args.default_iterations else CONVERGED) + overrides
+    if args.as_sensitivity:
+        base = AS_SENSITIVITY + overrides
+    else:
+        base = BASE + ([] if args.default_iterations else CONVERGED) + overrides
     probe = load_config(None, base)
     confs = {n: configuration_from_name(n, probe.components, probe.design) for n in names}  # valid, or an error
     names = [confs[n].name for n in names]
@@ -298,229 +327,290 @@ def accuracy(args, overrides) -> int:
         print("warning: the per-problem gradients do not add up to grad_d_p")
     rowof = {(int(c), int(j)): i for i, (c, j) in enumerate(zip(r0.c, r0.j))}
 
-    views0 = {n: View(r0, n) for n in names}
-    rows = []
-    sweeps = 1
-    with timed() as t_fd:
-        for par in params:
-            if par.startswith("actuator_"):
-                k = int(par.split("_")[1]) - 1
-                only = [n for n in names if len(confs[n].actuator_lengths_mm) > k]
-                if not only:
-                    continue
-                side = {}
-                for sgn in (-1, 1):
-                    renamed, vals = {}, {}
-                    for n in only:
-                        c = confs[n]
-                        L = list(c.actuator_lengths_mm)
-                        L[k] = round(L[k] + sgn * args.h_mm, 10)
-                        new = configuration_from_name(
-                            f"{n.split('-')[0]}-" + "-".join(f"{x:g}" for x in L), probe.components, probe.design
-                        )
-                        renamed[n], vals[n] = new.name, new.actuator_lengths_mm[k]
-                    side[sgn] = (sweep([], [renamed[n] for n in only]), renamed, vals)
-            else:
-                only = names
-                if par in ANATOMY_PARAMETERS:
-                    step, x0 = args.h_scale, getattr(probe.aorta, par.split(".")[1])
-                elif par == "design.delta_mm":
-                    step, x0 = args.h_mm, probe.design.delta_mm
+    refs = args.score_refs or (sens.d_ref, sens.theta_ref)
+    alpha, beta = r0.cfg.score.alpha, r0.cfg.score.beta
+    totals = []
+    for h_mm, h_scale in zip(args.h_mm, args.h_scale):
+        views0 = {n: View(r0, n) for n in names}
+        rows = []
+        sweeps = 1
+        with timed() as t_fd:
+            for par in params:
+                if par.startswith("actuator_"):
+                    k = int(par.split("_")[1]) - 1
+                    only = [n for n in names if len(confs[n].actuator_lengths_mm) > k]
+                    if not only:
+                        continue
+                    side = {}
+                    for sgn in (-1, 1):
+                        renamed, vals = {}, {}
+                        for n in only:
+                            c = confs[n]
+                            L = list(c.actuator_lengths_mm)
+                            L[k] = round(L[k] + sgn * h_mm, 10)
+                            new = configuration_from_name(
+                                f"{n.split('-')[0]}-" + "-".join(f"{x:g}" for x in L), probe.components, probe.design
+                            )
+                            renamed[n], vals[n] = new.name, new.actuator_lengths_mm[k]
+                        side[sgn] = (sweep([], [renamed[n] for n in only]), renamed, vals)
                 else:
-                    _, comp, q = par.split(".")
-                    step, x0 = args.h_mm, getattr(getattr(probe.components, comp), q)
-                side = {}
-                for sgn in (-1, 1):
-                    x = x0 + sgn * step
-                    side[sgn] = (sweep([f"{par}={x!r}"], names), {n: n for n in names}, {n: x for n in names})
-            sweeps += 2
-            for n in only:
-                (rm, nm, xm), (rp, np_, xp) = side[-1], side[1]
-                views = (View(rm, nm[n]), views0[n], View(rp, np_[n]))
-                width = xp[n] - xm[n]
-                c0 = views0[n].ci
-                pieces = _pieces(views)
-                for out, grad in (("d_p", sens.grad_d_p), ("theta", sens.grad_theta)):
-                    g = float(grad[c0, col[par]])
-                    fd = (getattr(views[2], out) - getattr(views[0], out)) / width
-                    rows.append(
-                        dict(
-                            config=n,
-                            par=par,
-                            out=out,
-                            g=g,
-                            fd=fd,
-                            h=0.5 * width,
-                            views=views,
-                            col=col[par],
-                            pieces=pieces,
-                            c0=c0,
+                    only = names
+                    if par in ANATOMY_PARAMETERS:
+                        step, x0 = h_scale, getattr(probe.aorta, par.split(".")[1])
+                    elif par == "design.delta_mm":
+                        step, x0 = h_mm, probe.design.delta_mm
+                    else:
+                        _, comp, q = par.split(".")
+                        step, x0 = h_mm, getattr(getattr(probe.components, comp), q)
+                    side = {}
+                    for sgn in (-1, 1):
+                        x = x0 + sgn * step
+                        side[sgn] = (sweep([f"{par}={x!r}"], names), {n: n for n in names}, {n: x for n in names})
+                sweeps += 2
+                for n in only:
+                    (rm, nm, xm), (rp, np_, xp) = side[-1], side[1]
+                    views = (View(rm, nm[n]), views0[n], View(rp, np_[n]))
+                    width = xp[n] - xm[n]
+                    c0 = views0[n].ci
+                    pieces = _pieces(views)
+                    for out, grad in (("d_p", sens.grad_d_p), ("theta", sens.grad_theta)):
+                        g = float(grad[c0, col[par]])
+                        fd = (getattr(views[2], out) - getattr(views[0], out)) / width
+                        rows.append(
+                            dict(
+                                config=n,
+                                par=par,
+                                out=out,
+                                g=g,
+                                fd=fd,
+                                h=0.5 * width,
+                                views=views,
+                                col=col[par],
+                                pieces=pieces,
+                                c0=c0,
+                            )
                         )
-                    )
-    fd_s = t_fd.s
+        fd_s = t_fd.s
 
-    # the floor: 1e-3 of the median |fd| of the same output over the parameters of the same unit
-    unit = lambda par: "1" if par in ANATOMY_PARAMETERS else "mm"
-    floors = {}
-    for out in ("d_p", "theta"):
-        for u in ("mm", "1"):
-            mags = [abs(r_["fd"]) for r_ in rows if r_["out"] == out and unit(r_["par"]) == u and r_["fd"] != 0]
-            floors[(out, u)] = 1e-3 * float(np.median(mags)) if mags else 1e-9
-    for row in rows:
-        fl = floors[(row["out"], unit(row["par"]))]
-        row["floor"] = fl
-        row["zero"] = abs(row["g"]) <= fl and abs(row["fd"]) <= fl
-        row["rel"] = abs(row["g"] - row["fd"]) / max(abs(row["fd"]), fl)
-        row["why"] = [] if row["zero"] else _reasons(row["views"], row["out"], row["h"], row["fd"], fl, row["pieces"])
-        row["rel_pieces"], row["excluded"] = np.nan, 0
-        vm, v0, vp = row["views"]
-        if (
-            row["out"] == "d_p"
-            and not row["zero"]
-            and v0.d_p > 0
-            and vm.samples == v0.samples == vp.samples
-            and vm.verts == v0.verts == vp.verts
-        ):
-            # without the jumps: the problems with no jump, kink or structural change
-            keep = [
-                j
-                for j, p in row["pieces"].items()
-                if not (p["lost"] or p["changed"] or p["jump"]) and all(v.status[j] == 0 for v in row["views"])
-            ]
-            drop = [j for j in row["pieces"] if j not in keep]
-            scale = 1.0 / (2 * v0.d_p)
-            fd_k = sum((vp.pen[j] - vm.pen[j]) / (2 * row["h"]) for j in keep) * scale
-            g_k = sum(jpen[rowof[(row["c0"], j)], row["col"]] for j in keep) * scale
-            g_all = sum(abs(jpen[rowof[(row["c0"], j)], row["col"]]) for j in row["pieces"] if j in v0.pen)
-            g_drop = sum(abs(jpen[rowof[(row["c0"], j)], row["col"]]) for j in drop if j in v0.pen)
-            row["rel_pieces"] = abs(g_k - fd_k) / max(abs(fd_k), fl)
-            row["excluded"], row["excluded_share"] = len(drop), g_drop / max(g_all, 1e-300)
-
-    pairs = sorted({(r_["config"], r_["par"]) for r_ in rows}, key=lambda x: (names.index(x[0]), params.index(x[1])))
-    by = {(r_["config"], r_["par"], r_["out"]): r_ for r_ in rows}
-    print(
-        f"\n{len(pairs)} (configuration, parameter) pairs, {sweeps} sweeps ({fd_s:.0f} s of re-sweeps); "
-        f"h = {args.h_mm:g} mm, {args.h_scale:g} for the scales"
-    )
-    short = lambda p: p.replace("components.", "").replace("_length_mm", ".L").replace("_mm", "")
-    head = (
-        f"{'configuration':<13} {'parameter':<16} {'grad d_p':>10} {'fd d_p':>10} {'rel':>8} {'w/o jumps':>13}  "
-        f"{'grad theta':>11} {'fd theta':>11} {'rel':>8}  smooth?"
-    )
-    print(head)
-    print("-" * len(head))
-    for n, par in pairs:
-        a, b = by[(n, par, "d_p")], by[(n, par, "theta")]
-        tag = lambda r_: "0" if r_["zero"] else ("ok" if not r_["why"] else "no")
-        rel = lambda r_: f"{'-':>8}" if r_["zero"] else f"{r_['rel']:8.2%}"
-        pc = f"{'-':>13}" if not np.isfinite(a["rel_pieces"]) else f"{a['rel_pieces']:8.2%} ({a['excluded']:>2})"
-        print(
-            f"{n:<13} {short(par):<16} {_fmt(a['g'], 10)} {_fmt(a['fd'], 10)} {rel(a)} {pc}  "
-            f"{_fmt(b['g'])} {_fmt(b['fd'])} {rel(b)}  d_p {tag(a)}, theta {tag(b)}"
-        )
-    print(
-        "(rel: against the re-sweeps' central difference; w/o jumps: the same over the problems without a jump, "
-        "kink or\n structural change (how many left out); 0: gradient and difference both below the floor; "
-        "ok: smooth; no: see below)"
-    )
-    print(
-        "floors: " + ", ".join(f"{o} per {'mm' if u == 'mm' else 'unit scale'} {f:.3g}" for (o, u), f in floors.items())
-    )
-
-    print("\nnot smooth:")
-    for row in rows:
-        if row["why"]:
-            print(
-                f"  {row['config']:<13} {short(row['par']):<16} {row['out']:<5} rel {row['rel']:8.2%}: "
-                + "; ".join(row["why"])
+        # the floor: 1e-3 of the median |fd| of the same output over the parameters of the same unit
+        unit = lambda par: "1" if par in ANATOMY_PARAMETERS else "mm"
+        floors = {}
+        for out in ("d_p", "theta"):
+            for u in ("mm", "1"):
+                mags = [abs(r_["fd"]) for r_ in rows if r_["out"] == out and unit(r_["par"]) == u and r_["fd"] != 0]
+                floors[(out, u)] = 1e-3 * float(np.median(mags)) if mags else 1e-9
+        for row in rows:
+            fl = floors[(row["out"], unit(row["par"]))]
+            row["floor"] = fl
+            row["zero"] = abs(row["g"]) <= fl and abs(row["fd"]) <= fl
+            row["rel"] = abs(row["g"] - row["fd"]) / max(abs(row["fd"]), fl)
+            row["why"] = (
+                [] if row["zero"] else _reasons(row["views"], row["out"], row["h"], row["fd"], fl, row["pieces"])
             )
+            row["rel_pieces"], row["excluded"] = np.nan, 0
+            vm, v0, vp = row["views"]
+            if (
+                row["out"] == "d_p"
+                and not row["zero"]
+                and v0.d_p > 0
+                and vm.samples == v0.samples == vp.samples
+                and vm.verts == v0.verts == vp.verts
+            ):
+                # without the jumps: the problems with no jump, kink or structural change
+                keep = [
+                    j
+                    for j, p in row["pieces"].items()
+                    if not (p["lost"] or p["changed"] or p["jump"]) and all(v.status[j] == 0 for v in row["views"])
+                ]
+                drop = [j for j in row["pieces"] if j not in keep]
+                scale = 1.0 / (2 * v0.d_p)
+                fd_k = sum((vp.pen[j] - vm.pen[j]) / (2 * row["h"]) for j in keep) * scale
+                g_k = sum(jpen[rowof[(row["c0"], j)], row["col"]] for j in keep) * scale
+                g_all = sum(abs(jpen[rowof[(row["c0"], j)], row["col"]]) for j in row["pieces"] if j in v0.pen)
+                g_drop = sum(abs(jpen[rowof[(row["c0"], j)], row["col"]]) for j in drop if j in v0.pen)
+                row["rel_pieces"] = abs(g_k - fd_k) / max(abs(fd_k), fl)
+                row["excluded"], row["excluded_share"] = len(drop), g_drop / max(g_all, 1e-300)
 
-    print("\nerrors over 10%, the problem that contributes most (per-problem gradients from the gradient pass):")
-    any_big = False
-    for row in rows:
-        if row["zero"] or row["rel"] <= 0.10:
-            continue
-        vm, v0, vp = row["views"]
-        width = 2 * row["h"]
-        common = [j for j in v0.pen if j in vm.pen and j in vp.pen]
-        if row["out"] == "d_p":
-            contrib = []
-            for j in common:
+        pairs = sorted(
+            {(r_["config"], r_["par"]) for r_ in rows}, key=lambda x: (names.index(x[0]), params.index(x[1]))
+        )
+        by = {(r_["config"], r_["par"], r_["out"]): r_ for r_ in rows}
+        print(
+            f"\n{len(pairs)} (configuration, parameter) pairs, {sweeps} sweeps ({fd_s:.0f} s of re-sweeps); "
+            f"h = {h_mm:g} mm, {h_scale:g} for the scales"
+        )
+        short = lambda p: p.replace("components.", "").replace("_length_mm", ".L").replace("_mm", "")
+        head = (
+            f"{'configuration':<13} {'parameter':<16} {'grad d_p':>10} {'fd d_p':>10} {'rel':>8} {'w/o jumps':>13}  "
+            f"{'grad theta':>11} {'fd theta':>11} {'rel':>8}  smooth?"
+        )
+        print(head)
+        print("-" * len(head))
+        for n, par in pairs:
+            a, b = by[(n, par, "d_p")], by[(n, par, "theta")]
+            tag = lambda r_: "0" if r_["zero"] else ("ok" if not r_["why"] else "no")
+            rel = lambda r_: f"{'-':>8}" if r_["zero"] else f"{r_['rel']:8.2%}"
+            pc = f"{'-':>13}" if not np.isfinite(a["rel_pieces"]) else f"{a['rel_pieces']:8.2%} ({a['excluded']:>2})"
+            print(
+                f"{n:<13} {short(par):<16} {_fmt(a['g'], 10)} {_fmt(a['fd'], 10)} {rel(a)} {pc}  "
+                f"{_fmt(b['g'])} {_fmt(b['fd'])} {rel(b)}  d_p {tag(a)}, theta {tag(b)}"
+            )
+        print(
+            "(rel: against the re-sweeps' central difference; w/o jumps: the same over the problems without a jump, "
+            "kink or\n structural change (how many left out); 0: gradient and difference both below the floor; "
+            "ok: smooth; no: see below)"
+        )
+        print(
+            "floors: "
+            + ", ".join(f"{o} per {'mm' if u == 'mm' else 'unit scale'} {f:.3g}" for (o, u), f in floors.items())
+        )
+
+        print("\nnot smooth:")
+        for row in rows:
+            if row["why"]:
+                print(
+                    f"  {row['config']:<13} {short(row['par']):<16} {row['out']:<5} rel {row['rel']:8.2%}: "
+                    + "; ".join(row["why"])
+                )
+
+        print("\nerrors over 10%, the problem that contributes most (per-problem gradients from the gradient pass):")
+        any_big = False
+        for row in rows:
+            if row["zero"] or row["rel"] <= 0.10:
+                continue
+            vm, v0, vp = row["views"]
+            width = 2 * row["h"]
+            common = [j for j in v0.pen if j in vm.pen and j in vp.pen]
+            if row["out"] == "d_p":
+                contrib = []
+                for j in common:
+                    i = rowof[(v0.ci, j)]
+                    fdj = (vp.pen[j] - vm.pen[j]) / width
+                    contrib.append((abs(fdj - jpen[i, row["col"]]), j, fdj, jpen[i, row["col"]]))
+                if not contrib:
+                    continue
+                contrib.sort(reverse=True)
+                tot = sum(x[0] for x in contrib)
+                e, j, fdj, gj = contrib[0]
+                what = (
+                    f"d_pj {vm.pen[j]:.4g}/{v0.pen[j]:.4g}/{vp.pen[j]:.4g} mm^2, fd {fdj:.4g} vs grad {gj:.4g} "
+                    f"({e / max(tot, 1e-300):.0%} of the summed per-problem discrepancy)"
+                )
+            else:
+                j, k = v0.arg
+                if j not in vm.bend or j not in vp.bend:
+                    continue
                 i = rowof[(v0.ci, j)]
-                fdj = (vp.pen[j] - vm.pen[j]) / width
-                contrib.append((abs(fdj - jpen[i, row["col"]]), j, fdj, jpen[i, row["col"]]))
-            if not contrib:
-                continue
-            contrib.sort(reverse=True)
-            tot = sum(x[0] for x in contrib)
-            e, j, fdj, gj = contrib[0]
-            what = (
-                f"d_pj {vm.pen[j]:.4g}/{v0.pen[j]:.4g}/{vp.pen[j]:.4g} mm^2, fd {fdj:.4g} vs grad {gj:.4g} "
-                f"({e / max(tot, 1e-300):.0%} of the summed per-problem discrepancy)"
+                fdj = (vp.bend[j][k] - vm.bend[j][k]) / width
+                what = (
+                    f"maximiser actuator {k + 1}: L|w| {vm.bend[j][k]:.6g}/{v0.bend[j][k]:.6g}/{vp.bend[j][k]:.6g}, "
+                    f"fd {fdj:.4g} vs grad {jbend[i, k, row['col']]:.4g}"
+                )
+            any_big = True
+            kinds = "/".join(START_KINDS[v.kind[j]] if j in v.kind else "-" for v in (vm, v0, vp))
+            print(
+                f"  {row['config']:<13} {short(row['par']):<16} {row['out']:<5} rel {row['rel']:8.2%}: j={j}: {what}; "
+                f"start {kinds}; window {'/'.join(str(v.window.get(j, '-')) for v in (vm, v0, vp))}; outside vertices "
+                f"{'/'.join(str(v.n_out.get(j, '-')) for v in (vm, v0, vp))}"
             )
-        else:
-            j, k = v0.arg
-            if j not in vm.bend or j not in vp.bend:
-                continue
-            i = rowof[(v0.ci, j)]
-            fdj = (vp.bend[j][k] - vm.bend[j][k]) / width
-            what = (
-                f"maximiser actuator {k + 1}: L|w| {vm.bend[j][k]:.6g}/{v0.bend[j][k]:.6g}/{vp.bend[j][k]:.6g}, "
-                f"fd {fdj:.4g} vs grad {jbend[i, k, row['col']]:.4g}"
-            )
-        any_big = True
-        kinds = "/".join(START_KINDS[v.kind[j]] if j in v.kind else "-" for v in (vm, v0, vp))
-        print(
-            f"  {row['config']:<13} {short(row['par']):<16} {row['out']:<5} rel {row['rel']:8.2%}: j={j}: {what}; "
-            f"start {kinds}; window {'/'.join(str(v.window.get(j, '-')) for v in (vm, v0, vp))}; outside vertices "
-            f"{'/'.join(str(v.n_out.get(j, '-')) for v in (vm, v0, vp))}"
-        )
-    if not any_big:
-        print("  none")
+        if not any_big:
+            print("  none")
 
-    print("\nsummary (relative error; floors above):")
-    for out in ("d_p", "theta"):
-        sel = [r_ for r_ in rows if r_["out"] == out]
-        smooth = [r_["rel"] for r_ in sel if not r_["zero"] and not r_["why"]]
-        allnz = [r_["rel"] for r_ in sel if not r_["zero"]]
-        n0 = sum(r_["zero"] for r_ in sel)
-        line = (
-            f"  {out:<5}: {len(smooth)} smooth of {len(sel)} pairs ({n0} zero, {len(allnz) - len(smooth)} not smooth)"
+        print("\nsummary (relative error; floors above):")
+        for out in ("d_p", "theta"):
+            sel = [r_ for r_ in rows if r_["out"] == out]
+            smooth = [r_["rel"] for r_ in sel if not r_["zero"] and not r_["why"]]
+            allnz = [r_["rel"] for r_ in sel if not r_["zero"]]
+            n0 = sum(r_["zero"] for r_ in sel)
+            line = f"  {out:<5}: {len(smooth)} smooth of {len(sel)} pairs ({n0} zero, "
+            line += f"{len(allnz) - len(smooth)} not smooth)"
+            if smooth:
+                med, p95 = np.median(smooth), np.percentile(smooth, 95)
+                ok = med <= 0.02 and p95 <= 0.10
+                line += (
+                    f": median {med:.3%}, p95 {p95:.3%}, max {max(smooth):.3%} -> goal (median <= 2%, p95 <= 10%) "
+                    f"{'met' if ok else 'NOT met'}"
+                )
+            print(line)
+            if allnz:
+                print(
+                    f"         all {len(allnz)} non-zero pairs, re-sweeps as they are: median {np.median(allnz):.3%}, "
+                    f"p95 {np.percentile(allnz, 95):.2%}, max {max(allnz):.2%}"
+                )
+            pcs = [r_ for r_ in sel if np.isfinite(r_["rel_pieces"])]
+            if pcs:
+                e = [r_["rel_pieces"] for r_ in pcs]
+                ex = sum(r_["excluded"] for r_ in pcs)
+                share = np.median([r_["excluded_share"] for r_ in pcs])
+                print(
+                    f"         without the jumps, {len(pcs)} pairs: median {np.median(e):.3%}, p95 "
+                    f"{np.percentile(e, 95):.2%}, max {max(e):.2%} ({ex} problem-pairs left out, carrying a median "
+                    f"{share:.0%} of a pair's sum |grad d_pj|)"
+                )
+        both = [
+            (n, p)
+            for n, p in pairs
+            if not by[(n, p, "d_p")]["why"]
+            and not by[(n, p, "theta")]["why"]
+            and not (by[(n, p, "d_p")]["zero"] and by[(n, p, "theta")]["zero"])
+        ]
+        print(
+            f"  pairs smooth in both outputs (and not both zero): {len(both)} of {len(pairs)}; theta ties (terms "
+            f"within {sens.theta_tie_rtol:.2g} of theta with different derivatives: midpoint): {sens.theta_ties}"
         )
-        if smooth:
-            med, p95 = np.median(smooth), np.percentile(smooth, 95)
-            ok = med <= 0.02 and p95 <= 0.10
-            line += (
-                f": median {med:.3%}, p95 {p95:.3%}, max {max(smooth):.3%} -> goal (median <= 2%, p95 <= 10%) "
-                f"{'met' if ok else 'NOT met'}"
-            )
-        print(line)
-        if allnz:
+
+        # eq. (11)'s score, S = alpha d_p / d_ref + beta theta / theta_ref with the normalisers
+        # held (--score-refs): its gradient and its difference are the same combination of d_p's
+        # and theta's, so a pair is off where either is, and for the same reasons
+        ka, kb = alpha / refs[0], beta / refs[1]
+        tied = dict(zip(map(str, sens.names), np.asarray(sens.theta_tie, bool)))
+        srows = []
+        for n, par in pairs:
+            a_, b_ = by[(n, par, "d_p")], by[(n, par, "theta")]
+            g_s, fd_s_ = ka * a_["g"] + kb * b_["g"], ka * a_["fd"] + kb * b_["fd"]
+            fl = ka * a_["floor"] + kb * b_["floor"]
+            zero = abs(g_s) <= fl and abs(fd_s_) <= fl
+            rel = abs(g_s - fd_s_) / max(abs(fd_s_), fl)
+            why = [f"d_p: {w}" for w in a_["why"]] + [f"theta: {w}" for w in b_["why"]]
+            srows.append(dict(config=n, par=par, g=g_s, fd=fd_s_, zero=zero, rel=rel, why=why))
+        print(
+            f"\nscore (eq. 11, d_ref {refs[0]:.4g} mm, theta_ref {refs[1]:.4g} rad, alpha {alpha:g}, beta {beta:g}), "
+            f"h = {h_mm:g} mm:"
+        )
+        for r_ in srows:
+            if r_["zero"] or r_["rel"] <= 0.10:
+                continue
+            tag = " (theta tie: grad_theta is the tied terms' midpoint)" if tied.get(r_["config"]) else ""
             print(
-                f"         all {len(allnz)} non-zero pairs, re-sweeps as they are: median {np.median(allnz):.3%}, "
-                f"p95 {np.percentile(allnz, 95):.2%}, max {max(allnz):.2%}"
+                f"  {r_['config']:<13} {short(r_['par']):<16} grad {_fmt(r_['g'])} fd {_fmt(r_['fd'])} rel "
+                f"{r_['rel']:8.2%}{tag}: " + ("; ".join(r_["why"]) or "smooth by every test above")
             )
-        pcs = [r_ for r_ in sel if np.isfinite(r_["rel_pieces"])]
-        if pcs:
-            e = [r_["rel_pieces"] for r_ in pcs]
-            ex = sum(r_["excluded"] for r_ in pcs)
-            share = np.median([r_["excluded_share"] for r_ in pcs])
-            print(
-                f"         without the jumps, {len(pcs)} pairs: median {np.median(e):.3%}, p95 "
-                f"{np.percentile(e, 95):.2%}, max {max(e):.2%} ({ex} problem-pairs left out, carrying a median "
-                f"{share:.0%} of a pair's sum |grad d_pj|)"
+        parts = []
+        for out, sel in (
+            ("score", srows),
+            ("d_p", [by[(n, p_, "d_p")] for n, p_ in pairs]),
+            ("theta", [by[(n, p_, "theta")] for n, p_ in pairs]),
+        ):
+            nz = [r_["rel"] for r_ in sel if not r_["zero"]]
+            within = sum(e <= 0.10 for e in nz)
+            unexplained = sum(1 for r_ in sel if not r_["zero"] and r_["rel"] > 0.10 and not r_["why"])
+            med, p95 = (np.median(nz), np.percentile(nz, 95)) if nz else (np.nan, np.nan)
+            parts.append(
+                f"{out} {within} of {len(nz)} ({within / max(len(nz), 1):.0%}; median {med:.2%}, p95 {p95:.1%}; "
+                f"{unexplained} over 10% not explained)"
             )
-    both = [
-        (n, p)
-        for n, p in pairs
-        if not by[(n, p, "d_p")]["why"]
-        and not by[(n, p, "theta")]["why"]
-        and not (by[(n, p, "d_p")]["zero"] and by[(n, p, "theta")]["zero"])
-    ]
-    print(
-        f"  pairs smooth in both outputs (and not both zero): {len(both)} of {len(pairs)}; theta ties (two "
-        f"different maximisers): {sens.theta_ties}"
-    )
+        line = f"h = {h_mm:g} mm, {h_scale:g} scale: " + ", ".join(parts)
+        print(
+            "  non-zero pairs within 10%: "
+            + line
+            + " -> goal (score >= 90%) "
+            + ("met" if parts and within_ok(srows) else "NOT met")
+        )
+        totals.append(line)
+    if len(totals) > 1:
+        print("\nside by side (non-zero pairs within 10% of the central difference):")
+        for line in totals:
+            print("  " + line)
     return 0
 
 
@@ -650,9 +740,29 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--quick", action="store_true", help=f"only {', '.join(QUICK_CONFIGS)}")
     ap.add_argument("--configs", default="", help="comma-separated configuration names instead")
     ap.add_argument("--parameters", default="", help="comma-separated parameters instead")
-    ap.add_argument("--h-mm", type=float, default=0.01, help="step for lengths, diameters and delta")
-    ap.add_argument("--h-scale", type=float, default=1e-4, help="step for aorta.scale and aorta.radius_scale")
+    floats = lambda s: [float(x) for x in s.split(",") if x]
+    ap.add_argument(
+        "--h-mm", type=floats, default=[0.01], help="step(s) for lengths, diameters and delta (comma-separated)"
+    )
+    ap.add_argument(
+        "--h-scale",
+        type=floats,
+        default=None,
+        help="step(s) for aorta.scale and aorta.radius_scale, one per --h-mm (default 1e-4 each)",
+    )
     ap.add_argument("--default-iterations", action="store_true", help="the default fit iterations, not 20 x 3")
+    ap.add_argument(
+        "--as-sensitivity",
+        action="store_true",
+        help="the fit exactly as `jaxcath sensitivity` runs it: the default iterations and fit.dtype, "
+        "penetration.distance as configured (key=value overrides still apply)",
+    )
+    ap.add_argument(
+        "--score-refs",
+        type=floats,
+        default=None,
+        help="d_ref,theta_ref for eq. (11)'s score (default: the base sweep's own maxima)",
+    )
     ap.add_argument("--no-cost", action="store_true")
     ap.add_argument("--cost-only", action="store_true")
     ap.add_argument(
@@ -662,6 +772,9 @@ def main(argv: list[str]) -> int:
         help="also time sensitivities with these chunk sizes (each compiles anew)",
     )
     args, overrides = ap.parse_known_args(argv)
+    args.h_scale = args.h_scale or [1e-4] * len(args.h_mm)
+    if len(args.h_scale) != len(args.h_mm):
+        ap.error("--h-scale takes one step per --h-mm step")
     import jax
 
     jax.config.update("jax_enable_x64", True)  # as the CLI's gradient commands: float64 implicit solves
