@@ -317,8 +317,11 @@ def accuracy(args, overrides) -> int:
     )
     nb, nbi = _on_bound(r0)
     print(f"problems with an actuator on its curvature bound: {nb} ({nbi} of them at the iteration limit)")
-    if not np.allclose(pen_j, r0.penetration, rtol=1e-6, atol=1e-6):
-        print("warning: the gradient pass's d_pj differ from the sweep's")
+    # the gradient pass poses in float64; a float32 fit's sweep posed (and so rounded) in float32
+    tol = 1e-6 if r0.cfg.fit.dtype == "float64" else 1e-4
+    if not np.allclose(pen_j, r0.penetration, rtol=tol, atol=tol):
+        worst = np.max(np.abs(pen_j - r0.penetration) / np.maximum(np.abs(r0.penetration), tol))
+        print(f"warning: the gradient pass's d_pj differ from the sweep's (largest relative {worst:.2g})")
     # the per-problem gradients add up to the configurations' (d d_p = sum_j d d_pj / (2 d_p))
     g_sum = np.zeros_like(sens.grad_d_p)
     np.add.at(g_sum, r0.c, jpen)
@@ -667,20 +670,20 @@ def cost(args, overrides) -> int:
         s1 = S.sensitivities(r)
     first = t_first.s
     # the second call instrumented: host contacts (Open3D), the centre-line feet, the Jacobians
+    from jaxcath.meshes.scene import AortaScene
+
     clock = _Clock()
-    saved = (S.AortaScene, S.wall_feet, S._jacobians)
-
-    class Scene(S.AortaScene):
-        contacts = clock.wrap("contacts (Open3D ray casts + closest points, host)", S.AortaScene.contacts)
-
-    S.AortaScene, S.wall_feet = Scene, clock.wrap("wall feet (numpy, host)", S.wall_feet)
+    saved = (AortaScene.contacts, S.wall_feet, S._jacobians)
+    # the scene comes from result.aorta.scene(): its class's method is wrapped for the call
+    AortaScene.contacts = clock.wrap("contacts (Open3D ray casts + closest points, host)", AortaScene.contacts)
+    S.wall_feet = clock.wrap("wall feet (numpy, host)", S.wall_feet)
     S._jacobians = clock.wrap("Jacobians (jacfwd through the implicit solve)", S._jacobians, block=True)
     try:
         with timed() as t_second:
             s2 = S.sensitivities(r)
         second = t_second.s
     finally:
-        S.AortaScene, S.wall_feet, S._jacobians = saved
+        AortaScene.contacts, S.wall_feet, S._jacobians = saved
     same = np.allclose(np.nan_to_num(s1.grad_score), np.nan_to_num(s2.grad_score), rtol=1e-9, atol=1e-12)
     C, NPAR = s2.grad_d_p.shape
     print(
