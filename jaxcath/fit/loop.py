@@ -41,6 +41,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from ..catheter.kinematics import safe_norm
 from .solution import FitOptions, LaneResult, SolverState, status_code
 
 __all__ = ["SolverOps", "active_set_system", "radial", "penalty", "solve"]
@@ -142,7 +143,7 @@ def active_set_system(A: jax.Array, g: jax.Array, w: jax.Array, active: jax.Arra
     """
     K = w.shape[0]
     scale = jnp.max(jnp.diagonal(A, axis1=0, axis2=1).T, axis=0)
-    norm = jnp.sqrt(jnp.sum(w * w, axis=1))  # (K, *L)
+    norm = safe_norm(w, axis=1)  # (K, *L); gradient-safe at w = 0 (padding slots, straight arcs)
     for k in range(K):  # K is static and small
         u = jnp.where(active[k], 1.0, 0.0) * w[k] / jnp.maximum(norm[k], 1e-30)  # (2, *L)
         v = jnp.zeros_like(g).at[3 + 2 * k : 5 + 2 * k].set(u)  # (nd, *L); zero where inactive
