@@ -42,7 +42,7 @@ import jax
 import jax.numpy as jnp
 
 from ..catheter.kinematics import safe_norm
-from .solution import FitOptions, LaneResult, SolverState, status_code
+from .solution import FitOptions, LaneResult, SolverState, is_converged, status_code
 
 __all__ = ["SolverOps", "active_set_system", "radial", "penalty", "solve"]
 
@@ -109,6 +109,11 @@ def radial(x: jax.Array, w: jax.Array) -> jax.Array:
     eq. (8)'s disk."""
     K = w.shape[0]
     return jnp.stack([jnp.sum(x[3 + 2 * k : 5 + 2 * k] * w[k], axis=0) for k in range(K)])
+
+
+def _lanes_like(mask: jax.Array, x: jax.Array) -> jax.Array:
+    """A per-lane mask (*L) broadcast against an array (..., *L) of the state (leading axes)."""
+    return mask.reshape((1,) * (x.ndim - mask.ndim) + mask.shape) if x.ndim else mask
 
 
 def active_set_system(A: jax.Array, g: jax.Array, w: jax.Array, active: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -245,9 +250,11 @@ def solve(
     def start_polish(st: SolverState) -> SolverState:
         # a few steps on eq. (4) point-to-point as written (nearest vertices at the
         # point-to-segment optimum): the objective the paper (and SLSQP) minimises; the
-        # status comes from the last step, as without polish
+        # status comes from the last step, as without polish (pred reset: every lane takes
+        # at least one polish step)
         pcorr = ops.nearest(st.q, st.w, st.corr)
-        return st._replace(corr=pcorr, cost=ops.cost(st.q, st.w, pcorr, st.lam, rho, False))
+        cost = ops.cost(st.q, st.w, pcorr, st.lam, rho, False)
+        return st._replace(corr=pcorr, cost=cost, pred=jnp.full_like(st.pred, jnp.inf))
 
     def outer(k, st: SolverState) -> SolverState:
         if not has_polish:
@@ -256,7 +263,22 @@ def solve(
         # is point-to-segment with t = 0), so the program holds one copy of the step
         on = k < rounds
         st = jax.lax.cond(on, lambda s_: s_, start_polish, st)
-        st = jax.lax.fori_loop(0, jnp.where(on, iterations, n_polish), lambda i, s_: body(i, s_, on), st)
+        n = jnp.where(on, iterations, n_polish)
+        # the polish exits early: a converged lane is frozen (its state is that of the step it
+        # converged at, whatever its chunk's other lanes do, so results stay bitwise
+        # independent of the chunking), and the loop ends when every lane of the chunk is (the
+        # finish's re-runs of a few unconverged problems no longer pay every step for a whole
+        # padded chunk)
+        done = lambda s_: ~on & is_converged(s_.pred, s_.cost, s_.mu, opts)
+
+        def step(c):
+            i, s_ = c
+            frozen = done(s_)
+            new = body(i, s_, on)
+            return i + 1, jax.tree_util.tree_map(lambda a, b: jnp.where(_lanes_like(frozen, a), a, b), s_, new)
+
+        cond = lambda c: (c[0] < n) & ~jnp.all(done(c[1]))
+        st = jax.lax.while_loop(cond, step, (jnp.zeros((), jnp.int32), st))[1]
         return jax.lax.cond(on, multiplier, lambda s_: s_, st)
 
     lam = jnp.zeros(lanes, dtype) if lam0 is None else jnp.asarray(lam0, dtype)

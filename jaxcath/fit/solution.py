@@ -45,6 +45,7 @@ __all__ = [
     "grid_slots",
     "usable",
     "status_code",
+    "is_converged",
 ]
 
 
@@ -346,6 +347,12 @@ def usable(objective, status):
     return (status != NON_FINITE) & (status != INFEASIBLE) & np.isfinite(objective)
 
 
+def is_converged(pred, cost, mu, opts: FitOptions):
+    """Per lane (any shape): the convergence test of :func:`status_code`, on the state after a
+    step (its predicted relative decrease ``pred``, cost and damping ``mu``)."""
+    return (jnp.abs(pred) <= opts.ftol) | (cost <= 1e-10) | (mu >= 1e8)
+
+
 def status_code(finite, cval, pred, cost, mu, opts: FitOptions):
     """:class:`Status` per lane from the final state (any shape, elementwise).
 
@@ -354,7 +361,7 @@ def status_code(finite, cval, pred, cost, mu, opts: FitOptions):
     below ``ftol`` (first-order stationary in the LM metric), the cost vanished, or no step can
     make progress any more.
     """
-    converged = (jnp.abs(pred) <= opts.ftol) | (cost <= 1e-10) | (mu >= 1e8)
+    converged = is_converged(pred, cost, mu, opts)
     status = jnp.where(
         ~finite,
         int(NON_FINITE),
