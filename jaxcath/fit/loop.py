@@ -261,7 +261,7 @@ def solve(
             return multiplier(jax.lax.fori_loop(0, iterations, lambda i, s_: body(i, s_, seg), st))
         # pass k == rounds is the polish: the same step, its mode a traced flag (point-to-point
         # is point-to-segment with t = 0), so the program holds one copy of the step
-        on = k < rounds
+        on = jnp.asarray(k < rounds)  # an array also where k is a Python int (eager, disable_jit)
         st = jax.lax.cond(on, lambda s_: s_, start_polish, st)
         n = jnp.where(on, iterations, n_polish)
         # the polish exits early: a converged lane is frozen (its state is that of the step it
