@@ -431,7 +431,9 @@ def test_estimate_counts_the_problems_of_the_sweep(small_run):
     r = small_run.result
     size = estimate_study(r.cfg, [r.aorta.centerline])
     assert size.configurations == r.batch.n_configs and size.problems == r.n_problems
-    assert size.lanes == r.n_lanes
+    # the estimate counts the planned lanes; the finish's re-runs of unconverged problems come on top
+    assert size.lanes == r.n_problems * r.cfg.fit.lanes_per_problem
+    assert size.lanes <= r.n_lanes <= size.lanes + r.cfg.fit.finish_passes * r.n_problems
     line = next(ln for ln in small_run.stdout.splitlines() if ln.startswith("size: "))
     assert f"{r.n_problems:,} problems" in line and "GiB" in line
 

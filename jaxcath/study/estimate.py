@@ -75,8 +75,9 @@ class StudySize(NamedTuple):
     """The estimated size of a study.
 
     configurations : int; problems : int (configuration x position, all patients);
-    lanes : int (problem x start, every pass); memory_gib : float, estimated peak resident
-    memory; seconds : float, estimated fit and penetration time (compilation not included).
+    lanes : int (problem x start, every pass, one finish lane each; the finish's re-runs of
+    unconverged problems come on top); memory_gib : float, estimated peak resident memory;
+    seconds : float, estimated fit and penetration time (compilation not included).
     """
 
     configurations: int
