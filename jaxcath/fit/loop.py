@@ -111,9 +111,10 @@ def radial(x: jax.Array, w: jax.Array) -> jax.Array:
     return jnp.stack([jnp.sum(x[3 + 2 * k : 5 + 2 * k] * w[k], axis=0) for k in range(K)])
 
 
-def _lanes_like(mask: jax.Array, x: jax.Array) -> jax.Array:
-    """A per-lane mask (*L) broadcast against an array (..., *L) of the state (leading axes)."""
-    return mask.reshape((1,) * (x.ndim - mask.ndim) + mask.shape) if x.ndim else mask
+def _where_lanes(mask: jax.Array, a, b):
+    """Per lane, pytree ``a`` where ``mask`` (*L) else ``b``: every leaf is (..., *L), lanes
+    last, so the mask broadcasts against each as it is."""
+    return jax.tree_util.tree_map(lambda x, y: jnp.where(mask, x, y), a, b)
 
 
 def active_set_system(A: jax.Array, g: jax.Array, w: jax.Array, active: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -235,8 +236,7 @@ def solve(
         pred = -jnp.sum(taken * (g + 0.5 * Hd), axis=0) / jnp.maximum(st.cost, 1e-12)
         corr_new, f_new = ops.trial(q_new, w_new, st.lam, rho, seg)
         ok = jnp.isfinite(f_new) & (f_new < st.cost) & jnp.all(jnp.isfinite(delta), axis=0)
-        pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(ok, x, y), a, b)
-        q, w, corr, f = pick((q_new, w_new, corr_new, f_new), (st.q, st.w, st.corr, st.cost))
+        q, w, corr, f = _where_lanes(ok, (q_new, w_new, corr_new, f_new), (st.q, st.w, st.corr, st.cost))
         mu = jnp.where(ok, jnp.maximum(st.mu / 3, 1e-9), jnp.minimum(st.mu * 4, 1e9))
         return st._replace(q=q, w=w, corr=corr, cost=f, mu=mu, pred=pred, accepted=st.accepted + ok.astype(jnp.int32))
 
@@ -275,7 +275,7 @@ def solve(
             i, s_ = c
             frozen = done(s_)
             new = body(i, s_, on)
-            return i + 1, jax.tree_util.tree_map(lambda a, b: jnp.where(_lanes_like(frozen, a), a, b), s_, new)
+            return i + 1, _where_lanes(frozen, s_, new)
 
         cond = lambda c: (c[0] < n) & ~jnp.all(done(c[1]))
         st = jax.lax.while_loop(cond, step, (jnp.zeros((), jnp.int32), st))[1]
