@@ -6,9 +6,9 @@ default study's fit at every position), measures:
 1. exact: every catheter-mesh vertex ray-cast (Open3D occupancy), the outside ones matched to
    their nearest aorta vertex (SciPy k-d tree);
 2. exact + screen (the sweep's path): rings provably inside skip the ray casting;
-3. SDF grid: the narrow-band signed distance field of :func:`jaxcath.study.sdf.build_sdf`
-   (built once per aorta) sampled trilinearly in JAX (:func:`jaxcath.study.sdf.sample_sdf`),
-   with ``sum max(sdf, 0)^2`` as the hard surrogate (:func:`jaxcath.study.sdf.sdf_penetration`).
+3. SDF grid: the narrow-band signed distance field of :func:`jaxcath.fields.sdf.build_sdf`
+   (built once per aorta) sampled trilinearly in JAX (:func:`jaxcath.fields.sdf.sample_sdf`),
+   with ``sum max(sdf, 0)^2`` as the hard surrogate (:func:`jaxcath.fields.sdf.sdf_penetration`).
    The field measures to the wall's triangles, eq. (10) to its vertices.
 
 Prints the time of each and their agreement with the exact path.
@@ -41,7 +41,7 @@ def main(argv):
     from jaxcath.catheter.design import enumerate_configurations
     from jaxcath.meshes.scene import AortaScene
     from jaxcath.study.penetration import MeshRows, Poses, Screen, pose_and_screen
-    from jaxcath.study.sdf import build_sdf, sample_sdf
+    from jaxcath.fields.sdf import build_sdf, sample_sdf
 
     print_header()
     cfg0 = load_config(None)

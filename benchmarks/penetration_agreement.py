@@ -1,9 +1,9 @@
 """Benchmark: eq. (10) as the sweep computes it against the signed-distance surrogate.
 
 Runs the default sweep on the built-in aorta, builds the narrow-band signed distance field of
-its wall (:func:`jaxcath.study.sdf.build_sdf`), poses every problem's catheter mesh at its
+its wall (:func:`jaxcath.fields.sdf.build_sdf`), poses every problem's catheter mesh at its
 solution and sums ``max(sdf, 0)^2`` over its vertices in JAX
-(:func:`jaxcath.study.sdf.sdf_penetration`, batched and compiled, in chunks of at most
+(:func:`jaxcath.fields.sdf.sdf_penetration`, batched and compiled, in chunks of at most
 ``penetration.chunk_vertices`` vertices, as the sweep's own stage). Reports:
 
 1. the field's build time;
@@ -46,7 +46,7 @@ def main(argv: list[str]) -> int:
     from jaxcath import load_config, run_sweep
     from jaxcath.catheter.mesh import pose_mesh
     from jaxcath.study.penetration import penetrate
-    from jaxcath.study.sdf import build_sdf, sdf_penetration
+    from jaxcath.fields.sdf import build_sdf, sdf_penetration
 
     cfg = load_config(
         os.path.join(os.path.dirname(__file__), "..", "configs", "default.toml"), ["output.progress=false"] + overrides

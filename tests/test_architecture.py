@@ -26,6 +26,7 @@ RANK = {
     "meshes": 2,
     "catheter": 3,
     "anatomy": 3,
+    "fields": 3,
     "fit": 4,
     "study": 5,
     "report": 6,
@@ -35,7 +36,7 @@ RANK = {
     "__init__": 10,
 }
 TOP_LEVEL = {"__init__.py", "cli.py", "errors.py", "polyline.py", "runtime.py", "py.typed"}
-ROOMS = {"config", "execute", "meshes", "anatomy", "catheter", "fit", "study", "report", "output", "commands"}
+ROOMS = {"config", "execute", "meshes", "anatomy", "fields", "catheter", "fit", "study", "report", "output", "commands"}
 
 #: The imports of jaxcath modules inside functions, each with why it cannot be at the top
 #: (module path relative to jaxcath/, imported module): everything else is imported at the top,

@@ -169,7 +169,7 @@ def test_sdf_surrogate_past_an_end_is_not_penetration(tube):
     penalty through the side wall."""
     import jax.numpy as jnp
 
-    from jaxcath.study.sdf import build_sdf, sample_sdf
+    from jaxcath.fields.sdf import build_sdf, sample_sdf
 
     m, _, ends = tube
     plain = build_sdf(m.vertices, m.faces, spacing_mm=1.0, band_mm=4.0)

@@ -19,7 +19,7 @@ from jaxcath.catheter.design import make_configuration, pack_designs
 from jaxcath.catheter.mesh import mesh_template, pose_vertices
 from jaxcath.config import ComponentsConfig, DesignConfig
 from jaxcath.meshes.scene import AortaScene, check_watertight
-from jaxcath.study.sdf import build_sdf, sdf_penetration
+from jaxcath.fields.sdf import build_sdf, sdf_penetration
 
 R = 10.0
 
@@ -216,7 +216,7 @@ def test_check_watertight_rejects_open_tube():
 
 @pytest.mark.slow
 def test_sdf_surrogate_approaches_eq10():
-    """The signed-distance surrogate (jaxcath.study.sdf, tested on its own in test_sdf.py)
+    """The signed-distance surrogate (jaxcath.fields.sdf, tested on its own in test_sdf.py)
     against eq. (10) on a fine tube, whose vertices are dense enough that the nearest vertex
     and the nearest surface point are nearly the same distance away."""
     m = fine_tube(height=60.0)

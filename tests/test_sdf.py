@@ -1,4 +1,4 @@
-"""The narrow-band signed distance field (jaxcath.study.sdf) against closed forms.
+"""The narrow-band signed distance field (jaxcath.fields.sdf) against closed forms.
 
 Two closed surfaces with known signed distances: a sphere of radius 10 mm (an icosphere, its
 vertices on the sphere) and a capped cylinder of radius 6 mm, axis z, |z| <= 15 mm (a 64-gon
@@ -20,7 +20,7 @@ import pytest
 import trimesh
 
 from jaxcath.meshes.scene import AortaScene
-from jaxcath.study.sdf import SdfGrid, build_sdf, inside_voxels, sample_sdf, sdf_penetration
+from jaxcath.fields.sdf import SdfGrid, build_sdf, inside_voxels, sample_sdf, sdf_penetration
 
 R_SPHERE = 10.0
 R_TUBE, H_TUBE = 6.0, 30.0

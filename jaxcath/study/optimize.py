@@ -9,7 +9,7 @@ spread-out lengths), all topologies and starts in one batch:
 with d_ref and theta_ref the grid sweep's maxima (eq. 11 normalises over the set being ranked,
 which is not a fixed objective while the set moves). While optimising, d_p is the smooth
 surrogate ``sqrt(sum_j sum_v softplus(k sdf)^2 / k^2)`` on the narrow-band signed distance
-(:mod:`jaxcath.study.sdf`) and theta a LogSumExp maximum over positions and actuators. Each
+(:mod:`jaxcath.fields.sdf`) and theta a LogSumExp maximum over positions and actuators. Each
 step re-solves every problem (the batched fit, from its geometric and neighbour starts) and
 differentiates through the solution by implicit differentiation
 (:func:`~jaxcath.study.sensitivity.pose_through_fit`); the lengths then take a projected Adam
@@ -53,7 +53,7 @@ from ..fit.problem import window_size
 from ..runtime import timed
 from .fitting import fit_problems
 from .score import normalisers, score_of, score_partials
-from .sdf import SdfGrid, build_sdf, sdf_penetration
+from ..fields.sdf import SdfGrid, build_sdf, sdf_penetration
 from .sensitivity import (
     FitPoint,
     ProblemInputs,

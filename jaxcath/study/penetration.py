@@ -7,7 +7,7 @@ by a k-d tree (SciPy ``cKDTree``). Vertices are posed in JAX and handed over in 
 memory stays bounded.
 
 A differentiable surrogate (a signed distance field of the wall, sampled in JAX) is in
-:mod:`jaxcath.study.sdf`.
+:mod:`jaxcath.fields.sdf`.
 """
 
 from __future__ import annotations
