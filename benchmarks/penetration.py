@@ -39,9 +39,9 @@ def main(argv):
 
     from jaxcath import load_config, run_sweep
     from jaxcath.catheter.design import enumerate_configurations
+    from jaxcath.fields.sdf import build_sdf, sample_sdf
     from jaxcath.meshes.scene import AortaScene
     from jaxcath.study.penetration import MeshRows, Poses, Screen, pose_and_screen
-    from jaxcath.fields.sdf import build_sdf, sample_sdf
 
     print_header()
     cfg0 = load_config(None)

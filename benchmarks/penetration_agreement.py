@@ -45,8 +45,8 @@ def main(argv: list[str]) -> int:
 
     from jaxcath import load_config, run_sweep
     from jaxcath.catheter.mesh import pose_mesh
-    from jaxcath.study.penetration import penetrate
     from jaxcath.fields.sdf import build_sdf, sdf_penetration
+    from jaxcath.study.penetration import penetrate
 
     cfg = load_config(
         os.path.join(os.path.dirname(__file__), "..", "configs", "default.toml"), ["output.progress=false"] + overrides

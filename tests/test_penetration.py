@@ -18,8 +18,8 @@ from jaxcath.anatomy.builtin import builtin_aorta
 from jaxcath.catheter.design import make_configuration, pack_designs
 from jaxcath.catheter.mesh import mesh_template, pose_vertices
 from jaxcath.config import ComponentsConfig, DesignConfig
-from jaxcath.meshes.scene import AortaScene, check_watertight
 from jaxcath.fields.sdf import build_sdf, sdf_penetration
+from jaxcath.meshes.scene import AortaScene, check_watertight
 
 R = 10.0
 

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from jaxcath.meshes.scene import AortaScene
 from jaxcath.fields.sdf import SdfGrid, build_sdf, inside_voxels, sample_sdf, sdf_penetration
+from jaxcath.meshes.scene import AortaScene
 
 R_SPHERE = 10.0
 R_TUBE, H_TUBE = 6.0, 30.0

@@ -20,8 +20,8 @@ from __future__ import annotations
 from typing import NamedTuple, cast
 
 import jax.numpy as jnp
-from jax import lax
 import numpy as np
+from jax import lax
 
 from .sdf import SdfGrid
 

@@ -3,11 +3,11 @@ neighbour pass, posing and eq. 10, eq. 11), cohorts over several patients, sensi
 through the fit and continuous designs.
 """
 
+from ..fields.sdf import SdfGrid, build_sdf, sample_sdf, sdf_penetration
 from .cohort import cohort_table, expand_patients, patient_names, run_cohort
 from .estimate import StudySize, check_budget, count_configurations, estimate_study
 from .optimize import OptimizeRun, run_optimize
 from .score import failed_problems, score_configurations
-from ..fields.sdf import SdfGrid, build_sdf, sample_sdf, sdf_penetration
 from .sensitivity import Sensitivity, sensitivities
 from .sweep import SweepResult, load_aorta, run_study, run_sweep
 

@@ -49,11 +49,11 @@ from ..catheter.mesh import pack_meshes
 from ..catheter.params import design_parameters
 from ..config import FitConfig, SweepConfig
 from ..errors import JaxcathError
+from ..fields.sdf import SdfGrid, build_sdf, sdf_penetration
 from ..fit.problem import window_size
 from ..runtime import timed
 from .fitting import fit_problems
 from .score import normalisers, score_of, score_partials
-from ..fields.sdf import SdfGrid, build_sdf, sdf_penetration
 from .sensitivity import (
     FitPoint,
     ProblemInputs,
