@@ -66,7 +66,7 @@ def test_spline_equals_scipy_map_coordinates_inside():
     g = rng.uniform(5.0, 8.0, size=(100, 3))  # grid coordinates, >= 5 voxels from every edge
     pts = grid.origin + grid.spacing * g
     got = np.asarray(jax.vmap(f)(jnp.asarray(pts)))
-    padded = np.pad(values, PAD, mode="edge")
+    padded = np.pad(values, PAD, mode="reflect", reflect_type="odd")
     ref = ndimage.map_coordinates(padded, (g + PAD).T, order=3, mode="mirror")
     np.testing.assert_allclose(got, ref, atol=1e-10)
 
@@ -110,6 +110,13 @@ def test_past_the_grid_the_field_grows_and_points_back():
     grid = sphere_grid(half=8.0)
     f = sampler(spline_field(grid, np.float64))
     edge = np.array([8.0, 0.5, 0.5])
+    # a linear field is reproduced (the odd-reflection padding), up to the prefilter's boundary
+    # effect of 0.27^PAD at the grid's own edge
+    values = np.fromfunction(lambda i, j, k: 2 * i - j + 0.5 * k, (16, 17, 18))
+    fl = sampler(spline_field(SdfGrid(origin=np.zeros(3), spacing=1.0, values=values, band_mm=1.0), np.float64))
+    for p, tol in (([0.0, 0.0, 0.0], 1e-3), ([15.0, 16.0, 17.0], 1e-3), ([7.3, 8.2, 8.9], 1e-6)):
+        assert float(fl(jnp.asarray(p))) == pytest.approx(2 * p[0] - p[1] + 0.5 * p[2], abs=tol)
+        np.testing.assert_allclose(np.asarray(jax.grad(fl)(jnp.asarray(p))), [2.0, -1.0, 0.5], atol=2 * tol)
     for extra in (0.5, 3.0, 20.0):
         p = jnp.asarray(edge + [extra, 0.0, 0.0])
         assert float(f(p)) == pytest.approx(float(f(jnp.asarray(edge))) + extra, abs=1e-9)

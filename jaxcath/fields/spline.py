@@ -27,10 +27,11 @@ from .sdf import SdfGrid
 
 __all__ = ["SplineField", "spline_field", "sample_spline", "spline_weights"]
 
-#: Layers of edge values padded around the grid before the prefilter. The prefilter's
-#: boundary effect decays by about 0.27 per voxel, so 4 layers keep it under 1% of a
-#: voxel's value change at the grid's own edge (and far below that inside).
-PAD = 4
+#: Layers padded around the grid before the prefilter, by odd reflection (linear
+#: extrapolation: a linear field stays linear). The prefilter's boundary effect decays by
+#: about 0.27 per voxel, so 6 layers keep it below 4e-4 of a voxel's value change at the
+#: grid's own edge and far below that inside.
+PAD = 6
 
 
 class SplineField(NamedTuple):
@@ -73,7 +74,7 @@ def spline_field(grid: SdfGrid, dtype=np.float32) -> SplineField:
     from scipy import ndimage
 
     values = np.asarray(grid.values, np.float64)
-    padded = np.pad(values, PAD, mode="edge")
+    padded = np.pad(values, PAD, mode="reflect", reflect_type="odd")
     # scipy ships no stubs and infers a union: with an array in, an array comes out
     coeffs = cast(np.ndarray, ndimage.spline_filter(padded, order=3, mode="mirror"))
     origin = np.asarray(grid.origin, np.float64)
@@ -131,7 +132,8 @@ def sample_spline(coefficients, origin, spacing, lo, hi, point):
     c = jnp.asarray(coefficients).astype(dtype)
     lo = jnp.asarray(lo, dtype)
     hi = jnp.asarray(hi, dtype)
-    inside = jnp.clip(point, lo, hi)
+    # not jnp.clip: its gradient halves on the box's faces (max/min share a tie)
+    inside = jnp.where(point < lo, lo, jnp.where(point > hi, hi, point))
     off = point - inside
     # the distance past the box, with a gradient that is finite (zero) at zero
     d2 = jnp.sum(off * off)
