@@ -40,7 +40,8 @@ import numpy as np
 from ..fields.sdf import SdfGrid, build_sdf
 from ..fields.spline import SplineField, sample_spline, spline_field
 from .newton import NewtonOptions, RodSolution, RodStatus, solve
-from .rod import RodParams, RodShape, straight
+from .frames import safe_norm
+from .rod import RodParams, RodShape, straight, update_frames
 
 __all__ = [
     "Wall",
@@ -54,6 +55,8 @@ __all__ = [
     "contact_energy",
     "solve_in_wall",
     "insert",
+    "advance",
+    "stretch_edges",
 ]
 
 
@@ -182,6 +185,8 @@ class WallSolution(NamedTuple):
         ``-(sdf + radius)``: the clearance between the node's surface and the wall (>= -tol_mm).
     updates : () int32
         Multiplier updates taken.
+    iterations : () int32
+        Newton iterations over all the solves (the cost).
     status : () int32
         :class:`~jaxcath.mechanics.newton.RodStatus`: the rod's, or ITERATION_LIMIT when the
         multipliers did not settle within ``updates``.
@@ -191,6 +196,7 @@ class WallSolution(NamedTuple):
     force: Any
     gap: Any
     updates: Any
+    iterations: Any
     status: Any
 
 
@@ -255,7 +261,7 @@ def solve_in_wall(
         return jnp.where(active, c, -jnp.inf)
 
     def one(carry):
-        q, frames, lam, k, _, _ = carry
+        q, frames, lam, k, _, _, its = carry
         sol = solve(shape, params, options, None, contact_energy, (data(lam), wall), q, frames)
         c = violation(sol.x)
         lam_new = jnp.where(active, jnp.maximum(lam + rho * c, 0.0), 0.0)
@@ -263,39 +269,72 @@ def solve_in_wall(
         settled = (jnp.max(c) <= contact.tol_mm) & (
             change <= contact.force_rtol * jnp.maximum(jnp.max(lam_new), f_scale)
         )
-        return sol.q, sol.frames, lam_new, k + 1, settled, sol.status
+        return sol.q, sol.frames, lam_new, k + 1, settled, sol.status, its + sol.iterations
 
     def cond(carry):
-        *_, k, settled, status = carry
+        *_, k, settled, status, _ = carry
         return (k < contact.updates) & ~settled & (status != int(RodStatus.NON_FINITE))
 
-    start = (
-        jnp.asarray(q0, dt),
-        frames0,
-        lam0,
-        jnp.zeros((), jnp.int32),
-        jnp.zeros((), bool),
-        jnp.zeros((), jnp.int32),
-    )
-    q, frames, lam, k, settled, _ = jax.lax.while_loop(cond, one, start)
+    zero = jnp.zeros((), jnp.int32)
+    start = (jnp.asarray(q0, dt), frames0, lam0, zero, jnp.zeros((), bool), zero, zero)
+    q, frames, lam, k, settled, _, its = jax.lax.while_loop(cond, one, start)
     # the reported equilibrium: one more solve at the settled multipliers (its status and shape)
     sol = solve(shape, params, options, None, contact_energy, (data(lam), wall), q, frames)
     gap = -violation(sol.x)
     status = jnp.where(
         (sol.status == int(RodStatus.CONVERGED)) & ~settled, int(RodStatus.ITERATION_LIMIT), sol.status
     ).astype(jnp.int32)
-    return WallSolution(sol, jnp.where(active, lam, 0.0), jnp.where(active, gap, jnp.inf), k, status)
+    return WallSolution(sol, jnp.where(active, lam, 0.0), jnp.where(active, gap, jnp.inf), k, its + sol.iterations, status)
 
 
-def _stretch(q, ratio):
-    """Blocks with every edge vector scaled by ``ratio`` about the clamp (angles kept)."""
+def stretch_edges(q, ratio):
+    """Blocks with each edge vector scaled by ``ratio`` (scalar or (N,)), angles kept: a warm
+    start for longer rest lengths (the clamped edge keeps its midpoint, the base)."""
     x = q[:, :3]
-    e = (x[1:] - x[:-1]) * ratio
+    ratio = jnp.broadcast_to(jnp.asarray(ratio, q.dtype), (x.shape[0] - 1,))
+    e = (x[1:] - x[:-1]) * ratio[:, None]
     # the clamped edge 0 straddles the base: keep its midpoint, scale the rest from x_1 on
     mid = 0.5 * (x[0] + x[1])
     x0 = mid - 0.5 * e[0]
     xs = x0 + jnp.concatenate([jnp.zeros((1, 3), q.dtype), jnp.cumsum(e, axis=0)], axis=0)
     return q.at[:, :3].set(xs)
+
+
+def advance(q, multiplier, rest_old, rest_new, base_position, base_tangent):
+    """Follow-the-leader warm start: the rod pushed in by ``sum(rest_new) - sum(rest_old)``.
+
+    A catheter pushed through a vessel follows its own path: the new rod lies along the old
+    one's centre line (node i at the same arc length from the base as before), and the length
+    it gained goes on past the old tip along the tip's tangent. Wall forces stay where they
+    were along the path (the wall has not moved); past the old tip they start at 0. Angles
+    are kept.
+
+    Parameters
+    ----------
+    q : (N + 1, 4) the old equilibrium's blocks; multiplier : (N + 1,) N, its wall forces
+    rest_old, rest_new : (N,) mm, the old and new rest lengths
+    base_position, base_tangent : (3,) the clamp (nodes behind the base go along its tangent)
+
+    Returns
+    -------
+    (q, multiplier) for the new rest lengths.
+    """
+    x = q[:, :3]
+    dt = q.dtype
+    zero = jnp.zeros((1,), dt)
+    s_old = jnp.concatenate([zero, jnp.cumsum(safe_norm(x[1:] - x[:-1]))])
+    s_new = jnp.concatenate([zero, jnp.cumsum(rest_new)])
+    # arc length along the old rod from its x_0; the base (edge 0's midpoint) is at l_0 / 2 in both
+    query = s_new - 0.5 * rest_new[0] + 0.5 * rest_old[0]
+    base_s = 0.5 * rest_old[0]
+    tip_t = x[-1] - x[-2]
+    tip_t = tip_t / safe_norm(tip_t)
+    along = jnp.stack([jnp.interp(query, s_old, x[:, k]) for k in range(3)], axis=1)
+    behind = base_position[None] + (query - base_s)[:, None] * base_tangent[None]
+    beyond = x[-1][None] + (query - s_old[-1])[:, None] * tip_t[None]
+    xs = jnp.where((query < base_s)[:, None], behind, jnp.where((query > s_old[-1])[:, None], beyond, along))
+    lam = jnp.where(query > s_old[-1], 0.0, jnp.interp(query, s_old, multiplier))
+    return q.at[:, :3].set(xs), lam
 
 
 def insert(
@@ -331,7 +370,7 @@ def insert(
     def step(carry, f):
         q, frames, lam, f_prev = carry
         p = params._replace(rest_length=params.rest_length * f)
-        q = _stretch(q, f / f_prev)
+        q = stretch_edges(q, f / f_prev)
         sol = solve_in_wall(shape, p, wall, options, contact, q, frames, lam)
         return (sol.rod.q, sol.rod.frames, sol.force, f), sol
 
