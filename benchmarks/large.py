@@ -45,9 +45,11 @@ def stages(folder: Path) -> str:
     m = json.loads((folder / "manifest.json").read_text())
     t = m["timings_s"]
     keys = ("aorta", "problems", "compile", "fit", "meshes", "penetration", "score", "write", "figures")
+    # the statuses, so a timing is never reported for fits that did not converge
+    counts = ", ".join(f"{n} {k}" for k, n in m["status_counts"].items() if n)
     return (
-        f"{m['configurations']} configurations, {m['problems']} problems, {m['lanes']} lanes, {m['blocks']} "
-        "blocks; " + ", ".join(f"{k} {t[k]:.1f}" for k in keys if k in t) + " s"
+        f"{m['configurations']} configurations, {m['problems']} problems ({counts}), {m['lanes']} lanes, "
+        f"{m['blocks']} blocks; " + ", ".join(f"{k} {t[k]:.1f}" for k in keys if k in t) + " s"
     )
 
 
