@@ -1,5 +1,5 @@
-"""Command line: ``jaxcath sweep``, ``cohort``, ``sensitivity``, ``optimize``, ``centerline`` and
-``export``, each dispatched to its module in :mod:`jaxcath.commands`.
+"""Command line: ``jaxcath sweep``, ``cohort``, ``sensitivity``, ``optimize``, ``centerline``,
+``export`` and ``rod``, each dispatched to its module in :mod:`jaxcath.commands`.
 
 Exit status:
 

@@ -27,6 +27,7 @@ RANK = {
     "catheter": 3,
     "anatomy": 3,
     "fit": 4,
+    "mechanics": 4,
     "study": 5,
     "report": 6,
     "output": 7,
@@ -35,7 +36,19 @@ RANK = {
     "__init__": 10,
 }
 TOP_LEVEL = {"__init__.py", "cli.py", "errors.py", "polyline.py", "runtime.py", "py.typed"}
-ROOMS = {"config", "execute", "meshes", "anatomy", "catheter", "fit", "study", "report", "output", "commands"}
+ROOMS = {
+    "config",
+    "execute",
+    "meshes",
+    "anatomy",
+    "catheter",
+    "fit",
+    "mechanics",
+    "study",
+    "report",
+    "output",
+    "commands",
+}
 
 #: The imports of jaxcath modules inside functions, each with why it cannot be at the top
 #: (module path relative to jaxcath/, imported module): everything else is imported at the top,
