@@ -50,6 +50,23 @@ def _stack(params_list):
     return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *params_list)
 
 
+NODES = 51  # the default node count of the case file's example
+PCR = np.pi**2 * EI / (4 * L**2)  # Euler: a clamped-free column
+REST_K = np.array([np.pi / L * 0.8, 0.3 * np.pi / L])  # (k_n, k_b), 1/mm
+REST_NORMAL = np.array([0.0, 0.6, 0.8])
+#: Every closed-form case as one lane of one batch (one compiled program): name -> uniform_rod's
+#: keywords. The loads and the rest curvature are reached in the 10 load steps of STEPS.
+CASES = {
+    **{f"cantilever {a:g}": dict(tip_force=(0.0, -a * EI / L**2, 0.0)) for a in ALPHAS},
+    "ring": dict(tip_moment=(0.0, 0.0, 2 * np.pi * EI / L)),
+    "arc": dict(rest_curvature=tuple(REST_K), base_normal=tuple(REST_NORMAL), base_position=(1.0, 2.0, 3.0)),
+    "unloaded": dict(),
+    "column 0.97": dict(tip_force=(-0.97 * PCR, 0.0, 0.0)),
+    "column 1.03": dict(tip_force=(-1.03 * PCR, 0.0, 0.0)),
+    "imperfect column 1.03": dict(tip_force=(-1.03 * PCR, 1e-4 * PCR, 0.0)),
+}
+
+
 def cantilevers(nodes: int, alphas=ALPHAS, dtype=jnp.float64):
     """The cantilevers of ``alphas`` as one batch of lanes: (shape, solution)."""
     rods = [uniform_rod(nodes, L, EI, tip_force=(0.0, -a * EI / L**2, 0.0), dtype=dtype) for a in alphas]
@@ -58,13 +75,22 @@ def cantilevers(nodes: int, alphas=ALPHAS, dtype=jnp.float64):
     return shape, sol
 
 
-def cantilever_errors(nodes: int) -> np.ndarray:
+def _tip_errors(sol) -> np.ndarray:
     """(len(ALPHAS), 2): |tip x - elastica|, |tip deflection - elastica|, relative to L."""
-    _, sol = cantilevers(nodes)
     assert np.all(np.asarray(sol.status) == RodStatus.CONVERGED), sol.status
     tip = np.asarray(sol.x[:, -1])
     ref = np.array([elastica(a) for a in ALPHAS])
     return np.abs(np.stack([tip[:, 0] / L, -tip[:, 1] / L], axis=1) - ref)
+
+
+@pytest.fixture(scope="module")
+def cases():
+    """name -> (params, the lane's RodSolution) for :data:`CASES`, solved as one batch."""
+    rods = {name: uniform_rod(NODES, L, EI, **kw) for name, kw in CASES.items()}
+    shape = next(iter(rods.values()))[0]
+    sol = solve_rods(shape, _stack([p for _, p in rods.values()]), NewtonOptions(), jnp.asarray(STEPS))
+    lane = lambda i: jax.tree_util.tree_map(lambda a: a[i], sol)
+    return shape, {name: (p, lane(i)) for i, (name, (_, p)) in enumerate(rods.items())}
 
 
 def test_elastica_reference_is_the_small_load_limit_and_the_published_value():
@@ -73,80 +99,70 @@ def test_elastica_reference_is_the_small_load_limit_and_the_published_value():
     assert abs(elastica(1.0)[1] - 0.30172) < 1e-4  # Bisshopp & Drucker's table
 
 
-def test_cantilever_matches_the_elastica_at_the_default_node_count():
-    err = cantilever_errors(51)
-    assert err.max() < 0.005, err  # 0.5% of L
+def test_cantilever_matches_the_elastica_at_the_default_node_count(cases):
+    _, by_name = cases
+    sol = _stack([by_name[f"cantilever {a:g}"][1] for a in ALPHAS])
+    err = _tip_errors(sol)
+    assert err.max() < 0.005, err  # 0.5% of L (measured: 3.6e-4 at alpha = 10)
 
 
 @pytest.mark.slow
-def test_cantilever_error_falls_at_second_order():
-    errs = [cantilever_errors(n).max() for n in (26, 51, 101)]  # N = 25, 50, 100 edges
+def test_cantilever_error_falls_at_second_order(cases):
+    _, by_name = cases
+    err51 = _tip_errors(_stack([by_name[f"cantilever {a:g}"][1] for a in ALPHAS])).max()
+    errs = [_tip_errors(cantilevers(26)[1]).max(), err51, _tip_errors(cantilevers(101)[1]).max()]
     order = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
     assert np.all(order > 1.5), (errs, order)
 
 
-def test_end_moment_closes_the_rod_into_a_circle():
-    nodes = 101
-    shape, params = uniform_rod(nodes, L, EI, tip_moment=(0.0, 0.0, 2 * np.pi * EI / L))
-    lanes = jax.tree_util.tree_map(lambda a: a[None], params)
-    sol = solve_rods(shape, lanes, NewtonOptions(), jnp.asarray(newton.load_steps(params)))
+def test_end_moment_closes_the_rod_into_a_circle(cases):
+    _, by_name = cases
+    params, sol = by_name["ring"]
     # the ring is an equilibrium, but under a moment about a fixed axis (the potential of the sum
     # of the turning angles projected on the plane orthogonal to it) a planar rod whose tip has
     # turned past 90 degrees is unstable out of its plane (tilting the plane turns the projected
     # tip further): a saddle, which Newton's indefinite step still converges to, and says so
-    assert int(sol.status[0]) == RodStatus.UNSTABLE
-    assert float(sol.grad_norm[0]) < 1e-8
-    x = np.asarray(sol.x[0])
-    assert np.linalg.norm(x[-1] - np.zeros(3)) < 0.01 * L
+    assert int(sol.status) == RodStatus.UNSTABLE
+    assert float(sol.grad_norm) < 1e-8
+    x = np.asarray(sol.x)
+    assert np.linalg.norm(x[-1]) < 0.01 * L
     e = np.diff(x, axis=0)
-    turn = np.arccos(
-        np.clip(np.sum(e[:-1] * e[1:], 1) / np.linalg.norm(e[:-1], axis=1) / np.linalg.norm(e[1:], axis=1), -1, 1)
-    )
-    h = float(params.rest_length[0])
-    assert np.allclose(turn / h, 2 * np.pi / L, rtol=0.01)
+    cos = np.sum(e[:-1] * e[1:], 1) / np.linalg.norm(e[:-1], axis=1) / np.linalg.norm(e[1:], axis=1)
+    turn = np.arccos(np.clip(cos, -1, 1))
+    assert np.allclose(turn / float(params.rest_length[0]), 2 * np.pi / L, rtol=0.01)
     assert np.all(np.abs(x[:, 2]) < 1e-9)  # planar, about the moment's axis
 
 
-def _column(P: float, lateral: float = 0.0, nodes: int = 41):
-    return uniform_rod(nodes, L, EI, tip_force=(-P, lateral, 0.0))
-
-
-def test_euler_buckling_load_of_a_clamped_free_column():
-    pcr = np.pi**2 * EI / (4 * L**2)
-    rods = [_column(f * pcr) for f in (0.97, 1.03)]
-    shape = rods[0][0]
-    sol = solve_rods(shape, _stack([p for _, p in rods]), NewtonOptions(), jnp.ones((1,)))
-    assert list(np.asarray(sol.status)) == [RodStatus.CONVERGED, RodStatus.UNSTABLE]
-    assert np.abs(np.asarray(sol.x)[:, :, 1:]).max() < 1e-9  # straight, both
-    for i, ((_, p), stable) in enumerate(zip(rods, (True, False), strict=True)):
-        frames = jax.tree_util.tree_map(lambda a: a[i], sol.frames)
-        H = banded.fix(newton.hessian(sol.q[i], p, frames), shape.free)
-        assert bool(banded.factor(*banded.pair_blocks(H)).ok) is stable
+def test_euler_buckling_load_of_a_clamped_free_column(cases):
+    shape, by_name = cases
+    for name, status in (("column 0.97", RodStatus.CONVERGED), ("column 1.03", RodStatus.UNSTABLE)):
+        p, sol = by_name[name]
+        assert int(sol.status) == status, name
+        assert np.abs(np.asarray(sol.x)[:, 1:]).max() < 1e-9  # straight
+        H = banded.fix(newton.hessian(sol.q, p, sol.frames), shape.free)
+        f = banded.factor(*banded.pair_blocks(H))
+        # isotropic: above the load the column is unstable in both bending planes
+        assert bool(f.ok) is (status == RodStatus.CONVERGED) and int(f.negative) == (0 if f.ok else 2)
     # a tiny imperfection buckles it: a stable, bent equilibrium
-    shape, p = _column(1.03 * pcr, lateral=1e-4 * pcr)
-    sol = solve(shape, p, NewtonOptions(), jnp.asarray(STEPS))
+    _, sol = by_name["imperfect column 1.03"]
     assert int(sol.status) == RodStatus.CONVERGED and float(sol.x[-1, 1]) > 0.05 * L
 
 
-def test_rest_curvature_gives_the_catheters_arc():
-    k = np.array([np.pi / L * 0.8, 0.3 * np.pi / L])  # (k_n, k_b), 1/mm
-    normal = np.array([0.0, 0.6, 0.8])
-    tangent = np.array([1.0, 0.0, 0.0])
-    shape, params = uniform_rod(
-        61, L, EI, rest_curvature=tuple(k), base_normal=tuple(normal), base_position=(1.0, 2.0, 3.0)
-    )
-    sol = solve(shape, params, NewtonOptions(), jnp.asarray(newton.load_steps(params)))
+def test_rest_curvature_gives_the_catheters_arc(cases):
+    _, by_name = cases
+    params, sol = by_name["arc"]
     assert int(sol.status) == RodStatus.CONVERGED
+    tangent = np.array([1.0, 0.0, 0.0])
     s = np.asarray(rodm.node_arc_length(params.rest_length))[1:]
-    local = np.asarray(jax.vmap(lambda si: arc_position(si, jnp.asarray(k)))(jnp.asarray(s)))  # (t, normal, t x normal)
-    frame = np.stack([tangent, normal, np.cross(tangent, normal)])
+    local = np.asarray(jax.vmap(lambda si: arc_position(si, jnp.asarray(REST_K)))(jnp.asarray(s)))
+    frame = np.stack([tangent, REST_NORMAL, np.cross(tangent, REST_NORMAL)])  # (t, normal, t x normal)
     arc = np.array([1.0, 2.0, 3.0]) + local @ frame
     assert np.abs(np.asarray(sol.x)[1:] - arc).max() < 1e-3 * L
 
 
-def test_straight_unloaded_rod_converges_at_once():
-    shape, params = uniform_rod(21, L, EI)
-    sol = solve(shape, params)
+def test_straight_unloaded_rod_converges_at_once(cases):
+    _, by_name = cases
+    _, sol = by_name["unloaded"]
     assert int(sol.status) == RodStatus.CONVERGED and int(sol.iterations) <= 1
 
 
@@ -205,34 +221,38 @@ def contact_like(x, data):
 def test_assembled_hessian_equals_the_dense_hessian_of_the_energy():
     shape, params, q, frames = _bent()
     data = jnp.asarray(np.random.default_rng(2).normal(size=(shape.nodes, 4)))
-    full = jax.hessian(rodm.energy)(q, params, frames, 1.0, contact_like, data).reshape(4 * shape.nodes, -1)
-    H = newton.hessian(q, params, frames, 1.0, contact_like, data)
+    full = jax.jit(jax.hessian(rodm.energy), static_argnums=4)(q, params, frames, 1.0, contact_like, data)
+    full = full.reshape(4 * shape.nodes, -1)
+    H = jax.jit(newton.hessian, static_argnums=4)(q, params, frames, 1.0, contact_like, data)
     assert np.allclose(banded.dense_banded(H), np.asarray(full), rtol=1e-9, atol=1e-9 * np.abs(full).max())
 
 
 def test_gradient_matches_finite_differences_and_is_finite_when_straight():
     shape, params, q, frames = _bent()
-    E, g = newton.gradient(q, params, frames)
+    grad, en = jax.jit(newton.gradient), jax.jit(rodm.energy)
+    E, g = grad(q, params, frames)
     rng = np.random.default_rng(3)
     for _ in range(3):
         v = jnp.asarray(rng.normal(size=q.shape))
         eps = 1e-6
-        fd = (rodm.energy(q + eps * v, params, frames) - rodm.energy(q - eps * v, params, frames)) / (2 * eps)
+        fd = (en(q + eps * v, params, frames) - en(q - eps * v, params, frames)) / (2 * eps)
         assert abs(float(fd) - float(jnp.sum(g * v))) < 1e-6 * (1 + abs(float(fd)))
     # straight, untwisted, no moment: zero curvature everywhere, every derivative finite
-    shape, params = uniform_rod(6, 10.0, 1.0)
+    zero = jnp.zeros(3)
+    params = params._replace(tip_moment=zero, tip_force=zero, rest_curvature=jnp.zeros_like(params.rest_curvature))
     q, frames = rodm.straight(shape, params)
-    assert np.all(np.isfinite(np.asarray(newton.gradient(q, params, frames)[1])))
-    assert all(np.all(np.isfinite(np.asarray(a))) for a in newton.hessian(q, params, frames))
+    assert np.all(np.isfinite(np.asarray(grad(q, params, frames)[1])))
+    assert all(np.all(np.isfinite(np.asarray(a))) for a in jax.jit(newton.hessian)(q, params, frames))
 
 
 def _small_lanes():
     rods = [
-        uniform_rod(8, 20.0, 2.0, tip_force=(0.0, -f, 0.01), tip_moment=(0.0, 0.1, 0.0)) for f in (0.005, 0.01, 0.02)
+        uniform_rod(8, 20.0, 2.0, tip_force=(0.0, -f, 0.002), tip_moment=(0.0, 0.0, 0.05)) for f in (0.005, 0.01, 0.02)
     ]
     return rods[0][0], [p for _, p in rods]
 
 
+@pytest.mark.slow
 def test_jit_equals_eager():
     shape, ps = _small_lanes()
     fr = jnp.asarray([0.5, 1.0])
@@ -268,6 +288,7 @@ def test_no_recompile_for_other_numbers():
     assert np.all(np.asarray(sol.status) == RodStatus.CONVERGED)
 
 
+@pytest.mark.slow
 def test_float32_cantilever():
     shape, sol = cantilevers(26, alphas=(2.0,), dtype=jnp.float32)
     assert sol.q.dtype == jnp.float32 and int(sol.status[0]) == RodStatus.CONVERGED

@@ -95,9 +95,11 @@ class RodCase:
         )
 
 
-def _nearest(name: str, options) -> str:
+def _nearest(name: str, options, table: bool = False) -> str:
     match = difflib.get_close_matches(name, list(options), n=1, cutoff=0.4)
-    return f" (did you mean '{match[0]}'?)" if match else ""
+    if not match:
+        return ""
+    return f" (did you mean '[{match[0]}]'?)" if table else f" (did you mean '{match[0]}'?)"
 
 
 def _number(key: str, value: object) -> float:
@@ -136,7 +138,7 @@ def parse_case(data: dict) -> RodCase:
         if table not in CASE_KEYS and owner and not isinstance(body, dict):
             raise JaxcathError(f"'{table}' belongs in a table: [{owner[0]}] {table} = ...")
         if table not in CASE_KEYS:
-            raise JaxcathError(f"unknown table '[{table}]'{_nearest(table, CASE_KEYS)}")
+            raise JaxcathError(f"unknown table '[{table}]'{_nearest(table, CASE_KEYS, table=True)}")
         if not isinstance(body, dict):
             raise JaxcathError(f"'{table}' is a table: write [{table}] and its keys")
         for key in body:
@@ -146,7 +148,8 @@ def parse_case(data: dict) -> RodCase:
     rod, base, load = data.get("rod"), data.get("base", {}), data.get("load", {})
     if "wall" in data:
         raise JaxcathError(
-            "[wall] mesh: wall contact is not built yet (issue 25, part 2); remove the [wall] table to solve the free rod"
+            "[wall] mesh: wall contact is not built yet (issue 25, part 2); "
+            "remove the [wall] table to solve the free rod"
         )
     if rod is None:
         raise JaxcathError("the case has no [rod] table; it needs length_mm, EI_Nmm2 and nodes")

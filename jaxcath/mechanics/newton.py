@@ -13,8 +13,7 @@ Each iteration:
    ``vmap``-ped over the stencils, scattered into the banded blocks;
    :mod:`~jaxcath.mechanics.banded`), the clamped unknowns held fixed;
 2. converged when the scaled gradient is below ``gtol`` (forces relative to
-   ``F_s = max EI / L^2 + |F| + |M| / L``, moments to ``F_s l``; a force at the stretching
-   term's rounding floor ``32 eps max EA`` counts as zero);
+   ``F_s = max EI / L^2 + |F| + |M| / L``, moments to ``F_s l``);
 3. the step ``d = -(H + mu S)^{-1} g`` from the block Cholesky (``S`` one edge's bending and
    twisting stiffness per unknown, ``EI / l^3`` and ``GJ / l``); where the factorisation
    fails (H not positive definite at ``mu``) ``mu`` is raised tenfold and H refactorised, in
@@ -26,7 +25,9 @@ Each iteration:
    0: pure Newton near the solution);
 5. an accepted step moves the reference frames (:func:`~jaxcath.mechanics.rod.update_frames`);
    a full undamped step below ``xtol`` (relative to the edge length, and in rad) also ends the
-   solve as converged (float32's rounding floor can sit above ``gtol`` on a stiff ``EA``).
+   solve as converged: the stretching force is known to ``EA eps`` only (``|e| / l - 1`` is
+   rounded to eps), in float32 4% of the load of a 51-node cantilever at ``P L^2 / EI = 1``, so
+   there the gradient test cannot pass and the step test ends the solve.
 
 Load continuation: ``fractions`` (K,) scale the loads and the rest curvature; each load step
 starts from the previous one's solution (a ``lax.scan``), so a large load is reached along a
@@ -95,13 +96,14 @@ class NewtonOptions:
         Newton iterations per load step (each solves one linear system).
     gtol, xtol : float or None
         Convergence on the scaled gradient, and on a full undamped step (relative to the mean
-        edge length; rad); None: 1e-9 and 1e-10 in float64, 1e-4 and 1e-5 in float32.
+        edge length; rad); None: 1e-9 and 1e-10 in float64, 1e-4 and 1e-4 in float32.
     line_search : int
         Step lengths tried per iteration: 1, 1/2, ... 1/2^(line_search - 1).
     armijo : float
         Sufficient decrease ``E(a d) <= E + armijo a g.d``.
     mu_min, mu_max : float
-        The Levenberg damping's floor when raised from 0, and its cap (relative to one edge's bending and twisting stiffness).
+        The Levenberg damping's floor when raised from 0, and its cap (relative to one edge's
+        bending and twisting stiffness).
     """
 
     max_iterations: int = 60
@@ -116,7 +118,7 @@ class NewtonOptions:
         """``(gtol, xtol)`` for ``dtype``."""
         single = jnp.dtype(dtype) == jnp.float32
         gtol = self.gtol if self.gtol is not None else (1e-4 if single else 1e-9)
-        xtol = self.xtol if self.xtol is not None else (1e-5 if single else 1e-10)
+        xtol = self.xtol if self.xtol is not None else (1e-4 if single else 1e-10)
         return gtol, xtol
 
 
@@ -225,9 +227,12 @@ def _newton(shape: RodShape, params, opts: NewtonOptions, q, frames, fraction, n
         + jnp.linalg.norm(fraction * params.tip_force)
         + jnp.linalg.norm(fraction * params.tip_moment) / length
     )
-    # the stretching force's rounding floor: |e| / l - 1 is known to eps, so EA eps is a force
-    # no iteration can resolve (at 101 nodes in float64 it is 2e-9 of EI / L^2)
-    floor_f = 32 * eps * jnp.max(params.EA) / gtol
+    # the gradient's rounding floor: an edge vector is a difference of positions of size
+    # |p| + L, so its stretch is known to eps (|p| + L) / l only, a force of EA times that (in
+    # float64, 51 nodes, 2e-8 of EI / L^2: above gtol); capped so that it never decides a solve
+    # that the step test must (float32)
+    reach = jnp.linalg.norm(params.base_position) + length
+    noise = jnp.minimum(4 * eps * jnp.max(params.EA) * reach / h_mean, 1e-6 * scale_f)
     angle = jnp.asarray(np.array([0.0, 0.0, 0.0, 1.0]), dt)
     per_dof = 1.0 + angle * (h_mean - 1.0)  # an angle's gradient / l is a force
     alphas = jnp.asarray(0.5 ** np.arange(opts.line_search), dt)
@@ -246,7 +251,7 @@ def _newton(shape: RodShape, params, opts: NewtonOptions, q, frames, fraction, n
         g = g * fmask
         gmax = jnp.max(jnp.abs(g) / per_dof)
         bad = ~jnp.isfinite(E) | ~jnp.isfinite(gmax)  # a NaN input: stop now (the status says so)
-        final = (gmax / (scale_f + floor_f) <= gtol) | st.small | bad
+        final = (gmax <= gtol * scale_f + noise) | st.small | bad
         mu = jnp.where(final, 0.0, st.mu)  # the last iteration tests the undamped Hessian
         H = banded.fix(hessian(st.q, params, st.frames, *args), free)
         f = _factor(banded.damp(H, mu, damping))
