@@ -14,10 +14,13 @@ Each iteration:
    :mod:`~jaxcath.mechanics.banded`), the clamped unknowns held fixed;
 2. converged when the scaled gradient is below ``gtol`` (forces relative to
    ``F_s = max EI / L^2 + |F| + |M| / L``, moments to ``F_s l``);
-3. the step ``d = -(H + mu S)^{-1} g`` from the block Cholesky (``S`` one edge's bending and
-   twisting stiffness per unknown, ``EI / l^3`` and ``GJ / l``); where the factorisation
-   fails (H not positive definite at ``mu``) ``mu`` is raised tenfold and H refactorised, in
-   the same iteration (the gradient and Hessian are not re-evaluated);
+3. the step ``d = -(H + mu S)^{-1} g`` from the block ``L D L^T`` factorisation (``S`` one
+   edge's bending and twisting stiffness per unknown, ``EI / l^3`` and ``GJ / l``; ``mu``
+   usually 0). An indefinite H still gives Newton's step; it is used where it descends
+   (``g . d < 0``: near a symmetric saddle, whose unstable modes the gradient does not touch, it
+   converges quadratically instead of crawling under damping). Where the step is not usable
+   ``mu`` is raised tenfold and H refactorised, in the same iteration (the gradient and Hessian
+   are not re-evaluated), until ``H + mu S`` is positive definite;
 4. a backtracking line search along the retraction ``retract(q, a d)`` (:func:`retract`: the
    edges' lengths change by the step's first-order amount only, so a rotation does not
    stretch them), ``a`` halved up to ``line_search`` times, Armijo's sufficient decrease, all
@@ -31,11 +34,14 @@ Each iteration:
 
 Load continuation: ``fractions`` (K,) scale the loads and the rest curvature; each load step
 starts from the previous one's solution (a ``lax.scan``), so a large load is reached along a
-path of equilibria (a straight start under ``P L^2 / EI = 10`` is far outside Newton's basin).
+path of equilibria: where equilibria depend on the path (past a bifurcation, with wall contact)
+the path picks the one a loading process reaches, and each step starts near its answer (with
+the retraction a straight start converges even at ``P L^2 / EI = 10``, in 6 iterations, but not
+every load is that kind).
 
 Status (:class:`RodStatus`, per lane, of the last load step): converged; iteration limit;
-unstable (converged, but the undamped Hessian's factorisation fails: a saddle, not a stable
-equilibrium; e.g. a straight column above its buckling load); non-finite (a NaN or infinite
+unstable (converged, but the undamped Hessian is not positive definite: a saddle, not a
+stable equilibrium; e.g. a straight column above its buckling load); non-finite (a NaN or infinite
 input or energy).
 """
 

@@ -34,7 +34,7 @@ Energy (N mm)
   ``kappa_rest = 2 tan(|k| lv / 2) k / |k|``: an arc of curvature k has exactly the turning angle
   ``|k| lv`` per node;
 * twisting, per interior node: ``GJ / (2 lv) (m - m_rest)^2``, the twist
-  ``m = theta_i - theta_{i-1} + reference twist`` (the brief's ``GJ (m - m_rest)^2 / l_i`` with
+  ``m = theta_i - theta_{i-1} + reference twist`` (Bergou et al.'s ``GJ (m - m_rest)^2 / l_i`` with
   ``l_i = l_{i-1} + l_i = 2 lv``);
 * loads (dead, at the tip): ``-F . x_N``, and for a moment M about the fixed axis
   ``m = M / |M|``: ``-|M|`` times the sum of the signed turning angles of consecutive edges
