@@ -245,6 +245,22 @@ def test_gradient_matches_finite_differences_and_is_finite_when_straight():
     assert all(np.all(np.isfinite(np.asarray(a))) for a in jax.jit(newton.hessian)(q, params, frames))
 
 
+def test_retraction_is_the_step_to_first_order_and_keeps_lengths_under_rotation():
+    shape, params, q, frames = _bent()
+    d = jnp.asarray(np.random.default_rng(4).normal(size=q.shape)) * jnp.asarray(shape.free, q.dtype)
+    gap = [float(jnp.abs(newton.retract(q, e * d) - (q + e * d)).max()) for e in (1e-3, 1e-4)]
+    assert gap[1] < gap[0] / 50  # second order in the step
+    # a large step of the tip orthogonal to its edge turns the edge without stretching it (q + d
+    # would stretch it by sqrt(1 + 0.5^2) - 1 = 12%)
+    x = q[:, :3]
+    e = x[-1] - x[-2]
+    side = jnp.cross(e, jnp.asarray([0.3, -0.2, 0.9]))
+    side = 0.5 * jnp.linalg.norm(e) * side / jnp.linalg.norm(side)
+    moved = newton.retract(q, jnp.zeros_like(q).at[-1, :3].set(side))
+    lengths = lambda q: jnp.linalg.norm(q[1:, :3] - q[:-1, :3], axis=1)
+    assert np.allclose(np.asarray(lengths(moved)), np.asarray(lengths(q)), rtol=1e-12)
+
+
 def _small_lanes():
     rods = [
         uniform_rod(8, 20.0, 2.0, tip_force=(0.0, -f, 0.002), tip_moment=(0.0, 0.0, 0.05)) for f in (0.005, 0.01, 0.02)
