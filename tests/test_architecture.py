@@ -28,6 +28,7 @@ RANK = {
     "anatomy": 3,
     "fields": 3,
     "fit": 4,
+    "mechanics": 4,
     "study": 5,
     "report": 6,
     "output": 7,
@@ -36,7 +37,20 @@ RANK = {
     "__init__": 10,
 }
 TOP_LEVEL = {"__init__.py", "cli.py", "errors.py", "polyline.py", "runtime.py", "py.typed"}
-ROOMS = {"config", "execute", "meshes", "anatomy", "fields", "catheter", "fit", "study", "report", "output", "commands"}
+ROOMS = {
+    "config",
+    "execute",
+    "meshes",
+    "anatomy",
+    "fields",
+    "catheter",
+    "fit",
+    "mechanics",
+    "study",
+    "report",
+    "output",
+    "commands",
+}
 
 #: The imports of jaxcath modules inside functions, each with why it cannot be at the top
 #: (module path relative to jaxcath/, imported module): everything else is imported at the top,
