@@ -351,7 +351,9 @@ def test_cli_writes_the_nodes(tmp_path):
         (("nodes = 21", "nodes = 2"), "rod.nodes must be between 3"),
         (("EI_Nmm2 = 20.0", "EI_Nmm2 = nan"), "rod.EI_Nmm2 must be finite"),
         (("EI_Nmm2 = 20.0", 'EI_Nmm2 = "stiff"'), "rod.EI_Nmm2 expects a number"),
-        (("[load]", '[wall]\nmesh = "aorta.stl"\n[load]'), "wall contact is not built yet"),
+        (("[load]", '[wall]\nmesh = "absent.stl"\n[load]'), "absent.stl"),
+        (("[load]", '[wall]\nmesh = "v.stl"\nunits = "furlong"\n[load]'), "wall.units must be one of"),
+        (("[load]", "[wall]\nspacing_mm = 1.0\n[load]"), "wall.mesh is missing"),
         (("normal = [1.0, 0.0, 0.0]", "normal = [0.0, 0.0, 2.0]"), "must not be parallel"),
     ],
 )

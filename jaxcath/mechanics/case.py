@@ -19,10 +19,19 @@
     tip_force_N = [0.0, -1.0, 0.0]
     tip_moment_Nmm = [0.0, 0.0, 0.0]
 
+    [wall]                     # optional: the rod stays inside this closed vessel surface
+    mesh = "vessel.stl"        # relative to the case file; STL, OBJ, PLY, OFF, GLB, VTP, VTK
+    units = "auto"             # optional: auto (mm or m from the size), mm, cm, m, in
+    spacing_mm = 0.5           # optional: the signed-distance grid's voxel
+    insertion_steps = 10       # optional: the rod is pushed in from the base in this many steps
+
+With a wall the rod is pushed in from the base (its length grows in ``insertion_steps`` equal
+steps, each equilibrium from the previous one, docs/mechanics.md) and each node's wall force
+is the contact law's multiplier; the base must lie inside the vessel.
+
 Every problem is one :class:`~jaxcath.errors.JaxcathError` line naming the file and the key:
 an unknown table or key (with the nearest valid name), a wrong type, a non-finite number, a
-value out of range, a tangent and normal that are parallel. ``[wall] mesh`` is accepted as a
-key and refused: wall contact comes with part 2 of issue 25.
+value out of range, a tangent and normal that are parallel.
 """
 
 from __future__ import annotations
@@ -30,12 +39,13 @@ from __future__ import annotations
 import difflib
 import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import JaxcathError
+from ..meshes.io import UNIT_MM
 from .rod import RodParams, RodShape, uniform_rod
 
 __all__ = ["RodCase", "load_case", "CASE_KEYS", "POISSON", "MAX_NODES"]
@@ -51,9 +61,11 @@ CASE_KEYS = {
     "rod": ("length_mm", "EI_Nmm2", "nodes", "radius_mm", "GJ_Nmm2", "rest_curvature_per_mm"),
     "base": ("position_mm", "tangent", "normal"),
     "load": ("tip_force_N", "tip_moment_Nmm"),
-    "wall": ("mesh",),
+    "wall": ("mesh", "units", "spacing_mm", "insertion_steps"),
 }
 _REQUIRED = ("length_mm", "EI_Nmm2", "nodes")
+#: ``wall.units``: auto (mm or m, decided from the mesh's size) or a unit.
+UNITS = ("auto", *UNIT_MM)
 
 
 @dataclass(frozen=True)
@@ -71,6 +83,10 @@ class RodCase:
     normal: tuple[float, ...] = (0.0, 1.0, 0.0)
     tip_force_N: tuple[float, ...] = (0.0, 0.0, 0.0)
     tip_moment_Nmm: tuple[float, ...] = (0.0, 0.0, 0.0)
+    wall_mesh: str | None = None
+    wall_units: str = "auto"
+    wall_spacing_mm: float = 0.5
+    insertion_steps: int = 10
 
     @property
     def GJ(self) -> float:
@@ -146,11 +162,18 @@ def parse_case(data: dict) -> RodCase:
                 full = [f"{table}.{k}" for t in CASE_KEYS for k in CASE_KEYS[t] if t == table]
                 raise JaxcathError(f"unknown key '{table}.{key}'{_nearest(f'{table}.{key}', full)}")
     rod, base, load = data.get("rod"), data.get("base", {}), data.get("load", {})
-    if "wall" in data:
-        raise JaxcathError(
-            "[wall] mesh: wall contact is not built yet (issue 25, part 2); "
-            "remove the [wall] table to solve the free rod"
-        )
+    wall = data.get("wall", {})
+    if wall and "mesh" not in wall:
+        raise JaxcathError("wall.mesh is missing (the [wall] table names the vessel's surface file)")
+    mesh = wall.get("mesh")
+    if mesh is not None and (not isinstance(mesh, str) or not mesh.strip()):
+        raise JaxcathError(f"wall.mesh expects a file name, got {mesh!r:.40}")
+    units = wall.get("units", "auto")
+    if units not in UNITS:
+        raise JaxcathError(f"wall.units must be one of {', '.join(UNITS)}, got {units!r:.40}")
+    steps = wall.get("insertion_steps", 10)
+    if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= 1000:
+        raise JaxcathError(f"wall.insertion_steps expects an integer from 1 to 1000, got {steps!r:.40}")
     if rod is None:
         raise JaxcathError("the case has no [rod] table; it needs length_mm, EI_Nmm2 and nodes")
     for key in _REQUIRED:
@@ -177,6 +200,10 @@ def parse_case(data: dict) -> RodCase:
         normal=tuple(float(v) for v in normal),
         tip_force_N=_vector("load.tip_force_N", load.get("tip_force_N", [0.0, 0.0, 0.0]), 3),
         tip_moment_Nmm=_vector("load.tip_moment_Nmm", load.get("tip_moment_Nmm", [0.0, 0.0, 0.0]), 3),
+        wall_mesh=mesh,
+        wall_units=units,
+        wall_spacing_mm=_positive("wall.spacing_mm", wall.get("spacing_mm", 0.5)),
+        insertion_steps=steps,
     )
 
 
@@ -190,6 +217,10 @@ def load_case(path: str | Path) -> RodCase:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError, ValueError) as exc:
         raise JaxcathError(f"case file '{path}' is not valid TOML: {exc}") from None
     try:
-        return parse_case(data)
+        case = parse_case(data)
     except JaxcathError as exc:
         raise JaxcathError(f"{path}: {exc}") from None
+    if case.wall_mesh is not None and not Path(case.wall_mesh).is_absolute():
+        # a mesh beside the case file, wherever the command runs
+        case = replace(case, wall_mesh=str(path.parent / case.wall_mesh))
+    return case

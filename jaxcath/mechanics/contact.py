@@ -39,9 +39,9 @@ import numpy as np
 
 from ..fields.sdf import SdfGrid, build_sdf
 from ..fields.spline import SplineField, sample_spline, spline_field
-from .newton import NewtonOptions, RodSolution, RodStatus, solve
 from .frames import safe_norm
-from .rod import RodParams, RodShape, straight, update_frames
+from .newton import NewtonOptions, RodSolution, RodStatus, solve
+from .rod import RodParams, RodShape, straight
 
 __all__ = [
     "Wall",
@@ -284,7 +284,9 @@ def solve_in_wall(
     status = jnp.where(
         (sol.status == int(RodStatus.CONVERGED)) & ~settled, int(RodStatus.ITERATION_LIMIT), sol.status
     ).astype(jnp.int32)
-    return WallSolution(sol, jnp.where(active, lam, 0.0), jnp.where(active, gap, jnp.inf), k, its + sol.iterations, status)
+    return WallSolution(
+        sol, jnp.where(active, lam, 0.0), jnp.where(active, gap, jnp.inf), k, its + sol.iterations, status
+    )
 
 
 def stretch_edges(q, ratio):

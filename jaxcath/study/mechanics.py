@@ -34,7 +34,7 @@ actuators), the proximal shaft pushed, not pulled, from the access point.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -172,7 +172,9 @@ def position_steps(
     phi = _roll_angles(centerline, np.asarray(q), np.asarray(j))
     cph, sph = np.cos(phi), np.sin(phi)
     w = np.asarray(w, np.float64)
-    w_rod = np.stack([cph[:, None] * w[..., 0] - sph[:, None] * w[..., 1], sph[:, None] * w[..., 0] + cph[:, None] * w[..., 1]], -1)
+    w_rod = np.stack(
+        [cph[:, None] * w[..., 0] - sph[:, None] * w[..., 1], sph[:, None] * w[..., 0] + cph[:, None] * w[..., 1]], -1
+    )
     K = w.shape[1]
     S = model.pre_steps + J
     rest = np.zeros((C, S, Ns + Nc))
@@ -182,19 +184,25 @@ def position_steps(
         idx = np.flatnonzero(c == ci)
         idx = idx[np.argsort(j[idx])]
         if len(idx) == 0:  # no positions: one step at the access, never reported
-            idx_s = np.zeros(1, np.int64)
             shaft = np.full(1, 1.0)
             wsel = np.zeros((1, K, 2))
         else:
             shaft = s[j[idx]]
             wsel = w_rod[idx]
         n = min(len(shaft), J)
-        full = np.concatenate([np.full((n, Ns), 0.0) + (np.maximum(shaft[:n], 1e-3) / Ns)[:, None],
-                               np.full((n, Nc), rods.catheter_edge[ci])], axis=1)
+        full = np.concatenate(
+            [
+                np.full((n, Ns), 0.0) + (np.maximum(shaft[:n], 1e-3) / Ns)[:, None],
+                np.full((n, Nc), rods.catheter_edge[ci]),
+            ],
+            axis=1,
+        )
         pre = full[:1] * (np.arange(1, model.pre_steps + 1) / (model.pre_steps + 1))[:, None]
         steps = np.concatenate([pre, full, np.repeat(full[-1:], J - n, axis=0)])
         rest[ci] = steps
-        wk[ci] = np.concatenate([np.repeat(wsel[:1], model.pre_steps, axis=0), wsel[:n], np.repeat(wsel[n - 1 : n], J - n, axis=0)])
+        wk[ci] = np.concatenate(
+            [np.repeat(wsel[:1], model.pre_steps, axis=0), wsel[:n], np.repeat(wsel[n - 1 : n], J - n, axis=0)]
+        )
         if len(idx):
             prob[ci, model.pre_steps : model.pre_steps + n] = idx[:n]
     return PositionSteps(rest, wk, prob)
@@ -206,7 +214,8 @@ class MechanicsResult(NamedTuple):
     force_max, force_sum : (n,) N, the largest node force and the total; status : (n,) int
     (:class:`~jaxcath.mechanics.newton.RodStatus`); x : (n, N + 1, 3) mm, the rod's nodes;
     force : (n, N + 1) N per node; updates, iterations : (n,) the multiplier updates and the
-    Newton iterations over all their solves.
+    Newton iterations over all their solves; step_iterations : (C, S) the Newton iterations of
+    every configuration's steps, the insertion steps before the first position included.
     """
 
     force_max: np.ndarray
@@ -216,6 +225,7 @@ class MechanicsResult(NamedTuple):
     force: np.ndarray
     updates: np.ndarray
     iterations: np.ndarray
+    step_iterations: np.ndarray
 
 
 def _params(rl, EI, radius, k_rest, base, tangent, normal, dt) -> RodParams:
@@ -310,10 +320,12 @@ def solve_catheters(
     T, V, _ = bishop_frames(cl)
     f = lambda a: jnp.asarray(a, dtype)
     base, tangent, normal = f(cl[0]), f(T[0]), f(V[0])
-    one = lambda EI, radius, act, rest, wk: _one_catheter(
+    # the wall, the clamp and the static settings are arguments, not constants baked into the
+    # program (a closed-over 40 MB field made every Newton iteration several times slower)
+    one = lambda wall, base, tangent, normal, EI, radius, act, rest, wk: _one_catheter(
         shape, newton, contact, model.pre_steps, wall, base, tangent, normal, EI, radius, act, rest, wk
     )
-    run = jax.jit(jax.vmap(one))
+    run = jax.jit(jax.vmap(one, in_axes=(None, None, None, None, 0, 0, 0, 0, 0)))
     C = len(batch.names)
     n = len(c)
     K1 = shape.nodes
@@ -322,13 +334,24 @@ def solve_catheters(
     status = np.full(n, int(RodStatus.NON_FINITE), np.int32)
     updates = np.zeros(n, np.int32)
     its = np.zeros(n, np.int32)
+    step_its = np.zeros((C, steps.rest_length.shape[1]), np.int32)
     for lo in range(0, C, chunk):
         rows = np.arange(lo, lo + chunk) % C  # the last chunk repeats rows: one program shape
-        outs = run(f(rods.EI[rows]), f(rods.radius[rows]), jnp.asarray(rods.actuator[rows]),
-                   f(steps.rest_length[rows]), f(steps.w[rows]))
+        outs = run(
+            wall,
+            base,
+            tangent,
+            normal,
+            f(rods.EI[rows]),
+            f(rods.radius[rows]),
+            jnp.asarray(rods.actuator[rows]),
+            f(steps.rest_length[rows]),
+            f(steps.w[rows]),
+        )
         xo, fo, so, uo, io = (np.asarray(o) for o in outs)
         real = rows[: min(chunk, C - lo)]
         for k, ci in enumerate(real):
+            step_its[ci] = io[k]
             pr = steps.problem[ci]
             keep = pr >= 0
             x[pr[keep]] = xo[k][keep]
@@ -336,4 +359,4 @@ def solve_catheters(
             status[pr[keep]] = so[k][keep]
             updates[pr[keep]] = uo[k][keep]
             its[pr[keep]] = io[k][keep]
-    return MechanicsResult(force.max(axis=1), force.sum(axis=1), status, x, force, updates, its)
+    return MechanicsResult(force.max(axis=1), force.sum(axis=1), status, x, force, updates, its, step_its)
