@@ -75,11 +75,11 @@ def main(argv: list[str]) -> int:
     )
     print(
         f"Newton iterations per step: median {np.median(its):.0f}, p95 {np.percentile(its, 95):.0f}, "
-        f"max {its.max()}; multiplier updates per position: median {np.median(m.updates[sel]):.0f}, "
-        f"max {m.updates[sel].max()}"
+        f"max {its.max()}; multiplier updates per position: median {np.median(m.updates):.0f}, "
+        f"max {m.updates.max()}"
     )
     fmax = np.zeros(C)
-    np.maximum.at(fmax, r.c[sel], m.force_max[sel])
+    np.maximum.at(fmax, r.c[sel], m.force_max)
     names = np.asarray(r.batch.names)
     top_f = pick[np.argsort(fmax[pick])][:10]
     print(f"{'geometric rank':<28} {'least wall force':<28}")

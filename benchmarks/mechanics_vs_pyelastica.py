@@ -4,8 +4,10 @@
 
 Cases (mm, N; a nitinol-like wire: L = 100 mm, r = 0.5 mm, EI = 1000 N mm^2):
 
-1. **Cantilever under a dead tip load**, alpha = P L^2 / EI in {1, 5, 10}: the tip against the
-   elastica (Bisshopp & Drucker 1945, solved here by shooting to 1e-10), as a fraction of L.
+1. **Cantilever under a dead tip load**, alpha = P L^2 / EI in {1, 5, 10}: each code's tip against
+   the elastica (Bisshopp & Drucker 1945, solved here by shooting to 1e-10), as a fraction of L.
+   PyElastica's clamp holds node 0 and its first element (over [0, dx]); jaxcath's clamped edge
+   straddles the base: PyElastica's error includes its clamp's O(dx / L) offset.
    jaxcath: one static solve (``mechanics.newton.solve_rods``, load steps); PyElastica: its
    Cosserat rod, clamped, the load ramped up, analytically damped until every node is at rest.
 2. **A straight rod in a torus** (centre-line radius 30 mm, lumen radius 4 mm, a quarter turn
@@ -180,7 +182,7 @@ def main(argv: list[str]) -> int:
         f"{t1.s:.1f} s first call, {t2.s:.2f} s warm (10 insertion steps)"
     )
     if py:
-        k = 50.0 * jforce / 0.01 if jforce > 0 else 1e3  # N/mm: 0.01 mm penetration at the jaxcath force
+        k = 50.0 * jforce / 0.01 if jforce > 0 else 1e3  # N/mm: 2e-4 mm penetration at jaxcath's force
         res = run_pyelastica(
             py,
             [

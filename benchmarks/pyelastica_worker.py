@@ -83,6 +83,9 @@ def run_case(case: dict) -> dict:
         R, a = case["R_mm"] * 1e-3, case["a_mm"] * 1e-3
         phi = np.linspace(0.0, L / R, n + 1)
         pos = np.stack([R * np.cos(phi), R * np.sin(phi), np.zeros_like(phi)])
+        # the clamped first element along the centre circle's tangent (+y), as jaxcath's clamp,
+        # not along the circle's first chord (turned inwards by L / (2 R n))
+        pos[:, 1] = pos[:, 0] + np.array([0.0, dx, 0.0])
         rod = ea.CosseratRod.straight_rod(
             n,
             pos[:, 0],

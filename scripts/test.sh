@@ -30,9 +30,10 @@ fi
 # allocate section memory", vm.max_map_count); and most of their time is single-threaded
 # compilation, so on 2 cores the two groups overlap well. The streaming and notebook tests join
 # them: they mostly wait on child processes (resumed sweeps, Dask workers, a kernel), which
-# balances the two groups' wall times.
+# balances the two groups' wall times. The rod's tests (compile-heavy, like the gradient tests)
+# join them too; the wall-contact tests stay in the first group.
 GRADIENT_TESTS=(tests/test_implicit.py tests/test_sensitivity.py tests/test_optimize.py tests/test_streaming.py
-                tests/test_notebook.py)
+                tests/test_notebook.py tests/test_rod.py)
 log="$(mktemp -t jaxcath-gradient-tests.XXXXXX)"
 trap 'rm -f "$log"' EXIT
 .venv/bin/python -m pytest -p no:cacheprovider "${GRADIENT_TESTS[@]}" >"$log" 2>&1 &

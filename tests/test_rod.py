@@ -354,6 +354,7 @@ def test_cli_writes_the_nodes(tmp_path):
         (("[load]", '[wall]\nmesh = "absent.stl"\n[load]'), "absent.stl"),
         (("[load]", '[wall]\nmesh = "v.stl"\nunits = "furlong"\n[load]'), "wall.units must be one of"),
         (("[load]", "[wall]\nspacing_mm = 1.0\n[load]"), "wall.mesh is missing"),
+        (("[load]", "[wall]\n[load]"), "wall.mesh is missing"),
         (("normal = [1.0, 0.0, 0.0]", "normal = [0.0, 0.0, 2.0]"), "must not be parallel"),
     ],
 )

@@ -53,11 +53,20 @@ def test_a_precurved_rod_pushed_into_a_tube_presses_on_its_wall(tmp_path):
     assert "wall force" in stdout and "touching" in stdout
 
 
-def test_a_base_outside_the_vessel_is_one_line(tmp_path):
+@pytest.mark.parametrize(
+    "edit, fragment",
+    [
+        (("position_mm = [0.0, 0.0, -45.0]", "position_mm = [9.0, 0.0, -45.0]"), "put the clamp inside"),
+        (("spacing_mm = 0.5", "spacing_mm = 0.001"), "use wall.spacing_mm >="),
+        (('mesh = "tube.stl"', 'mesh = "broken.stl"'), "broken.stl"),
+    ],
+)
+def test_bad_wall_input_is_one_line_and_no_file(tmp_path, edit, fragment):
     tube(tmp_path)
+    (tmp_path / "broken.stl").write_text("solid nothing\nendsolid nothing\n")
     case = tmp_path / "case.toml"
-    case.write_text(CASE.replace("position_mm = [0.0, 0.0, -45.0]", "position_mm = [9.0, 0.0, -45.0]"))
+    case.write_text(CASE.replace(*edit))
     out = tmp_path / "out.csv"
     rc, _, stderr = run_cli(["rod", str(case), "-o", str(out)])
-    assert rc == 2 and "outside" in stderr and "put the clamp inside" in stderr, stderr
+    assert rc == 2 and fragment in stderr, stderr
     assert len(stderr.strip().splitlines()) == 1 and not out.exists()

@@ -23,6 +23,9 @@ __all__ = ["add_parser", "run", "HEADER"]
 #: The CSV's columns: arc length from the base (the ghost node behind the clamp at -l/2), the
 #: node's position, and the wall's force on it (N; 0 without a [wall], and off the wall).
 HEADER = "s_mm,x,y,z,contact_force_N"
+#: The largest signed-distance grid a [wall] may ask for (voxels; about 1.6 GB of float64
+#: values and spline coefficients together).
+MAX_VOXELS = 1e8
 
 
 def add_parser(sub) -> None:
@@ -81,6 +84,15 @@ def _in_wall(case, shape, params):
         print(line)
     ends = end_faces(surf.vertices, surf.faces, surf.caps)
     band = max(6.0, 4.0 * case.radius_mm)
+    # the grid's size before it is built: a tiny spacing would allocate until the process dies
+    extent = np.ptp(surf.vertices, axis=0) + 2 * (band + 2 * case.wall_spacing_mm)
+    voxels = float(np.prod(np.ceil(extent / case.wall_spacing_mm) + 1))
+    if voxels > MAX_VOXELS:
+        fits = float(np.cbrt(np.prod(extent) / MAX_VOXELS))
+        raise JaxcathError(
+            f"wall.spacing_mm = {case.wall_spacing_mm:g} makes a grid of {voxels:.3g} voxels over {case.wall_mesh} "
+            f"(at most {MAX_VOXELS:.0e}): use wall.spacing_mm >= {np.ceil(fits * 100) / 100:g}"
+        )
     wall = wall_from_mesh(
         surf.vertices, surf.faces, ends, spacing_mm=case.wall_spacing_mm, band_mm=band, dtype=jnp.float64
     )

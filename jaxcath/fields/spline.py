@@ -8,11 +8,15 @@ Hessian. :func:`spline_field` turns the same grid into the coefficients of the c
 that interpolates it (SciPy's prefilter, on the host, once per anatomy), and
 :func:`sample_spline` evaluates it at one point in JAX (64 coefficients, pure, ``jit``/``vmap``
 and ``jax.hessian`` safe). The spline passes through every voxel value, so it keeps the
-grid's accuracy where the grid holds exact distances (the narrow band) and is C2 everywhere.
+grid's accuracy where the grid holds exact distances (the narrow band) and is C2 inside
+the grid's box.
 
 Past the grid's edge the field is the value at the nearest point of the grid plus the
-distance to it, so it keeps growing and its gradient points back inside (a clamped field
-would be flat there, and a contact law would no longer push a node back).
+distance to it, so it keeps growing away from the grid (its gradient points outwards, and a
+contact force ``-lambda grad sdf`` back in; a clamped field would be flat there and push
+nothing back). There the field is continuous but its gradient is not (it jumps to the unit
+outward normal on the box's faces): the box lies ``band_mm + 2 spacing_mm`` past the mesh, far
+outside any vessel, so only a node already far astray sees it.
 """
 
 from __future__ import annotations

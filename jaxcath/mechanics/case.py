@@ -163,7 +163,7 @@ def parse_case(data: dict) -> RodCase:
                 raise JaxcathError(f"unknown key '{table}.{key}'{_nearest(f'{table}.{key}', full)}")
     rod, base, load = data.get("rod"), data.get("base", {}), data.get("load", {})
     wall = data.get("wall", {})
-    if wall and "mesh" not in wall:
+    if "wall" in data and "mesh" not in wall:
         raise JaxcathError("wall.mesh is missing (the [wall] table names the vessel's surface file)")
     mesh = wall.get("mesh")
     if mesh is not None and (not isinstance(mesh, str) or not mesh.strip()):
@@ -220,7 +220,9 @@ def load_case(path: str | Path) -> RodCase:
         case = parse_case(data)
     except JaxcathError as exc:
         raise JaxcathError(f"{path}: {exc}") from None
-    if case.wall_mesh is not None and not Path(case.wall_mesh).is_absolute():
-        # a mesh beside the case file, wherever the command runs
-        case = replace(case, wall_mesh=str(path.parent / case.wall_mesh))
+    mesh = case.wall_mesh
+    if mesh is not None and not mesh.startswith("synthaorta:"):
+        # a mesh beside the case file, wherever the command runs (~ expanded; absolute kept)
+        mesh = Path(mesh).expanduser()
+        case = replace(case, wall_mesh=str(mesh if mesh.is_absolute() else path.parent / mesh))
     return case

@@ -22,9 +22,9 @@ it takes (a plain penalty's forces grow with its stiffness: 5.9, 13.3 and 40.9 N
 enough that the Newton steps stay well conditioned in float32.
 
 **Insertion.** A catheter is pushed in: :func:`insert` grows the rod from a short stub at the
-access point to its full length in ``steps`` equal increments of the edge length (fixed node
-count, so shapes are static), each equilibrium warm-started from the previous one with its edges
-stretched to the new length, as a ``lax.scan``. Equilibria in a curved vessel depend on that
+access point to its full length through the given fractions of its length (fixed node count, so
+shapes are static; the edges lengthen), each equilibrium warm-started from the previous one
+pushed along its own path (:func:`advance`), as a ``lax.scan``. Equilibria in a curved vessel depend on that
 path: a straight rod placed at full length across a bend starts outside the wall.
 """
 
@@ -41,7 +41,7 @@ from ..fields.sdf import SdfGrid, build_sdf
 from ..fields.spline import SplineField, sample_spline, spline_field
 from .frames import safe_norm
 from .newton import NewtonOptions, RodSolution, RodStatus, solve
-from .rod import RodParams, RodShape, straight
+from .rod import RodParams, RodShape, clamp, straight, update_frames
 
 __all__ = [
     "Wall",
@@ -123,8 +123,8 @@ class ContactData(NamedTuple):
     """Per-node data of the contact law (a leading N + 1 axis on every leaf).
 
     multiplier : (N + 1,) N, lambda_i >= 0; penalty : (N + 1,) N/mm, rho; radius : (N + 1,) mm,
-    the cross-section radius at the node; active : (N + 1,) bool, nodes that touch the wall
-    (the clamped nodes behind the base do not).
+    the cross-section radius at the node; active : (N + 1,) bool, the nodes the wall acts on
+    (not the two clamped ones, x_0 behind the base and x_1 ahead of it).
     """
 
     multiplier: Any
@@ -180,7 +180,8 @@ class WallSolution(NamedTuple):
     rod : RodSolution
         The last Newton solve (its status: that solve's).
     force : (N + 1,) N
-        Each node's wall force (the converged multiplier), along ``-grad sdf``.
+        Each node's wall force, along ``-grad sdf``: ``max(0, lambda + rho c)`` at the returned
+        equilibrium (the settled multiplier, to within rho times the remaining gap).
     gap : (N + 1,) mm
         ``-(sdf + radius)``: the clearance between the node's surface and the wall (>= -tol_mm).
     updates : () int32
@@ -250,6 +251,9 @@ def solve_in_wall(
     lam0 = jnp.zeros((K,), dt) if multiplier0 is None else jnp.asarray(multiplier0, dt)
     if q0 is None:
         q0, frames0 = straight(shape, params)
+    elif frames0 is None:  # q0's frames, transported from the straight rod's (as newton.solve does)
+        q0 = clamp(jnp.asarray(q0, dt), params)
+        frames0 = update_frames(q0, straight(shape, params)[1])
     L = jnp.sum(params.rest_length)
     f_scale = jnp.min(params.EI) / L**2
 
@@ -280,13 +284,15 @@ def solve_in_wall(
     q, frames, lam, k, settled, _, its = jax.lax.while_loop(cond, one, start)
     # the reported equilibrium: one more solve at the settled multipliers (its status and shape)
     sol = solve(shape, params, options, None, contact_energy, (data(lam), wall), q, frames)
-    gap = -violation(sol.x)
+    c = violation(sol.x)
+    gap = -c
+    # the force that balances the returned equilibrium: the contact term's gradient there (equal
+    # to the settled multipliers to within rho times the remaining gap)
+    force = jnp.where(active, jnp.maximum(lam + rho * c, 0.0), 0.0)
     status = jnp.where(
         (sol.status == int(RodStatus.CONVERGED)) & ~settled, int(RodStatus.ITERATION_LIMIT), sol.status
     ).astype(jnp.int32)
-    return WallSolution(
-        sol, jnp.where(active, lam, 0.0), jnp.where(active, gap, jnp.inf), k, its + sol.iterations, status
-    )
+    return WallSolution(sol, force, jnp.where(active, gap, jnp.inf), k, its + sol.iterations, status)
 
 
 def stretch_edges(q, ratio):
@@ -372,7 +378,9 @@ def insert(
     def step(carry, f):
         q, frames, lam, f_prev = carry
         p = params._replace(rest_length=params.rest_length * f)
-        q = stretch_edges(q, f / f_prev)
+        # pushed in: the longer rod along the previous one's path, the gained length past its tip
+        q, lam = advance(q, lam, params.rest_length * f_prev, p.rest_length, params.base_position, params.base_tangent)
+        frames = update_frames(q, frames)
         sol = solve_in_wall(shape, p, wall, options, contact, q, frames, lam)
         return (sol.rod.q, sol.rod.frames, sol.force, f), sol
 

@@ -23,8 +23,10 @@ the angle of the fit's ``v0`` in that frame (the catheter's roll at the handle) 
 becomes the rod's rest curvature. Under load the rod twists as the energy says.
 
 **Insertion.** Before the first position the whole rod grows from ``1 / (pre_steps + 1)`` of
-its length to its length at the first position in ``pre_steps`` steps (a straight rod at full
-length would start outside a curved vessel); then one equilibrium per position.
+its length at the first position to that length in ``pre_steps`` steps (a straight rod at full
+length would start outside a curved vessel); then one equilibrium per position. Every step
+starts from the previous equilibrium pushed in along its own path
+(:func:`~jaxcath.mechanics.contact.advance`).
 
 Assumptions (docs/mechanics.md): quasi-static, frictionless contact at the nodes, isotropic
 cross-sections, the fitted w imposed as rest curvature (not a pressure model of the McKibben
@@ -50,12 +52,16 @@ from ..mechanics.contact import (
     WallSolution,
     advance,
     solve_in_wall,
-    stretch_edges,
     wall_from_mesh,
 )
 from ..mechanics.newton import NewtonOptions, RodStatus
 from ..mechanics.rod import STRETCH_RATIO, RodParams, RodShape, straight, update_frames
 from ..polyline import arc_length
+
+#: The shortest shaft edge (mm): at a position close to the access end the shaft would
+#: otherwise shrink to edges of micrometres, whose stretching stiffness (EA ~ EI / l^2) no
+#: factorisation survives.
+MIN_SHAFT_EDGE_MM = 0.5
 
 __all__ = ["RodModel", "CatheterRods", "MechanicsResult", "catheter_rods", "position_steps", "solve_catheters"]
 
@@ -68,8 +74,9 @@ class RodModel:
     ----------
     shaft_EI_Nmm2 : float
         The delivery shaft's bending stiffness. Not published for TAVI delivery systems: a
-        parameter (default 5,000 N mm^2, about a 0.035" nitinol guidewire's at 60 GPa, whose
-        flexural moduli span 9.5-158 GPa, Harrison et al. 2011, J Endovasc Ther 18:797).
+        parameter (default 5,000 N mm^2, a 0.045" (1.14 mm) solid nitinol wire's at 60 GPa;
+        guidewires' flexural moduli span 9.5-158 GPa, Harrison et al. 2011, J Endovasc Ther
+        18:797).
     actuator_EI_Nmm2 : float
         A McKibben actuator's (depends on its pressure; default 2,000 N mm^2).
     component_EI_Nmm2 : float
@@ -192,7 +199,7 @@ def position_steps(
         n = min(len(shaft), J)
         full = np.concatenate(
             [
-                np.full((n, Ns), 0.0) + (np.maximum(shaft[:n], 1e-3) / Ns)[:, None],
+                np.full((n, Ns), 0.0) + (np.maximum(shaft[:n], MIN_SHAFT_EDGE_MM * Ns) / (Ns - 0.5))[:, None],
                 np.full((n, Nc), rods.catheter_edge[ci]),
             ],
             axis=1,
@@ -253,7 +260,7 @@ def _node_curvature(w_k, actuator):
     return 0.5 * (jnp.concatenate([z, edge]) + jnp.concatenate([edge, z]))
 
 
-def _one_catheter(shape, newton, contact, pre_steps, wall, base, tangent, normal, EI, radius, actuator, rest, w):
+def _one_catheter(shape, newton, contact, wall, base, tangent, normal, EI, radius, actuator, rest, w):
     """One configuration's insertion: a scan over its steps (no lane axis)."""
     dt = rest.dtype
     p0 = _params(rest[0], EI, radius, _node_curvature(w[0], actuator), base, tangent, normal, dt)
@@ -262,19 +269,17 @@ def _one_catheter(shape, newton, contact, pre_steps, wall, base, tangent, normal
 
     def step(carry, xs):
         q, frames, lam, rl_prev = carry
-        rl, wk, grow = xs
+        rl, wk = xs
         p = _params(rl, EI, radius, _node_curvature(wk, actuator), base, tangent, normal, dt)
-        # insertion steps grow the whole rod; positions push it in along its own path
-        q_a, lam_a = advance(q, lam, rl_prev, rl, base, tangent)
-        q = jnp.where(grow, stretch_edges(q, rl / rl_prev), q_a)
-        lam = jnp.where(grow, lam, lam_a)
+        # pushed in along its own path, the gained length past the tip (insertion steps and
+        # positions alike)
+        q, lam = advance(q, lam, rl_prev, rl, base, tangent)
         frames = update_frames(q, frames)
         sol: WallSolution = solve_in_wall(shape, p, wall, newton, contact, q, frames, lam)
         out = (sol.rod.x, sol.force, sol.status, sol.updates, sol.iterations)
         return (sol.rod.q, sol.rod.frames, sol.force, rl), out
 
-    grow = jnp.arange(rest.shape[0]) < pre_steps
-    _, outs = jax.lax.scan(step, (q, frames, jnp.zeros((K,), dt), rest[0]), (rest, w, grow))
+    _, outs = jax.lax.scan(step, (q, frames, jnp.zeros((K,), dt), rest[0]), (rest, w))
     return outs
 
 
@@ -323,7 +328,7 @@ def solve_catheters(
     # the wall, the clamp and the static settings are arguments, not constants baked into the
     # program (a closed-over 40 MB field made every Newton iteration several times slower)
     one = lambda wall, base, tangent, normal, EI, radius, act, rest, wk: _one_catheter(
-        shape, newton, contact, model.pre_steps, wall, base, tangent, normal, EI, radius, act, rest, wk
+        shape, newton, contact, wall, base, tangent, normal, EI, radius, act, rest, wk
     )
     run = jax.jit(jax.vmap(one, in_axes=(None, None, None, None, 0, 0, 0, 0, 0)))
     C = len(batch.names)
