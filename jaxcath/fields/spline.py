@@ -61,7 +61,7 @@ class SplineField(NamedTuple):
     hi: np.ndarray
 
 
-def spline_field(grid: SdfGrid, dtype=np.float32) -> SplineField:
+def spline_field(grid: SdfGrid, dtype: type[np.floating] = np.float32) -> SplineField:
     """The cubic B-spline through a grid's values (host, SciPy's ``spline_filter``).
 
     Parameters
