@@ -6,8 +6,8 @@ Cases (mm, N; a nitinol-like wire: L = 100 mm, r = 0.5 mm, EI = 1000 N mm^2):
 
 1. **Cantilever under a dead tip load**, alpha = P L^2 / EI in {1, 5, 10}: each code's tip against
    the elastica (Bisshopp & Drucker 1945, solved here by shooting to 1e-10), as a fraction of L.
-   PyElastica's clamp holds node 0 and its first element (over [0, dx]); jaxcath's clamped edge
-   straddles the base: PyElastica's error includes its clamp's O(dx / L) offset.
+   Both clamps hold a first edge that straddles the base (PyElastica's node 0 and element 0, the
+   rod placed half an element behind the base), so both rods are L long from the base.
    jaxcath: one static solve (``mechanics.newton.solve_rods``, load steps); PyElastica: its
    Cosserat rod, clamped, the load ramped up, analytically damped until every node is at rest.
 2. **A straight rod in a torus** (centre-line radius 30 mm, lumen radius 4 mm, a quarter turn

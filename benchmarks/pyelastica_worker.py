@@ -7,8 +7,9 @@ PyElastica; the cases and the results are in mm and N, as jaxcath's.
 Cases
 -----
 ``{"kind": "cantilever", "length_mm", "EI_Nmm2", "radius_mm", "elements", "tip_force_N": [fx, fy, fz]}``:
-clamped at the origin along +x (PyElastica's ``OneEndFixedBC`` on node 0 and element 0), a
-dead load at the tip (``EndpointForces``, ramped up over the first fifth of the run).
+clamped at the origin along +x (PyElastica's ``OneEndFixedBC`` on node 0 and element 0, that
+element straddling the origin as jaxcath's clamped edge does), a dead load at the tip
+(``EndpointForces``, ramped up at the start).
 
 ``{"kind": "torus", ..., "R_mm", "a_mm", "penalty_N_per_mm"}``: a rod straight at rest,
 placed along the centre circle of a torus (centre-line radius R, lumen radius a, around the z
@@ -60,16 +61,19 @@ def run_case(case: dict) -> dict:
     E = EI / I
     G = E / (2 * 1.3)  # nu = 0.3, as jaxcath's default GJ = EI / 1.3
     omega = 3.516 * np.sqrt(EI / (DENSITY * A * L**4))  # first bending mode, rad/s
-    dx = L / n
+    # node 0 half an element behind the base and the rod L + dx / 2 long, so that its clamped
+    # first element straddles the base as jaxcath's clamped edge does (dx = L / (n - 1/2), the
+    # same edge length); the tip, node n, is at arc length L from the base
+    dx = L / (n - 0.5)
     dt = 0.3 * dx / np.sqrt(E / DENSITY)  # below the axial waves' limit
     sim = Sim()
     if case["kind"] == "cantilever":
         rod = ea.CosseratRod.straight_rod(
             n,
-            np.zeros(3),
+            np.array([-dx / 2, 0.0, 0.0]),
             np.array([1.0, 0.0, 0.0]),
             np.array([0.0, 1.0, 0.0]),
-            L,
+            L + dx / 2,
             r,
             DENSITY,
             youngs_modulus=E,
@@ -81,17 +85,18 @@ def run_case(case: dict) -> dict:
         sim.add_forcing_to(rod).using(ea.EndpointForces, 0.0 * force, force, ramp_up_time=ramp)
     else:
         R, a = case["R_mm"] * 1e-3, case["a_mm"] * 1e-3
-        phi = np.linspace(0.0, L / R, n + 1)
+        # on the centre circle, the clamped first element straddling the base (R, 0, 0) along
+        # the circle's tangent +y, as jaxcath's clamped edge (not along the circle's first chord)
+        phi = (np.arange(n + 1) - 0.5) * dx / R
         pos = np.stack([R * np.cos(phi), R * np.sin(phi), np.zeros_like(phi)])
-        # the clamped first element along the centre circle's tangent (+y), as jaxcath's clamp,
-        # not along the circle's first chord (turned inwards by L / (2 R n))
-        pos[:, 1] = pos[:, 0] + np.array([0.0, dx, 0.0])
+        pos[:, 0] = [R, -dx / 2, 0.0]
+        pos[:, 1] = [R, dx / 2, 0.0]
         rod = ea.CosseratRod.straight_rod(
             n,
             pos[:, 0],
             np.array([0.0, 1.0, 0.0]),
             np.array([0.0, 0.0, 1.0]),
-            L,
+            float(np.sum(np.linalg.norm(np.diff(pos, axis=1), axis=0))),
             r,
             DENSITY,
             youngs_modulus=E,
