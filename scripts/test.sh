@@ -30,16 +30,21 @@ fi
 # allocate section memory", vm.max_map_count); and most of their time is single-threaded
 # compilation, so on 2 cores the two groups overlap well. The streaming and notebook tests join
 # them: they mostly wait on child processes (resumed sweeps, Dask workers, a kernel), which
-# balances the two groups' wall times. The rod's tests (compile-heavy, like the gradient tests)
-# join them too; the wall-contact tests stay in the first group.
+# balances the two groups' wall times. The mechanics' tests (the rod, the wall's field and
+# contact, compile-heavy too) run in a third process after the first group: in the first group
+# they took it past the memory mappings again (a segfault inside XLA's compile).
 GRADIENT_TESTS=(tests/test_implicit.py tests/test_sensitivity.py tests/test_optimize.py tests/test_streaming.py
-                tests/test_notebook.py tests/test_rod.py)
+                tests/test_notebook.py)
+MECHANICS_TESTS=(tests/test_rod.py tests/test_rod_wall.py tests/test_contact.py tests/test_spline_field.py
+                 tests/test_mechanics_stage.py)
 log="$(mktemp -t jaxcath-gradient-tests.XXXXXX)"
 trap 'rm -f "$log"' EXIT
 .venv/bin/python -m pytest -p no:cacheprovider "${GRADIENT_TESTS[@]}" >"$log" 2>&1 &
 grad_pid=$!
 rc=0
-.venv/bin/python -m pytest "${GRADIENT_TESTS[@]/#/--ignore=}" tests || rc=$?
+.venv/bin/python -m pytest "${GRADIENT_TESTS[@]/#/--ignore=}" "${MECHANICS_TESTS[@]/#/--ignore=}" tests || rc=$?
+echo "---- third group (${MECHANICS_TESTS[*]}) ----"
+.venv/bin/python -m pytest -p no:cacheprovider "${MECHANICS_TESTS[@]}" || rc=$?
 grad_rc=0
 wait "$grad_pid" || grad_rc=$?
 echo "---- second group (${GRADIENT_TESTS[*]}) ----"
