@@ -213,14 +213,16 @@ def _bent(nodes: int = 7, seed: int = 0):
     return shape, params, q, rodm.update_frames(q, frames)
 
 
-def contact_like(x, data):
-    """A per-node energy of the kind wall contact adds (a smooth well)."""
-    return 0.5 * data[0] * jnp.sum((x - data[1:]) ** 2) + 0.1 * jnp.sum(jnp.sin(x)) ** 2
+def contact_like(x, node_data):
+    """A per-node energy of the kind wall contact adds (a smooth well); ``node_data`` is
+    ``(per_node, shared)``, as the solver passes it."""
+    data, scale = node_data
+    return 0.5 * data[0] * jnp.sum((x - data[1:]) ** 2) + scale * jnp.sum(jnp.sin(x)) ** 2
 
 
 def test_assembled_hessian_equals_the_dense_hessian_of_the_energy():
     shape, params, q, frames = _bent()
-    data = jnp.asarray(np.random.default_rng(2).normal(size=(shape.nodes, 4)))
+    data = (jnp.asarray(np.random.default_rng(2).normal(size=(shape.nodes, 4))), jnp.asarray(0.1))
     full = jax.jit(jax.hessian(rodm.energy), static_argnums=4)(q, params, frames, 1.0, contact_like, data)
     full = full.reshape(4 * shape.nodes, -1)
     H = jax.jit(newton.hessian, static_argnums=4)(q, params, frames, 1.0, contact_like, data)
