@@ -56,7 +56,6 @@ __all__ = [
     "solve_in_wall",
     "insert",
     "advance",
-    "stretch_edges",
 ]
 
 
@@ -293,19 +292,6 @@ def solve_in_wall(
         (sol.status == int(RodStatus.CONVERGED)) & ~settled, int(RodStatus.ITERATION_LIMIT), sol.status
     ).astype(jnp.int32)
     return WallSolution(sol, force, jnp.where(active, gap, jnp.inf), k, its + sol.iterations, status)
-
-
-def stretch_edges(q, ratio):
-    """Blocks with each edge vector scaled by ``ratio`` (scalar or (N,)), angles kept: a warm
-    start for longer rest lengths (the clamped edge keeps its midpoint, the base)."""
-    x = q[:, :3]
-    ratio = jnp.broadcast_to(jnp.asarray(ratio, q.dtype), (x.shape[0] - 1,))
-    e = (x[1:] - x[:-1]) * ratio[:, None]
-    # the clamped edge 0 straddles the base: keep its midpoint, scale the rest from x_1 on
-    mid = 0.5 * (x[0] + x[1])
-    x0 = mid - 0.5 * e[0]
-    xs = x0 + jnp.concatenate([jnp.zeros((1, 3), q.dtype), jnp.cumsum(e, axis=0)], axis=0)
-    return q.at[:, :3].set(xs)
 
 
 def advance(q, multiplier, rest_old, rest_new, base_position, base_tangent):
